@@ -1,0 +1,1 @@
+"""Built-in datasets, installed as ``regbench.datasets`` (never as a top-level ``datasets`` module)."""

@@ -1,0 +1,1 @@
+"""Built-in registrars, installed as ``regbench.methods`` (never as a top-level ``methods`` module)."""

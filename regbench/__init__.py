@@ -1,0 +1,24 @@
+"""regbench: benchmark rigid point-cloud registration methods on your data.
+
+The library functions behind each CLI command are importable from here lazily, so ``import regbench``
+stays cheap (no Open3D, no pandas) until one is used::
+
+    import regbench
+    run_dir = regbench.run(methods=["icp"], dataset="synthetic", pairs=4)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__version__ = "0.1.0"
+
+_LAZY = {"run": "regbench.api", "report": "regbench.api", "resume": "regbench.api"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'regbench' has no attribute {name!r}")

@@ -1,0 +1,112 @@
+"""``regbench list`` and ``regbench info NAME``: what registrars, datasets, metrics and presets exist."""
+
+from __future__ import annotations
+
+import inspect
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+LIST_HELP = """List registrars (with their kind, presets and the distribution that declared them), datasets,
+metrics and success presets. Plug-ins installed in the same environment show up here."""
+
+INFO_HELP = """Describe one registrar or dataset: its parameters with defaults, presets and documentation.
+
+[bold]Examples[/bold]
+
+  regbench info icp
+  regbench info synthetic
+"""
+
+
+def list_command() -> None:
+    from regbench.cli.main import out
+    from regbench.metrics import METRICS
+    from regbench.registry import dataset_entries, registrar_entries
+    from regbench.success import PRESETS
+
+    reg = Table(title="registrars", title_justify="left")
+    for col in ("name", "kind", "presets", "from"):
+        reg.add_column(col)
+    for name, entry in registrar_entries().items():
+        kind, presets = _registrar_summary(entry)
+        reg.add_row(name, kind, presets, entry.distribution)
+    out.print(reg)
+
+    ds = Table(title="datasets", title_justify="left")
+    for col in ("name", "modality", "default success", "from"):
+        ds.add_column(col)
+    for name, entry in dataset_entries().items():
+        try:
+            cls = entry.load()
+            ds.add_row(name, cls.modality, cls.default_success, entry.distribution)
+        except Exception as exc:  # a broken plug-in must not hide the others
+            ds.add_row(name, "[red]broken[/red]", str(exc)[:60], entry.distribution)
+    out.print(ds)
+
+    mt = Table(title="metrics", title_justify="left")
+    for col in ("name", "unit", "better", "needs GT", "definition"):
+        mt.add_column(col)
+    for m in METRICS.values():
+        mt.add_row(m.name, m.unit, m.direction, "yes" if m.needs_gt else "no", m.doc)
+    out.print(mt)
+
+    sp = Table(title="success presets", title_justify="left")
+    sp.add_column("name")
+    sp.add_column("rules")
+    sp.add_column("meaning")
+    for p in PRESETS.values():
+        sp.add_row(p.name, ", ".join(str(r) for r in p.rules), p.doc)
+    out.print(sp)
+
+
+def _registrar_summary(entry: Any) -> tuple[str, str]:
+    try:
+        cls = entry.load()
+    except Exception as exc:
+        return "[red]broken[/red]", str(exc)[:60]
+    return cls.info.kind, ", ".join(cls.presets) or "–"
+
+
+def info_command(name: Annotated[str, typer.Argument(help="A registrar or dataset name.")]) -> None:
+    from regbench.cli.main import out
+    from regbench.errors import UnknownNameError
+    from regbench.registry import dataset_entries, did_you_mean, registrar_class, registrar_entries
+
+    if name in registrar_entries():
+        cls = registrar_class(name)
+        entry = registrar_entries()[name]
+        out.print(f"[bold]{name}[/bold]  registrar ({cls.info.kind}) from {entry.distribution}, {entry.target}")
+        out.print(inspect.cleandoc(cls.__doc__ or ""))
+        flags = {k: v for k, v in vars(cls.info).items() if k != "kind"}
+        out.print("info: " + ", ".join(f"{k}={v}" for k, v in flags.items()))
+        _print_params(cls.param_defaults())
+        for preset_name, preset in cls.presets.items():
+            out.print(f"preset [bold]{name}@{preset_name}[/bold]: {preset.doc} {dict(preset.params)}")
+        return
+    if name in dataset_entries():
+        cls = dataset_entries()[name].load()
+        entry = dataset_entries()[name]
+        out.print(f"[bold]{name}[/bold]  dataset ({cls.modality}, version {cls.version}) from "
+                  f"{entry.distribution}, {entry.target}")
+        out.print(inspect.cleandoc(cls.__doc__ or ""))
+        out.print(f"default success: {cls.default_success}; default perturbation: "
+                  f"{cls.default_perturbation or 'none'}")
+        sig = inspect.signature(cls.__init__)
+        _print_params({p.name: p.default for p in sig.parameters.values() if p.name != "self"
+                       and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)})
+        return
+    known = [*registrar_entries(), *dataset_entries()]
+    raise UnknownNameError(f"no registrar or dataset named {name!r}", hint=did_you_mean(name, known))
+
+
+def _print_params(defaults: dict[str, Any]) -> None:
+    from regbench.cli.main import out
+
+    table = Table(title="parameters", title_justify="left")
+    table.add_column("name")
+    table.add_column("default")
+    for key, value in defaults.items():
+        table.add_row(key, "required" if value is inspect.Parameter.empty else repr(value))
+    out.print(table)

@@ -1,0 +1,44 @@
+"""``regbench report``: re-render and compare finished runs from their stores, never re-running."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+HELP = """Re-render the summary of one or more run folders from their stores.
+
+Success is re-derived from the stored errors, so a run can be re-scored under another preset without
+re-running. Several runs are put side by side (a `run` column).
+
+[bold]Examples[/bold]
+
+  regbench report results/latest
+  regbench report results/latest --success 3dmatch
+  regbench report RUN_A RUN_B --format tex > table.tex
+  regbench report results/latest --out paper/  # writes summary.{csv,md,tex}
+"""
+
+
+def report_command(
+    runs: Annotated[list[Path], typer.Argument(help="Run folders.", show_default=False)],
+    success: Annotated[str | None, typer.Option(help="Success preset or rules; default: the run's own.")] = None,
+    fmt: Annotated[str | None, typer.Option("--format", "-f", help="Print this format to stdout: md, csv "
+                                            "or tex (default: a console table).")] = None,
+    out: Annotated[Path | None, typer.Option(help="Also write summary.{csv,md,tex} into this folder.")] = None,
+) -> None:
+    from regbench import api
+    from regbench.cli.main import out as stdout
+    from regbench.cli.tables import print_summary
+    from regbench.render import RENDERERS
+
+    text, summary = api.report(runs, success=success, fmt=fmt or "md")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        for name, render in RENDERERS.items():
+            (out / f"summary.{name}").write_text(render(summary))
+    if fmt is None:
+        print_summary(summary, title=f"success: {summary.attrs.get('success', '')}")
+    else:
+        stdout.file.write(text)

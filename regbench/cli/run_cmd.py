@@ -1,0 +1,164 @@
+"""``regbench run``: methods × dataset → records and summary tables in a fresh run folder."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from regbench.cli.tables import print_summary
+
+if TYPE_CHECKING:
+    from regbench.runspec import RunSpec
+
+HELP = """Run registrars on a dataset and write records and summary tables.
+
+With no arguments it runs the built-in default suite: identity, icp and icp-plane on 24 synthetic
+pairs of 5k points (rotation 0–20° about random axes, translation up to 5% of the scale, noise 0.2%).
+
+[bold]Examples[/bold]
+
+  regbench run
+  regbench run --methods icp,icp-plane --pairs 8 --points 2000
+  regbench run --methods icp --dataset files:pairs.csv --success 3dmatch --tau 0.05
+  regbench run --methods icp --param icp.max_correspondence_distance=0.05 --perturb rotate=30
+  regbench run --config study.toml --repeats 3
+  regbench run --resume results/latest
+"""
+
+_SPEC_FLAGS = ("methods", "dataset", "pairs", "points", "seed", "repeats", "perturb", "tau", "success",
+               "threads", "device", "label")
+
+
+def run_command(
+    methods: Annotated[str | None, typer.Option("--methods", "-m", help="Registrar labels, comma-separated: "
+                                                "NAME, NAME@PRESET, A+B or a config variant.")] = None,
+    dataset: Annotated[str | None, typer.Option("--dataset", "-d", help="NAME or NAME:PATH, e.g. "
+                                                "files:pairs.csv, 3dmatch:DIR, stanford:DIR.")] = None,
+    pairs: Annotated[int | None, typer.Option(help="Use only the first N pairs.")] = None,
+    points: Annotated[int | None, typer.Option(help="Points per cloud (generated: sampled; files: "
+                                               "random subsample of larger clouds).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of data generation, perturbations and "
+                                             "registrars.")] = None,
+    repeats: Annotated[int | None, typer.Option(help="Repeats per pair and cell.")] = None,
+    perturb: Annotated[list[str] | None, typer.Option(help="Perturbation cell, e.g. "
+                                                      "'rotate=0..20,translate=0..0.05,noise=0.002'; "
+                                                      "repeat the flag for several cells; 'none' for none.")] = None,
+    out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
+    config: Annotated[Path | None, typer.Option(help="Run config (TOML); flags override it.")] = None,
+    param: Annotated[list[str] | None, typer.Option(help="LABEL.KEY=VALUE, repeatable.")] = None,
+    success: Annotated[str | None, typer.Option(help="Success preset (synthetic, surfside, 3dmatch, "
+                                                "3dmatch-rr, kitti) or rules like 'rre_deg<5,rte_m<0.1'.")] = None,
+    tau: Annotated[str | None, typer.Option(help="Inlier distance(s) τ in metres for hit rate and inlier "
+                                            "RMSE, comma-separated; default: the dataset's.")] = None,
+    device: Annotated[str | None, typer.Option(help="cpu or cuda (registrars that cannot use it run on "
+                                               "cpu; the record says which).")] = None,
+    threads: Annotated[int | None, typer.Option(help="Threads per job (default: all cores).")] = None,
+    label: Annotated[str | None, typer.Option(help="Run-folder label (default: the dataset name).")] = None,
+    resume: Annotated[Path | None, typer.Option(help="Continue an interrupted run folder; runs only the "
+                                                "missing jobs.")] = None,
+    strict: Annotated[bool, typer.Option(help="Exit 1 when any pair was skipped or any job failed.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or chatter.")] = False,
+) -> None:
+    from regbench import api
+    from regbench.errors import ConfigError
+
+    flags = {"methods": methods, "dataset": dataset, "pairs": pairs, "points": points, "seed": seed,
+             "repeats": repeats, "perturb": perturb, "tau": tau, "success": success, "threads": threads,
+             "device": device, "label": label, "param": param, "config": config}
+    progress = _Progress(quiet)
+    if resume is not None:
+        given = [f"--{k}" for k, v in flags.items() if v is not None]
+        if given:
+            raise ConfigError(f"--resume takes the run's saved settings; drop {', '.join(given)}",
+                              hint="use `regbench report RUN --success ...` to re-score a run")
+        result = api.resume(resume, argv=sys.argv, on_start=progress.start, on_record=progress.advance)
+    else:
+        spec = build_spec(**flags)
+        result = api.run(spec, out_root=out, argv=sys.argv, on_start=progress.start, on_record=progress.advance)
+    progress.stop()
+    print_summary(result.summary, title=f"{result.run_dir.name} — success: {result.criterion.describe()}")
+    _report_outcome(result, quiet=quiet, strict=strict)
+
+
+def build_spec(*, config: Path | None, param: list[str] | None, **flags: Any) -> RunSpec:
+    """Merge a TOML config and flags (flags win) into a RunSpec."""
+    from regbench.runspec import RunSpec, load_config, split_list
+
+    fields: dict[str, Any] = load_config(config) if config is not None else {}
+    if flags["methods"] is not None:
+        fields["methods"] = split_list(flags["methods"])
+    if flags["dataset"] is not None:
+        name, _, root = flags["dataset"].partition(":")
+        fields["dataset"], fields["dataset_root"] = name, (root or None)
+    for key in ("pairs", "points", "seed", "repeats", "success", "threads", "device", "label"):
+        if flags[key] is not None:
+            fields[key] = flags[key]
+    if flags["perturb"] is not None:
+        fields["perturb"] = ["" if p.strip().lower() == "none" else p for p in flags["perturb"]]
+    if flags["tau"] is not None:
+        fields["taus"] = _parse_taus(flags["tau"])
+    if param:
+        fields["params"] = [*fields.get("params", []), *param]
+    return RunSpec(**fields)
+
+
+def _parse_taus(text: str) -> list[float]:
+    from regbench.errors import ConfigError
+
+    try:
+        return [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise ConfigError(f"--tau {text!r}: expected lengths in metres, e.g. 0.05 or 0.025,0.05") from None
+
+
+class _Progress:
+    """A rich progress bar with ETA on stderr (nothing when quiet or when stderr is not a terminal)."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.bar: Any = None
+        self.task: Any = None
+
+    def start(self, prepared: Any, todo: int) -> None:
+        if self.quiet:
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        from regbench.cli.main import err
+
+        err.print(f"[dim]{todo} jobs to run ({len(prepared.jobs)} in the run); threads {prepared.threads}[/dim]")
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                            TextColumn("ETA"), TimeRemainingColumn(), console=err, transient=True)
+        self.bar.start()
+        self.task = self.bar.add_task("registering", total=todo)
+
+    def advance(self, job: Any, record: Any) -> None:
+        if self.bar is not None:
+            self.bar.update(self.task, advance=1, description=f"{job.label} {job.pair_id}")
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+            self.bar = None
+
+
+def _report_outcome(result: Any, *, quiet: bool, strict: bool) -> None:
+    from regbench.cli.main import err
+    from regbench.errors import RegbenchError
+
+    outcome = result.outcome
+    if not quiet:
+        err.print(f"run folder: {result.run_dir}", highlight=False)
+    problems = []
+    if outcome.skipped_pairs:
+        problems.append(f"{len(outcome.skipped_pairs)} pair(s) skipped")
+    if outcome.failed:
+        problems.append(f"{outcome.failed} job(s) failed")
+    if problems:
+        err.print(f"[yellow]warning:[/yellow] {', '.join(problems)}; see {result.run_dir / 'run.log'}",
+                  highlight=False)
+        if strict:
+            raise RegbenchError(f"--strict: {', '.join(problems)}")

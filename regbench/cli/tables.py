@@ -1,0 +1,44 @@
+"""Rich tables for the console: a compact view of a summary (the files hold every column)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pandas as pd
+from rich.table import Table
+
+#: Summary columns shown on the console, when present.
+CONSOLE_COLUMNS = ("run", "registrar", "dataset", "cell", "n", "n_ok", "success", "rre_deg_median",
+                   "rte_m_median", "rte_norm_median", "chamfer_m_median", "time_s_median")
+
+
+def _cell(value: Any, column: str) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    if column == "success":
+        return f"{100 * value:.1f}%"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def summary_table(summary: pd.DataFrame, *, title: str | None = None) -> Table:
+    """The console table of a summary DataFrame."""
+    cols = [c for c in CONSOLE_COLUMNS if c in summary.columns]
+    table = Table(title=title, title_justify="left")
+    for c in cols:
+        table.add_column(c, justify="left" if c in ("run", "registrar", "dataset", "cell") else "right")
+    for row in summary[cols].itertuples(index=False):
+        table.add_row(*(_cell(v, c) for c, v in zip(cols, row, strict=True)))
+    return table
+
+
+def print_summary(summary: pd.DataFrame, *, title: str | None = None) -> None:
+    """Print the summary to stdout (or say there is nothing to summarise)."""
+    from regbench.cli.main import err, out
+
+    if summary.empty:
+        err.print("no records to summarise")
+        return
+    out.print(summary_table(summary, title=title))

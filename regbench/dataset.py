@@ -1,0 +1,119 @@
+"""The dataset plug-in API: a finite, indexable, lazily loaded collection of :class:`~regbench.types.Pair`.
+
+A third-party package declares its datasets in the ``regbench.datasets`` entry-point group. A dataset is
+built with keyword options (``root`` for file-backed ones) and must be cheap to construct: pairs are
+loaded one at a time by :meth:`Dataset.load`, which raises :class:`~regbench.errors.PairLoadError` naming
+the file or field when one pair cannot be loaded (the runner records it as ``skipped`` and goes on).
+A dataset that cannot be opened at all raises :class:`~regbench.errors.DatasetError` from ``__init__``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+from regbench.errors import PairLoadError
+from regbench.types import Pair
+
+Modality = Literal["synthetic", "rgbd", "sfm", "tof", "generic"]
+
+#: Length units a loader accepts for ``unit``, in metres.
+UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "um": 1e-6, "km": 1000.0, "in": 0.0254, "ft": 0.3048}
+
+
+def unit_to_metres(unit: str, *, where: str = "unit") -> float:
+    """The factor that converts lengths in ``unit`` to metres; a clear error for unknown units."""
+    try:
+        return UNITS[unit.strip().lower()]
+    except KeyError:
+        raise PairLoadError(f"{where}: unknown unit {unit!r}; known: {', '.join(UNITS)}", field=where) from None
+
+
+class Dataset(ABC):
+    """Base class of every dataset.
+
+    Class attributes describe the dataset: ``name``, ``modality``, ``version`` (bump it when the pairs a
+    seed produces change), ``default_success`` (a success preset name) and ``default_perturbation`` (a
+    perturbation spec the run applies when the user gives none; see :mod:`regbench.perturb`).
+
+    Common options every dataset accepts (``None`` = the dataset's own default):
+        pairs: use only the first ``pairs`` pairs.
+        points: generated datasets sample this many points per cloud; file datasets pass it on to the
+            runner, which subsamples larger clouds to it.
+        seed: seed of generated content.
+    """
+
+    name: ClassVar[str] = ""
+    modality: ClassVar[Modality] = "generic"
+    version: ClassVar[str] = "1"
+    default_success: ClassVar[str] = "synthetic"
+    default_perturbation: ClassVar[str] = ""
+    #: Whether the dataset itself honours ``points`` (generators do); otherwise the runner subsamples.
+    samples_points: ClassVar[bool] = False
+
+    def __init__(self, *, pairs: int | None = None, points: int | None = None, seed: int = 0) -> None:
+        self.pairs = pairs
+        self.points = points
+        self.seed = seed
+
+    @abstractmethod
+    def pair_ids(self) -> Sequence[str]:
+        """Every pair id, in a stable order (already limited by ``pairs``)."""
+
+    @abstractmethod
+    def load(self, pair_id: str) -> Pair:
+        """Load one pair; raise PairLoadError naming the file or field when it cannot be loaded."""
+
+    @abstractmethod
+    def input_hash(self) -> str:
+        """A content hash of the inputs: file contents for file datasets, generator name/version/seed otherwise."""
+
+    def default_tau(self, pair: Pair) -> float:
+        """The inlier distance τ in metres for hit rate and inlier RMSE when the run gives none.
+
+        Default: 1% of the pair scale. File datasets with a known sensor override it.
+        """
+        return 0.01 * float(pair.scale or 1.0)
+
+    def describe(self) -> dict[str, Any]:
+        """What ``run.json`` records about this dataset."""
+        return {
+            "name": self.name,
+            "class": f"{type(self).__module__}:{type(self).__qualname__}",
+            "version": self.version,
+            "modality": self.modality,
+            "options": self.options(),
+            "input_hash": self.input_hash(),
+            "n_pairs": len(self.pair_ids()),
+        }
+
+    def options(self) -> dict[str, Any]:
+        """The options this dataset was built with (JSON-able)."""
+        return {"pairs": self.pairs, "points": self.points, "seed": self.seed}
+
+    def __len__(self) -> int:
+        return len(self.pair_ids())
+
+
+def hash_generator(name: str, version: str, **settings: Any) -> str:
+    """Content hash of generated data: sha256 of the generator name, version and settings."""
+    blob = json.dumps({"generator": name, "version": version, **settings}, sort_keys=True, default=str)
+    return "sha256:" + hashlib.sha256(blob.encode()).hexdigest()
+
+
+def hash_files(paths: Sequence[Path]) -> str:
+    """Content hash of input files (their bytes, in order); a missing file hashes as its name."""
+    h = hashlib.sha256()
+    for path in paths:
+        h.update(str(path.name).encode())
+        try:
+            with open(path, "rb") as fh:
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(chunk)
+        except OSError:
+            h.update(b"<missing>")
+    return "sha256:" + h.hexdigest()

@@ -1,0 +1,177 @@
+"""Registration metrics, each declared with a name, a unit and a direction (ALGORITHMS.md §7).
+
+GT metrics compare the estimate with the ground truth; GT-free metrics (chamfer, hit rate, inlier RMSE)
+compare the registered source with the target. Every value becomes one row of the long metrics table
+(record, metric, value, unit, parameter), so one record can carry hit rate at several τ.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from regbench.geometry import invert, rotation_error_deg, transform_points, translation_error
+from regbench.types import MetricValue, Pair
+
+
+@dataclass(frozen=True)
+class MetricSpec:
+    """A metric's declaration: ``direction`` says whether lower or higher values are better."""
+
+    name: str
+    unit: str
+    direction: Literal["lower", "higher"]
+    needs_gt: bool
+    doc: str
+
+
+METRICS: dict[str, MetricSpec] = {
+    m.name: m
+    for m in (
+        MetricSpec("rre_deg", "deg", "lower", True, "geodesic rotation error between estimate and GT"),
+        MetricSpec("rte_m", "m", "lower", True, "translation error ‖t_est − t_gt‖"),
+        MetricSpec("rte_norm", "1", "lower", True, "translation error divided by the pair scale"),
+        MetricSpec(
+            "rmse_gt_m", "m", "lower", True, "sqrt of the mean ‖T̂p − T*p‖² over source points (GT residual)"
+        ),
+        MetricSpec(
+            "rmse_3dmatch_m",
+            "m",
+            "lower",
+            True,
+            "3DMatch RMSE over GT correspondences, approximated with the gt.info information matrix",
+        ),
+        MetricSpec(
+            "chamfer_m",
+            "m",
+            "lower",
+            False,
+            "½·(mean source→target + mean target→source NN distance), unsquared, registered source",
+        ),
+        MetricSpec(
+            "hit_rate", "1", "higher", False, "fraction of registered source points with a target point within τ"
+        ),
+        MetricSpec(
+            "inlier_rmse_m", "m", "lower", False, "RMS distance of the source points counted by hit_rate (at τ)"
+        ),
+    )
+}
+
+def metric_key(metric: str, param: float | None) -> str:
+    """The column name of a metric in wide tables: ``name``, or ``name@param`` (e.g. ``hit_rate@0.05``)."""
+    return metric if param is None or (isinstance(param, float) and np.isnan(param)) else f"{metric}@{param:g}"
+
+
+#: Columns of the record that summaries treat like metrics.
+TIME_COLUMNS: dict[str, str] = {"time_register_s": "s", "time_setup_s": "s"}
+
+
+def rre_deg(T_est: np.ndarray, T_gt: np.ndarray) -> float:
+    """Rotation error in degrees (geodesic, accurate near 0°)."""
+    return rotation_error_deg(T_est[:3, :3], T_gt[:3, :3])
+
+
+def rte_m(T_est: np.ndarray, T_gt: np.ndarray) -> float:
+    """Translation error in the transforms' unit (metres)."""
+    return translation_error(T_est, T_gt)
+
+
+def rmse_gt(source_points: np.ndarray, T_est: np.ndarray, T_gt: np.ndarray) -> float:
+    """sqrt(mean ‖T̂p − T*p‖²) over (N,3) source points, in metres."""
+    d = transform_points(T_est, source_points) - transform_points(T_gt, source_points)
+    return float(np.sqrt(np.mean(np.einsum("ij,ij->i", d, d))))
+
+
+def chamfer(source_points: np.ndarray, target_points: np.ndarray, T: np.ndarray) -> float:
+    """Symmetric mean of unsquared nearest-neighbour distances between T·source and target, in metres.
+
+    ½ · (mean_{p} min_q ‖Tp − q‖ + mean_{q} min_p ‖Tp − q‖).
+    """
+    moved = transform_points(T, source_points)
+    d_st, _ = cKDTree(target_points).query(moved, k=1, workers=-1)
+    d_ts, _ = cKDTree(moved).query(target_points, k=1, workers=-1)
+    return float(0.5 * (d_st.mean() + d_ts.mean()))
+
+
+def hit_rate_and_inlier_rmse(
+    source_points: np.ndarray, target_points: np.ndarray, T: np.ndarray, tau: float, *, tree: cKDTree | None = None
+) -> tuple[float, float]:
+    """Open3D ``evaluate_registration`` semantics, computed here.
+
+    Returns ``(fitness, inlier_rmse)``: the fraction of the (N,3) source points whose transformed position
+    has a target neighbour within ``tau`` metres, and the RMS of those neighbour distances (0 when none).
+    """
+    tree = tree if tree is not None else cKDTree(target_points)
+    d, _ = tree.query(transform_points(T, source_points), k=1, distance_upper_bound=tau, workers=-1)
+    inliers = np.isfinite(d) & (d <= tau)
+    n = int(inliers.sum())
+    if n == 0:
+        return 0.0, 0.0
+    return n / len(source_points), float(np.sqrt(np.mean(d[inliers] ** 2)))
+
+
+def rmse_3dmatch(T_est: np.ndarray, T_gt: np.ndarray, info: np.ndarray) -> float:
+    """3DMatch's RMSE estimate: sqrt(ξᵀ Σ ξ / Σ₀₀) with ξ = (t, q_xyz) of inv(T_gt)·T_est.
+
+    ``info`` is the (6,6) information matrix of the pair from ``gt.info``; the registration-recall
+    threshold of the classic protocol is 0.2 m on this value.
+    """
+    delta = invert(T_gt) @ T_est
+    q = _quaternion_wxyz(delta[:3, :3])
+    xi = np.concatenate([delta[:3, 3], q[1:]])
+    return float(np.sqrt(max(xi @ info @ xi / info[0, 0], 0.0)))
+
+
+def _quaternion_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w ≥ 0, of a (3,3) rotation (Shepperd's method)."""
+    m = R
+    tr = np.trace(m)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
+    else:
+        i = int(np.argmax(np.diag(m)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
+        q = np.empty(4)
+        q[0] = (m[k, j] - m[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (m[j, i] + m[i, j]) / s
+        q[1 + k] = (m[k, i] + m[i, k]) / s
+    return q if q[0] >= 0 else -q
+
+
+def compute_metrics(pair: Pair, T_est: np.ndarray, *, taus: Sequence[float]) -> list[MetricValue]:
+    """Every metric that applies to ``pair`` for the estimate ``T_est``.
+
+    Hit rate and inlier RMSE are computed at each τ in ``taus`` (metres) and carry τ as their parameter.
+    GT metrics are left out when the pair has no ground truth; ``rmse_3dmatch_m`` needs
+    ``pair.extras["gt_info"]``.
+    """
+    src, tgt = pair.source.points, pair.target.points
+    out: list[MetricValue] = []
+
+    def add(name: str, value: float, param: float | None = None) -> None:
+        out.append(MetricValue(name, float(value), METRICS[name].unit, param))
+
+    if pair.T_gt is not None:
+        add("rre_deg", rre_deg(T_est, pair.T_gt))
+        rte = rte_m(T_est, pair.T_gt)
+        add("rte_m", rte)
+        if pair.scale:
+            add("rte_norm", rte / pair.scale)
+        add("rmse_gt_m", rmse_gt(src, T_est, pair.T_gt))
+        info = pair.extras.get("gt_info")
+        if info is not None:
+            add("rmse_3dmatch_m", rmse_3dmatch(T_est, pair.T_gt, np.asarray(info, dtype=np.float64)))
+    add("chamfer_m", chamfer(src, tgt, T_est))
+    tree = cKDTree(tgt)
+    for tau in taus:
+        fitness, rmse = hit_rate_and_inlier_rmse(src, tgt, T_est, float(tau), tree=tree)
+        add("hit_rate", fitness, float(tau))
+        add("inlier_rmse_m", rmse, float(tau))
+    return out

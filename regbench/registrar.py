@@ -1,0 +1,128 @@
+"""The registrar plug-in API (version :data:`PLUGIN_API`).
+
+A registrar is a small class in the scikit-learn style: ``__init__`` takes keyword-only
+hyper-parameters and stores each one verbatim under its own name, so that :meth:`Registrar.get_params`
+can read them back and every run records them. Heavy state (weights, devices) belongs in
+:meth:`Registrar.setup`, which the harness times apart from registration.
+
+A third-party package declares its registrars in the ``regbench.registrars`` entry-point group, exactly as
+regbench declares its own built-ins::
+
+    [project.entry-points."regbench.registrars"]
+    my-method = "my_package.module:MyRegistrar"
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+
+from regbench.errors import ConfigError, InvalidInputError
+from regbench.types import PointCloud, Result
+
+#: Version of this API; a plug-in may declare ``plugin_api`` to say which one it was written for.
+PLUGIN_API = 1
+
+Kind = Literal["local", "global", "learned", "baseline", "control"]
+KINDS: tuple[str, ...] = ("local", "global", "learned", "baseline", "control")
+
+
+@dataclass(frozen=True)
+class RegistrarInfo:
+    """What the harness needs to know about a registrar before it runs it.
+
+    Attributes:
+        kind: ``local`` (needs a nearby init), ``global`` (any init), ``learned``, ``baseline``
+            (a floor, e.g. identity) or ``control`` (e.g. random weights). Baselines and controls skip the
+            conformance suite's accuracy check.
+        needs_init: uses ``init`` as its starting point.
+        needs_normals: uses normals (and computes them itself when a cloud has none).
+        uses_colors, needs_rgbd: reads colours / RGB-D frames.
+        deterministic: same inputs, rng and thread count give the same output.
+        devices: the devices it can run on (``"cpu"``, ``"cuda"``).
+    """
+
+    kind: Kind
+    needs_init: bool = True
+    needs_normals: bool = False
+    uses_colors: bool = False
+    needs_rgbd: bool = False
+    deterministic: bool = True
+    devices: tuple[str, ...] = ("cpu",)
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named bundle of parameters (``NAME@PRESET``), optionally changing the declared kind."""
+
+    params: Mapping[str, Any] = field(default_factory=dict)
+    doc: str = ""
+    kind: Kind | None = None
+
+
+class Registrar:
+    """Base class of every registrar. Subclasses set ``name``, ``info`` and implement :meth:`register`."""
+
+    name: ClassVar[str] = ""
+    info: ClassVar[RegistrarInfo] = RegistrarInfo(kind="local")
+    presets: ClassVar[Mapping[str, Preset]] = {}
+    plugin_api: ClassVar[int] = PLUGIN_API
+
+    @classmethod
+    def param_defaults(cls) -> dict[str, Any]:
+        """The keyword-only hyper-parameters of ``__init__`` and their defaults."""
+        sig = inspect.signature(cls.__init__)
+        return {
+            p.name: (None if p.default is inspect.Parameter.empty else p.default)
+            for p in sig.parameters.values()
+            if p.kind is inspect.Parameter.KEYWORD_ONLY
+        }
+
+    def get_params(self) -> dict[str, Any]:
+        """The hyper-parameters this instance was built with, read back from its attributes."""
+        return {name: getattr(self, name) for name in self.param_defaults()}
+
+    def check_params(self) -> None:
+        """Raise :class:`~regbench.errors.ConfigError` for out-of-range parameters (override to add checks)."""
+
+    def setup(self, device: str = "cpu") -> None:
+        """Load heavy state (weights) and move to ``device``. Called once per run, timed apart."""
+
+    def register(
+        self, source: PointCloud, target: PointCloud, *, init: np.ndarray, rng: np.random.Generator
+    ) -> Result:
+        """Estimate the 4×4 transform target ← source, starting from ``init``.
+
+        Must not modify ``source``, ``target`` or ``init``. Randomness must come from ``rng`` only.
+        """
+        raise NotImplementedError
+
+
+def require_registrable(cloud: PointCloud, role: str, *, min_points: int = 3) -> None:
+    """Reject clouds no rigid registration can use, with an error that names ``role`` (source/target).
+
+    Rejects fewer than ``min_points`` points and collinear clouds (rotation about the line is undefined).
+    """
+    n = len(cloud)
+    if n == 0:
+        raise InvalidInputError(f"{role}: the cloud is empty")
+    if n < min_points:
+        raise InvalidInputError(f"{role}: the cloud has {n} points, at least {min_points} are needed")
+    centred = cloud.points - cloud.points.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[1] <= 1e-9 * max(sv[0], 1e-300):
+        raise InvalidInputError(f"{role}: the points are collinear, so the rotation about their line is undefined")
+
+
+def require_positive(value: Any, name: str, *, allow_none: bool = False, integer: bool = False) -> None:
+    """Raise ConfigError unless ``value`` is a positive number (or ``None`` where allowed)."""
+    if value is None and allow_none:
+        return
+    kind = int if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kind) or not value > 0:
+        what = "a positive integer" if integer else "a positive number"
+        raise ConfigError(f"parameter {name}: expected {what}, got {value!r}")

@@ -1,0 +1,95 @@
+"""Finds registrars and datasets through entry points, built-ins and third-party plug-ins alike.
+
+Entry-point groups: ``regbench.registrars`` and ``regbench.datasets``. Targets are ``module:attr``
+strings loaded lazily, so ``regbench list`` never imports Open3D or torch. Unknown names get a
+"did you mean" hint.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+from dataclasses import dataclass
+from functools import cache
+from importlib.metadata import entry_points
+from typing import Any
+
+from regbench.dataset import Dataset
+from regbench.errors import ConfigError, UnknownNameError
+from regbench.registrar import Registrar
+
+REGISTRAR_GROUP = "regbench.registrars"
+DATASET_GROUP = "regbench.datasets"
+
+
+@dataclass(frozen=True)
+class PluginEntry:
+    """One entry point: its name, its ``module:attr`` target and the distribution that declared it."""
+
+    name: str
+    target: str
+    group: str
+    distribution: str
+
+    def load(self) -> Any:
+        """Import the target; a broken plug-in raises ConfigError naming it and its distribution."""
+        module_name, _, attr = self.target.partition(":")
+        try:
+            obj: Any = importlib.import_module(module_name)
+            for part in attr.split("."):
+                obj = getattr(obj, part)
+        except Exception as exc:  # any import failure in a plug-in is the plug-in's, not ours
+            raise ConfigError(
+                f"{self.group} entry {self.name!r} from {self.distribution} failed to load: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
+        return obj
+
+
+@cache
+def _entries(group: str) -> dict[str, PluginEntry]:
+    found: dict[str, PluginEntry] = {}
+    for ep in entry_points(group=group):
+        dist = ep.dist
+        origin = f"{dist.metadata['Name']} {dist.version}" if dist is not None else "unknown distribution"
+        # The first declaration wins, so a plug-in cannot silently replace a built-in of the same name.
+        found.setdefault(ep.name, PluginEntry(ep.name, ep.value, group, origin))
+    return dict(sorted(found.items()))
+
+
+def registrar_entries() -> dict[str, PluginEntry]:
+    """Every registered registrar name → entry, sorted by name."""
+    return _entries(REGISTRAR_GROUP)
+
+
+def dataset_entries() -> dict[str, PluginEntry]:
+    """Every registered dataset name → entry, sorted by name."""
+    return _entries(DATASET_GROUP)
+
+
+def did_you_mean(name: str, known: list[str] | dict[str, Any]) -> str:
+    """A hint for an unknown name: the closest known one, else the list."""
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    return f"did you mean {close[0]!r}?" if close else f"known: {', '.join(known)}"
+
+
+def registrar_class(name: str) -> type[Registrar]:
+    """The registrar class registered as ``name``."""
+    entries = registrar_entries()
+    if name not in entries:
+        raise UnknownNameError(f"unknown registrar {name!r}", hint=did_you_mean(name, entries))
+    cls = entries[name].load()
+    if not (isinstance(cls, type) and issubclass(cls, Registrar)):
+        raise ConfigError(f"registrar entry {name!r} ({entries[name].target}) is not a Registrar subclass")
+    return cls
+
+
+def dataset_class(name: str) -> type[Dataset]:
+    """The dataset class registered as ``name``."""
+    entries = dataset_entries()
+    if name not in entries:
+        raise UnknownNameError(f"unknown dataset {name!r}", hint=did_you_mean(name, entries))
+    cls = entries[name].load()
+    if not (isinstance(cls, type) and issubclass(cls, Dataset)):
+        raise ConfigError(f"dataset entry {name!r} ({entries[name].target}) is not a Dataset subclass")
+    return cls

@@ -1,0 +1,140 @@
+"""Summaries of stored records, re-derivable at any time from a run's store.
+
+Success is applied here, at report time, from the stored metrics: a run scored under one preset can be
+re-scored under another without re-running. The success rate counts ``failed`` records as misses and
+leaves out ``skipped`` records (their pair never reached the registrar) and records whose criterion
+cannot be evaluated (e.g. no ground truth).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from regbench.errors import ConfigError
+from regbench.metrics import METRICS, metric_key
+from regbench.store import RecordStore
+from regbench.success import SuccessCriterion
+
+#: Metrics summarised with mean / median / p90, in table order.
+SUMMARY_METRICS = ("rre_deg", "rte_m", "rte_norm", "rmse_gt_m", "rmse_3dmatch_m", "chamfer_m",
+                   "hit_rate", "inlier_rmse_m")
+GROUP_COLUMNS = ("registrar", "dataset", "cell")
+
+
+@dataclass
+class RunData:
+    """A finished (or interrupted) run read back from its folder."""
+
+    run_dir: Path
+    info: dict[str, Any]
+    records: pd.DataFrame
+    metrics: pd.DataFrame
+
+
+def load_run(run_dir: Path) -> RunData:
+    """Read ``run.json`` and ``records.sqlite`` of a run folder (ConfigError when it is not one)."""
+    run_dir = Path(run_dir)
+    store_path = run_dir / "records.sqlite"
+    if not store_path.is_file():
+        raise ConfigError(f"{run_dir} is not a run folder (no records.sqlite)",
+                          hint="pass a folder under results/, e.g. results/latest")
+    info_path = run_dir / "run.json"
+    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    with RecordStore(store_path) as store:
+        return RunData(run_dir, info, store.records_frame(), store.metrics_frame())
+
+
+def wide_table(records: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
+    """One row per record with a column per metric (``name`` or ``name@param``), in write order."""
+    base = records.drop(columns=["T_init", "T_est", "T_gt"], errors="ignore").copy()
+    if metrics.empty:
+        return base
+    m = metrics.copy()
+    m["key"] = [metric_key(name, p) for name, p in zip(m["metric"], m["param"], strict=True)]
+    wide = m.pivot_table(index="job_key", columns="key", values="value", aggfunc="first")
+    ordered = sorted(wide.columns, key=lambda k: (_metric_order(k), k))
+    return base.merge(wide[ordered], left_on="job_key", right_index=True, how="left")
+
+
+def _metric_order(key: str) -> int:
+    name = key.split("@", 1)[0]
+    return list(METRICS).index(name) if name in METRICS else len(METRICS)
+
+
+def success_column(wide: pd.DataFrame, criterion: SuccessCriterion) -> pd.Series:
+    """Per record: True / False, or NaN where it does not count (skipped, or not evaluable)."""
+    values = []
+    for row in wide.to_dict("records"):
+        if row["status"] == "skipped":
+            values.append(np.nan)
+        elif row["status"] != "ok":
+            values.append(False)
+        else:
+            ok = criterion.evaluate(row)
+            values.append(np.nan if ok is None else ok)
+    return pd.Series(values, index=wide.index, dtype="object")
+
+
+def summarize(wide: pd.DataFrame, criterion: SuccessCriterion, *, by_run: bool = False) -> pd.DataFrame:
+    """The summary table: one row per registrar label × dataset (× cell, × run).
+
+    Columns: n, n_ok, success (fraction), then mean / median / p90 of each metric over ok records,
+    then the median registration time in seconds. The cell column is kept only when cells differ.
+    """
+    df = wide.copy()
+    df["success"] = success_column(df, criterion)
+    df = df.rename(columns={"registrar_label": "registrar"})
+    keys = [*(["run"] if by_run else []), *GROUP_COLUMNS]
+    if df["cell"].nunique() <= 1:
+        keys.remove("cell")
+    metric_cols = [c for c in df.columns if c.split("@", 1)[0] in SUMMARY_METRICS]
+    rows = []
+    for group, part in df.groupby(keys, sort=False, dropna=False):
+        group = group if isinstance(group, tuple) else (group,)
+        ok = part[part["status"] == "ok"]
+        counted = part["success"].dropna()
+        row: dict[str, Any] = dict(zip(keys, group, strict=True))
+        row["n"] = len(part)
+        row["n_ok"] = len(ok)
+        row["success"] = float(counted.astype(bool).mean()) if len(counted) else np.nan
+        for col in metric_cols:
+            vals = ok[col].dropna().to_numpy(dtype=float)
+            for stat, fn in (("mean", np.mean), ("median", np.median), ("p90", _p90)):
+                row[f"{col}_{stat}"] = float(fn(vals)) if len(vals) else np.nan
+        times = ok["time_register_s"].dropna().to_numpy(dtype=float)
+        row["time_s_median"] = float(np.median(times)) if len(times) else np.nan
+        rows.append(row)
+    out = pd.DataFrame(rows)
+    out.attrs["success"] = criterion.describe()
+    return out
+
+
+def _p90(values: np.ndarray) -> float:
+    return float(np.percentile(values, 90))
+
+
+def column_direction(column: str) -> str | None:
+    """``lower`` / ``higher`` is better for a summary column, or None for counts and keys."""
+    if column == "success":
+        return "higher"
+    if column.startswith("time_s"):
+        return "lower"
+    name = column.rsplit("_", 1)[0].split("@", 1)[0]
+    spec = METRICS.get(name)
+    return spec.direction if spec else None
+
+
+def combine_runs(runs: list[RunData]) -> pd.DataFrame:
+    """Wide tables of several runs stacked, with a ``run`` column naming each folder."""
+    frames = []
+    for data in runs:
+        wide = wide_table(data.records, data.metrics)
+        wide.insert(0, "run", data.run_dir.name)
+        frames.append(wide)
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()

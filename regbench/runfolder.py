@@ -1,0 +1,87 @@
+"""Run folders: ``results/<UTC time>_<label>/`` with run.json, the store, exports and run.log.
+
+``results/latest`` is a relative symbolic link to the newest run folder.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from regbench.errors import ConfigError
+
+RUN_JSON = "run.json"
+STORE = "records.sqlite"
+RUN_LOG = "run.log"
+LOG_FORMAT = "%(asctime)s %(levelname)s %(message)s"
+
+
+def utc_now() -> str:
+    """The current UTC time as ISO 8601 with a Z suffix, to the second."""
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def create_run_dir(out_root: Path, label: str) -> Path:
+    """Make a fresh ``<out_root>/<YYYYmmddTHHMMSSZ>_<label>`` folder (suffixed if the name is taken)."""
+    safe = re.sub(r"[^A-Za-z0-9._+@-]+", "-", label).strip("-") or "run"
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    out_root.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 1000):
+        candidate = out_root / (f"{stamp}_{safe}" if k == 1 else f"{stamp}_{safe}-{k}")
+        try:
+            candidate.mkdir()
+            return candidate
+        except FileExistsError:
+            continue
+    raise ConfigError(f"cannot create a run folder under {out_root}")
+
+
+def update_latest(run_dir: Path) -> None:
+    """Point ``<out_root>/latest`` at ``run_dir`` (a relative link, replaced atomically)."""
+    link = run_dir.parent / "latest"
+    tmp = run_dir.parent / f".latest-{run_dir.name}"
+    try:
+        if tmp.is_symlink() or tmp.exists():
+            tmp.unlink()
+        tmp.symlink_to(run_dir.name, target_is_directory=True)
+        tmp.replace(link)
+    except OSError:  # file systems without symlinks: leave no link rather than fail the run
+        logging.getLogger("regbench").debug("could not update %s", link, exc_info=True)
+
+
+def write_run_json(run_dir: Path, info: dict[str, Any]) -> None:
+    """Write run.json atomically (a crash never leaves a half-written file)."""
+    tmp = run_dir / (RUN_JSON + ".tmp")
+    tmp.write_text(json.dumps(info, indent=2, sort_keys=False, default=str) + "\n")
+    tmp.replace(run_dir / RUN_JSON)
+
+
+def read_run_json(run_dir: Path) -> dict[str, Any]:
+    """Read a run folder's run.json (ConfigError when missing or unreadable)."""
+    path = Path(run_dir) / RUN_JSON
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{run_dir} is not a run folder: {RUN_JSON} is missing") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc})") from exc
+
+
+def attach_run_log(run_dir: Path) -> logging.Handler:
+    """Send every regbench log record (DEBUG and up, tracebacks included) to ``run_dir/run.log``."""
+    handler = logging.FileHandler(run_dir / RUN_LOG, encoding="utf-8")
+    handler.setLevel(logging.DEBUG)
+    handler.setFormatter(logging.Formatter(LOG_FORMAT))
+    logger = logging.getLogger("regbench")
+    logger.setLevel(logging.DEBUG)
+    logger.addHandler(handler)
+    return handler
+
+
+def detach_run_log(handler: logging.Handler) -> None:
+    logging.getLogger("regbench").removeHandler(handler)
+    handler.close()

@@ -1,0 +1,304 @@
+"""Expands a run spec into jobs with stable keys and executes the ones not yet in the store.
+
+The harness, not the registrar, measures time, catches failures and validates each output. A registrar
+that raises becomes a ``failed`` record; a pair that cannot be loaded becomes a ``skipped`` record; the run
+goes on either way. Jobs run one at a time in this process (the ``local`` executor); process isolation
+and distributed executors plug in at :func:`execute`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from regbench.dataset import Dataset
+from regbench.errors import ConfigError, InvalidInputError, PairLoadError, RegbenchError
+from regbench.geometry import rigid_defect
+from regbench.metrics import compute_metrics
+from regbench.perturb import PerturbationSpec, job_rng, subsample
+from regbench.registrar import Registrar
+from regbench.registry import dataset_class
+from regbench.runspec import RunSpec
+from regbench.specs import RegistrarSpec, apply_param_overrides, resolve
+from regbench.store import RecordStore
+from regbench.success import SuccessCriterion, parse_success
+from regbench.types import Pair, Record
+
+log = logging.getLogger("regbench")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One registrar on one pair, cell and repeat. ``key`` is stable across runs of the same spec."""
+
+    key: str
+    label: str
+    pair_id: str
+    cell: str
+    repeat: int
+
+
+@dataclass
+class PreparedRun:
+    """A run spec with every name resolved and every registrar built and checked."""
+
+    spec: RunSpec
+    dataset: Dataset
+    registrars: dict[str, RegistrarSpec]
+    built: dict[str, Registrar]
+    cells: list[PerturbationSpec]
+    criterion: SuccessCriterion
+    jobs: list[Job]
+    threads: int
+    devices: dict[str, str]
+    input_hash: str
+
+    def registrar_params(self) -> dict[str, Any]:
+        """Label → recorded params, name and kind (for run.json)."""
+        return {
+            label: {"name": spec.name, "kind": spec.kind, "params": spec.params()}
+            for label, spec in self.registrars.items()
+        }
+
+
+def job_key(label: str, dataset: str, pair_id: str, cell: str, repeat: int) -> str:
+    """A stable, readable job key: ``label|dataset|pair|cell|r<repeat>``."""
+    return f"{label}|{dataset}|{pair_id}|{cell}|r{repeat}"
+
+
+def apply_threads(threads: int) -> None:
+    """Fix the thread count of the numerical back-ends for this process.
+
+    OpenMP (Open3D) reads ``OMP_NUM_THREADS`` when its first parallel region starts, so this must run
+    before the first registration; torch is set directly when it is loaded.
+    """
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(threads)
+
+
+def _check_device(device: str) -> None:
+    if device == "cpu":
+        return
+    try:
+        import torch
+    except ImportError:
+        raise ConfigError(f"--device {device}: torch is not installed", hint="use --device cpu") from None
+    if not torch.cuda.is_available():
+        raise ConfigError(f"--device {device}: no CUDA device is available here", hint="use --device cpu")
+
+
+def open_dataset(spec: RunSpec) -> Dataset:
+    """Build the dataset of a spec (DatasetError / ConfigError when it cannot be opened)."""
+    cls = dataset_class(spec.dataset)
+    kwargs: dict[str, Any] = {"pairs": spec.pairs, "points": spec.points, "seed": spec.seed}
+    kwargs.update(spec.dataset_options)
+    if spec.dataset_root is not None:
+        kwargs["root"] = spec.dataset_root
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"dataset {spec.dataset!r}: {exc}") from exc
+
+
+def prepare(spec: RunSpec) -> PreparedRun:
+    """Resolve and validate everything; any problem raises before a single job runs."""
+    spec.validate()
+    threads = spec.resolved_threads()
+    apply_threads(threads)
+    _check_device(spec.device)
+    labels = list(dict.fromkeys(spec.methods))
+    registrars = {label: resolve(label, spec.variants) for label in labels}
+    apply_param_overrides(registrars, spec.params)
+    built = {label: rs.build() for label, rs in registrars.items()}
+    dataset = open_dataset(spec)
+    perturb = spec.perturb if spec.perturb is not None else [dataset.default_perturbation]
+    cells = [PerturbationSpec.parse(p) for p in (perturb or [""])]
+    criterion = parse_success(spec.success or dataset.default_success)
+    cell_ids = list(dict.fromkeys(c.canonical() for c in cells))
+    if len(cell_ids) != len(cells):
+        raise ConfigError("two --perturb cells are the same after normalisation", hint=", ".join(cell_ids))
+    jobs = [
+        Job(job_key(label, dataset.name, pid, cell, r), label, pid, cell, r)
+        for pid in dataset.pair_ids()
+        for cell in cell_ids
+        for r in range(spec.repeats)
+        for label in labels
+    ]
+    devices = {
+        label: (spec.device if spec.device.split(":")[0] in reg.info.devices else "cpu")
+        for label, reg in built.items()
+    }
+    return PreparedRun(
+        spec, dataset, registrars, built, cells, criterion, jobs, threads, devices, dataset.input_hash()
+    )
+
+
+ProgressCallback = Callable[[Job, Record], None]
+
+
+@dataclass
+class Outcome:
+    """Counts of what :func:`execute` wrote."""
+
+    written: int = 0
+    failed: int = 0
+    skipped_pairs: list[str] = field(default_factory=list)
+
+
+def setup_registrars(prepared: PreparedRun) -> dict[str, float]:
+    """Call each registrar's ``setup`` once, timed apart from registration (seconds per label)."""
+    times = {}
+    for label, registrar in prepared.built.items():
+        t0 = time.perf_counter()
+        try:
+            registrar.setup(prepared.devices[label])
+        except RegbenchError:
+            raise
+        except Exception as exc:
+            raise ConfigError(f"{label}: setup failed: {type(exc).__name__}: {exc}") from exc
+        times[label] = time.perf_counter() - t0
+    return times
+
+
+def _groups(prepared: PreparedRun, done: set[str]) -> Iterator[tuple[str, list[tuple[str, int, list[Job]]]]]:
+    """Jobs still to run, grouped by pair, then by (cell, repeat), in spec order."""
+    by_pair: dict[str, dict[tuple[str, int], list[Job]]] = {}
+    for job in prepared.jobs:
+        if job.key not in done:
+            by_pair.setdefault(job.pair_id, {}).setdefault((job.cell, job.repeat), []).append(job)
+    for pid, cells in by_pair.items():
+        yield pid, [(cell, r, jobs) for (cell, r), jobs in cells.items()]
+
+
+def execute(
+    prepared: PreparedRun,
+    store: RecordStore,
+    *,
+    setup_times: dict[str, float],
+    on_record: ProgressCallback | None = None,
+) -> Outcome:
+    """Run every job whose key is not yet in ``store``; write each record as it finishes.
+
+    KeyboardInterrupt propagates after the current record's transaction has committed or rolled back,
+    so the store holds every finished job exactly once.
+    """
+    outcome = Outcome()
+    cells = {c.canonical(): c for c in prepared.cells}
+    ds, spec = prepared.dataset, prepared.spec
+    for pair_id, groups in _groups(prepared, store.keys()):
+        try:
+            base = ds.load(pair_id)
+        except (PairLoadError, InvalidInputError) as exc:
+            log.warning("pair %s skipped: %s", pair_id, exc)
+            outcome.skipped_pairs.append(pair_id)
+            for cell, r, jobs in groups:
+                for job in jobs:
+                    record = _skipped_record(prepared, job, exc)
+                    store.add(record)
+                    outcome.written += 1
+                    if on_record:
+                        on_record(job, record)
+            continue
+        for cell, r, jobs in groups:
+            rng = job_rng(spec.seed, pair_id, cell, r)
+            pair = base
+            if spec.points is not None and not ds.samples_points:
+                pair = subsample(pair, spec.points, rng=rng)
+            pair = cells[cell].apply(pair, rng)
+            taus = spec.taus or [ds.default_tau(pair)]
+            for job in jobs:
+                record = _run_job(prepared, job, pair, taus, setup_times[job.label])
+                store.add(record)
+                outcome.written += 1
+                outcome.failed += record.status == "failed"
+                if on_record:
+                    on_record(job, record)
+    return outcome
+
+
+def _base_record(prepared: PreparedRun, job: Job, **fields: Any) -> Record:
+    rs = prepared.registrars[job.label]
+    return Record(
+        job_key=job.key,
+        registrar_label=job.label,
+        registrar_name=rs.name,
+        registrar_params=rs.params(),
+        dataset=prepared.dataset.name,
+        dataset_version=prepared.dataset.version,
+        input_hash=prepared.input_hash,
+        pair_id=job.pair_id,
+        cell=job.cell,
+        repeat=job.repeat,
+        seed=prepared.spec.seed,
+        threads=prepared.threads,
+        device=prepared.devices[job.label],
+        **fields,
+    )
+
+
+def _skipped_record(prepared: PreparedRun, job: Job, exc: Exception) -> Record:
+    return _base_record(
+        prepared, job, status="skipped", error_type=type(exc).__name__, error_message=str(exc)
+    )
+
+
+def _perturbation_values(pair: Pair) -> dict[str, Any]:
+    return {k: v for k, v in pair.meta.items() if k.startswith("perturb:")}
+
+
+def _run_job(prepared: PreparedRun, job: Job, pair: Pair, taus: list[float], setup_s: float) -> Record:
+    registrar = prepared.built[job.label]
+    rng = job_rng(prepared.spec.seed, "register", job.pair_id, job.cell, job.repeat)
+    common: dict[str, Any] = {
+        "perturbation": _perturbation_values(pair),
+        "meta": {k: v for k, v in pair.meta.items() if not k.startswith("perturb:")},
+        "T_init": pair.T_init,
+        "T_gt": pair.T_gt,
+        "scale": pair.scale,
+        "n_source": len(pair.source),
+        "n_target": len(pair.target),
+        "time_setup_s": setup_s,
+    }
+    t0 = time.perf_counter()
+    try:
+        result = registrar.register(pair.source, pair.target, init=pair.T_init.copy(), rng=rng)
+        elapsed = time.perf_counter() - t0
+        T = np.asarray(result.T, dtype=np.float64)
+        defect = rigid_defect(T)
+        if defect is not None:
+            raise InvalidOutputError(f"the estimated transform {defect}")
+    except Exception as exc:  # a registrar's bug must not stop the run
+        elapsed = time.perf_counter() - t0
+        log.warning("%s on pair %s failed: %s: %s", job.label, job.pair_id, type(exc).__name__, exc)
+        log.debug("traceback of %s:\n%s", job.key, traceback.format_exc())
+        return _base_record(
+            prepared, job, status="failed", error_type=type(exc).__name__, error_message=str(exc),
+            time_register_s=elapsed, **common,
+        )
+    return _base_record(
+        prepared,
+        job,
+        status="ok",
+        T_est=T,
+        converged=bool(result.converged),
+        iterations=result.iterations,
+        time_register_s=elapsed,
+        stage_times=dict(result.stage_times),
+        diagnostics=dict(result.diagnostics),
+        metrics=compute_metrics(pair, T, taus=taus),
+        **common,
+    )
+
+
+class InvalidOutputError(RegbenchError):
+    """A registrar returned something that is not a rigid 4×4 transform."""

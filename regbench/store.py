@@ -1,0 +1,168 @@
+"""The embedded SQLite record store of a run folder (``records.sqlite``).
+
+Records are written as each job finishes, one transaction per record (record row + its metric rows), in
+WAL mode, so an interrupted run loses nothing and ``--resume`` continues it. Two tables: ``records``
+(one row per job) and the long ``metrics`` table (record, metric, value, unit, param). The schema version
+is stored in ``meta``. CSV files are exports of this store.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from regbench.errors import ConfigError
+from regbench.types import Record
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+SCHEMA_VERSION = 1
+
+_RECORD_COLUMNS: dict[str, str] = {
+    "job_key": "TEXT PRIMARY KEY",
+    "registrar_label": "TEXT NOT NULL",
+    "registrar_name": "TEXT NOT NULL",
+    "registrar_params": "TEXT",
+    "preprocess": "TEXT",
+    "dataset": "TEXT NOT NULL",
+    "dataset_version": "TEXT",
+    "input_hash": "TEXT",
+    "pair_id": "TEXT NOT NULL",
+    "cell": "TEXT",
+    "perturbation": "TEXT",
+    "repeat": "INTEGER",
+    "seed": "INTEGER",
+    "status": "TEXT NOT NULL",
+    "error_type": "TEXT",
+    "error_message": "TEXT",
+    "T_init": "TEXT",
+    "T_est": "TEXT",
+    "T_gt": "TEXT",
+    "scale": "REAL",
+    "n_source": "INTEGER",
+    "n_target": "INTEGER",
+    "converged": "INTEGER",
+    "iterations": "INTEGER",
+    "time_setup_s": "REAL",
+    "time_register_s": "REAL",
+    "stage_times": "TEXT",
+    "diagnostics": "TEXT",
+    "meta": "TEXT",
+    "threads": "INTEGER",
+    "device": "TEXT",
+    "seq": "INTEGER",
+}
+_JSON_COLUMNS = ("registrar_params", "perturbation", "stage_times", "diagnostics", "meta")
+_MATRIX_COLUMNS = ("T_init", "T_est", "T_gt")
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return str(value)
+
+
+def encode_matrix(T: np.ndarray | None) -> str | None:
+    """A 4×4 matrix as JSON (16 numbers, row-major); Python's float repr round-trips exactly."""
+    return None if T is None else json.dumps(np.asarray(T, dtype=np.float64).ravel().tolist())
+
+
+def decode_matrix(text: str | None) -> np.ndarray | None:
+    """Inverse of :func:`encode_matrix`."""
+    return None if text is None else np.array(json.loads(text), dtype=np.float64).reshape(4, 4)
+
+
+class RecordStore:
+    """A run's SQLite store. Safe to reopen: existing records are kept and reported by :meth:`keys`."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._db = sqlite3.connect(self.path, isolation_level=None)  # explicit transactions below
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        cols = ", ".join(f"{name} {decl}" for name, decl in _RECORD_COLUMNS.items())
+        with self._transaction():
+            self._db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
+            self._db.execute(f"CREATE TABLE IF NOT EXISTS records ({cols})")
+            self._db.execute(
+                "CREATE TABLE IF NOT EXISTS metrics (job_key TEXT NOT NULL REFERENCES records(job_key), "
+                "metric TEXT NOT NULL, value REAL, unit TEXT, param REAL)"
+            )
+            self._db.execute("CREATE INDEX IF NOT EXISTS metrics_job ON metrics(job_key)")
+            self._db.execute(
+                "INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
+            )
+        version = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()[0]
+        if int(version) != SCHEMA_VERSION:
+            raise ConfigError(f"{self.path}: schema version {version}, this regbench reads {SCHEMA_VERSION}")
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        """BEGIN IMMEDIATE … COMMIT, or ROLLBACK when the body raises (including KeyboardInterrupt)."""
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield self._db
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
+        self._db.execute("COMMIT")
+
+    def keys(self) -> set[str]:
+        """The job keys already recorded."""
+        return {row[0] for row in self._db.execute("SELECT job_key FROM records")}
+
+    def __len__(self) -> int:
+        return int(self._db.execute("SELECT COUNT(*) FROM records").fetchone()[0])
+
+    def add(self, record: Record) -> None:
+        """Write one record and its metric rows in one transaction."""
+        row = {name: getattr(record, name, None) for name in _RECORD_COLUMNS if name != "seq"}
+        for name in _JSON_COLUMNS:
+            row[name] = json.dumps(row[name], default=_json_default, sort_keys=True)
+        for name in _MATRIX_COLUMNS:
+            row[name] = encode_matrix(row[name])
+        if row["converged"] is not None:
+            row["converged"] = int(bool(row["converged"]))
+        names = ", ".join(row) + ", seq"
+        marks = ", ".join("?" for _ in row) + ", (SELECT COUNT(*) FROM records)"
+        with self._transaction() as db:
+            db.execute(f"INSERT INTO records ({names}) VALUES ({marks})", tuple(row.values()))
+            db.executemany(
+                "INSERT INTO metrics VALUES (?, ?, ?, ?, ?)",
+                [(record.job_key, m.metric, m.value, m.unit, m.param) for m in record.metrics],
+            )
+
+    def records_frame(self) -> pd.DataFrame:
+        """All records as a DataFrame (JSON columns decoded, matrices as 4×4 arrays), in write order."""
+        import pandas as pd
+
+        df = pd.read_sql_query("SELECT * FROM records ORDER BY seq", self._db)
+        for name in _JSON_COLUMNS:
+            df[name] = df[name].map(lambda s: json.loads(s) if isinstance(s, str) else {})
+        for name in _MATRIX_COLUMNS:
+            df[name] = df[name].map(decode_matrix)
+        return df
+
+    def metrics_frame(self) -> pd.DataFrame:
+        """The long metrics table: job_key, metric, value, unit, param."""
+        import pandas as pd
+
+        return pd.read_sql_query("SELECT * FROM metrics", self._db)
+
+    def close(self) -> None:
+        self._db.close()
+
+    def __enter__(self) -> RecordStore:
+        return self
+
+    def __exit__(self, *_: Any) -> None:
+        self.close()

@@ -1,0 +1,120 @@
+"""Success criteria, applied at report time to stored metrics (never frozen into records).
+
+A criterion is a conjunction of strict or non-strict threshold rules. Named presets cover the seed
+protocols; a custom criterion is written as ``"rre_deg<5,rte_m<0.1"``; a rule on a metric that carries a
+parameter names it after ``@``, e.g. ``"hit_rate@0.05>0.6"``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import operator
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+from regbench.errors import ConfigError, UnknownNameError
+from regbench.metrics import METRICS, metric_key
+
+_OPS: dict[str, Callable[[float, float], bool]] = {
+    "<=": operator.le,
+    ">=": operator.ge,
+    "<": operator.lt,
+    ">": operator.gt,
+}
+_RULE = re.compile(r"^\s*([a-z_][a-z0-9_]*)(?:@([0-9.eE+-]+))?\s*(<=|>=|<|>)\s*([0-9.eE+-]+)\s*$")
+
+
+@dataclass(frozen=True)
+class Rule:
+    """``metric op threshold``; ``param`` selects one parameter value (e.g. τ) of the metric."""
+
+    metric: str
+    op: str
+    threshold: float
+    param: float | None = None
+
+    @property
+    def key(self) -> str:
+        """The metric column this rule reads: ``name`` or ``name@param``."""
+        return metric_key(self.metric, self.param)
+
+    def __str__(self) -> str:
+        return f"{self.key}{self.op}{self.threshold:g}"
+
+
+@dataclass(frozen=True)
+class SuccessCriterion:
+    """All rules must hold for a record to count as a success."""
+
+    name: str
+    rules: tuple[Rule, ...]
+    doc: str = ""
+
+    def evaluate(self, values: Mapping[str, float]) -> bool | None:
+        """Success of one ok record from its metric values; ``None`` when a needed metric is missing."""
+        for rule in self.rules:
+            value = values.get(rule.key)
+            if value is None or (isinstance(value, float) and math.isnan(value)):
+                return None
+            if not _OPS[rule.op](float(value), rule.threshold):
+                return False
+        return True
+
+    def describe(self) -> str:
+        """``name (rule, rule…)`` for tables and logs."""
+        rules = ", ".join(str(r) for r in self.rules)
+        return self.name if self.name == rules else f"{self.name} ({rules})"
+
+
+def _preset(name: str, spec: str, doc: str) -> SuccessCriterion:
+    return SuccessCriterion(name, parse_rules(spec), doc)
+
+
+def parse_rules(spec: str) -> tuple[Rule, ...]:
+    """Parse ``"rre_deg<5,rte_m<0.1"`` into rules; unknown metrics get a "did you mean" hint."""
+    rules = []
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        m = _RULE.match(item)
+        if not m:
+            raise ConfigError(
+                f"success rule {item!r} is not of the form METRIC<VALUE", hint='e.g. "rre_deg<5,rte_m<0.1"'
+            )
+        metric, param, op, threshold = m.groups()
+        if metric not in METRICS:
+            close = difflib.get_close_matches(metric, METRICS, n=1)
+            raise UnknownNameError(
+                f"success rule {item!r}: unknown metric {metric!r}",
+                hint=f"did you mean {close[0]!r}?" if close else f"known: {', '.join(METRICS)}",
+            )
+        rules.append(Rule(metric, op, float(threshold), None if param is None else float(param)))
+    if not rules:
+        raise ConfigError("empty success criterion")
+    return tuple(rules)
+
+
+PRESETS: dict[str, SuccessCriterion] = {
+    p.name: p
+    for p in (
+        _preset("synthetic", "rre_deg<5,rte_norm<0.02", "the default suite's: RRE < 5° and RTE < 2% of the scale"),
+        _preset("surfside", "rre_deg<5,rte_norm<0.01", "Surfside (seed 001): RRE < 5° and normalised RTE < 0.01"),
+        _preset("3dmatch", "rre_deg<15,rte_m<0.3", "DGR/PointDSC style recall: RRE < 15° and RTE < 0.3 m"),
+        _preset("3dmatch-rr", "rmse_3dmatch_m<0.2", "classic 3DMatch recall: gt.info RMSE < 0.2 m"),
+        _preset("kitti", "rre_deg<5,rte_m<2", "KITTI odometry pairs: RRE < 5° and RTE < 2 m"),
+    )
+}
+
+
+def parse_success(spec: str) -> SuccessCriterion:
+    """A preset name or a custom rule list → criterion; unknown names get a "did you mean" hint."""
+    spec = spec.strip()
+    if spec in PRESETS:
+        return PRESETS[spec]
+    if not any(op in spec for op in _OPS):
+        close = difflib.get_close_matches(spec, PRESETS, n=1)
+        raise UnknownNameError(
+            f"unknown success preset {spec!r}",
+            hint=f"did you mean {close[0]!r}?" if close else f"presets: {', '.join(PRESETS)}, or rules like rre_deg<5",
+        )
+    return SuccessCriterion(spec, parse_rules(spec))

@@ -1,0 +1,246 @@
+"""The core vocabulary: point clouds, pairs, registration results and output records.
+
+One transform convention everywhere: a 4×4 float64 matrix that maps **source** coordinates into
+**target** coordinates, ``x_t = R x_s + t``. Lengths are metres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from regbench.errors import InvalidInputError
+from regbench.geometry import as_rigid_transform, rotate_vectors, transform_points
+
+Status = Literal["ok", "failed", "timeout", "skipped"]
+Scalar = str | int | float | bool | None
+
+
+def _frozen_array(value: Any, field_name: str, *, dtype: Any, columns: int | None, rows: int | None) -> np.ndarray:
+    """Validate an array field and return a read-only copy; errors name ``field_name``."""
+    try:
+        arr = np.array(value, dtype=dtype, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{field_name}: cannot be read as a {np.dtype(dtype).name} array ({exc})") from exc
+    if columns is not None:
+        if arr.ndim == 1 and arr.size == 0:
+            arr = arr.reshape(0, columns)
+        if arr.ndim != 2 or arr.shape[1] != columns:
+            raise InvalidInputError(f"{field_name}: has shape {arr.shape}, expected (N, {columns})")
+    elif arr.ndim != 1:
+        raise InvalidInputError(f"{field_name}: has shape {arr.shape}, expected (N,)")
+    if rows is not None and arr.shape[0] != rows:
+        raise InvalidInputError(f"{field_name}: has {arr.shape[0]} rows, but the cloud has {rows} points")
+    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        bad = int(np.count_nonzero(~np.isfinite(arr).all(axis=-1) if arr.ndim == 2 else ~np.isfinite(arr)))
+        raise InvalidInputError(f"{field_name}: {bad} rows hold NaN or infinite values")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class PointCloud:
+    """An immutable point cloud.
+
+    Attributes:
+        points: (N,3) float64 positions in metres. N may be 0 (an empty crop); registrars reject it.
+        normals: optional (N,3) float64 unit normals.
+        colors: optional (N,3) float64 RGB in [0, 1].
+        labels: optional (N,) int64 per-point labels (e.g. 1 = object, 0 = clutter).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    labels: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        pts = _frozen_array(self.points, "points", dtype=np.float64, columns=3, rows=None)
+        object.__setattr__(self, "points", pts)
+        n = len(pts)
+        if self.normals is not None:
+            object.__setattr__(
+                self, "normals", _frozen_array(self.normals, "normals", dtype=np.float64, columns=3, rows=n)
+            )
+        if self.colors is not None:
+            colors = _frozen_array(self.colors, "colors", dtype=np.float64, columns=3, rows=n)
+            if colors.size and (colors.min() < 0.0 or colors.max() > 1.0):
+                raise InvalidInputError("colors: values must lie in [0, 1]")
+            object.__setattr__(self, "colors", colors)
+        if self.labels is not None:
+            object.__setattr__(
+                self, "labels", _frozen_array(self.labels, "labels", dtype=np.int64, columns=None, rows=n)
+            )
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def transformed(self, T: np.ndarray) -> PointCloud:
+        """This cloud with a 4×4 transform applied to points (and its rotation to normals)."""
+        normals = None if self.normals is None else rotate_vectors(T, self.normals)
+        return PointCloud(transform_points(T, self.points), normals, self.colors, self.labels)
+
+    def subset(self, index: np.ndarray) -> PointCloud:
+        """The points selected by an integer index or boolean mask, with their attributes."""
+
+        def pick(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[index]
+
+        return PointCloud(self.points[index], pick(self.normals), pick(self.colors), pick(self.labels))
+
+    def with_points(self, points: np.ndarray) -> PointCloud:
+        """The same attributes on moved points (e.g. after noise); (N,3) with the same N."""
+        return PointCloud(points, self.normals, self.colors, self.labels)
+
+    def without_normals(self) -> PointCloud:
+        """A copy without normals (moved or noisy points invalidate them)."""
+        return PointCloud(self.points, None, self.colors, self.labels)
+
+    def bbox_extent(self) -> float:
+        """Largest axis-aligned bounding-box side in metres (0 for an empty cloud)."""
+        if len(self) == 0:
+            return 0.0
+        return float((self.points.max(axis=0) - self.points.min(axis=0)).max())
+
+
+@dataclass(frozen=True, eq=False)
+class Pair:
+    """A registration problem: align ``source`` onto ``target``.
+
+    Attributes:
+        pair_id: stable identifier, unique within the dataset version.
+        source, target: the two clouds, each in its own coordinates (metres).
+        T_gt: optional ground truth 4×4, target ← source. ``None`` on real data without GT.
+        T_init: the initial estimate the dataset provides (identity when it provides none).
+        scale: normalisation length in metres for normalised errors; defaults to the target's largest
+            bounding-box extent.
+        meta: flat scalar facts (scene, sensor, overlap, ``perturb:*`` values).
+        extras: structured facts that are not flat scalars (camera poses, intrinsics, information matrices).
+    """
+
+    pair_id: str
+    source: PointCloud
+    target: PointCloud
+    T_gt: np.ndarray | None = None
+    T_init: np.ndarray | None = None
+    scale: float | None = None
+    meta: Mapping[str, Scalar] = field(default_factory=dict)
+    extras: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.pair_id, str) or not self.pair_id:
+            raise InvalidInputError("pair_id: must be a non-empty string")
+        for name in ("source", "target"):
+            if not isinstance(getattr(self, name), PointCloud):
+                raise InvalidInputError(f"{self.pair_id}: {name} must be a PointCloud")
+        if self.T_gt is not None:
+            object.__setattr__(self, "T_gt", _readonly(as_rigid_transform(self.T_gt, f"{self.pair_id}: T_gt")))
+        T_init = np.eye(4) if self.T_init is None else self.T_init
+        object.__setattr__(self, "T_init", _readonly(as_rigid_transform(T_init, f"{self.pair_id}: T_init")))
+        scale = self.scale if self.scale is not None else self.target.bbox_extent()
+        if not np.isfinite(scale) or scale < 0:
+            raise InvalidInputError(f"{self.pair_id}: scale must be a finite length ≥ 0, got {scale}")
+        object.__setattr__(self, "scale", float(scale))
+        for key, value in self.meta.items():
+            if not isinstance(value, str | int | float | bool) and value is not None:
+                raise InvalidInputError(f"{self.pair_id}: meta[{key!r}] must be a scalar, got {type(value).__name__}")
+        object.__setattr__(self, "meta", dict(self.meta))
+        object.__setattr__(self, "extras", dict(self.extras))
+
+    def replace(self, **changes: Any) -> Pair:
+        """A copy with some fields changed (``meta`` is merged, not replaced)."""
+        fields = {
+            "pair_id": self.pair_id,
+            "source": self.source,
+            "target": self.target,
+            "T_gt": self.T_gt,
+            "T_init": self.T_init,
+            "scale": self.scale,
+            "meta": dict(self.meta),
+            "extras": dict(self.extras),
+        }
+        meta = changes.pop("meta", None)
+        fields.update(changes)
+        if meta:
+            fields["meta"] = {**fields["meta"], **meta}
+        return Pair(**fields)
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass
+class Result:
+    """What a registrar returns for one pair.
+
+    Attributes:
+        T: estimated 4×4 float64 transform, target ← source.
+        converged: the method's own convergence flag.
+        iterations: iterations used, when the method iterates.
+        diagnostics: flat JSON-able extras (fitness, inlier counts, estimated scale…).
+        stage_times: seconds per internal stage (e.g. ``{"features": 0.1}``), optional.
+    """
+
+    T: np.ndarray
+    converged: bool = True
+    iterations: int | None = None
+    diagnostics: dict[str, Scalar] = field(default_factory=dict)
+    stage_times: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MetricValue:
+    """One row of the long metrics table: ``metric`` of a record, at ``param`` (e.g. τ) when it has one."""
+
+    metric: str
+    value: float
+    unit: str
+    param: float | None = None
+
+
+@dataclass
+class Record:
+    """One output row: a registrar on one pair under one perturbation cell and repeat.
+
+    Transforms are stored (initial, estimated, ground truth) so any metric can be recomputed later.
+    Success is never stored: it is derived at report time from the metrics.
+    """
+
+    job_key: str
+    registrar_label: str
+    registrar_name: str
+    registrar_params: dict[str, Any]
+    dataset: str
+    dataset_version: str
+    input_hash: str
+    pair_id: str
+    cell: str
+    repeat: int
+    seed: int
+    status: Status
+    preprocess: str = ""
+    perturbation: dict[str, Scalar] = field(default_factory=dict)
+    error_type: str | None = None
+    error_message: str | None = None
+    T_init: np.ndarray | None = None
+    T_est: np.ndarray | None = None
+    T_gt: np.ndarray | None = None
+    scale: float | None = None
+    n_source: int | None = None
+    n_target: int | None = None
+    converged: bool | None = None
+    iterations: int | None = None
+    time_setup_s: float | None = None
+    time_register_s: float | None = None
+    stage_times: dict[str, float] = field(default_factory=dict)
+    diagnostics: dict[str, Scalar] = field(default_factory=dict)
+    meta: dict[str, Scalar] = field(default_factory=dict)
+    threads: int | None = None
+    device: str = "cpu"
+    metrics: list[MetricValue] = field(default_factory=list)
