@@ -104,7 +104,9 @@ def resume(
     if not (run_dir / STORE).is_file():
         raise ConfigError(f"{run_dir}: {STORE} is missing, nothing to resume")
     if info.get("schema_version") != SCHEMA_VERSION:
-        raise ConfigError(f"{run_dir}: schema version {info.get('schema_version')}, expected {SCHEMA_VERSION}")
+        raise ConfigError(
+            f"{run_dir}: schema version {info.get('schema_version')}, expected {SCHEMA_VERSION}"
+        )
     prepared = prepare(RunSpec.from_dict(info["spec"]))
     if prepared.input_hash != info["dataset"]["input_hash"]:
         raise ConfigError(
@@ -177,7 +179,10 @@ def _execute_in(
         raise UnexpectedError(exc, run_dir) from exc
     finally:
         if info["status"] != "complete":
-            _finish(run_dir, store, prepared.criterion)
+            try:  # exports of what was recorded; the store itself is already safe
+                _finish(run_dir, store, prepared.criterion)
+            except Exception:
+                log.exception("could not export the records of %s", run_dir)
         info["ended"] = utc_now()
         info["n_records"] = len(store)
         write_run_json(run_dir, info)
@@ -186,7 +191,9 @@ def _execute_in(
         detach_run_log(handler)
 
 
-def _finish(run_dir: Path, store: RecordStore, criterion: SuccessCriterion) -> tuple[pd.DataFrame, SuccessCriterion]:
+def _finish(
+    run_dir: Path, store: RecordStore, criterion: SuccessCriterion
+) -> tuple[pd.DataFrame, SuccessCriterion]:
     """Export records.csv and summary.{csv,md,tex} from the store."""
     wide = wide_table(store.records_frame(), store.metrics_frame())
     if wide.empty:
@@ -203,7 +210,9 @@ def write_records_csv(path: Path, store: RecordStore) -> None:
     records = store.records_frame()
     wide = wide_table(records, store.metrics_frame())
     for name in ("T_init", "T_est", "T_gt"):
-        wide[name] = records[name].map(lambda T: None if T is None else ",".join(f"{v:.17g}" for v in T.ravel()))
+        wide[name] = records[name].map(
+            lambda T: None if T is None else ",".join(f"{v:.17g}" for v in T.ravel())
+        )
     wide.to_csv(path, index=False)
 
 
@@ -224,8 +233,10 @@ def report(
     if success is None:
         own = {_run_success(r.info) for r in runs}
         if len(own) > 1:
-            raise ConfigError("the runs were scored under different success criteria",
-                              hint="pass --success to score them alike")
+            raise ConfigError(
+                "the runs were scored under different success criteria",
+                hint="pass --success to score them alike",
+            )
         success = own.pop()
     criterion = parse_success(success)
     if len(runs) == 1:

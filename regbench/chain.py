@@ -68,5 +68,10 @@ class Chain(Registrar):
             converged = converged and result.converged
             iterations += result.iterations or 0
             diagnostics.update({f"{k}:{label}.{key}": value for key, value in result.diagnostics.items()})
-        return Result(T=T, converged=converged, iterations=iterations or None, diagnostics=diagnostics,
-                      stage_times=stage_times)
+        return Result(
+            T=T,
+            converged=converged,
+            iterations=iterations or None,
+            diagnostics=diagnostics,
+            stage_times=stage_times,
+        )

@@ -22,7 +22,15 @@ from regbench.types import Pair
 Modality = Literal["synthetic", "rgbd", "sfm", "tof", "generic"]
 
 #: Length units a loader accepts for ``unit``, in metres.
-UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "um": 1e-6, "km": 1000.0, "in": 0.0254, "ft": 0.3048}
+UNITS: dict[str, float] = {
+    "m": 1.0,
+    "cm": 0.01,
+    "mm": 0.001,
+    "um": 1e-6,
+    "km": 1000.0,
+    "in": 0.0254,
+    "ft": 0.3048,
+}
 
 
 def unit_to_metres(unit: str, *, where: str = "unit") -> float:
@@ -30,7 +38,9 @@ def unit_to_metres(unit: str, *, where: str = "unit") -> float:
     try:
         return UNITS[unit.strip().lower()]
     except KeyError:
-        raise PairLoadError(f"{where}: unknown unit {unit!r}; known: {', '.join(UNITS)}", field=where) from None
+        raise PairLoadError(
+            f"{where}: unknown unit {unit!r}; known: {', '.join(UNITS)}", field=where
+        ) from None
 
 
 class Dataset(ABC):
@@ -70,14 +80,15 @@ class Dataset(ABC):
 
     @abstractmethod
     def input_hash(self) -> str:
-        """A content hash of the inputs: file contents for file datasets, generator name/version/seed otherwise."""
+        """Content hash of the inputs: file bytes, or generator name, version and seed."""
 
-    def default_tau(self, pair: Pair) -> float:
+    def default_tau(self) -> float | None:
         """The inlier distance τ in metres for hit rate and inlier RMSE when the run gives none.
 
-        Default: 1% of the pair scale. File datasets with a known sensor override it.
+        One value for the whole dataset, so every pair is scored at the same τ. ``None`` (the default for
+        data of unknown scale) means: no hit rate or inlier RMSE unless ``--tau`` is given.
         """
-        return 0.01 * float(pair.scale or 1.0)
+        return None
 
     def describe(self) -> dict[str, Any]:
         """What ``run.json`` records about this dataset."""

@@ -78,7 +78,8 @@ def so3_log(R: np.ndarray) -> np.ndarray:
         return axis_sin * (1.0 + theta**2 / 6.0)
     if np.pi - theta < 1e-3:
         # Near π the antisymmetric part vanishes: read the axis off the symmetric part instead.
-        B = (R + np.eye(3)) / 2.0
+        # (R + Rᵀ)/2 = cos θ·I + (1 − cos θ)·a aᵀ, so this recovers a aᵀ exactly.
+        B = ((R + R.T) / 2.0 - cos_theta * np.eye(3)) / (1.0 - cos_theta)
         k = int(np.argmax(np.diag(B)))
         axis = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
         axis /= np.linalg.norm(axis)

@@ -53,17 +53,28 @@ METRICS: dict[str, MetricSpec] = {
             "½·(mean source→target + mean target→source NN distance), unsquared, registered source",
         ),
         MetricSpec(
-            "hit_rate", "1", "higher", False, "fraction of registered source points with a target point within τ"
+            "hit_rate",
+            "1",
+            "higher",
+            False,
+            "fraction of registered source points with a target point within τ",
         ),
         MetricSpec(
-            "inlier_rmse_m", "m", "lower", False, "RMS distance of the source points counted by hit_rate (at τ)"
+            "inlier_rmse_m",
+            "m",
+            "lower",
+            False,
+            "RMS distance of the source points counted by hit_rate (at τ)",
         ),
     )
 }
 
+
 def metric_key(metric: str, param: float | None) -> str:
     """The column name of a metric in wide tables: ``name``, or ``name@param`` (e.g. ``hit_rate@0.05``)."""
-    return metric if param is None or (isinstance(param, float) and np.isnan(param)) else f"{metric}@{param:g}"
+    return (
+        metric if param is None or (isinstance(param, float) and np.isnan(param)) else f"{metric}@{param:g}"
+    )
 
 
 #: Columns of the record that summaries treat like metrics.
@@ -98,7 +109,12 @@ def chamfer(source_points: np.ndarray, target_points: np.ndarray, T: np.ndarray)
 
 
 def hit_rate_and_inlier_rmse(
-    source_points: np.ndarray, target_points: np.ndarray, T: np.ndarray, tau: float, *, tree: cKDTree | None = None
+    source_points: np.ndarray,
+    target_points: np.ndarray,
+    T: np.ndarray,
+    tau: float,
+    *,
+    tree: cKDTree | None = None,
 ) -> tuple[float, float]:
     """Open3D ``evaluate_registration`` semantics, computed here.
 

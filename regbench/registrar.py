@@ -87,7 +87,7 @@ class Registrar:
         return {name: getattr(self, name) for name in self.param_defaults()}
 
     def check_params(self) -> None:
-        """Raise :class:`~regbench.errors.ConfigError` for out-of-range parameters (override to add checks)."""
+        """Raise :class:`~regbench.errors.ConfigError` for out-of-range params (override to add checks)."""
 
     def setup(self, device: str = "cpu") -> None:
         """Load heavy state (weights) and move to ``device``. Called once per run, timed apart."""
@@ -115,7 +115,9 @@ def require_registrable(cloud: PointCloud, role: str, *, min_points: int = 3) ->
     centred = cloud.points - cloud.points.mean(axis=0)
     sv = np.linalg.svd(centred, compute_uv=False)
     if sv[1] <= 1e-9 * max(sv[0], 1e-300):
-        raise InvalidInputError(f"{role}: the points are collinear, so the rotation about their line is undefined")
+        raise InvalidInputError(
+            f"{role}: the points are collinear, so the rotation about their line is undefined"
+        )
 
 
 def require_positive(value: Any, name: str, *, allow_none: bool = False, integer: bool = False) -> None:

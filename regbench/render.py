@@ -43,22 +43,28 @@ def _best_rows(summary: pd.DataFrame) -> dict[str, set[int]]:
         values = pd.to_numeric(summary[col], errors="coerce")
         if values.notna().sum() < 2:
             continue
+        if values.nunique() < 2:  # a tie across every row marks nothing
+            continue
         target = values.min() if direction == "lower" else values.max()
         best[col] = {i for i, v in enumerate(values) if v == target}
     return best
 
 
 def _cells(summary: pd.DataFrame) -> list[list[str]]:
-    return [[_format(v, c) for c, v in zip(summary.columns, row, strict=True)]
-            for row in summary.itertuples(index=False)]
+    return [
+        [_format(v, c) for c, v in zip(summary.columns, row, strict=True)]
+        for row in summary.itertuples(index=False)
+    ]
 
 
 def to_markdown(summary: pd.DataFrame) -> str:
     """A GitHub-flavoured Markdown table; best values in **bold**; the success criterion as a caption."""
     cols = list(summary.columns)
     best = _best_rows(summary)
-    lines = ["| " + " | ".join(cols) + " |",
-             "| " + " | ".join("---:" if c not in _KEY_COLUMNS[:4] else "---" for c in cols) + " |"]
+    lines = [
+        "| " + " | ".join(cols) + " |",
+        "| " + " | ".join("---:" if c not in _KEY_COLUMNS[:4] else "---" for c in cols) + " |",
+    ]
     for i, cells in enumerate(_cells(summary)):
         shown = [f"**{v}**" if i in best.get(c, ()) else v for c, v in zip(cols, cells, strict=True)]
         lines.append("| " + " | ".join(shown) + " |")
@@ -68,8 +74,18 @@ def to_markdown(summary: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-_TEX_ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-                "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+_TEX_ESCAPES = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
 
 
 def tex_escape(text: str) -> str:
@@ -82,8 +98,12 @@ def to_latex(summary: pd.DataFrame) -> str:
     cols = list(summary.columns)
     best = _best_rows(summary)
     align = "".join("l" if c in _KEY_COLUMNS[:4] else "r" for c in cols)
-    lines = [f"\\begin{{tabular}}{{{align}}}", "\\toprule",
-             " & ".join(tex_escape(c) for c in cols) + r" \\", "\\midrule"]
+    lines = [
+        f"\\begin{{tabular}}{{{align}}}",
+        "\\toprule",
+        " & ".join(tex_escape(c) for c in cols) + r" \\",
+        "\\midrule",
+    ]
     for i, cells in enumerate(_cells(summary)):
         shown = [tex_escape(v.replace("–", "--")) for v in cells]
         shown = [f"\\textbf{{{v}}}" if i in best.get(c, ()) else v for c, v in zip(cols, shown, strict=True)]

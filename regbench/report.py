@@ -22,8 +22,16 @@ from regbench.store import RecordStore
 from regbench.success import SuccessCriterion
 
 #: Metrics summarised with mean / median / p90, in table order.
-SUMMARY_METRICS = ("rre_deg", "rte_m", "rte_norm", "rmse_gt_m", "rmse_3dmatch_m", "chamfer_m",
-                   "hit_rate", "inlier_rmse_m")
+SUMMARY_METRICS = (
+    "rre_deg",
+    "rte_m",
+    "rte_norm",
+    "rmse_gt_m",
+    "rmse_3dmatch_m",
+    "chamfer_m",
+    "hit_rate",
+    "inlier_rmse_m",
+)
 GROUP_COLUMNS = ("registrar", "dataset", "cell")
 
 
@@ -42,8 +50,10 @@ def load_run(run_dir: Path) -> RunData:
     run_dir = Path(run_dir)
     store_path = run_dir / "records.sqlite"
     if not store_path.is_file():
-        raise ConfigError(f"{run_dir} is not a run folder (no records.sqlite)",
-                          hint="pass a folder under results/, e.g. results/latest")
+        raise ConfigError(
+            f"{run_dir} is not a run folder (no records.sqlite)",
+            hint="pass a folder under results/, e.g. results/latest",
+        )
     info_path = run_dir / "run.json"
     info = json.loads(info_path.read_text()) if info_path.is_file() else {}
     with RecordStore(store_path) as store:

@@ -195,35 +195,52 @@ def execute(
     outcome = Outcome()
     cells = {c.canonical(): c for c in prepared.cells}
     ds, spec = prepared.dataset, prepared.spec
+    default_tau = ds.default_tau()
+    taus = spec.taus or ([default_tau] if default_tau else [])
+    if not taus:
+        log.info("no τ for %s: hit rate and inlier RMSE are left out (pass --tau METRES)", ds.name)
     for pair_id, groups in _groups(prepared, store.keys()):
         try:
             base = ds.load(pair_id)
         except (PairLoadError, InvalidInputError) as exc:
             log.warning("pair %s skipped: %s", pair_id, exc)
             outcome.skipped_pairs.append(pair_id)
-            for cell, r, jobs in groups:
+            for _, _, jobs in groups:
                 for job in jobs:
-                    record = _skipped_record(prepared, job, exc)
-                    store.add(record)
-                    outcome.written += 1
-                    if on_record:
-                        on_record(job, record)
+                    _write(store, outcome, _skipped_record(prepared, job, exc), job, on_record)
             continue
         for cell, r, jobs in groups:
             rng = job_rng(spec.seed, pair_id, cell, r)
-            pair = base
-            if spec.points is not None and not ds.samples_points:
-                pair = subsample(pair, spec.points, rng=rng)
-            pair = cells[cell].apply(pair, rng)
-            taus = spec.taus or [ds.default_tau(pair)]
+            try:
+                pair = base
+                if spec.points is not None and not ds.samples_points:
+                    pair = subsample(pair, spec.points, rng=rng)
+                pair = cells[cell].apply(pair, rng)
+            except RegbenchError as exc:  # e.g. overlap cropping on a pair without GT
+                log.warning("pair %s, cell %r skipped: %s", pair_id, cell, exc)
+                outcome.skipped_pairs.append(pair_id)
+                for job in jobs:
+                    _write(store, outcome, _skipped_record(prepared, job, exc), job, on_record)
+                continue
             for job in jobs:
-                record = _run_job(prepared, job, pair, taus, setup_times[job.label])
-                store.add(record)
-                outcome.written += 1
-                outcome.failed += record.status == "failed"
-                if on_record:
-                    on_record(job, record)
+                _write(
+                    store,
+                    outcome,
+                    _run_job(prepared, job, pair, taus, setup_times[job.label]),
+                    job,
+                    on_record,
+                )
     return outcome
+
+
+def _write(
+    store: RecordStore, outcome: Outcome, record: Record, job: Job, on_record: ProgressCallback | None
+) -> None:
+    store.add(record)
+    outcome.written += 1
+    outcome.failed += record.status == "failed"
+    if on_record:
+        on_record(job, record)
 
 
 def _base_record(prepared: PreparedRun, job: Job, **fields: Any) -> Record:
@@ -282,8 +299,13 @@ def _run_job(prepared: PreparedRun, job: Job, pair: Pair, taus: list[float], set
         log.warning("%s on pair %s failed: %s: %s", job.label, job.pair_id, type(exc).__name__, exc)
         log.debug("traceback of %s:\n%s", job.key, traceback.format_exc())
         return _base_record(
-            prepared, job, status="failed", error_type=type(exc).__name__, error_message=str(exc),
-            time_register_s=elapsed, **common,
+            prepared,
+            job,
+            status="failed",
+            error_type=type(exc).__name__,
+            error_message=str(exc),
+            time_register_s=elapsed,
+            **common,
         )
     return _base_record(
         prepared,

@@ -119,8 +119,10 @@ def load_config(path: Path) -> dict[str, Any]:
     top = {"methods", "params", "registrars", "dataset", "run"}
     unknown = set(data) - top
     if unknown:
-        raise ConfigError(f"config file {path}: unknown tables or keys {', '.join(sorted(unknown))}",
-                          hint=f"known: {', '.join(sorted(top))}")
+        raise ConfigError(
+            f"config file {path}: unknown tables or keys {', '.join(sorted(unknown))}",
+            hint=f"known: {', '.join(sorted(top))}",
+        )
     if "methods" in data:
         out["methods"] = split_list(data["methods"])
     if "params" in data:

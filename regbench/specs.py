@@ -111,7 +111,9 @@ class RegistrarSpec:
         step.params[bare] = value
 
 
-def _parse_step(token: str, label: str, variants: Mapping[str, Mapping[str, Any]], depth: int) -> list[StepSpec]:
+def _parse_step(
+    token: str, label: str, variants: Mapping[str, Mapping[str, Any]], depth: int
+) -> list[StepSpec]:
     token = token.strip()
     if not token:
         raise ConfigError(f"registrar spec {label!r} has an empty step", hint="write chains as A+B")
@@ -124,7 +126,9 @@ def _parse_step(token: str, label: str, variants: Mapping[str, Mapping[str, Any]
         if preset not in cls.presets:
             raise UnknownNameError(
                 f"registrar {name!r} has no preset {preset!r}",
-                hint=did_you_mean(preset, list(cls.presets)) if cls.presets else f"{name!r} declares no presets",
+                hint=did_you_mean(preset, list(cls.presets))
+                if cls.presets
+                else f"{name!r} declares no presets",
             )
         params.update(cls.presets[preset].params)
     return [StepSpec(label=token, name=name, preset=preset or None, params=params)]
@@ -134,7 +138,7 @@ def _resolve_variant(label: str, variants: Mapping[str, Mapping[str, Any]], dept
     table = dict(variants[label])
     use = table.pop("use", None)
     if not isinstance(use, str):
-        raise ConfigError(f"[registrars.{label}] needs use = \"NAME\" (a registrar, NAME@PRESET or A+B)")
+        raise ConfigError(f'[registrars.{label}] needs use = "NAME" (a registrar, NAME@PRESET or A+B)')
     steps = [s for token in use.split("+") for s in _parse_step(token, label, variants, depth)]
     spec = RegistrarSpec(label, steps)
     for key, value in table.items():

@@ -76,9 +76,11 @@ def encode_matrix(T: np.ndarray | None) -> str | None:
     return None if T is None else json.dumps(np.asarray(T, dtype=np.float64).ravel().tolist())
 
 
-def decode_matrix(text: str | None) -> np.ndarray | None:
+def decode_matrix(text: object) -> np.ndarray | None:
     """Inverse of :func:`encode_matrix`."""
-    return None if text is None else np.array(json.loads(text), dtype=np.float64).reshape(4, 4)
+    if not isinstance(text, str):  # NULL comes back as None or, in a pandas column, NaN
+        return None
+    return np.array(json.loads(text), dtype=np.float64).reshape(4, 4)
 
 
 class RecordStore:

@@ -97,8 +97,12 @@ def parse_rules(spec: str) -> tuple[Rule, ...]:
 PRESETS: dict[str, SuccessCriterion] = {
     p.name: p
     for p in (
-        _preset("synthetic", "rre_deg<5,rte_norm<0.02", "the default suite's: RRE < 5° and RTE < 2% of the scale"),
-        _preset("surfside", "rre_deg<5,rte_norm<0.01", "Surfside (seed 001): RRE < 5° and normalised RTE < 0.01"),
+        _preset(
+            "synthetic", "rre_deg<5,rte_norm<0.02", "the default suite's: RRE < 5° and RTE < 2% of the scale"
+        ),
+        _preset(
+            "surfside", "rre_deg<5,rte_norm<0.01", "Surfside (seed 001): RRE < 5° and normalised RTE < 0.01"
+        ),
         _preset("3dmatch", "rre_deg<15,rte_m<0.3", "DGR/PointDSC style recall: RRE < 15° and RTE < 0.3 m"),
         _preset("3dmatch-rr", "rmse_3dmatch_m<0.2", "classic 3DMatch recall: gt.info RMSE < 0.2 m"),
         _preset("kitti", "rre_deg<5,rte_m<2", "KITTI odometry pairs: RRE < 5° and RTE < 2 m"),
@@ -115,6 +119,8 @@ def parse_success(spec: str) -> SuccessCriterion:
         close = difflib.get_close_matches(spec, PRESETS, n=1)
         raise UnknownNameError(
             f"unknown success preset {spec!r}",
-            hint=f"did you mean {close[0]!r}?" if close else f"presets: {', '.join(PRESETS)}, or rules like rre_deg<5",
+            hint=f"did you mean {close[0]!r}?"
+            if close
+            else f"presets: {', '.join(PRESETS)}, or rules like rre_deg<5",
         )
     return SuccessCriterion(spec, parse_rules(spec))

@@ -19,12 +19,16 @@ Status = Literal["ok", "failed", "timeout", "skipped"]
 Scalar = str | int | float | bool | None
 
 
-def _frozen_array(value: Any, field_name: str, *, dtype: Any, columns: int | None, rows: int | None) -> np.ndarray:
+def _frozen_array(
+    value: Any, field_name: str, *, dtype: Any, columns: int | None, rows: int | None
+) -> np.ndarray:
     """Validate an array field and return a read-only copy; errors name ``field_name``."""
     try:
         arr = np.array(value, dtype=dtype, copy=True)
     except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"{field_name}: cannot be read as a {np.dtype(dtype).name} array ({exc})") from exc
+        raise InvalidInputError(
+            f"{field_name}: cannot be read as a {np.dtype(dtype).name} array ({exc})"
+        ) from exc
     if columns is not None:
         if arr.ndim == 1 and arr.size == 0:
             arr = arr.reshape(0, columns)
@@ -137,7 +141,9 @@ class Pair:
             if not isinstance(getattr(self, name), PointCloud):
                 raise InvalidInputError(f"{self.pair_id}: {name} must be a PointCloud")
         if self.T_gt is not None:
-            object.__setattr__(self, "T_gt", _readonly(as_rigid_transform(self.T_gt, f"{self.pair_id}: T_gt")))
+            object.__setattr__(
+                self, "T_gt", _readonly(as_rigid_transform(self.T_gt, f"{self.pair_id}: T_gt"))
+            )
         T_init = np.eye(4) if self.T_init is None else self.T_init
         object.__setattr__(self, "T_init", _readonly(as_rigid_transform(T_init, f"{self.pair_id}: T_init")))
         scale = self.scale if self.scale is not None else self.target.bbox_extent()
@@ -146,7 +152,9 @@ class Pair:
         object.__setattr__(self, "scale", float(scale))
         for key, value in self.meta.items():
             if not isinstance(value, str | int | float | bool) and value is not None:
-                raise InvalidInputError(f"{self.pair_id}: meta[{key!r}] must be a scalar, got {type(value).__name__}")
+                raise InvalidInputError(
+                    f"{self.pair_id}: meta[{key!r}] must be a scalar, got {type(value).__name__}"
+                )
         object.__setattr__(self, "meta", dict(self.meta))
         object.__setattr__(self, "extras", dict(self.extras))
 

@@ -77,7 +77,9 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
     if name in registrar_entries():
         cls = registrar_class(name)
         entry = registrar_entries()[name]
-        out.print(f"[bold]{name}[/bold]  registrar ({cls.info.kind}) from {entry.distribution}, {entry.target}")
+        out.print(
+            f"[bold]{name}[/bold]  registrar ({cls.info.kind}) from {entry.distribution}, {entry.target}"
+        )
         out.print(inspect.cleandoc(cls.__doc__ or ""))
         flags = {k: v for k, v in vars(cls.info).items() if k != "kind"}
         out.print("info: " + ", ".join(f"{k}={v}" for k, v in flags.items()))
@@ -88,14 +90,23 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
     if name in dataset_entries():
         cls = dataset_entries()[name].load()
         entry = dataset_entries()[name]
-        out.print(f"[bold]{name}[/bold]  dataset ({cls.modality}, version {cls.version}) from "
-                  f"{entry.distribution}, {entry.target}")
+        out.print(
+            f"[bold]{name}[/bold]  dataset ({cls.modality}, version {cls.version}) from "
+            f"{entry.distribution}, {entry.target}"
+        )
         out.print(inspect.cleandoc(cls.__doc__ or ""))
-        out.print(f"default success: {cls.default_success}; default perturbation: "
-                  f"{cls.default_perturbation or 'none'}")
+        out.print(
+            f"default success: {cls.default_success}; default perturbation: "
+            f"{cls.default_perturbation or 'none'}"
+        )
         sig = inspect.signature(cls.__init__)
-        _print_params({p.name: p.default for p in sig.parameters.values() if p.name != "self"
-                       and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)})
+        _print_params(
+            {
+                p.name: p.default
+                for p in sig.parameters.values()
+                if p.name != "self" and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
+            }
+        )
         return
     known = [*registrar_entries(), *dataset_entries()]
     raise UnknownNameError(f"no registrar or dataset named {name!r}", hint=did_you_mean(name, known))

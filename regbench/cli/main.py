@@ -67,8 +67,17 @@ def _setup_console_logging(quiet: bool) -> None:
     logger.setLevel(logging.DEBUG)
     handler = logging.StreamHandler(sys.stderr)
     handler.setLevel(logging.ERROR if quiet else logging.WARNING)
-    handler.setFormatter(logging.Formatter("warning: %(message)s"))
+    handler.setFormatter(logging.Formatter("%(levelname_lower)s: %(message)s"))
+    handler.addFilter(_console_filter)
     logger.addHandler(handler)
+
+
+def _console_filter(record: logging.LogRecord) -> bool:
+    """One line per message on the console: tracebacks go to run.log only."""
+    if record.exc_info:
+        return False
+    record.levelname_lower = record.levelname.lower()
+    return True
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,8 +97,11 @@ def main(argv: list[str] | None = None) -> int:
         err.print(f"[red]error:[/red] {_escape(exc.message)}{hint}", highlight=False)
         return 1
     except UnexpectedError as exc:
-        err.print(f"[red]unexpected error:[/red] {_escape(str(exc))}; the traceback is in "
-                  f"{exc.run_dir / 'run.log'}", highlight=False)
+        err.print(
+            f"[red]unexpected error:[/red] {_escape(str(exc))}; the traceback is in "
+            f"{exc.run_dir / 'run.log'}",
+            highlight=False,
+        )
         return 2
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
@@ -107,8 +119,11 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         crash = Path("regbench-crash.log")
         crash.write_text(traceback.format_exc())
-        err.print(f"[red]unexpected error:[/red] {_escape(f'{type(exc).__name__}: {exc}')}; "
-                  f"the traceback is in {crash}", highlight=False)
+        err.print(
+            f"[red]unexpected error:[/red] {_escape(f'{type(exc).__name__}: {exc}')}; "
+            f"the traceback is in {crash}",
+            highlight=False,
+        )
         return 2
     return 0
 

@@ -23,10 +23,18 @@ re-running. Several runs are put side by side (a `run` column).
 
 def report_command(
     runs: Annotated[list[Path], typer.Argument(help="Run folders.", show_default=False)],
-    success: Annotated[str | None, typer.Option(help="Success preset or rules; default: the run's own.")] = None,
-    fmt: Annotated[str | None, typer.Option("--format", "-f", help="Print this format to stdout: md, csv "
-                                            "or tex (default: a console table).")] = None,
-    out: Annotated[Path | None, typer.Option(help="Also write summary.{csv,md,tex} into this folder.")] = None,
+    success: Annotated[
+        str | None, typer.Option(help="Success preset or rules; default: the run's own.")
+    ] = None,
+    fmt: Annotated[
+        str | None,
+        typer.Option(
+            "--format", "-f", help="Print this format to stdout: md, csv or tex (default: a console table)."
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Also write summary.{csv,md,tex} into this folder.")
+    ] = None,
 ) -> None:
     from regbench import api
     from regbench.cli.main import out as stdout

@@ -28,56 +28,116 @@ pairs of 5k points (rotation 0–20° about random axes, translation up to 5% of
   regbench run --resume results/latest
 """
 
-_SPEC_FLAGS = ("methods", "dataset", "pairs", "points", "seed", "repeats", "perturb", "tau", "success",
-               "threads", "device", "label")
+_SPEC_FLAGS = (
+    "methods",
+    "dataset",
+    "pairs",
+    "points",
+    "seed",
+    "repeats",
+    "perturb",
+    "tau",
+    "success",
+    "threads",
+    "device",
+    "label",
+)
 
 
 def run_command(
-    methods: Annotated[str | None, typer.Option("--methods", "-m", help="Registrar labels, comma-separated: "
-                                                "NAME, NAME@PRESET, A+B or a config variant.")] = None,
-    dataset: Annotated[str | None, typer.Option("--dataset", "-d", help="NAME or NAME:PATH, e.g. "
-                                                "files:pairs.csv, 3dmatch:DIR, stanford:DIR.")] = None,
+    methods: Annotated[
+        str | None,
+        typer.Option(
+            "--methods",
+            "-m",
+            help="Registrar labels, comma-separated: NAME, NAME@PRESET, A+B or a config variant.",
+        ),
+    ] = None,
+    dataset: Annotated[
+        str | None,
+        typer.Option(
+            "--dataset", "-d", help="NAME or NAME:PATH, e.g. files:pairs.csv, 3dmatch:DIR, stanford:DIR."
+        ),
+    ] = None,
     pairs: Annotated[int | None, typer.Option(help="Use only the first N pairs.")] = None,
-    points: Annotated[int | None, typer.Option(help="Points per cloud (generated: sampled; files: "
-                                               "random subsample of larger clouds).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Seed of data generation, perturbations and "
-                                             "registrars.")] = None,
+    points: Annotated[
+        int | None,
+        typer.Option(help="Points per cloud (generated: sampled; files: random subsample of larger clouds)."),
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option(help="Seed of data generation, perturbations and registrars.")
+    ] = None,
     repeats: Annotated[int | None, typer.Option(help="Repeats per pair and cell.")] = None,
-    perturb: Annotated[list[str] | None, typer.Option(help="Perturbation cell, e.g. "
-                                                      "'rotate=0..20,translate=0..0.05,noise=0.002'; "
-                                                      "repeat the flag for several cells; 'none' for none.")] = None,
+    perturb: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Perturbation cell, e.g. "
+            "'rotate=0..20,translate=0..0.05,noise=0.002'; "
+            "repeat the flag for several cells; 'none' for none."
+        ),
+    ] = None,
     out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
     config: Annotated[Path | None, typer.Option(help="Run config (TOML); flags override it.")] = None,
     param: Annotated[list[str] | None, typer.Option(help="LABEL.KEY=VALUE, repeatable.")] = None,
-    success: Annotated[str | None, typer.Option(help="Success preset (synthetic, surfside, 3dmatch, "
-                                                "3dmatch-rr, kitti) or rules like 'rre_deg<5,rte_m<0.1'.")] = None,
-    tau: Annotated[str | None, typer.Option(help="Inlier distance(s) τ in metres for hit rate and inlier "
-                                            "RMSE, comma-separated; default: the dataset's.")] = None,
-    device: Annotated[str | None, typer.Option(help="cpu or cuda (registrars that cannot use it run on "
-                                               "cpu; the record says which).")] = None,
+    success: Annotated[
+        str | None,
+        typer.Option(
+            help="Success preset (synthetic, surfside, 3dmatch, "
+            "3dmatch-rr, kitti) or rules like 'rre_deg<5,rte_m<0.1'."
+        ),
+    ] = None,
+    tau: Annotated[
+        str | None,
+        typer.Option(
+            help="Inlier distance(s) τ in metres for hit rate and inlier "
+            "RMSE, comma-separated; default: the dataset's."
+        ),
+    ] = None,
+    device: Annotated[
+        str | None,
+        typer.Option(help="cpu or cuda (registrars that cannot use it run on cpu; the record says which)."),
+    ] = None,
     threads: Annotated[int | None, typer.Option(help="Threads per job (default: all cores).")] = None,
     label: Annotated[str | None, typer.Option(help="Run-folder label (default: the dataset name).")] = None,
-    resume: Annotated[Path | None, typer.Option(help="Continue an interrupted run folder; runs only the "
-                                                "missing jobs.")] = None,
+    resume: Annotated[
+        Path | None, typer.Option(help="Continue an interrupted run folder; runs only the missing jobs.")
+    ] = None,
     strict: Annotated[bool, typer.Option(help="Exit 1 when any pair was skipped or any job failed.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or chatter.")] = False,
 ) -> None:
     from regbench import api
     from regbench.errors import ConfigError
 
-    flags = {"methods": methods, "dataset": dataset, "pairs": pairs, "points": points, "seed": seed,
-             "repeats": repeats, "perturb": perturb, "tau": tau, "success": success, "threads": threads,
-             "device": device, "label": label, "param": param, "config": config}
+    flags = {
+        "methods": methods,
+        "dataset": dataset,
+        "pairs": pairs,
+        "points": points,
+        "seed": seed,
+        "repeats": repeats,
+        "perturb": perturb,
+        "tau": tau,
+        "success": success,
+        "threads": threads,
+        "device": device,
+        "label": label,
+        "param": param,
+        "config": config,
+    }
     progress = _Progress(quiet)
     if resume is not None:
         given = [f"--{k}" for k, v in flags.items() if v is not None]
         if given:
-            raise ConfigError(f"--resume takes the run's saved settings; drop {', '.join(given)}",
-                              hint="use `regbench report RUN --success ...` to re-score a run")
+            raise ConfigError(
+                f"--resume takes the run's saved settings; drop {', '.join(given)}",
+                hint="use `regbench report RUN --success ...` to re-score a run",
+            )
         result = api.resume(resume, argv=sys.argv, on_start=progress.start, on_record=progress.advance)
     else:
         spec = build_spec(**flags)
-        result = api.run(spec, out_root=out, argv=sys.argv, on_start=progress.start, on_record=progress.advance)
+        result = api.run(
+            spec, out_root=out, argv=sys.argv, on_start=progress.start, on_record=progress.advance
+        )
     progress.stop()
     print_summary(result.summary, title=f"{result.run_dir.name} — success: {result.criterion.describe()}")
     _report_outcome(result, quiet=quiet, strict=strict)
@@ -129,9 +189,18 @@ class _Progress:
 
         from regbench.cli.main import err
 
-        err.print(f"[dim]{todo} jobs to run ({len(prepared.jobs)} in the run); threads {prepared.threads}[/dim]")
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                            TextColumn("ETA"), TimeRemainingColumn(), console=err, transient=True)
+        err.print(
+            f"[dim]{todo} jobs to run ({len(prepared.jobs)} in the run); threads {prepared.threads}[/dim]"
+        )
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=err,
+            transient=True,
+        )
         self.bar.start()
         self.task = self.bar.add_task("registering", total=todo)
 
@@ -158,7 +227,9 @@ def _report_outcome(result: Any, *, quiet: bool, strict: bool) -> None:
     if outcome.failed:
         problems.append(f"{outcome.failed} job(s) failed")
     if problems:
-        err.print(f"[yellow]warning:[/yellow] {', '.join(problems)}; see {result.run_dir / 'run.log'}",
-                  highlight=False)
+        err.print(
+            f"[yellow]warning:[/yellow] {', '.join(problems)}; see {result.run_dir / 'run.log'}",
+            highlight=False,
+        )
         if strict:
             raise RegbenchError(f"--strict: {', '.join(problems)}")

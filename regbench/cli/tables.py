@@ -9,8 +9,20 @@ import pandas as pd
 from rich.table import Table
 
 #: Summary columns shown on the console, when present.
-CONSOLE_COLUMNS = ("run", "registrar", "dataset", "cell", "n", "n_ok", "success", "rre_deg_median",
-                   "rte_m_median", "rte_norm_median", "chamfer_m_median", "time_s_median")
+CONSOLE_COLUMNS = (
+    "run",
+    "registrar",
+    "dataset",
+    "cell",
+    "n",
+    "n_ok",
+    "success",
+    "rre_deg_median",
+    "rte_m_median",
+    "rte_norm_median",
+    "chamfer_m_median",
+    "time_s_median",
+)
 
 
 def _cell(value: Any, column: str) -> str:
@@ -41,4 +53,6 @@ def print_summary(summary: pd.DataFrame, *, title: str | None = None) -> None:
     if summary.empty:
         err.print("no records to summarise")
         return
+    if not out.is_terminal:  # piped or captured: don't squeeze the table into 80 columns
+        out.width = max(out.width, 160)
     out.print(summary_table(summary, title=title))

@@ -1,0 +1,189 @@
+"""3DMatch scene fragments with the benchmark's ``gt.log`` (plus optional ``gt.info`` and ``gt_overlap.log``).
+
+Layout: ``root`` holds the fragments ``cloud_bin_<k>.{ply,pcd,npy}``; ``gt.log`` lies in ``root`` or in
+one of its immediate subfolders (e.g. ``benchmark_3DMatch_7-scenes-redkitchen/``), whose fragments are
+used too. A ``gt.log`` block ``i j n`` + T is T_i←j (verified on redkitchen 21/34, see MANIFEST §7), so
+the pair's source is fragment j, its target fragment i and T_gt = T. Only pairs with both fragments on
+disk are listed.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from regbench.dataset import Dataset, Modality, hash_files
+from regbench.datasets.readers import read_cloud, read_info, read_log, rigid_transform
+from regbench.errors import DatasetError, InvalidInputError, PairLoadError
+from regbench.types import Pair
+
+__all__ = ["ThreeDMatchDataset"]
+
+#: Fragment formats in order of preference when one fragment exists in several.
+_FRAGMENT_SUFFIXES = (".ply", ".pcd", ".npy")
+_FRAGMENT = re.compile(r"^cloud_bin_(\d+)$")
+#: 3DMatch fragments are voxelised at 2.5 cm; τ = two voxels.
+_TAU_M = 0.05
+
+
+class ThreeDMatchDataset(Dataset):
+    """The pairs of one 3DMatch scene whose fragments are on disk.
+
+    Pair ids are ``f"{i}-{j}"`` (gt.log order). ``pair.extras["gt_info"]`` holds the 6×6 information
+    matrix when ``gt.info`` has the block; ``pair.meta["overlap"]`` the value from ``gt_overlap.log``.
+
+    Raises:
+        DatasetError: from ``__init__`` when ``root`` is missing, holds no (or several) ``gt.log`` files,
+            ``gt.log`` cannot be parsed, or none of its pairs has both fragments on disk (an empty
+            dataset would only produce an empty table).
+    """
+
+    name: ClassVar[str] = "3dmatch"
+    modality: ClassVar[Modality] = "generic"
+    default_success: ClassVar[str] = "3dmatch"
+
+    def __init__(
+        self,
+        root: str | Path | None = None,
+        *,
+        pairs: int | None = None,
+        points: int | None = None,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(pairs=pairs, points=points, seed=seed)
+        if root is None or not Path(root).is_dir():
+            raise DatasetError(f"3dmatch: root {root} is not a folder (expected a scene folder with gt.log)")
+        self.root = Path(root)
+        self._log = _find_gt_log(self.root)
+        self._info = self._log.with_name("gt.info")
+        self._overlap_log = self._log.with_name("gt_overlap.log")
+        try:
+            blocks = read_log(self._log)
+        except PairLoadError as exc:
+            raise DatasetError(exc.message) from exc
+        self._fragments = _find_fragments(list(dict.fromkeys([self.root, self._log.parent])))
+        listed = [(i, j, T) for i, j, _, T in blocks if i in self._fragments and j in self._fragments]
+        self._n_blocks = len(blocks)
+        if not listed:
+            have = ", ".join(str(k) for k in sorted(self._fragments)) or "none"
+            raise DatasetError(
+                f"{self._log}: none of its {len(blocks)} pairs has both fragments on disk "
+                f"(fragments found in {self.root}: {have})"
+            )
+        listed = listed[:pairs] if pairs is not None else listed
+        self._pairs = {f"{i}-{j}": (i, j, T) for i, j, T in listed}
+        self._infos: dict[tuple[int, int], np.ndarray] | None = None
+        self._overlaps: dict[tuple[int, int], float] | None = None
+
+    def pair_ids(self) -> Sequence[str]:
+        return list(self._pairs)
+
+    def load(self, pair_id: str) -> Pair:
+        """Load fragment j (source) and fragment i (target) with T_gt = T_i←j from gt.log."""
+        if pair_id not in self._pairs:
+            raise PairLoadError(f"3dmatch: no pair {pair_id!r} in {self._log}", field="pair_id")
+        i, j, T = self._pairs[pair_id]
+        T_gt = rigid_transform(T, f"{self._log} block {i} {j}", path=str(self._log))
+        source = read_cloud(self._fragments[j])
+        target = read_cloud(self._fragments[i])
+        meta: dict[str, Any] = {"scene": self._scene(), "source_fragment": j, "target_fragment": i}
+        overlap = self._overlap_table().get((i, j))
+        if overlap is not None:
+            meta["overlap"] = overlap
+        extras = {}
+        info = self._info_table().get((i, j))
+        if info is not None:
+            extras["gt_info"] = info
+        try:
+            return Pair(pair_id, source, target, T_gt=T_gt, meta=meta, extras=extras)
+        except InvalidInputError as exc:
+            raise PairLoadError(f"3dmatch pair {pair_id}: {exc.message}") from exc
+
+    def input_hash(self) -> str:
+        """sha256 over gt.log, gt.info, gt_overlap.log (when present) and the fragments the pairs use."""
+        used = sorted({k for i, j, _ in self._pairs.values() for k in (i, j)})
+        extra = [p for p in (self._info, self._overlap_log) if p.is_file()]
+        return hash_files([self._log, *extra, *(self._fragments[k] for k in used)])
+
+    def default_tau(self) -> float:
+        """0.05 m: two 2.5 cm voxels of the 3DMatch fragments."""
+        return _TAU_M
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            **super().describe(),
+            "scene": self._scene(),
+            "gt_log": str(self._log),
+            "gt_blocks": self._n_blocks,
+            "note": f"{len(self._pairs)} of {self._n_blocks} gt.log pairs have both fragments on disk",
+        }
+
+    def options(self) -> dict[str, Any]:
+        return {**super().options(), "root": str(self.root)}
+
+    # -- lazily read side files -----------------------------------------------------------------------
+
+    def _scene(self) -> str:
+        name = self._log.parent.name
+        return name.removeprefix("benchmark_3DMatch_") if self._log.parent != self.root else self.root.name
+
+    def _info_table(self) -> dict[tuple[int, int], np.ndarray]:
+        if self._infos is None:
+            blocks = read_info(self._info) if self._info.is_file() else []
+            self._infos = {(i, j): M for i, j, _, M in blocks}
+        return self._infos
+
+    def _overlap_table(self) -> dict[tuple[int, int], float]:
+        if self._overlaps is None:
+            self._overlaps = _read_overlaps(self._overlap_log) if self._overlap_log.is_file() else {}
+        return self._overlaps
+
+
+def _find_gt_log(root: Path) -> Path:
+    """``root/gt.log``, else the single ``gt.log`` in an immediate subfolder."""
+    if (root / "gt.log").is_file():
+        return root / "gt.log"
+    found = sorted(p / "gt.log" for p in root.iterdir() if p.is_dir() and (p / "gt.log").is_file())
+    if not found:
+        raise DatasetError(f"{root}: no gt.log in it or its immediate subfolders")
+    if len(found) > 1:
+        names = ", ".join(str(p.parent.name) for p in found)
+        raise DatasetError(f"{root}: several gt.log files ({names}); point root at one scene")
+    return found[0]
+
+
+def _find_fragments(folders: list[Path]) -> dict[int, Path]:
+    """Fragment index → file, preferring .ply over .pcd over .npy, and earlier folders over later ones."""
+    fragments: dict[int, Path] = {}
+    for folder in folders:
+        for suffix in _FRAGMENT_SUFFIXES:
+            for path in sorted(folder.glob(f"cloud_bin_*{suffix}")):
+                match = _FRAGMENT.match(path.stem)
+                if match and path.is_file():
+                    fragments.setdefault(int(match.group(1)), path)
+    return fragments
+
+
+def _read_overlaps(path: Path) -> dict[tuple[int, int], float]:
+    """``gt_overlap.log`` rows ``i,j,overlap`` → {(i, j): overlap}."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise PairLoadError(f"{path}: cannot be read ({exc})", path=str(path)) from exc
+    table = {}
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        tokens = line.replace(",", " ").split()
+        if not tokens:
+            continue
+        try:
+            i, j, value = int(tokens[0]), int(tokens[1]), float(tokens[2])
+        except (ValueError, IndexError):
+            raise PairLoadError(
+                f"{path}: line {line_no}: expected 'i,j,overlap', found {line!r}", path=str(path)
+            ) from None
+        table[(i, j)] = value
+    return table
