@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -153,6 +156,7 @@ class Outcome:
     written: int = 0
     failed: int = 0
     skipped_pairs: list[str] = field(default_factory=list)
+    interrupted: threading.Event | None = field(default=None, repr=False)
 
 
 def setup_registrars(prepared: PreparedRun) -> dict[str, float]:
@@ -189,10 +193,47 @@ def execute(
 ) -> Outcome:
     """Run every job whose key is not yet in ``store``; write each record as it finishes.
 
-    KeyboardInterrupt propagates after the current record's transaction has committed or rolled back,
-    so the store holds every finished job exactly once.
+    The first Ctrl-C (SIGINT) stops the run after the job in progress has been recorded, by raising
+    KeyboardInterrupt between jobs; a second one interrupts at once. Either way the store holds every
+    finished job exactly once (one transaction per record).
     """
-    outcome = Outcome()
+    with _interrupt_between_jobs() as interrupted:
+        return _execute(prepared, store, setup_times, on_record, interrupted)
+
+
+@contextmanager
+def _interrupt_between_jobs() -> Iterator[threading.Event]:
+    """Turn the first SIGINT into a flag checked between jobs.
+
+    A KeyboardInterrupt raised inside native code (Open3D's OpenMP loops) can crash the process, so the
+    interrupt is deferred to a point where only Python runs.
+    """
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if flag.is_set():
+            raise KeyboardInterrupt
+        flag.set()
+        log.warning("interrupt: stopping after the job in progress (Ctrl-C again to stop now)")
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _execute(
+    prepared: PreparedRun,
+    store: RecordStore,
+    setup_times: dict[str, float],
+    on_record: ProgressCallback | None,
+    interrupted: threading.Event,
+) -> Outcome:
+    outcome = Outcome(interrupted=interrupted)
     cells = {c.canonical(): c for c in prepared.cells}
     ds, spec = prepared.dataset, prepared.spec
     default_tau = ds.default_tau()
@@ -241,6 +282,8 @@ def _write(
     outcome.failed += record.status == "failed"
     if on_record:
         on_record(job, record)
+    if outcome.interrupted is not None and outcome.interrupted.is_set():
+        raise KeyboardInterrupt
 
 
 def _base_record(prepared: PreparedRun, job: Job, **fields: Any) -> Record:

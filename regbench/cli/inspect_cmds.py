@@ -23,6 +23,7 @@ INFO_HELP = """Describe one registrar or dataset: its parameters with defaults, 
 def list_command() -> None:
     from regbench.cli.main import out
     from regbench.metrics import METRICS
+    from regbench.perturb import SPEC_KEYS
     from regbench.registry import dataset_entries, registrar_entries
     from regbench.success import PRESETS
 
@@ -59,6 +60,13 @@ def list_command() -> None:
     for p in PRESETS.values():
         sp.add_row(p.name, ", ".join(str(r) for r in p.rules), p.doc)
     out.print(sp)
+
+    pt = Table(title="perturbations (--perturb KEY=VALUE,...)", title_justify="left")
+    pt.add_column("key")
+    pt.add_column("meaning")
+    for key, doc in SPEC_KEYS.items():
+        pt.add_row(key, doc)
+    out.print(pt)
 
 
 def _registrar_summary(entry: Any) -> tuple[str, str]:

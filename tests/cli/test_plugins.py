@@ -1,0 +1,108 @@
+"""A registrar and a dataset in a separate distribution (a real dist-info with entry points)."""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from regbench.report import load_run
+
+from .conftest import RunCli, run_dirs
+
+PLUGIN = '''
+"""A third-party regbench plug-in, as its own distribution would ship it."""
+import numpy as np
+
+from regbench.dataset import Dataset, hash_generator
+from regbench.registrar import Registrar, RegistrarInfo, require_registrable
+from regbench.types import Pair, PointCloud, Result
+
+
+class CentroidShift(Registrar):
+    """Aligns centroids (translation only): a deliberately simple plug-in."""
+
+    name = "centroid-shift"
+    info = RegistrarInfo(kind="baseline")
+
+    def __init__(self, *, damping: float = 1.0) -> None:
+        self.damping = damping
+
+    def register(self, source, target, *, init, rng):
+        require_registrable(source, "source")
+        require_registrable(target, "target")
+        T = np.array(init, dtype=np.float64)
+        moved = source.points @ T[:3, :3].T + T[:3, 3]
+        T[:3, 3] += self.damping * (target.points.mean(0) - moved.mean(0))
+        return Result(T=T)
+
+
+class ExplodingDataset(Dataset):
+    """Loads pair 0, then hits a bug (not a PairLoadError) on pair 1."""
+
+    name = "exploding"
+
+    def pair_ids(self):
+        return ["ok", "boom"]
+
+    def load(self, pair_id):
+        if pair_id == "boom":
+            raise RuntimeError("a bug inside the dataset plug-in")
+        pts = np.random.default_rng(0).normal(size=(200, 3))
+        return Pair(pair_id, PointCloud(pts), PointCloud(pts + 0.1), T_gt=np.eye(4))
+
+    def input_hash(self):
+        return hash_generator("exploding", "1")
+'''
+
+ENTRY_POINTS = """
+[regbench.registrars]
+centroid-shift = regbench_demo_plugin:CentroidShift
+
+[regbench.datasets]
+exploding = regbench_demo_plugin:ExplodingDataset
+"""
+
+
+@pytest.fixture
+def plugin_site(tmp_path: Path) -> dict[str, str]:
+    site = tmp_path / "site"
+    (site / "regbench_demo_plugin").mkdir(parents=True)
+    (site / "regbench_demo_plugin" / "__init__.py").write_text(textwrap.dedent(PLUGIN))
+    info = site / "regbench_demo_plugin-0.3.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: regbench-demo-plugin\nVersion: 0.3\n")
+    (info / "entry_points.txt").write_text(ENTRY_POINTS)
+    (info / "RECORD").write_text("")
+    return {"PYTHONPATH": str(site)}
+
+
+def test_plugin_shows_in_list_and_runs(cli: RunCli, plugin_site: dict[str, str], tmp_path: Path) -> None:
+    listed = cli("list", env=plugin_site)
+    assert listed.returncode == 0, listed.stderr
+    line = next(line for line in listed.stdout.splitlines() if "centroid-shift" in line)
+    assert "baseline" in line and "regbench-demo-plugin 0.3" in line
+    assert "centroid-shift" not in cli("list").stdout  # only on the path where it is installed
+
+    res = cli("run", "--methods", "centroid-shift,identity", "--pairs", "3", "--points", "800",
+              "--param", "centroid-shift.damping=0.5", env=plugin_site)
+    assert res.returncode == 0, res.stderr
+    records = load_run(run_dirs(tmp_path / "results")[0]).records
+    mine = records[records["registrar_label"] == "centroid-shift"]
+    assert len(mine) == 3 and (mine["status"] == "ok").all()
+    assert all(p == {"damping": 0.5} for p in mine["registrar_params"])
+
+
+def test_unexpected_error_exits_2_with_traceback_in_run_log(
+    cli: RunCli, plugin_site: dict[str, str], tmp_path: Path
+) -> None:
+    res = cli("run", "--methods", "identity", "--dataset", "exploding", env=plugin_site)
+    assert res.returncode == 2, res.stderr
+    (run_dir,) = run_dirs(tmp_path / "results")
+    assert str((run_dir / "run.log").relative_to(tmp_path)) in res.stderr
+    assert "Traceback" not in res.stderr
+    log = (run_dir / "run.log").read_text()
+    assert "Traceback" in log and "a bug inside the dataset plug-in" in log
+    records = load_run(run_dir).records
+    assert list(records["pair_id"]) == ["ok"]  # the record written before the bug is kept
