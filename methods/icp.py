@@ -14,10 +14,9 @@ import open3d as o3d
 
 from regbench.errors import ConfigError
 from regbench.geometry import as_rigid_transform, transform_points
+from regbench.methods._open3d import as_transform, ensure_normals, to_o3d
 from regbench.registrar import Registrar, RegistrarInfo, require_positive, require_registrable
 from regbench.types import PointCloud, Result
-
-from ._open3d import as_transform, ensure_normals, to_o3d
 
 _reg = o3d.pipelines.registration
 

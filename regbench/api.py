@@ -18,7 +18,6 @@ from regbench import __version__
 from regbench.errors import ConfigError, RegbenchError
 from regbench.provenance import git_commit, machine, package_versions
 from regbench.render import RENDERERS
-from regbench.report import combine_runs, load_run, summarize, wide_table
 from regbench.runfolder import (
     STORE,
     attach_run_log,
@@ -33,6 +32,7 @@ from regbench.runner import Job, Outcome, PreparedRun, execute, prepare, setup_r
 from regbench.runspec import RunSpec
 from regbench.store import SCHEMA_VERSION, RecordStore
 from regbench.success import SuccessCriterion, parse_success
+from regbench.summaries import combine_runs, load_run, summarize, wide_table
 from regbench.types import Record
 
 log = logging.getLogger("regbench")

@@ -11,7 +11,7 @@ from typing import Any
 
 import pandas as pd
 
-from regbench.report import column_direction
+from regbench.summaries import column_direction
 
 _KEY_COLUMNS = ("run", "registrar", "dataset", "cell", "n", "n_ok")
 

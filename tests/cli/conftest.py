@@ -28,12 +28,15 @@ RunCli = Callable[..., subprocess.CompletedProcess]
 def cli(tmp_path: Path) -> RunCli:
     """Run ``regbench ARGS`` in ``tmp_path`` (outside the repository); returns the completed process."""
 
-    def run(*args: str, env: dict[str, str] | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
+    def run(
+        *args: str, env: dict[str, str] | None = None, timeout: float = 300
+    ) -> subprocess.CompletedProcess:
         full_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
         full_env["COLUMNS"] = "200"
         full_env.update(env or {})
-        return subprocess.run(regbench_argv(*args), cwd=tmp_path, env=full_env, capture_output=True, text=True,
-                              timeout=timeout)
+        return subprocess.run(
+            regbench_argv(*args), cwd=tmp_path, env=full_env, capture_output=True, text=True, timeout=timeout
+        )
 
     return run
 

@@ -5,22 +5,22 @@ from __future__ import annotations
 import numpy as np
 
 from regbench.geometry import axis_angle_rotation, make_transform, transform_points
-from regbench.report import load_run
+from regbench.summaries import load_run
 
 from .conftest import RunCli, run_dirs
 
 
-def write_ascii_ply(path, points) -> None:  # noqa: ANN001
+def write_ascii_ply(path, points) -> None:
     header = f"ply\nformat ascii 1.0\nelement vertex {len(points)}\nproperty float x\nproperty float y\n"
     header += "property float z\nend_header\n"
     path.write_text(header + "".join(f"{x} {y} {z}\n" for x, y, z in points))
 
 
-def flat(T) -> str:  # noqa: ANN001
+def flat(T) -> str:
     return " ".join(f"{v:.17g}" for v in np.asarray(T).ravel())
 
 
-def make_pair_list(tmp_path) -> dict[str, str]:  # noqa: ANN001
+def make_pair_list(tmp_path) -> dict[str, str]:
     """Two good pairs and five bad ones; returns pair row → the name the warning must mention."""
     rng = np.random.default_rng(0)
     cloud = rng.uniform(-1, 1, size=(1500, 3)) * [1.0, 0.6, 0.3]
@@ -29,7 +29,7 @@ def make_pair_list(tmp_path) -> dict[str, str]:  # noqa: ANN001
     np.save(tmp_path / "tgt.npy", transform_points(T, cloud))
     write_ascii_ply(tmp_path / "good.ply", cloud)
     ply = (tmp_path / "good.ply").read_text()
-    (tmp_path / "corrupt.ply").write_text(ply[: len(ply) // 2].replace("element vertex 1500", "element vertex 1500"))
+    (tmp_path / "corrupt.ply").write_text(ply[: len(ply) // 2])
     nan_cloud = cloud.copy()
     nan_cloud[10] = np.nan
     np.savetxt(tmp_path / "nans.xyz", nan_cloud)
@@ -46,11 +46,16 @@ def make_pair_list(tmp_path) -> dict[str, str]:  # noqa: ANN001
         ("src.npy", "tgt.npy", flat(scaled)),
     ]
     (tmp_path / "pairs.csv").write_text("source,target,gt\n" + "".join(f"{s},{t},{g}\n" for s, t, g in rows))
-    return {"missing": "missing.ply", "corrupt": "corrupt.ply", "nans": "nans.xyz", "empty": "empty.ply",
-            "gt": "gt"}
+    return {
+        "missing": "missing.ply",
+        "corrupt": "corrupt.ply",
+        "nans": "nans.xyz",
+        "empty": "empty.ply",
+        "gt": "gt",
+    }
 
 
-def test_bad_pairs_are_skipped_with_one_warning_each(cli: RunCli, tmp_path) -> None:  # noqa: ANN001
+def test_bad_pairs_are_skipped_with_one_warning_each(cli: RunCli, tmp_path) -> None:
     expected = make_pair_list(tmp_path)
     res = cli("run", "--methods", "identity,icp", "--dataset", "files:pairs.csv", "--tau", "0.01")
     assert res.returncode == 0, res.stderr
@@ -73,14 +78,14 @@ def test_bad_pairs_are_skipped_with_one_warning_each(cli: RunCli, tmp_path) -> N
     assert "2 pair(s) skipped" not in res.stderr and "5 pair(s) skipped" in res.stderr
 
 
-def test_strict_turns_skips_into_exit_1(cli: RunCli, tmp_path) -> None:  # noqa: ANN001
+def test_strict_turns_skips_into_exit_1(cli: RunCli, tmp_path) -> None:
     make_pair_list(tmp_path)
     res = cli("run", "--methods", "identity", "--dataset", "files:pairs.csv", "--strict")
     assert res.returncode == 1
     assert "--strict" in res.stderr.splitlines()[-1]
 
 
-def test_dataset_that_cannot_be_opened_fails_before_any_job(cli: RunCli, tmp_path) -> None:  # noqa: ANN001
+def test_dataset_that_cannot_be_opened_fails_before_any_job(cli: RunCli, tmp_path) -> None:
     res = cli("run", "--methods", "icp", "--dataset", "files:nope.csv")
     assert res.returncode == 1
     assert "nope.csv" in res.stderr and len(res.stderr.strip().splitlines()) == 1

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from regbench.report import load_run
+from regbench.summaries import load_run
 
 from .conftest import RunCli, run_dirs
 
@@ -85,8 +85,18 @@ def test_plugin_shows_in_list_and_runs(cli: RunCli, plugin_site: dict[str, str],
     assert "baseline" in line and "regbench-demo-plugin 0.3" in line
     assert "centroid-shift" not in cli("list").stdout  # only on the path where it is installed
 
-    res = cli("run", "--methods", "centroid-shift,identity", "--pairs", "3", "--points", "800",
-              "--param", "centroid-shift.damping=0.5", env=plugin_site)
+    res = cli(
+        "run",
+        "--methods",
+        "centroid-shift,identity",
+        "--pairs",
+        "3",
+        "--points",
+        "800",
+        "--param",
+        "centroid-shift.damping=0.5",
+        env=plugin_site,
+    )
     assert res.returncode == 0, res.stderr
     records = load_run(run_dirs(tmp_path / "results")[0]).records
     mine = records[records["registrar_label"] == "centroid-shift"]

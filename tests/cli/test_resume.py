@@ -11,11 +11,23 @@ from pathlib import Path
 
 import pandas as pd
 
-from regbench.report import load_run
+from regbench.summaries import load_run
 
 from .conftest import regbench_argv, run_dirs
 
-ARGS = ("run", "--methods", "identity,icp", "--pairs", "30", "--points", "12000", "--seed", "3", "--threads", "2")
+ARGS = (
+    "run",
+    "--methods",
+    "identity,icp",
+    "--pairs",
+    "30",
+    "--points",
+    "12000",
+    "--seed",
+    "3",
+    "--threads",
+    "2",
+)
 N_JOBS = 60
 
 
@@ -37,8 +49,14 @@ def without_times(summary: pd.DataFrame) -> pd.DataFrame:
 
 def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
     out_a, out_b = tmp_path / "a", tmp_path / "b"
-    proc = subprocess.Popen(regbench_argv(*ARGS, "--out", str(out_a)), cwd=tmp_path, env=env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        regbench_argv(*ARGS, "--out", str(out_a)),
+        cwd=tmp_path,
+        env=env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     store = None
     while time.monotonic() < deadline:
@@ -56,13 +74,25 @@ def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
     done = count_records(store)
     assert N_JOBS // 3 <= done < N_JOBS
 
-    res = subprocess.run(regbench_argv("run", "--resume", str(run_dir)), cwd=tmp_path, env=env(),
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        regbench_argv("run", "--resume", str(run_dir)),
+        cwd=tmp_path,
+        env=env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr
     assert f"{N_JOBS - done} jobs to run" in res.stderr
 
-    full = subprocess.run(regbench_argv(*ARGS, "--out", str(out_b)), cwd=tmp_path, env=env(),
-                          capture_output=True, text=True, timeout=300)
+    full = subprocess.run(
+        regbench_argv(*ARGS, "--out", str(out_b)),
+        cwd=tmp_path,
+        env=env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert full.returncode == 0, full.stderr
 
     resumed, reference = load_run(run_dir), load_run(run_dirs(out_b)[0])
@@ -77,9 +107,19 @@ def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
 
 
 def test_resume_refuses_flags_and_bad_folders(tmp_path: Path) -> None:
-    res = subprocess.run(regbench_argv("run", "--resume", str(tmp_path), "--pairs", "3"), cwd=tmp_path,
-                         env=env(), capture_output=True, text=True)
+    res = subprocess.run(
+        regbench_argv("run", "--resume", str(tmp_path), "--pairs", "3"),
+        cwd=tmp_path,
+        env=env(),
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode == 1 and "--pairs" in res.stderr
-    res = subprocess.run(regbench_argv("run", "--resume", str(tmp_path)), cwd=tmp_path, env=env(),
-                         capture_output=True, text=True)
+    res = subprocess.run(
+        regbench_argv("run", "--resume", str(tmp_path)),
+        cwd=tmp_path,
+        env=env(),
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode == 1 and "run.json" in res.stderr

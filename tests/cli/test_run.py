@@ -9,11 +9,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from regbench.report import load_run, wide_table
+from regbench.summaries import load_run, wide_table
 
 from .conftest import RunCli, run_dirs
 
-RUN_FILES = ("run.json", "records.sqlite", "records.csv", "summary.csv", "summary.md", "summary.tex", "run.log")
+RUN_FILES = (
+    "run.json",
+    "records.sqlite",
+    "records.csv",
+    "summary.csv",
+    "summary.md",
+    "summary.tex",
+    "run.log",
+)
 
 
 def summary_rows(run_dir: Path) -> pd.DataFrame:
@@ -47,8 +55,21 @@ def test_run_folder_holds_every_file_and_report_rerenders(cli: RunCli, tmp_path:
     latest = tmp_path / "results" / "latest"
     assert latest.is_symlink() and latest.resolve() == run_dir.resolve()
     info = json.loads((run_dir / "run.json").read_text())
-    for key in ("argv", "spec", "registrars", "dataset", "seed", "packages", "git", "machine", "threads",
-                "device", "started", "ended", "schema_version"):
+    for key in (
+        "argv",
+        "spec",
+        "registrars",
+        "dataset",
+        "seed",
+        "packages",
+        "git",
+        "machine",
+        "threads",
+        "device",
+        "started",
+        "ended",
+        "schema_version",
+    ):
         assert key in info, key
     assert info["status"] == "complete" and info["n_records"] == 8
     assert info["dataset"]["input_hash"].startswith("sha256:")
@@ -72,8 +93,19 @@ def test_run_folder_holds_every_file_and_report_rerenders(cli: RunCli, tmp_path:
 
 
 def test_same_seed_same_records(cli: RunCli, tmp_path: Path) -> None:
-    args = ("run", "--pairs", "3", "--points", "2000", "--methods", "icp,icp-plane", "--repeats", "2",
-            "--threads", "2")
+    args = (
+        "run",
+        "--pairs",
+        "3",
+        "--points",
+        "2000",
+        "--methods",
+        "icp,icp-plane",
+        "--repeats",
+        "2",
+        "--threads",
+        "2",
+    )
     assert cli(*args).returncode == 0
     assert cli(*args).returncode == 0
     a, b = (load_run(d) for d in run_dirs(tmp_path / "results"))
@@ -122,8 +154,15 @@ def test_param_and_config_variants_are_recorded(cli: RunCli, tmp_path: Path) -> 
         "[run]\n"
         'success = "rre_deg<5,rte_m<0.05"\n'
     )
-    res = cli("run", "--config", "cfg.toml", "--param", "icp.max_iteration=50",
-              "--param", "icp+icp-plane.icp-plane.max_iteration=7")
+    res = cli(
+        "run",
+        "--config",
+        "cfg.toml",
+        "--param",
+        "icp.max_iteration=50",
+        "--param",
+        "icp+icp-plane.icp-plane.max_iteration=7",
+    )
     assert res.returncode == 0, res.stderr
     (run_dir,) = run_dirs(tmp_path / "results")
     info = json.loads((run_dir / "run.json").read_text())

@@ -12,24 +12,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 CORE = {"types", "geometry", "errors", "metrics", "perturb", "success", "registrar", "dataset", "testing"}
-HARNESS = {
-    "registry",
-    "specs",
-    "chain",
-    "runspec",
-    "runner",
-    "store",
-    "report",
-    "render",
-    "runfolder",
-    "provenance",
-    "api",
-}
+# Every other module of regbench/ is harness, so a new module is held to the floors without being listed.
+HARNESS = {p.stem for p in (ROOT / "regbench").glob("*.py")} - CORE - {"__init__"}
 THIRD_PARTY_CORE = {"numpy", "scipy", "pytest"}
 
 
 def imports_of(path: Path) -> set[str]:
-    """Absolute module names imported by a file (relative imports resolved against its package)."""
+    """Module names a file imports (the project writes only absolute imports; a test checks that)."""
     tree = ast.parse(path.read_text())
     names: set[str] = set()
     for node in ast.walk(tree):
@@ -87,6 +76,13 @@ def test_harness_names_no_concrete_plugin_and_never_the_cli() -> None:
         p.name: floor_violations(p, allowed) for p in (ROOT / "regbench").glob("*.py") if p.stem in HARNESS
     }
     assert not {k: v for k, v in bad.items() if v}
+
+
+def test_no_relative_imports_in_the_packages() -> None:
+    for folder in ("regbench", "methods", "datasets"):
+        for p in module_files(folder):
+            tree = ast.parse(p.read_text())
+            assert not any(isinstance(n, ast.ImportFrom) and n.level for n in ast.walk(tree)), p
 
 
 def test_nothing_outside_the_cli_imports_it() -> None:
