@@ -8,11 +8,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 import pytest
 
+from regbench.datasets.readers import read_cloud
 from regbench.geometry import transform_points
-from regbench.methods._open3d import from_o3d
 from regbench.methods.icp import PointToPointICP
 from regbench.metrics import hit_rate_and_inlier_rmse
 from regbench.types import PointCloud
@@ -102,8 +101,7 @@ def test_tutorial_point_to_point(tutorial_pair: tuple[np.ndarray, np.ndarray]) -
 
 def test_pcl_bunny_point_to_point() -> None:
     bun0, bun4 = _require("pcl-bunny-pcd/bun0.pcd", "pcl-bunny-pcd/bun4.pcd")
-    source = from_o3d(o3d.io.read_point_cloud(str(bun0)))
-    target = from_o3d(o3d.io.read_point_cloud(str(bun4)))
+    source, target = read_cloud(bun0), read_cloud(bun4)  # regbench's own PCD reader
     assert (len(source), len(target)) == (397, 361)
     icp = PointToPointICP(max_correspondence_distance=0.05, max_iteration=50)
     T = icp.register(source, target, init=np.eye(4), rng=np.random.default_rng(0)).T

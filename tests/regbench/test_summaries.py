@@ -1,0 +1,103 @@
+"""Summaries, success at report time, and the CSV / Markdown / LaTeX renderings."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from regbench import api
+from regbench.errors import ConfigError
+from regbench.render import tex_escape, to_csv, to_latex, to_markdown
+from regbench.success import parse_success
+from regbench.summaries import column_direction, summarize
+
+
+def wide(rows: list[dict]) -> pd.DataFrame:
+    base = {"dataset": "d", "cell": "", "time_register_s": 0.1}
+    return pd.DataFrame([{**base, **r} for r in rows])
+
+
+def test_success_counts_failed_as_miss_and_leaves_out_skipped_and_unevaluable() -> None:
+    df = wide(
+        [
+            {"registrar_label": "a", "status": "ok", "rre_deg": 1.0, "rte_norm": 0.001},  # success
+            {"registrar_label": "a", "status": "ok", "rre_deg": 9.0, "rte_norm": 0.001},  # miss
+            {"registrar_label": "a", "status": "failed", "rre_deg": np.nan, "rte_norm": np.nan},  # miss
+            {"registrar_label": "a", "status": "skipped", "rre_deg": np.nan, "rte_norm": np.nan},  # out
+            {"registrar_label": "a", "status": "ok", "rre_deg": np.nan, "rte_norm": np.nan},  # no GT: out
+        ]
+    )
+    s = summarize(df, parse_success("synthetic")).iloc[0]
+    assert s["n"] == 5 and s["n_ok"] == 3
+    assert s["success"] == pytest.approx(1 / 3)
+    # Error statistics are over ok records with values only.
+    assert s["rre_deg_mean"] == pytest.approx(5.0)
+    assert s["rre_deg_median"] == pytest.approx(5.0)
+    assert s["rre_deg_p90"] == pytest.approx(1.0 + 0.9 * 8.0)
+    assert s["time_s_median"] == pytest.approx(0.1)
+
+
+def test_cell_column_only_when_cells_differ() -> None:
+    rows = [{"registrar_label": "a", "status": "ok", "rre_deg": 1.0, "rte_norm": 0.0, "cell": c} for c in "xy"]
+    assert "cell" in summarize(wide(rows), parse_success("synthetic")).columns
+    rows = [{"registrar_label": "a", "status": "ok", "rre_deg": 1.0, "rte_norm": 0.0}]
+    assert "cell" not in summarize(wide(rows), parse_success("synthetic")).columns
+
+
+def summary_two_rows() -> pd.DataFrame:
+    df = wide(
+        [
+            {"registrar_label": "good_one", "status": "ok", "rre_deg": 1.0, "rte_norm": 0.001},
+            {"registrar_label": "bad", "status": "ok", "rre_deg": 20.0, "rte_norm": 0.5},
+        ]
+    )
+    return summarize(df, parse_success("synthetic"))
+
+
+def test_markdown_bolds_best_per_column_and_names_the_criterion() -> None:
+    md = to_markdown(summary_two_rows())
+    good = next(line for line in md.splitlines() if line.startswith("| good"))
+    bad = next(line for line in md.splitlines() if line.startswith("| bad"))
+    assert "**100.0%**" in good and "**1**" in good
+    assert "**" not in bad.replace("| bad", "")  # nothing of the worse row is bold
+    assert "Success: synthetic (rre_deg<5, rte_norm<0.02)." in md
+
+
+def test_latex_is_booktabs_with_bold_best_and_escaped_names() -> None:
+    tex = to_latex(summary_two_rows())
+    assert "\\toprule" in tex and "\\midrule" in tex and "\\bottomrule" in tex
+    assert "good\\_one" in tex and "rre\\_deg\\_mean" in tex
+    assert "\\textbf{100.0\\%}" in tex
+    assert tex_escape("a_b&c%") == "a\\_b\\&c\\%"
+
+
+def test_csv_keeps_full_precision() -> None:
+    s = summary_two_rows()
+    back = pd.read_csv(__import__("io").StringIO(to_csv(s)))
+    np.testing.assert_allclose(back["rte_norm_mean"], s["rte_norm_mean"], rtol=1e-9)
+
+
+def test_column_directions() -> None:
+    assert column_direction("success") == "higher"
+    assert column_direction("rre_deg_p90") == "lower"
+    assert column_direction("hit_rate@0.05_median") == "higher"
+    assert column_direction("time_s_median") == "lower"
+    assert column_direction("n_ok") is None
+
+
+def test_report_puts_runs_side_by_side(tmp_path: Path) -> None:
+    a = api.run(methods=["identity"], pairs=2, points=600, out_root=tmp_path, label="a")
+    b = api.run(methods=["identity", "icp"], pairs=2, points=600, out_root=tmp_path, label="b")
+    text, summary = api.report([a.run_dir, b.run_dir], fmt="md")
+    assert list(summary["run"]) == [a.run_dir.name, b.run_dir.name, b.run_dir.name]
+    assert list(summary["registrar"]) == ["identity", "identity", "icp"]
+    assert a.run_dir.name in text and b.run_dir.name in text
+    c = api.run(methods=["icp"], pairs=2, points=600, out_root=tmp_path, label="c", success="3dmatch")
+    with pytest.raises(ConfigError, match="different success criteria"):
+        api.report([a.run_dir, c.run_dir])
+    _, rescored = api.report([a.run_dir, c.run_dir], success="kitti")
+    assert not math.isnan(rescored["success"].iloc[0])
