@@ -16,7 +16,7 @@ from typing import Any
 
 from regbench.dataset import Dataset
 from regbench.errors import ConfigError, UnknownNameError
-from regbench.registrar import Registrar
+from regbench.registrar import PLUGIN_API, Registrar
 
 REGISTRAR_GROUP = "regbench.registrars"
 DATASET_GROUP = "regbench.datasets"
@@ -81,6 +81,12 @@ def registrar_class(name: str) -> type[Registrar]:
     cls = entries[name].load()
     if not (isinstance(cls, type) and issubclass(cls, Registrar)):
         raise ConfigError(f"registrar entry {name!r} ({entries[name].target}) is not a Registrar subclass")
+    if getattr(cls, "plugin_api", PLUGIN_API) > PLUGIN_API:
+        raise ConfigError(
+            f"registrar {name!r} from {entries[name].distribution} needs plug-in API {cls.plugin_api}, "
+            f"this regbench provides {PLUGIN_API}",
+            hint="upgrade regbench",
+        )
     return cls
 
 

@@ -42,7 +42,8 @@ def test_success_counts_failed_as_miss_and_leaves_out_skipped_and_unevaluable() 
 
 
 def test_cell_column_only_when_cells_differ() -> None:
-    rows = [{"registrar_label": "a", "status": "ok", "rre_deg": 1.0, "rte_norm": 0.0, "cell": c} for c in "xy"]
+    ok = {"registrar_label": "a", "status": "ok", "rre_deg": 1.0, "rte_norm": 0.0}
+    rows = [{**ok, "cell": c} for c in "xy"]
     assert "cell" in summarize(wide(rows), parse_success("synthetic")).columns
     rows = [{"registrar_label": "a", "status": "ok", "rre_deg": 1.0, "rte_norm": 0.0}]
     assert "cell" not in summarize(wide(rows), parse_success("synthetic")).columns
