@@ -1,0 +1,199 @@
+"""FPFH-based global registrars: ``fgr``, ``frr``, ``frr-icp`` (Open3D's C++ pipeline, recorded settings)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from regbench.errors import ConfigError
+from regbench.methods.fgr import FastGlobalRegistration
+from regbench.methods.frr import FPFHRansac, FPFHRansacICP
+from regbench.metrics import rre_deg, rte_m
+from regbench.specs import apply_param_overrides, resolve
+from regbench.success import parse_success
+from regbench.testing import registrar_checks
+from regbench.types import PointCloud
+
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+DEMO = DATA / "3dmatch-geotransformer-demo"
+KITCHEN = DATA / "3dmatch-redkitchen-predator"
+_reg = o3d.pipelines.registration
+
+# The conformance fixture is ~1 m across, so the voxel and radii are set for that scale (the 5 cm default
+# suits room-sized 3DMatch fragments). RANSAC runs its full budget (confidence 1.0, 2e5 iterations): with
+# the early stop at 0.999, frr alone lands 1–4° off on this fixture, outside the suite's 2° for global
+# methods (measured over 6 Open3D seeds; with the full budget the worst was 1.3° / 1%). FGR's error over
+# 10 seeds at these settings was 0.7–3.4° (median 1.2°): it passes with the suite's seed, but a coarse
+# global method this close to 2° is not guaranteed to under every seed.
+FACTORIES = {
+    "fgr": lambda: FastGlobalRegistration(voxel_size=0.01, normal_factor=2.0, feature_factor=10.0),
+    "frr": lambda: FPFHRansac(voxel_size=0.03, max_iteration=200_000, confidence=1.0),
+    "frr-icp": lambda: FPFHRansacICP(voxel_size=0.03),
+}
+CHECKS = [
+    (f"{name}:{cid}", check) for name, make in FACTORIES.items() for cid, check in registrar_checks(make)
+]
+
+
+@pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[c for c, _ in CHECKS])
+def test_conformance(check_id: str, check) -> None:
+    check()
+
+
+def require(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"shared data not present: {path} (a checkout without ../shared/data?)")
+    return path
+
+
+def demo_pair() -> tuple[PointCloud, PointCloud, np.ndarray]:
+    root = require(DEMO)
+    return (
+        PointCloud(np.load(root / "src.npy")),
+        PointCloud(np.load(root / "ref.npy")),
+        np.load(root / "gt.npy"),
+    )
+
+
+def open3d_tutorial_frr_icp(source: np.ndarray, target: np.ndarray, v: float, seed: int) -> np.ndarray:
+    """Open3D's current global-registration tutorial, written out directly (the reference)."""
+
+    def prepare(points: np.ndarray) -> tuple[o3d.geometry.PointCloud, _reg.Feature]:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.copy()))
+        down = pcd.voxel_down_sample(v)
+        down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
+        return down, _reg.compute_fpfh_feature(
+            down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100)
+        )
+
+    (src_down, src_f), (tgt_down, tgt_f) = prepare(source), prepare(target)
+    o3d.utility.random.seed(seed)
+    coarse = _reg.registration_ransac_based_on_feature_matching(
+        src_down,
+        tgt_down,
+        src_f,
+        tgt_f,
+        True,
+        1.5 * v,
+        _reg.TransformationEstimationPointToPoint(False),
+        3,
+        [
+            _reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+            _reg.CorrespondenceCheckerBasedOnDistance(1.5 * v),
+        ],
+        _reg.RANSACConvergenceCriteria(100000, 0.999),
+    )
+    full_src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source.copy()))
+    full_tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target.copy()))
+    full_tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
+    fine = _reg.registration_icp(
+        full_src, full_tgt, 0.4 * v, coarse.transformation, _reg.TransformationEstimationPointToPlane()
+    )
+    return np.asarray(fine.transformation)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(5))
+def test_frr_icp_tutorial_matches_open3d_on_the_3dmatch_demo(seed: int) -> None:
+    source, target, gt = demo_pair()
+    registrar = resolve("frr-icp@tutorial").build()
+    registrar.seed = seed
+    T = registrar.register(source, target, init=np.eye(4), rng=np.random.default_rng(0)).T
+    expected = open3d_tutorial_frr_icp(source.points, target.points, 0.05, seed)
+    np.testing.assert_allclose(T, expected, rtol=0, atol=1e-12)
+    assert parse_success("3dmatch").evaluate({"rre_deg": rre_deg(T, gt), "rte_m": rte_m(T, gt)}) is True
+
+
+def test_frr_icp_equals_the_chain_frr_plus_icp() -> None:
+    source, target, _ = demo_pair()
+    rng = np.random.default_rng(0)
+    for icp_label, method, extra in (
+        ("icp", "point-to-point", []),
+        ("icp-plane", "point-to-plane", ["normal_radius=0.1"]),
+    ):
+        chain = {f"frr+{icp_label}": resolve(f"frr+{icp_label}")}
+        overrides = ["frr.seed=7", f"{icp_label}.max_correspondence_distance=0.02", *extra]
+        apply_param_overrides(chain, [f"frr+{icp_label}.{o}" for o in overrides])
+        T_chain = chain[f"frr+{icp_label}"].build().register(source, target, init=np.eye(4), rng=rng).T
+        single = FPFHRansacICP(seed=7, icp_method=method)
+        T_single = single.register(source, target, init=np.eye(4), rng=rng).T
+        np.testing.assert_allclose(T_single, T_chain, rtol=0, atol=1e-12)
+
+
+def test_tof_seed_preset_records_the_legacy_criteria_mapping() -> None:
+    spec = resolve("frr-icp@tof-seed")
+    params = spec.params()
+    assert params["mutual_filter"] is False and params["ransac_n"] == 4
+    assert (params["max_iteration"], params["confidence"]) == (4_000_000, 1.0)
+    assert params["icp_method"] == "point-to-point"
+    assert "4e6" in FPFHRansacICP.presets["tof-seed"].doc and "1.0" in FPFHRansacICP.presets["tof-seed"].doc
+    assert resolve("frr@tutorial").params()["mutual_filter"] is True
+
+
+def test_every_distance_is_a_multiple_of_the_voxel() -> None:
+    frr = FPFHRansacICP(voxel_size=0.02)
+    assert frr.recipe().normal_factor * frr.voxel_size == pytest.approx(0.04)
+    assert frr.refinement().max_correspondence_distance == pytest.approx(0.008)
+    assert FastGlobalRegistration(voxel_size=0.02).option().maximum_correspondence_distance == pytest.approx(
+        0.01
+    )
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"voxel_size": 0},
+        {"ransac_n": 2},
+        {"confidence": 1.5},
+        {"edge_length": 0},
+        {"icp_method": "p2p"},
+        {"seed": 1.5},
+        {"max_iteration": 0},
+    ],
+)
+def test_bad_params_are_rejected(bad: dict) -> None:
+    with pytest.raises(ConfigError, match=next(iter(bad))):
+        FPFHRansacICP(**bad).check_params()
+
+
+def test_voxel_too_coarse_for_the_cloud_is_a_clear_error() -> None:
+    pts = np.random.default_rng(0).uniform(0, 0.01, size=(100, 3))
+    with pytest.raises(ValueError, match="source: only 1 points remain"):
+        FPFHRansac(voxel_size=1.0).register(
+            PointCloud(pts), PointCloud(pts), init=np.eye(4), rng=np.random.default_rng(0)
+        )
+
+
+@pytest.mark.slow
+def test_redkitchen_low_overlap_pair_is_an_ok_record_and_a_3dmatch_miss(tmp_path: Path) -> None:
+    """21 ↔ 34 (≈25% overlap): the tutorial recipe fails here, and the summary must say so honestly."""
+    from regbench import api
+
+    root = require(KITCHEN)
+    # T_21←34 from MANIFEST §7 (the 3DLoMatch block; 3DMatch's gt.log does not list this pair).
+    gt = (
+        "-0.455262791 -0.674319721 0.581230622 -1.796732970 0.526546951 0.322440636 0.786464376 -0.772399229 "
+    )
+    gt += "-0.717836782 0.664233294 0.208264182 1.131367600 0 0 0 1"
+    (tmp_path / "pairs.csv").write_text(
+        "pair_id,source,target,gt\n"
+        f"kitchen-21-34,{root / 'cloud_bin_34.npy'},{root / 'cloud_bin_21.npy'},{gt}\n"
+    )
+    result = api.run(
+        methods=["frr-icp@tutorial"],
+        dataset="files",
+        dataset_root=str(tmp_path / "pairs.csv"),
+        success="3dmatch",
+        taus=[0.05],
+        out_root=tmp_path / "results",
+    )
+    from regbench.summaries import load_run
+
+    records = load_run(result.run_dir).records
+    assert list(records["status"]) == ["ok"]
+    row = result.summary.iloc[0]
+    assert row["n_ok"] == 1 and row["success"] == 0.0
+    assert row["rre_deg_median"] > 15.0
