@@ -178,11 +178,11 @@ def _to_cloud(path: Path, cols: _Columns, unit_scale: float) -> PointCloud:
         raise _fail(path, "the cloud is empty")
     bad = int(np.count_nonzero(~np.isfinite(points).all(axis=1)))
     if bad:
-        raise _fail(path, f"{bad} points hold NaN or infinite coordinates")
+        raise _fail(path, f"{bad} of {len(points)} points have NaN or infinite coordinates")
     if cols.normals is not None:
         bad = int(np.count_nonzero(~np.isfinite(cols.normals).all(axis=1)))
         if bad:
-            raise _fail(path, f"{bad} normals hold NaN or infinite values")
+            raise _fail(path, f"{bad} of {len(points)} normals have NaN or infinite values")
     try:
         return PointCloud(points * unit_scale, cols.normals, cols.colors)
     except InvalidInputError as exc:

@@ -4,7 +4,8 @@ The library functions behind each CLI command are importable from here lazily, s
 stays cheap (no Open3D, no pandas) until one is used::
 
     import regbench
-    run_dir = regbench.run(methods=["icp"], dataset="synthetic", pairs=4)
+    result = regbench.run(methods=["icp"], dataset="synthetic", pairs=4)
+    print(result.summary, result.run_dir)
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ Each is callable from Python; the CLI only parses flags, calls one of these and 
 
 from __future__ import annotations
 
+import json
 import logging
 import sys
 from collections.abc import Callable, Sequence
@@ -86,9 +87,10 @@ def run(
     """
     spec = spec or RunSpec(**fields)
     prepared = prepare(spec)
+    setup_times = setup_registrars(prepared)  # a setup failure leaves no run folder behind
     run_dir = create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
     info = _run_info(prepared, argv)
-    return _execute_in(run_dir, prepared, info, on_start=on_start, on_record=on_record)
+    return _execute_in(run_dir, prepared, info, setup_times, on_start=on_start, on_record=on_record)
 
 
 def resume(
@@ -108,13 +110,38 @@ def resume(
             f"{run_dir}: schema version {info.get('schema_version')}, expected {SCHEMA_VERSION}"
         )
     prepared = prepare(RunSpec.from_dict(info["spec"]))
+    _check_resumable(run_dir, prepared, info)
+    setup_times = setup_registrars(prepared)
+    info.setdefault("resumes", []).append({"argv": list(argv or sys.argv), "at": utc_now()})
+    return _execute_in(run_dir, prepared, info, setup_times, on_start=on_start, on_record=on_record)
+
+
+def _check_resumable(run_dir: Path, prepared: PreparedRun, info: dict[str, Any]) -> None:
+    """Refuse to mix records made under different inputs, registrar params or perturbation cells."""
+    changed = []
     if prepared.input_hash != info["dataset"]["input_hash"]:
+        changed.append("the dataset's inputs (input hash)")
+    if _as_json(prepared.registrar_params()) != _as_json(info.get("registrars")):
+        changed.append("the registrars' parameters")
+    if [c.canonical() for c in prepared.cells] != info.get("cells"):
+        changed.append("the perturbation cells")
+    if changed:
         raise ConfigError(
-            f"{run_dir}: the dataset's inputs changed since the run started (input hash differs)",
+            f"{run_dir}: {' and '.join(changed)} changed since the run started, so resuming would mix "
+            "records",
             hint="start a new run instead of resuming",
         )
-    info.setdefault("resumes", []).append({"argv": list(argv or sys.argv), "at": utc_now()})
-    return _execute_in(run_dir, prepared, info, on_start=on_start, on_record=on_record)
+    if info.get("regbench_version") != __version__:
+        log.warning(
+            "%s was started with regbench %s, resumed with %s",
+            run_dir,
+            info.get("regbench_version"),
+            __version__,
+        )
+
+
+def _as_json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=str)
 
 
 def _run_info(prepared: PreparedRun, argv: Sequence[str] | None) -> dict[str, Any]:
@@ -148,6 +175,7 @@ def _execute_in(
     run_dir: Path,
     prepared: PreparedRun,
     info: dict[str, Any],
+    setup_times: dict[str, float],
     *,
     on_start: StartCallback | None,
     on_record: RecordCallback | None,
@@ -158,7 +186,6 @@ def _execute_in(
     store = RecordStore(run_dir / STORE)
     try:
         log.info("run %s: %d jobs, %d already recorded", run_dir.name, len(prepared.jobs), len(store))
-        setup_times = setup_registrars(prepared)
         done = store.keys()
         todo = sum(job.key not in done for job in prepared.jobs)
         if on_start:
@@ -172,6 +199,7 @@ def _execute_in(
         info["status"] = "complete"
         return RunResult(run_dir, outcome, *_finish(run_dir, store, prepared.criterion))
     except RegbenchError:
+        info["status"] = "failed"
         raise
     except Exception as exc:
         log.exception("unexpected error")
@@ -198,7 +226,7 @@ def _finish(
     wide = wide_table(store.records_frame(), store.metrics_frame())
     if wide.empty:
         return pd.DataFrame(), criterion
-    summary = summarize(wide, criterion)
+    summary = summarize(wide, criterion, strict=False)
     write_records_csv(run_dir / "records.csv", store)
     for fmt, render in RENDERERS.items():
         (run_dir / f"summary.{fmt}").write_text(render(summary))
@@ -206,9 +234,12 @@ def _finish(
 
 
 def write_records_csv(path: Path, store: RecordStore) -> None:
-    """One row per record: keys, status, times, every metric, and the transforms as JSON (16 numbers)."""
+    """One row per record: keys, status, times, every metric; dict columns as JSON, transforms as 16
+    comma-separated numbers (row-major)."""
     records = store.records_frame()
     wide = wide_table(records, store.metrics_frame())
+    for name in ("registrar_params", "perturbation", "stage_times", "diagnostics", "meta"):
+        wide[name] = wide[name].map(lambda d: json.dumps(d, sort_keys=True, default=str))
     for name in ("T_init", "T_est", "T_gt"):
         wide[name] = records[name].map(
             lambda T: None if T is None else ",".join(f"{v:.17g}" for v in T.ravel())

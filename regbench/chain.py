@@ -42,7 +42,8 @@ class Chain(Registrar):
         return self._info
 
     def get_params(self) -> dict[str, Any]:
-        return {label: step.get_params() for label, step in self.steps}
+        """Params per step, keyed ``"<position>:<label>"`` so that ``icp+icp`` keeps both."""
+        return {f"{k}:{label}": step.get_params() for k, (label, step) in enumerate(self.steps)}
 
     def check_params(self) -> None:
         for _, step in self.steps:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import logging
 from dataclasses import dataclass
 from functools import cache
 from importlib.metadata import entry_points
@@ -17,6 +18,8 @@ from typing import Any
 from regbench.dataset import Dataset
 from regbench.errors import ConfigError, UnknownNameError
 from regbench.registrar import PLUGIN_API, Registrar
+
+log = logging.getLogger("regbench")
 
 REGISTRAR_GROUP = "regbench.registrars"
 DATASET_GROUP = "regbench.datasets"
@@ -52,9 +55,30 @@ def _entries(group: str) -> dict[str, PluginEntry]:
     for ep in entry_points(group=group):
         dist = ep.dist
         origin = f"{dist.metadata['Name']} {dist.version}" if dist is not None else "unknown distribution"
-        # The first declaration wins, so a plug-in cannot silently replace a built-in of the same name.
-        found.setdefault(ep.name, PluginEntry(ep.name, ep.value, group, origin))
+        entry = PluginEntry(ep.name, ep.value, group, origin)
+        kept = found.get(ep.name)
+        if kept is None:
+            found[ep.name] = entry
+            continue
+        # A plug-in never replaces a built-in (sys.path order must not decide what `icp` means); between
+        # two plug-ins the first on the path wins. Either way the user is told.
+        winner = entry if _is_builtin(entry) and not _is_builtin(kept) else kept
+        loser = kept if winner is entry else entry
+        found[ep.name] = winner
+        if (winner.distribution, winner.target) != (loser.distribution, loser.target):
+            log.warning(
+                "%s %r is declared by %s and by %s; using %s's",
+                group,
+                ep.name,
+                winner.distribution,
+                loser.distribution,
+                winner.distribution,
+            )
     return dict(sorted(found.items()))
+
+
+def _is_builtin(entry: PluginEntry) -> bool:
+    return entry.distribution.split(" ", 1)[0] == "regbench"
 
 
 def registrar_entries() -> dict[str, PluginEntry]:

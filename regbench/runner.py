@@ -18,6 +18,7 @@ import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -78,12 +79,20 @@ def job_key(label: str, dataset: str, pair_id: str, cell: str, repeat: int) -> s
 
 
 def apply_threads(threads: int) -> None:
-    """Fix the thread count of the numerical back-ends for this process.
+    """Fix the thread count of the numerical back-ends for this process (for the rest of its life).
 
-    OpenMP (Open3D) reads ``OMP_NUM_THREADS`` when its first parallel region starts, so this must run
-    before the first registration; torch is set directly when it is loaded.
+    The process is pinned to ``threads`` of its cores (``sched_setaffinity``, where the OS has it), which
+    also sizes Open3D's TBB pool when Open3D is first imported after this call; OpenMP reads
+    ``OMP_NUM_THREADS``; torch is set directly when it is loaded. The CLI calls this before any registrar
+    module is imported; a library caller who imported Open3D earlier keeps Open3D's pool size.
     """
     os.environ["OMP_NUM_THREADS"] = str(threads)
+    if hasattr(os, "sched_setaffinity"):
+        cores = sorted(os.sched_getaffinity(0))
+        if threads < len(cores):
+            os.sched_setaffinity(0, set(cores[:threads]))
+            if "open3d" in sys.modules:
+                log.debug("open3d was imported before --threads %d took effect", threads)
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_num_threads(threads)
@@ -194,19 +203,21 @@ def execute(
     """Run every job whose key is not yet in ``store``; write each record as it finishes.
 
     The first Ctrl-C (SIGINT) stops the run after the job in progress has been recorded, by raising
-    KeyboardInterrupt between jobs; a second one interrupts at once. Either way the store holds every
+    KeyboardInterrupt between jobs; a second one ends the process at once. Either way the store holds every
     finished job exactly once (one transaction per record).
     """
-    with _interrupt_between_jobs() as interrupted:
+    with _interrupt_between_jobs(store.path.parent) as interrupted:
         return _execute(prepared, store, setup_times, on_record, interrupted)
 
 
 @contextmanager
-def _interrupt_between_jobs() -> Iterator[threading.Event]:
-    """Turn the first SIGINT into a flag checked between jobs.
+def _interrupt_between_jobs(run_dir: Path) -> Iterator[threading.Event]:
+    """Turn the first SIGINT into a flag checked between jobs; a second one kills the process at once.
 
-    A KeyboardInterrupt raised inside native code (Open3D's OpenMP loops) can crash the process, so the
-    interrupt is deferred to a point where only Python runs.
+    Python cannot interrupt native code (Open3D's C++ loops), and a KeyboardInterrupt raised while it
+    returns can crash the process, so the first interrupt waits for the job in progress. The second gets
+    the default action (the process ends there); the store is transactional, so every record written
+    before stays intact and ``--resume`` continues.
     """
     flag = threading.Event()
     if threading.current_thread() is not threading.main_thread():
@@ -214,10 +225,13 @@ def _interrupt_between_jobs() -> Iterator[threading.Event]:
         return
 
     def handler(signum: int, frame: Any) -> None:
-        if flag.is_set():
-            raise KeyboardInterrupt
         flag.set()
-        log.warning("interrupt: stopping after the job in progress (Ctrl-C again to stop now)")
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        log.warning(
+            "interrupt: stopping after the job in progress (Ctrl-C again to stop now; the records "
+            "written so far are safe, resume with: regbench run --resume %s)",
+            run_dir,
+        )
 
     previous = signal.signal(signal.SIGINT, handler)
     try:
@@ -239,7 +253,7 @@ def _execute(
     default_tau = ds.default_tau()
     taus = spec.taus or ([default_tau] if default_tau else [])
     if not taus:
-        log.info("no τ for %s: hit rate and inlier RMSE are left out (pass --tau METRES)", ds.name)
+        log.warning("no τ for dataset %s: hit rate and inlier RMSE are left out (pass --tau METRES)", ds.name)
     for pair_id, groups in _groups(prepared, store.keys()):
         try:
             base = ds.load(pair_id)

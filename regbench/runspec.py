@@ -57,8 +57,12 @@ class RunSpec:
     label: str | None = None
 
     def resolved_threads(self) -> int:
-        """The thread count each job runs with: the flag, else every core (jobs run one at a time)."""
-        return self.threads or max(1, os.cpu_count() or 1)
+        """The thread count each job runs with: the flag, else every core this process may use (jobs run
+        one at a time)."""
+        if self.threads:
+            return self.threads
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        return max(1, cores or 1)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -75,20 +75,29 @@ class RegistrarSpec:
         return Chain(steps=[(s.label, s.build()) for s in self.steps])
 
     def params(self) -> dict[str, Any]:
-        """The params to record: a flat dict for one step, ``{step label: params}`` for a chain."""
+        """The params to record: a flat dict for one step, ``{"<position>:<label>": params}`` for a chain."""
         if len(self.steps) == 1:
             return dict(self.steps[0].params)
-        return {s.label: dict(s.params) for s in self.steps}
+        return {f"{k}:{s.label}": dict(s.params) for k, s in enumerate(self.steps)}
 
     def set_param(self, key: str, value: Any) -> None:
         """Set one param (``KEY``, or ``STEP.KEY`` in a chain) after checking the registrar accepts it."""
         step_name, _, bare = key.rpartition(".")
         if step_name:
-            matches = [s for s in self.steps if step_name in (s.label, s.name)]
+            matches = [
+                s
+                for k, s in enumerate(self.steps)
+                if step_name in (s.label, s.name, str(k), f"{k}:{s.label}")
+            ]
             if not matches:
                 raise ConfigError(
                     f"--param {self.label}.{key}: {step_name!r} is not a step of {self.label!r}",
-                    hint=f"steps: {', '.join(s.label for s in self.steps)}",
+                    hint=f"steps: {', '.join(f'{k}:{s.label}' for k, s in enumerate(self.steps))}",
+                )
+            if len(matches) > 1:
+                raise ConfigError(
+                    f"--param {self.label}.{key}: {self.label!r} has several {step_name!r} steps",
+                    hint=f"name the step by position, e.g. {self.label}.1.{bare}",
                 )
         else:
             bare = key
@@ -97,7 +106,8 @@ class RegistrarSpec:
                 raise ConfigError(
                     f"--param {self.label}.{key}: several steps accept {key!r}",
                     hint=f"write it as {self.label}.STEP.{key} with STEP one of "
-                    f"{', '.join(s.label for s in matches)}",
+                    f"{', '.join(f'{k}:{s.label}' for k, s in enumerate(self.steps) if s in matches)} "
+                    "(a label or a position)",
                 )
             if not matches:
                 matches = self.steps[:1]

@@ -65,7 +65,8 @@ class SuccessCriterion:
     def describe(self) -> str:
         """``name (rule, rule…)`` for tables and logs."""
         rules = ", ".join(str(r) for r in self.rules)
-        return self.name if self.name == rules else f"{self.name} ({rules})"
+        same = self.name.replace(" ", "") == rules.replace(" ", "")
+        return rules if same else f"{self.name} ({rules})"
 
 
 def _preset(name: str, spec: str, doc: str) -> SuccessCriterion:

@@ -9,6 +9,7 @@ cannot be evaluated (e.g. no ground truth).
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,7 @@ SUMMARY_METRICS = (
     "hit_rate",
     "inlier_rmse_m",
 )
+log = logging.getLogger("regbench")
 GROUP_COLUMNS = ("registrar", "dataset", "cell")
 
 
@@ -91,13 +93,25 @@ def success_column(wide: pd.DataFrame, criterion: SuccessCriterion) -> pd.Series
     return pd.Series(values, index=wide.index, dtype="object")
 
 
-def summarize(wide: pd.DataFrame, criterion: SuccessCriterion, *, by_run: bool = False) -> pd.DataFrame:
+def summarize(
+    wide: pd.DataFrame, criterion: SuccessCriterion, *, by_run: bool = False, strict: bool = True
+) -> pd.DataFrame:
     """The summary table: one row per registrar label × dataset (× cell, × run).
 
     Columns: n, n_ok, success (fraction), then mean / median / p90 of each metric over ok records,
     then the median registration time in seconds. The cell column is kept only when cells differ.
+    A criterion on a metric the records do not hold raises ConfigError (``strict``) or warns.
     """
     df = wide.copy()
+    missing = [r.key for r in criterion.rules if r.key not in df.columns]
+    if missing:
+        recorded = sorted(c for c in df.columns if c.split("@", 1)[0] in METRICS)
+        message = (
+            f"success {criterion.describe()} needs {', '.join(missing)}, which these records do not hold"
+        )
+        if strict:
+            raise ConfigError(message, hint=f"recorded metrics: {', '.join(recorded) or 'none'}")
+        log.warning("%s; success is left blank", message)
     df["success"] = success_column(df, criterion)
     df = df.rename(columns={"registrar_label": "registrar"})
     keys = [*(["run"] if by_run else []), *GROUP_COLUMNS]

@@ -38,6 +38,17 @@ class CentroidShift(Registrar):
         return Result(T=T)
 
 
+class ShadowICP(CentroidShift):
+    """Claims the name of a built-in."""
+
+
+class BrokenSetup(CentroidShift):
+    name = "broken-setup"
+
+    def setup(self, device="cpu"):
+        raise RuntimeError("weights file is corrupt")
+
+
 class ExplodingDataset(Dataset):
     """Loads pair 0, then hits a bug (not a PairLoadError) on pair 1."""
 
@@ -59,6 +70,8 @@ class ExplodingDataset(Dataset):
 ENTRY_POINTS = """
 [regbench.registrars]
 centroid-shift = regbench_demo_plugin:CentroidShift
+icp = regbench_demo_plugin:ShadowICP
+broken-setup = regbench_demo_plugin:BrokenSetup
 
 [regbench.datasets]
 exploding = regbench_demo_plugin:ExplodingDataset
@@ -116,3 +129,19 @@ def test_unexpected_error_exits_2_with_traceback_in_run_log(
     assert "Traceback" in log and "a bug inside the dataset plug-in" in log
     records = load_run(run_dir).records
     assert list(records["pair_id"]) == ["ok"]  # the record written before the bug is kept
+
+
+def test_a_plugin_cannot_replace_a_builtin(cli: RunCli, plugin_site: dict[str, str]) -> None:
+    listed = cli("list", env=plugin_site)
+    line = next(line for line in listed.stdout.splitlines() if line.startswith("│ icp "))
+    assert "regbench 0.1.0" in line
+    assert "'icp' is declared by regbench" in listed.stderr and "regbench-demo-plugin" in listed.stderr
+
+
+def test_setup_failure_exits_1_and_leaves_no_run_folder(
+    cli: RunCli, plugin_site: dict[str, str], tmp_path: Path
+) -> None:
+    res = cli("run", "--methods", "broken-setup", "--pairs", "1", env=plugin_site)
+    assert res.returncode == 1
+    assert "broken-setup: setup failed: RuntimeError: weights file is corrupt" in res.stderr
+    assert not (tmp_path / "results").exists()

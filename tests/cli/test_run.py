@@ -170,7 +170,7 @@ def test_param_and_config_variants_are_recorded(cli: RunCli, tmp_path: Path) -> 
     assert regs["icp"]["params"]["max_iteration"] == 50
     assert regs["tight-icp"]["params"]["max_correspondence_distance"] == 0.05
     assert regs["tight-icp"]["params"]["max_iteration"] == 30
-    assert regs["icp+icp-plane"]["params"]["icp-plane"]["max_iteration"] == 7
+    assert regs["icp+icp-plane"]["params"]["1:icp-plane"]["max_iteration"] == 7
     assert info["success_spec"] == "rre_deg<5,rte_m<0.05"
     assert set(summary_rows(run_dir).index) == {"icp", "tight-icp", "icp+icp-plane"}
 
@@ -180,3 +180,36 @@ def test_quiet_prints_no_chatter(cli: RunCli) -> None:
     assert res.returncode == 0
     assert res.stderr.strip() == ""
     assert "icp" in res.stdout
+
+
+def test_report_refuses_a_criterion_on_unrecorded_metrics(cli: RunCli, tmp_path: Path) -> None:
+    assert cli("run", "--pairs", "2", "--points", "800", "--methods", "icp").returncode == 0
+    (run_dir,) = run_dirs(tmp_path / "results")
+    # 800 points: the synthetic default τ is 0.02·√(5000/800) = 0.05 m, so only hit_rate@0.05 exists.
+    res = cli("report", str(run_dir), "--success", "hit_rate@0.3>0.6")
+    assert res.returncode == 1
+    assert (
+        "hit_rate@0.3" in res.stderr and "recorded metrics:" in res.stderr and "hit_rate@0.05" in res.stderr
+    )
+    assert cli("report", str(run_dir), "--success", "hit_rate@0.05>0.6").returncode == 0
+
+
+def test_records_csv_holds_json_and_exact_transforms(cli: RunCli, tmp_path: Path) -> None:
+    assert cli("run", "--pairs", "2", "--points", "800", "--methods", "icp").returncode == 0
+    (run_dir,) = run_dirs(tmp_path / "results")
+    csv = pd.read_csv(run_dir / "records.csv")
+    params = json.loads(csv.loc[0, "registrar_params"])
+    assert params["max_iteration"] == 30 and params["max_correspondence_distance"] is None
+    assert json.loads(csv.loc[0, "perturbation"])["perturb:spec"]
+    T = np.array([float(v) for v in csv.loc[0, "T_est"].split(",")]).reshape(4, 4)
+    assert np.array_equal(T, load_run(run_dir).records.loc[0, "T_est"])
+
+
+def test_resume_refuses_changed_registrar_params(cli: RunCli, tmp_path: Path) -> None:
+    assert cli("run", "--pairs", "2", "--points", "800", "--methods", "icp").returncode == 0
+    (run_dir,) = run_dirs(tmp_path / "results")
+    info = json.loads((run_dir / "run.json").read_text())
+    info["registrars"]["icp"]["params"]["max_iteration"] = 99  # as if the code's defaults had changed
+    (run_dir / "run.json").write_text(json.dumps(info))
+    res = cli("run", "--resume", str(run_dir))
+    assert res.returncode == 1 and "parameters changed" in res.stderr

@@ -251,7 +251,7 @@ def test_row_with_nan_cloud(folder: Path) -> None:
     pts[[1, 5, 9], 0] = np.nan
     np.save(folder / "clouds" / "nan.npy", pts)
     err = bad_row_error(folder, "clouds/a.npy,clouds/nan.npy,,")
-    assert "nan.npy" in str(err) and "3 points hold NaN" in str(err)
+    assert "nan.npy" in str(err) and "3 of " in str(err) and "points have NaN" in str(err)
 
 
 def test_row_with_empty_cloud(folder: Path) -> None:

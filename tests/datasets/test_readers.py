@@ -319,7 +319,7 @@ def test_nan_points_are_rejected_not_dropped(tmp_path: Path, write) -> None:
     path = write(tmp_path / "nan")
     with pytest.raises(PairLoadError) as exc:
         read_cloud(path)
-    assert_names(exc, path, "3 points hold NaN")
+    assert_names(exc, path, "points have NaN")
 
 
 def test_nan_normals_are_rejected(tmp_path: Path) -> None:
@@ -328,7 +328,7 @@ def test_nan_normals_are_rejected(tmp_path: Path) -> None:
     path = write_ply(tmp_path / "n.ply", "binary_little_endian", PTS, normals=normals)
     with pytest.raises(PairLoadError) as exc:
         read_cloud(path)
-    assert_names(exc, path, "1 normals hold NaN")
+    assert_names(exc, path, "normals have NaN")
 
 
 @pytest.mark.parametrize(

@@ -28,7 +28,7 @@ def test_chain_refines_from_first_estimate() -> None:
     result = reg.register(src, tgt, init=np.eye(4), rng=rng)
     np.testing.assert_allclose(result.T[:3, 3], [0.05, 0, 0], atol=1e-6)
     assert set(result.stage_times) == {"0:identity", "1:icp"}
-    assert set(spec.params()) == {"identity", "icp"}
+    assert set(spec.params()) == {"0:identity", "1:icp"}
 
 
 def test_variants_and_overrides() -> None:
@@ -42,8 +42,8 @@ def test_variants_and_overrides() -> None:
     )
     assert specs["tight"].params()["max_correspondence_distance"] == 0.05
     assert specs["tight"].params()["max_iteration"] == 5
-    assert specs["two"].params()["icp-plane"]["max_iteration"] == 7
-    assert specs["two"].params()["tight"]["max_correspondence_distance"] == 0.05
+    assert specs["two"].params()["1:icp-plane"]["max_iteration"] == 7
+    assert specs["two"].params()["0:tight"]["max_correspondence_distance"] == 0.05
     assert specs["icp"].params()["relative_rmse"] == 0
 
 
@@ -69,6 +69,16 @@ def test_errors_name_the_problem() -> None:
 def _build(spec, **params):
     spec.steps[0].params.update(params)
     return spec.build()
+
+
+def test_repeated_steps_keep_their_own_params() -> None:
+    specs = {"icp+icp": resolve("icp+icp")}
+    with pytest.raises(ConfigError, match="several 'icp' steps"):
+        apply_param_overrides(specs, ["icp+icp.icp.max_iteration=3"])
+    apply_param_overrides(specs, ["icp+icp.1.max_iteration=3"])
+    params = specs["icp+icp"].params()
+    assert params["0:icp"]["max_iteration"] == 30 and params["1:icp"]["max_iteration"] == 3
+    assert specs["icp+icp"].build().get_params() == params
 
 
 def test_parse_value_reads_toml_literals() -> None:

@@ -1,0 +1,282 @@
+"""Preprocessing stages applied to a pair before the registrar sees it (denoising, cropping, downsampling).
+
+A pipeline is written as stages separated by commas, each ``NAME`` or ``NAME:KEY=VALUE:KEY=VALUE``::
+
+    sor:nb_neighbors=20:std_ratio=2.0,voxel:size=0.01
+
+Its canonical text is the pipeline's label, which every record carries and tables can group by. Each
+stage acts on the source (the sensor data) unless ``on=target`` or ``on=both``. Stages keep per-point
+labels, so relative-outlier metrics can be measured before and after (:func:`relative_outliers`).
+
+The statistical and radius filters follow Open3D's ``remove_statistical_outlier`` /
+``remove_radius_outlier`` semantics (a test compares them), computed here with scipy so the core stays
+free of Open3D.
+"""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from regbench.errors import ConfigError
+from regbench.geometry import transform_points
+from regbench.types import Pair, PointCloud
+
+StageFn = Callable[..., PointCloud]
+
+
+def statistical_outlier_removal(
+    cloud: PointCloud, *, nb_neighbors: int = 20, std_ratio: float = 2.0
+) -> PointCloud:
+    """Drop points whose mean distance to their ``nb_neighbors`` nearest neighbours (the point itself
+    included, as Open3D counts it) exceeds the cloud-wide mean by more than ``std_ratio`` standard
+    deviations."""
+    if len(cloud) == 0:
+        return cloud
+    k = min(int(nb_neighbors), len(cloud))
+    d, _ = cKDTree(cloud.points).query(cloud.points, k=k, workers=-1)
+    mean = np.asarray(d).reshape(len(cloud), -1).mean(axis=1)
+    # Open3D uses the sample standard deviation (n − 1) of the per-point means.
+    limit = mean.mean() + std_ratio * (mean.std(ddof=1) if len(mean) > 1 else 0.0)
+    return cloud.subset(np.flatnonzero(mean < limit))
+
+
+def radius_outlier_removal(cloud: PointCloud, *, nb_points: int = 16, radius: float = 0.05) -> PointCloud:
+    """Keep points with at least ``nb_points`` points (themselves included) within ``radius`` metres."""
+    if len(cloud) == 0:
+        return cloud
+    counts = cKDTree(cloud.points).query_ball_point(cloud.points, r=radius, return_length=True, workers=-1)
+    return cloud.subset(np.flatnonzero(np.asarray(counts) >= nb_points))
+
+
+def crop_box(
+    cloud: PointCloud,
+    *,
+    xmin: float = -math.inf,
+    xmax: float = math.inf,
+    ymin: float = -math.inf,
+    ymax: float = math.inf,
+    zmin: float = -math.inf,
+    zmax: float = math.inf,
+) -> PointCloud:
+    """Keep the points inside an axis-aligned box (metres, in the cloud's own frame)."""
+    lo, hi = np.array([xmin, ymin, zmin]), np.array([xmax, ymax, zmax])
+    inside = np.all((cloud.points >= lo) & (cloud.points <= hi), axis=1)
+    return cloud.subset(np.flatnonzero(inside))
+
+
+def voxel_downsample(cloud: PointCloud, *, size: float = 0.01) -> PointCloud:
+    """One point per occupied voxel of edge ``size`` metres: the mean of its points (normals and colours
+    averaged, the most common label kept)."""
+    if len(cloud) == 0:
+        return cloud
+    keys = np.floor((cloud.points - cloud.points.min(axis=0)) / size).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+
+    def mean(a: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(counts), a.shape[1]))
+        np.add.at(out, inverse, a)
+        return out / counts[:, None]
+
+    normals = None
+    if cloud.normals is not None:
+        n = mean(cloud.normals)
+        normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    labels = None
+    if cloud.labels is not None:
+        pairs, pair_counts = np.unique(np.stack([inverse, cloud.labels], 1), axis=0, return_counts=True)
+        order = np.lexsort((-pair_counts, pairs[:, 0]))  # per voxel, the most frequent label first
+        first = np.unique(pairs[order, 0], return_index=True)[1]
+        labels = pairs[order[first], 1]
+    colors = None if cloud.colors is None else np.clip(mean(cloud.colors), 0.0, 1.0)
+    return PointCloud(mean(cloud.points), normals, colors, labels)
+
+
+def estimate_normals(cloud: PointCloud, *, k: int = 30, orient: str = "sensor") -> PointCloud:
+    """PCA normals over the ``k`` nearest neighbours; ``orient=sensor`` turns each toward the origin (the
+    camera of a depth frame in its own coordinates), ``+z`` toward +z, ``none`` leaves the PCA sign."""
+    if orient not in ("sensor", "+z", "none"):
+        raise ConfigError(f"normals: orient must be sensor, +z or none, got {orient!r}")
+    if len(cloud) < 3:
+        return cloud
+    _, idx = cKDTree(cloud.points).query(cloud.points, k=min(int(k), len(cloud)), workers=-1)
+    nbrs = cloud.points[idx]
+    centred = nbrs - nbrs.mean(axis=1, keepdims=True)
+    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
+    normals = vecs[:, :, 0]  # eigenvector of the smallest eigenvalue
+    if orient != "none":
+        toward = -cloud.points if orient == "sensor" else np.array([0.0, 0.0, 1.0])
+        flip = np.einsum("ij,ij->i", normals, np.broadcast_to(toward, normals.shape)) < 0
+        normals[flip] *= -1
+    return PointCloud(cloud.points, normals, cloud.colors, cloud.labels)
+
+
+@dataclass(frozen=True)
+class StageDef:
+    fn: StageFn
+    doc: str
+
+
+STAGES: dict[str, StageDef] = {
+    "sor": StageDef(statistical_outlier_removal, "statistical outlier removal (nb_neighbors, std_ratio)"),
+    "radius": StageDef(radius_outlier_removal, "radius outlier removal (nb_points, radius m)"),
+    "crop": StageDef(crop_box, "crop to a box (xmin … zmax, metres)"),
+    "voxel": StageDef(voxel_downsample, "voxel downsampling (size m)"),
+    "normals": StageDef(estimate_normals, "PCA normals (k, orient = sensor | +z | none)"),
+}
+_ON = ("source", "target", "both")
+
+
+def _stage_params(name: str) -> dict[str, Any]:
+    sig = inspect.signature(STAGES[name].fn)
+    return {p.name: p.default for p in sig.parameters.values() if p.kind is p.KEYWORD_ONLY}
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage with its parameters (``on`` says which clouds it changes)."""
+
+    name: str
+    params: tuple[tuple[str, Any], ...] = ()
+    on: str = "source"
+
+    def text(self) -> str:
+        items = [f"{k}={_fmt(v)}" for k, v in self.params]
+        if self.on != "source":
+            items.append(f"on={self.on}")
+        return ":".join([self.name, *items])
+
+    def apply(self, cloud: PointCloud) -> PointCloud:
+        return STAGES[self.name].fn(cloud, **dict(self.params))
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
+        return str(int(v))
+    return str(v)
+
+
+def _parse_value(stage: str, key: str, text: str, default: Any) -> Any:
+    if isinstance(default, str):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(f"preprocessing stage {stage}: {key}={text!r} is not a number") from None
+    if isinstance(default, int) and not isinstance(default, bool):
+        if not value.is_integer():
+            raise ConfigError(f"preprocessing stage {stage}: {key} must be an integer, got {text!r}")
+        value = int(value)
+    is_bound = key in ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")  # box bounds may be any number
+    if not is_bound and not value > 0:
+        raise ConfigError(f"preprocessing stage {stage}: {key} must be positive, got {text!r}")
+    return value
+
+
+def _hint(word: str, options: list[str]) -> str:
+    close = difflib.get_close_matches(word, options, n=1)
+    return (
+        f"did you mean {close[0]!r}? (one of {', '.join(options)})"
+        if close
+        else f"one of {', '.join(options)}"
+    )
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    """An ordered list of stages; the empty pipeline changes nothing."""
+
+    stages: tuple[Stage, ...] = ()
+
+    @classmethod
+    def parse(cls, text: str) -> Pipeline:
+        """Parse ``"sor:nb_neighbors=20,voxel:size=0.01"``; errors name the stage and key."""
+        text = text.strip()
+        if text.lower() in ("", "none"):
+            return cls()
+        stages = []
+        for item in filter(None, (s.strip() for s in text.split(","))):
+            name, *pairs = item.split(":")
+            if name not in STAGES:
+                raise ConfigError(f"unknown preprocessing stage {name!r}", hint=_hint(name, list(STAGES)))
+            defaults = _stage_params(name)
+            params: dict[str, Any] = {}
+            on = "source"
+            for pair in pairs:
+                key, eq, value = pair.partition("=")
+                if not eq:
+                    raise ConfigError(f"preprocessing stage {name}: {pair!r} is not KEY=VALUE")
+                if key == "on":
+                    if value not in _ON:
+                        raise ConfigError(f"preprocessing stage {name}: on must be one of {', '.join(_ON)}")
+                    on = value
+                    continue
+                if key not in defaults:
+                    raise ConfigError(
+                        f"preprocessing stage {name}: unknown parameter {key!r}",
+                        hint=_hint(key, list(defaults)),
+                    )
+                params[key] = _parse_value(name, key, value, defaults[key])
+            stages.append(Stage(name, tuple(sorted(params.items())), on))
+        return cls(tuple(stages))
+
+    def canonical(self) -> str:
+        """The label: stages in order, their given parameters sorted."""
+        return ",".join(s.text() for s in self.stages)
+
+    def __bool__(self) -> bool:
+        return bool(self.stages)
+
+    def apply(self, pair: Pair) -> tuple[Pair, dict[str, float]]:
+        """The preprocessed pair and the seconds each stage took (``{"0:sor": …}``)."""
+        times: dict[str, float] = {}
+        source, target = pair.source, pair.target
+        for k, stage in enumerate(self.stages):
+            t0 = time.perf_counter()
+            if stage.on in ("source", "both"):
+                source = stage.apply(source)
+            if stage.on in ("target", "both"):
+                target = stage.apply(target)
+            times[f"{k}:{stage.name}"] = time.perf_counter() - t0
+        return pair.replace(source=source, target=target), times
+
+
+def oriented_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """PCA-oriented bounding box of (N,3) points: (centre (3,), axes (3,3) as columns, half extents (3,))."""
+    c = points.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov((points - c).T))
+    local = (points - c) @ vecs
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    centre = c + vecs @ ((lo + hi) / 2.0)
+    return centre, vecs, (hi - lo) / 2.0
+
+
+def object_inliers(pair: Pair, cloud: PointCloud, *, margin: float) -> np.ndarray | None:
+    """Which points of a source-frame ``cloud`` are object points (bool (N,)).
+
+    Labelled clouds: label 1 is the object. Otherwise the target (the object model) gives the object:
+    its oriented box, carried into the source frame by the inverse GT and inflated by ``margin`` metres.
+    ``None`` when neither labels nor ground truth exist.
+    """
+    if cloud.labels is not None:
+        return cloud.labels == 1
+    if pair.T_gt is None or len(pair.target) < 4:
+        return None
+    centre, axes, half = oriented_box(pair.target.points)
+    # Move the points into the model frame rather than the box into the source frame: same test.
+    local = (transform_points(pair.T_gt, cloud.points) - centre) @ axes
+    return np.all(np.abs(local) <= half + margin, axis=1)
+
+
+def relative_outliers(inliers: np.ndarray) -> float:
+    """RO = N_outliers / (N_inliers + N_outliers) of a cloud (ToF seed eq. 1); NaN for an empty cloud."""
+    return float(np.mean(~inliers)) if len(inliers) else math.nan
