@@ -50,11 +50,11 @@ def statistical_outlier_removal(
 
 
 def radius_outlier_removal(cloud: PointCloud, *, nb_points: int = 16, radius: float = 0.05) -> PointCloud:
-    """Keep points with at least ``nb_points`` points (themselves included) within ``radius`` metres."""
+    """Keep points with at least ``nb_points`` other points within ``radius`` metres (as Open3D counts)."""
     if len(cloud) == 0:
         return cloud
     counts = cKDTree(cloud.points).query_ball_point(cloud.points, r=radius, return_length=True, workers=-1)
-    return cloud.subset(np.flatnonzero(np.asarray(counts) >= nb_points))
+    return cloud.subset(np.flatnonzero(np.asarray(counts) - 1 >= nb_points))  # the count includes the point
 
 
 def crop_box(

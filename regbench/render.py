@@ -13,7 +13,7 @@ import pandas as pd
 
 from regbench.summaries import column_direction
 
-_KEY_COLUMNS = ("run", "registrar", "dataset", "cell", "n", "n_ok")
+_KEY_COLUMNS = ("run", "registrar", "dataset", "cell", "preprocess", "n", "n_ok")
 
 
 def to_csv(summary: pd.DataFrame) -> str:
@@ -63,7 +63,7 @@ def to_markdown(summary: pd.DataFrame) -> str:
     best = _best_rows(summary)
     lines = [
         "| " + " | ".join(cols) + " |",
-        "| " + " | ".join("---:" if c not in _KEY_COLUMNS[:4] else "---" for c in cols) + " |",
+        "| " + " | ".join("---:" if c not in _KEY_COLUMNS[:5] else "---" for c in cols) + " |",
     ]
     for i, cells in enumerate(_cells(summary)):
         shown = [f"**{v}**" if i in best.get(c, ()) else v for c, v in zip(cols, cells, strict=True)]
@@ -97,7 +97,7 @@ def to_latex(summary: pd.DataFrame) -> str:
     """A booktabs ``tabular`` (best values in \\textbf); needs ``\\usepackage{booktabs}``."""
     cols = list(summary.columns)
     best = _best_rows(summary)
-    align = "".join("l" if c in _KEY_COLUMNS[:4] else "r" for c in cols)
+    align = "".join("l" if c in _KEY_COLUMNS[:5] else "r" for c in cols)
     lines = [
         f"\\begin{{tabular}}{{{align}}}",
         "\\toprule",

@@ -28,13 +28,14 @@ from regbench.errors import ConfigError, InvalidInputError, PairLoadError, Regbe
 from regbench.geometry import rigid_defect
 from regbench.metrics import compute_metrics
 from regbench.perturb import PerturbationSpec, job_rng, subsample
+from regbench.preprocess import Pipeline, object_inliers, relative_outliers
 from regbench.registrar import Registrar
 from regbench.registry import dataset_class
 from regbench.runspec import RunSpec
 from regbench.specs import RegistrarSpec, apply_param_overrides, resolve
 from regbench.store import RecordStore
 from regbench.success import SuccessCriterion, parse_success
-from regbench.types import Pair, Record
+from regbench.types import MetricValue, Pair, Record
 
 log = logging.getLogger("regbench")
 
@@ -48,6 +49,7 @@ class Job:
     pair_id: str
     cell: str
     repeat: int
+    preprocess: str = ""
 
 
 @dataclass
@@ -59,6 +61,7 @@ class PreparedRun:
     registrars: dict[str, RegistrarSpec]
     built: dict[str, Registrar]
     cells: list[PerturbationSpec]
+    pipelines: list[Pipeline]
     criterion: SuccessCriterion
     jobs: list[Job]
     threads: int
@@ -73,9 +76,9 @@ class PreparedRun:
         }
 
 
-def job_key(label: str, dataset: str, pair_id: str, cell: str, repeat: int) -> str:
-    """A stable, readable job key: ``label|dataset|pair|cell|r<repeat>``."""
-    return f"{label}|{dataset}|{pair_id}|{cell}|r{repeat}"
+def job_key(label: str, dataset: str, pair_id: str, cell: str, repeat: int, preprocess: str = "") -> str:
+    """A stable, readable job key: ``label|dataset|pair|cell|preprocess|r<repeat>``."""
+    return f"{label}|{dataset}|{pair_id}|{cell}|{preprocess}|r{repeat}"
 
 
 def apply_threads(threads: int) -> None:
@@ -139,11 +142,18 @@ def prepare(spec: RunSpec) -> PreparedRun:
     cell_ids = list(dict.fromkeys(c.canonical() for c in cells))
     if len(cell_ids) != len(cells):
         raise ConfigError("two --perturb cells are the same after normalisation", hint=", ".join(cell_ids))
+    pipelines = [Pipeline.parse(p) for p in (spec.preprocess or [""])]
+    pre_ids = list(dict.fromkeys(p.canonical() for p in pipelines))
+    if len(pre_ids) != len(pipelines):
+        raise ConfigError(
+            "two --preprocess pipelines are the same after normalisation", hint=", ".join(pre_ids)
+        )
     jobs = [
-        Job(job_key(label, dataset.name, pid, cell, r), label, pid, cell, r)
+        Job(job_key(label, dataset.name, pid, cell, r, pre), label, pid, cell, r, pre)
         for pid in dataset.pair_ids()
         for cell in cell_ids
         for r in range(spec.repeats)
+        for pre in pre_ids
         for label in labels
     ]
     devices = {
@@ -151,7 +161,17 @@ def prepare(spec: RunSpec) -> PreparedRun:
         for label, reg in built.items()
     }
     return PreparedRun(
-        spec, dataset, registrars, built, cells, criterion, jobs, threads, devices, dataset.input_hash()
+        spec,
+        dataset,
+        registrars,
+        built,
+        cells,
+        pipelines,
+        criterion,
+        jobs,
+        threads,
+        devices,
+        dataset.input_hash(),
     )
 
 
@@ -183,14 +203,18 @@ def setup_registrars(prepared: PreparedRun) -> dict[str, float]:
     return times
 
 
-def _groups(prepared: PreparedRun, done: set[str]) -> Iterator[tuple[str, list[tuple[str, int, list[Job]]]]]:
-    """Jobs still to run, grouped by pair, then by (cell, repeat), in spec order."""
-    by_pair: dict[str, dict[tuple[str, int], list[Job]]] = {}
+Group = tuple[str, int, dict[str, list[Job]]]
+
+
+def _groups(prepared: PreparedRun, done: set[str]) -> Iterator[tuple[str, list[Group]]]:
+    """Jobs still to run, grouped by pair, then by (cell, repeat), then by preprocessing, in spec order."""
+    by_pair: dict[str, dict[tuple[str, int], dict[str, list[Job]]]] = {}
     for job in prepared.jobs:
         if job.key not in done:
-            by_pair.setdefault(job.pair_id, {}).setdefault((job.cell, job.repeat), []).append(job)
+            cells = by_pair.setdefault(job.pair_id, {})
+            cells.setdefault((job.cell, job.repeat), {}).setdefault(job.preprocess, []).append(job)
     for pid, cells in by_pair.items():
-        yield pid, [(cell, r, jobs) for (cell, r), jobs in cells.items()]
+        yield pid, [(cell, r, pres) for (cell, r), pres in cells.items()]
 
 
 def execute(
@@ -249,6 +273,8 @@ def _execute(
 ) -> Outcome:
     outcome = Outcome(interrupted=interrupted)
     cells = {c.canonical(): c for c in prepared.cells}
+    pipelines = {p.canonical(): p for p in prepared.pipelines}
+    measure_ro = any(prepared.pipelines)
     ds, spec = prepared.dataset, prepared.spec
     default_tau = ds.default_tau()
     taus = spec.taus or ([default_tau] if default_tau else [])
@@ -260,11 +286,11 @@ def _execute(
         except (PairLoadError, InvalidInputError) as exc:
             log.warning("pair %s skipped: %s", pair_id, exc)
             outcome.skipped_pairs.append(pair_id)
-            for _, _, jobs in groups:
-                for job in jobs:
+            for _, _, pres in groups:
+                for job in (j for jobs in pres.values() for j in jobs):
                     _write(store, outcome, _skipped_record(prepared, job, exc), job, on_record)
             continue
-        for cell, r, jobs in groups:
+        for cell, r, pres in groups:
             rng = job_rng(spec.seed, pair_id, cell, r)
             try:
                 pair = base
@@ -274,17 +300,16 @@ def _execute(
             except RegbenchError as exc:  # e.g. overlap cropping on a pair without GT
                 log.warning("pair %s, cell %r skipped: %s", pair_id, cell, exc)
                 outcome.skipped_pairs.append(pair_id)
-                for job in jobs:
+                for job in (j for jobs in pres.values() for j in jobs):
                     _write(store, outcome, _skipped_record(prepared, job, exc), job, on_record)
                 continue
-            for job in jobs:
-                _write(
-                    store,
-                    outcome,
-                    _run_job(prepared, job, pair, taus, setup_times[job.label]),
-                    job,
-                    on_record,
+            for pre, jobs in pres.items():
+                ready, extra = _preprocess(
+                    pair, pipelines[pre], margin=2.0 * (default_tau or 0.05), measure_ro=measure_ro
                 )
+                for job in jobs:
+                    record = _run_job(prepared, job, ready, taus, setup_times[job.label], extra)
+                    _write(store, outcome, record, job, on_record)
     return outcome
 
 
@@ -307,6 +332,7 @@ def _base_record(prepared: PreparedRun, job: Job, **fields: Any) -> Record:
         registrar_label=job.label,
         registrar_name=rs.name,
         registrar_params=rs.params(),
+        preprocess=job.preprocess,
         dataset=prepared.dataset.name,
         dataset_version=prepared.dataset.version,
         input_hash=prepared.input_hash,
@@ -330,7 +356,47 @@ def _perturbation_values(pair: Pair) -> dict[str, Any]:
     return {k: v for k, v in pair.meta.items() if k.startswith("perturb:")}
 
 
-def _run_job(prepared: PreparedRun, job: Job, pair: Pair, taus: list[float], setup_s: float) -> Record:
+@dataclass
+class _Preprocessed:
+    """What preprocessing adds to each record of one (pair, cell, repeat, pipeline)."""
+
+    seconds: float | None = None
+    stage_times: dict[str, float] = field(default_factory=dict)
+    metrics: list[MetricValue] = field(default_factory=list)
+
+
+def _preprocess(
+    pair: Pair, pipeline: Pipeline, *, margin: float, measure_ro: bool
+) -> tuple[Pair, _Preprocessed]:
+    """Apply a pipeline (timed apart) and measure relative outliers of the source before and after.
+
+    Relative outliers need to know which points are the object: labels, else the target's oriented box
+    carried into the source frame by the GT (inflated by ``margin`` metres). They are measured when the
+    source is labelled or ``measure_ro`` (the run compares pipelines), and left out when neither labels
+    nor GT say what the object is.
+    """
+    extra = _Preprocessed()
+    ready = pair
+    if pipeline:
+        t0 = time.perf_counter()
+        ready, extra.stage_times = pipeline.apply(pair)
+        extra.seconds = time.perf_counter() - t0
+    if measure_ro or pair.source.labels is not None:
+        before = object_inliers(pair, pair.source, margin=margin)
+        after = object_inliers(ready, ready.source, margin=margin)
+        if before is not None and after is not None:
+            ro_in, ro_out = relative_outliers(before), relative_outliers(after)
+            extra.metrics = [
+                MetricValue("ro_in", ro_in, "1"),
+                MetricValue("ro_out", ro_out, "1"),
+                MetricValue("delta_ro", ro_in - ro_out, "1"),
+            ]
+    return ready, extra
+
+
+def _run_job(
+    prepared: PreparedRun, job: Job, pair: Pair, taus: list[float], setup_s: float, extra: _Preprocessed
+) -> Record:
     registrar = prepared.built[job.label]
     rng = job_rng(prepared.spec.seed, "register", job.pair_id, job.cell, job.repeat)
     common: dict[str, Any] = {
@@ -342,6 +408,7 @@ def _run_job(prepared: PreparedRun, job: Job, pair: Pair, taus: list[float], set
         "n_source": len(pair.source),
         "n_target": len(pair.target),
         "time_setup_s": setup_s,
+        "time_preprocess_s": extra.seconds,
     }
     t0 = time.perf_counter()
     try:
@@ -372,9 +439,9 @@ def _run_job(prepared: PreparedRun, job: Job, pair: Pair, taus: list[float], set
         converged=bool(result.converged),
         iterations=result.iterations,
         time_register_s=elapsed,
-        stage_times=dict(result.stage_times),
+        stage_times={**{f"preprocess.{k}": v for k, v in extra.stage_times.items()}, **result.stage_times},
         diagnostics=dict(result.diagnostics),
-        metrics=compute_metrics(pair, T, taus=taus),
+        metrics=[*compute_metrics(pair, T, taus=taus), *extra.metrics],
         **common,
     )
 

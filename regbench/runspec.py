@@ -31,6 +31,8 @@ class RunSpec:
         dataset_options: further keyword options of the dataset.
         pairs, points, seed: the common dataset options (None = the dataset's default).
         perturb: perturbation cells (spec strings); ``None`` = the dataset's default perturbation.
+        preprocess: preprocessing pipelines (spec strings, see :mod:`regbench.preprocess`); each is run
+            as its own set of jobs. ``None`` = none.
         repeats: repeats per (pair, cell), each with its own random stream.
         taus: inlier distances τ in metres for hit rate / inlier RMSE; ``None`` = the dataset's default.
         success: success preset or rule string; ``None`` = the dataset's default.
@@ -49,6 +51,7 @@ class RunSpec:
     points: int | None = None
     seed: int = 0
     perturb: list[str] | None = None
+    preprocess: list[str] | None = None
     repeats: int = 1
     taus: list[float] | None = None
     success: str | None = None
@@ -111,7 +114,7 @@ def load_config(path: Path) -> dict[str, Any]:
         [dataset]
         name = "files"          # root = "pairs.csv", pairs = 10, points = 5000, seed = 0, + options
         [run]
-        repeats = 2             # seed, perturb, tau, success, threads, device, label
+        repeats = 2             # seed, perturb, preprocess, tau, success, threads, device, label
     """
     try:
         data = tomllib.loads(Path(path).read_text())
@@ -148,6 +151,9 @@ def load_config(path: Path) -> dict[str, Any]:
     if "perturb" in run:
         p = run.pop("perturb")
         out["perturb"] = [p] if isinstance(p, str) else list(p)
+    if "preprocess" in run:
+        p = run.pop("preprocess")
+        out["preprocess"] = [p] if isinstance(p, str) else list(p)
     if "tau" in run:
         t = run.pop("tau")
         out["taus"] = [float(x) for x in (t if isinstance(t, list) else [t])]

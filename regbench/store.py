@@ -52,6 +52,7 @@ _RECORD_COLUMNS: dict[str, str] = {
     "iterations": "INTEGER",
     "time_setup_s": "REAL",
     "time_register_s": "REAL",
+    "time_preprocess_s": "REAL",
     "stage_times": "TEXT",
     "diagnostics": "TEXT",
     "meta": "TEXT",

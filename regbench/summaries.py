@@ -32,9 +32,14 @@ SUMMARY_METRICS = (
     "chamfer_m",
     "hit_rate",
     "inlier_rmse_m",
+    "ro_in",
+    "ro_out",
+    "delta_ro",
 )
+GROUP_COLUMNS = ("registrar", "dataset", "cell", "preprocess")
+
+
 log = logging.getLogger("regbench")
-GROUP_COLUMNS = ("registrar", "dataset", "cell")
 
 
 @dataclass
@@ -115,8 +120,9 @@ def summarize(
     df["success"] = success_column(df, criterion)
     df = df.rename(columns={"registrar_label": "registrar"})
     keys = [*(["run"] if by_run else []), *GROUP_COLUMNS]
-    if df["cell"].nunique() <= 1:
-        keys.remove("cell")
+    for optional in ("cell", "preprocess"):  # shown only when a run has several
+        if optional not in df.columns or df[optional].fillna("").nunique() <= 1:
+            keys.remove(optional)
     metric_cols = [c for c in df.columns if c.split("@", 1)[0] in SUMMARY_METRICS]
     rows = []
     for group, part in df.groupby(keys, sort=False, dropna=False):
@@ -135,6 +141,8 @@ def summarize(
         row["time_s_median"] = float(np.median(times)) if len(times) else np.nan
         rows.append(row)
     out = pd.DataFrame(rows)
+    if "preprocess" in out.columns:
+        out["preprocess"] = out["preprocess"].replace("", "none")
     out.attrs["success"] = criterion.describe()
     return out
 

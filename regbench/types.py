@@ -246,6 +246,7 @@ class Record:
     iterations: int | None = None
     time_setup_s: float | None = None
     time_register_s: float | None = None
+    time_preprocess_s: float | None = None
     stage_times: dict[str, float] = field(default_factory=dict)
     diagnostics: dict[str, Scalar] = field(default_factory=dict)
     meta: dict[str, Scalar] = field(default_factory=dict)

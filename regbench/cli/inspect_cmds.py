@@ -24,6 +24,7 @@ def list_command() -> None:
     from regbench.cli.main import out
     from regbench.metrics import METRICS
     from regbench.perturb import SPEC_KEYS
+    from regbench.preprocess import STAGES
     from regbench.registry import dataset_entries, registrar_entries
     from regbench.success import PRESETS
 
@@ -67,6 +68,13 @@ def list_command() -> None:
     for key, doc in SPEC_KEYS.items():
         pt.add_row(key, doc)
     out.print(pt)
+
+    pre = Table(title="preprocessing stages (--preprocess NAME:KEY=VALUE,...)", title_justify="left")
+    pre.add_column("stage")
+    pre.add_column("what it does")
+    for name, stage in STAGES.items():
+        pre.add_row(name, stage.doc)
+    out.print(pre)
 
 
 def _registrar_summary(entry: Any) -> tuple[str, str]:

@@ -76,6 +76,14 @@ def run_command(
             "repeat the flag for several cells; 'none' for none."
         ),
     ] = None,
+    preprocess: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Preprocessing pipeline applied to each pair before the registrar, e.g. "
+            "'sor:nb_neighbors=20:std_ratio=2,voxel:size=0.01'; repeat for several pipelines (each its own "
+            "jobs); 'none' for none."
+        ),
+    ] = None,
     out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
     config: Annotated[Path | None, typer.Option(help="Run config (TOML); flags override it.")] = None,
     param: Annotated[list[str] | None, typer.Option(help="LABEL.KEY=VALUE, repeatable.")] = None,
@@ -116,6 +124,7 @@ def run_command(
         "seed": seed,
         "repeats": repeats,
         "perturb": perturb,
+        "preprocess": preprocess,
         "tau": tau,
         "success": success,
         "threads": threads,
@@ -158,6 +167,8 @@ def build_spec(*, config: Path | None, param: list[str] | None, **flags: Any) ->
             fields[key] = flags[key]
     if flags["perturb"] is not None:
         fields["perturb"] = ["" if p.strip().lower() == "none" else p for p in flags["perturb"]]
+    if flags["preprocess"] is not None:
+        fields["preprocess"] = ["" if p.strip().lower() == "none" else p for p in flags["preprocess"]]
     if flags["tau"] is not None:
         fields["taus"] = _parse_taus(flags["tau"])
     if param:

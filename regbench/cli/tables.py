@@ -14,6 +14,7 @@ CONSOLE_COLUMNS = (
     "registrar",
     "dataset",
     "cell",
+    "preprocess",
     "n",
     "n_ok",
     "success",
@@ -40,7 +41,9 @@ def summary_table(summary: pd.DataFrame, *, title: str | None = None) -> Table:
     cols = [c for c in CONSOLE_COLUMNS if c in summary.columns]
     table = Table(title=title, title_justify="left")
     for c in cols:
-        table.add_column(c, justify="left" if c in ("run", "registrar", "dataset", "cell") else "right")
+        table.add_column(
+            c, justify="left" if c in ("run", "registrar", "dataset", "cell", "preprocess") else "right"
+        )
     for row in summary[cols].itertuples(index=False):
         table.add_row(*(_cell(v, c) for c, v in zip(cols, row, strict=True)))
     return table
