@@ -246,6 +246,11 @@ class ToFDataset(Dataset):
         """τ = 0.05 m, the seed's voxel size v."""
         return _TAU_M
 
+    def default_taus(self) -> list[float]:
+        """The headline τ = v = 0.05 m first, then the seed-style curve τ ∈ {0.5, 1.5, 2}·v."""
+        v = self.default_tau()
+        return [v, 0.5 * v, 1.5 * v, 2.0 * v]
+
     def options(self) -> dict[str, Any]:
         return {
             **super().options(),

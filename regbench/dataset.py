@@ -90,6 +90,12 @@ class Dataset(ABC):
         """
         return None
 
+    def default_taus(self) -> list[float]:
+        """Every τ (metres) scored when the run gives none: the headline :meth:`default_tau` first, then
+        any curve the dataset declares (override to add one). Empty when there is no default τ."""
+        tau = self.default_tau()
+        return [] if tau is None else [tau]
+
     def describe(self) -> dict[str, Any]:
         """What ``run.json`` records about this dataset."""
         return {

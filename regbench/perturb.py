@@ -541,11 +541,13 @@ class PerturbationSpec:
 
     @classmethod
     def parse(cls, text: str) -> PerturbationSpec:
-        """Parse ``name=value`` items separated by commas; an empty string is the empty spec.
+        """Parse ``name=value`` items separated by commas; an empty string or ``none`` is the empty spec.
 
         Raises:
             ConfigError: an unknown key (with a "did you mean" hint), a repeated key or a bad value.
         """
+        if text.strip().lower() == "none":
+            return cls()
         kwargs: dict[str, Any] = {}
         for item in (part.strip() for part in text.split(",")):
             if not item:

@@ -277,7 +277,7 @@ def _execute(
     measure_ro = any(prepared.pipelines)
     ds, spec = prepared.dataset, prepared.spec
     default_tau = ds.default_tau()
-    taus = spec.taus or ([default_tau] if default_tau else [])
+    taus = spec.taus or ds.default_taus()
     if not taus:
         log.warning("no τ for dataset %s: hit rate and inlier RMSE are left out (pass --tau METRES)", ds.name)
     for pair_id, groups in _groups(prepared, store.keys()):

@@ -116,18 +116,27 @@ def load_config(path: Path) -> dict[str, Any]:
         [run]
         repeats = 2             # seed, perturb, preprocess, tau, success, threads, device, label
     """
+    return config_fields(read_toml(path), base=Path(path).parent, where=f"config file {path}")
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Parse a TOML file; ConfigError naming the file when it is missing or malformed."""
     try:
-        data = tomllib.loads(Path(path).read_text())
+        return tomllib.loads(Path(path).read_text())
     except FileNotFoundError:
         raise ConfigError(f"config file {path} does not exist") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config file {path}: {exc}") from exc
+
+
+def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, Any]:
+    """RunSpec fields from a parsed config table; relative dataset roots resolve against ``base``."""
     out: dict[str, Any] = {}
     top = {"methods", "params", "registrars", "dataset", "run"}
     unknown = set(data) - top
     if unknown:
         raise ConfigError(
-            f"config file {path}: unknown tables or keys {', '.join(sorted(unknown))}",
+            f"{where}: unknown tables or keys {', '.join(sorted(unknown))}",
             hint=f"known: {', '.join(sorted(top))}",
         )
     if "methods" in data:
@@ -141,19 +150,17 @@ def load_config(path: Path) -> dict[str, Any]:
         out["dataset"] = ds.pop("name")
     if "root" in ds:
         root = Path(ds.pop("root"))
-        out["dataset_root"] = str(root if root.is_absolute() else Path(path).parent / root)
+        out["dataset_root"] = str(root if root.is_absolute() else base / root)
     for key in ("pairs", "points", "seed"):
         if key in ds:
             out[key] = ds.pop(key)
     if ds:
         out["dataset_options"] = ds
     run = dict(data.get("run", {}))
-    if "perturb" in run:
-        p = run.pop("perturb")
-        out["perturb"] = [p] if isinstance(p, str) else list(p)
-    if "preprocess" in run:
-        p = run.pop("preprocess")
-        out["preprocess"] = [p] if isinstance(p, str) else list(p)
+    for key in ("perturb", "preprocess"):
+        if key in run:
+            p = run.pop(key)
+            out[key] = [p] if isinstance(p, str) else list(p)
     if "tau" in run:
         t = run.pop("tau")
         out["taus"] = [float(x) for x in (t if isinstance(t, list) else [t])]
@@ -161,5 +168,5 @@ def load_config(path: Path) -> dict[str, Any]:
         if key in run:
             out[key] = run.pop(key)
     if run:
-        raise ConfigError(f"config file {path}: unknown [run] keys {', '.join(sorted(run))}")
+        raise ConfigError(f"{where}: unknown [run] keys {', '.join(sorted(run))}")
     return out

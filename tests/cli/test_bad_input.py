@@ -90,3 +90,37 @@ def test_dataset_that_cannot_be_opened_fails_before_any_job(cli: RunCli, tmp_pat
     assert res.returncode == 1
     assert "nope.csv" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "results").exists()
+
+
+def tof_folder(root, *, with_cad: bool = True) -> None:
+    """A hand-made ToF folder: a plate 1 m ahead as CAD, two 16-bit depth frames (one of the wrong size)."""
+    import open3d as o3d
+
+    (root / "frames").mkdir(parents=True)
+    (root / "intrinsics.txt").write_text("100 100 31.5 23.5 64 48 0.001\n")
+    if with_cad:
+        xs, ys = np.meshgrid(np.linspace(-0.3, 0.3, 40), np.linspace(-0.2, 0.2, 30))
+        write_ascii_ply(root / "cad.ply", np.c_[xs.ravel(), ys.ravel(), np.zeros(xs.size)])
+    pose = " ".join(map(str, make_transform(t=[0, 0, -1.0]).ravel()))  # T_cad←camera: the plate is 1 m ahead
+    (root / "poses.txt").write_text(f"000 {pose}\n001 {pose}\n")
+    for name, rows in (("000.png", 48), ("001.png", 40)):  # 001 does not match the 64×48 intrinsics
+        depth = o3d.geometry.Image(np.full((rows, 64), 1000, np.uint16))
+        o3d.io.write_image(str(root / "frames" / name), depth)
+
+
+def test_tof_folder_missing_cad_stops_before_any_job(cli: RunCli, tmp_path) -> None:
+    tof_folder(tmp_path / "scan", with_cad=False)
+    res = cli("run", "--methods", "identity", "--dataset", "tof:scan")
+    assert res.returncode == 1
+    assert len(res.stderr.strip().splitlines()) == 1 and "cad" in res.stderr
+    assert not (tmp_path / "results").exists()
+
+
+def test_tof_depth_image_of_the_wrong_size_is_a_skipped_record(cli: RunCli, tmp_path) -> None:
+    tof_folder(tmp_path / "scan")
+    res = cli("run", "--methods", "identity", "--dataset", "tof:scan")
+    assert res.returncode == 0, res.stderr
+    warnings = [line for line in res.stderr.splitlines() if line.startswith("warning: pair")]
+    assert len(warnings) == 1 and "001.png" in warnings[0]
+    records = load_run(run_dirs(tmp_path / "results")[0]).records
+    assert sorted(records["status"]) == ["ok", "skipped"]

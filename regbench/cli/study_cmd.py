@@ -1,0 +1,48 @@
+"""``regbench study FILE``: run a seed study's runs and build its paper-style tables."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+HELP = """Run a study (several runs plus paper-style tables) from a TOML file.
+
+Each run becomes an ordinary run folder inside the study folder (so `regbench report` and
+`regbench run --resume` work on it); the tables are written to `tables/` as CSV, Markdown and LaTeX.
+
+[bold]Examples[/bold]
+
+  regbench study studies/tof.toml --quick
+  regbench study studies/tof.toml --out paper-results
+"""
+
+
+def study_command(
+    file: Annotated[Path, typer.Argument(help="The study file (studies/*.toml).", show_default=False)],
+    quick: Annotated[bool, typer.Option(help="Use each run's small 'quick' profile.")] = False,
+    out: Annotated[Path, typer.Option(help="Root folder of the study folder.")] = Path("results"),
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or chatter.")] = False,
+) -> None:
+    from regbench import api
+    from regbench.cli.main import err
+    from regbench.cli.main import out as stdout
+    from regbench.cli.run_cmd import _Progress
+    from regbench.study import run_study
+
+    def run_one(spec: Any, **kwargs: Any) -> Any:
+        progress = _Progress(quiet)
+        if not quiet:
+            err.print(f"[bold]run {spec.label}[/bold]", highlight=False)
+        try:
+            return api.run(spec, on_start=progress.start, on_record=progress.advance, **kwargs)
+        finally:
+            progress.stop()
+
+    result = run_study(file, quick=quick, out_root=out, argv=sys.argv, run_one=run_one)
+    for text in result.tables.values():
+        stdout.file.write(text + "\n")
+    if not quiet:
+        err.print(f"study folder: {result.study_dir}", highlight=False)

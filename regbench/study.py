@@ -1,0 +1,299 @@
+"""Studies: several runs plus the paper-style tables built from their records (``regbench study FILE``).
+
+A study file (``studies/*.toml``) holds::
+
+    name = "tof"
+    description = "…"
+
+    [[runs]]                      # each run table has the layout of a run config (regbench.runspec)
+    name = "registration"
+    methods = ["fgr", "frr@tof-seed"]
+    [runs.dataset]
+    name = "tof"
+    target_size = "20000,50000"
+    [runs.quick]                  # the --quick profile: the same layout, merged over the run
+    dataset = { frames_per_setting = 1 }
+
+    [[tables]]
+    name = "table4"               # written as tables/table4.{csv,md,tex}
+    run = "registration"
+    rows = ["registrar"]          # record columns (registrar, preprocess, pair_id, cell, …) or meta keys
+    columns = ["target_size", "pose"]
+    values = ["hit_rate@0.05", "inlier_rmse_m@0.05", "rre_deg"]   # metric columns or time_register_s
+    stat = "mean"                 # mean | median | p90 | count, over ok records
+
+Each run of a study is an ordinary run folder inside the study folder, so ``regbench report`` and
+``regbench run --resume`` work on it. Tables are rebuilt from the stores, never from memory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from regbench.errors import ConfigError
+from regbench.metrics import METRICS
+from regbench.runfolder import create_run_dir, update_latest, utc_now, write_run_json
+from regbench.runspec import RunSpec, config_fields, read_toml
+from regbench.summaries import load_run, wide_table
+
+_RUN_KEYS = {"name", "quick", "methods", "params", "registrars", "dataset", "run"}
+_STATS: dict[str, Callable[[pd.Series], float]] = {
+    "mean": lambda s: float(s.mean()),
+    "median": lambda s: float(s.median()),
+    "p90": lambda s: float(s.quantile(0.9)),
+    "count": lambda s: float(s.count()),
+}
+
+
+@dataclass
+class TableSpec:
+    """One paper-style table: ``values`` pivoted over ``rows`` × ``columns`` with ``stat``."""
+
+    name: str
+    run: str
+    rows: list[str]
+    columns: list[str] = field(default_factory=list)
+    values: list[str] = field(default_factory=list)
+    stat: str = "mean"
+    caption: str = ""
+
+
+@dataclass
+class Study:
+    """A parsed study file: named run specs (for the chosen profile) and tables."""
+
+    name: str
+    description: str
+    runs: dict[str, RunSpec]
+    tables: list[TableSpec]
+    path: Path
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = (
+            _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        )
+    return out
+
+
+def load_study(path: Path, *, quick: bool = False) -> Study:
+    """Parse a study file for the full profile or, with ``quick``, each run's ``quick`` overrides."""
+    path = Path(path)
+    data = read_toml(path)
+    unknown = set(data) - {"name", "description", "runs", "tables"}
+    if unknown:
+        raise ConfigError(f"study {path}: unknown keys {', '.join(sorted(unknown))}")
+    runs: dict[str, RunSpec] = {}
+    for k, table in enumerate(data.get("runs", [])):
+        bad = set(table) - _RUN_KEYS
+        name = table.get("name") or f"run{k}"
+        if bad:
+            raise ConfigError(f"study {path}: run {name!r} has unknown keys {', '.join(sorted(bad))}")
+        body = {key: value for key, value in table.items() if key not in ("name", "quick")}
+        if quick:
+            body = _merge(body, table.get("quick", {}))
+        fields = config_fields(body, base=path.parent, where=f"study {path}, run {name!r}")
+        fields.setdefault("label", name)
+        runs[name] = RunSpec(**fields)
+    if not runs:
+        raise ConfigError(f"study {path} defines no [[runs]]")
+    tables = []
+    for t in data.get("tables", []):
+        try:
+            spec = TableSpec(**t)
+        except TypeError as exc:
+            raise ConfigError(f"study {path}: table {t.get('name', '?')!r}: {exc}") from exc
+        if spec.run not in runs:
+            raise ConfigError(
+                f"study {path}: table {spec.name!r} names unknown run {spec.run!r}",
+                hint=f"runs: {', '.join(runs)}",
+            )
+        if spec.stat not in _STATS:
+            raise ConfigError(f"study {path}: table {spec.name!r}: stat must be one of {', '.join(_STATS)}")
+        tables.append(spec)
+    return Study(str(data.get("name", path.stem)), str(data.get("description", "")), runs, tables, path)
+
+
+def record_table(run_dir: Path) -> pd.DataFrame:
+    """The wide records of a run with each record's meta keys as columns (``registrar`` = its label)."""
+    data = load_run(run_dir)
+    wide = wide_table(data.records, data.metrics)
+    meta = pd.DataFrame(list(wide["meta"])) if len(wide) else pd.DataFrame()
+    meta = meta[[c for c in meta.columns if c not in wide.columns]]
+    wide = pd.concat([wide.reset_index(drop=True), meta.reset_index(drop=True)], axis=1)
+    wide["registrar"] = wide["registrar_label"]
+    wide["preprocess"] = wide["preprocess"].replace("", "none")
+    return wide
+
+
+def build_table(records: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
+    """Pivot ok records: one row per ``rows`` value, one column per (value, *columns) combination."""
+    missing = [c for c in [*spec.rows, *spec.columns] if c not in records.columns]
+    absent = [v for v in spec.values if v not in records.columns]
+    if missing or absent:
+        raise ConfigError(
+            f"table {spec.name!r}: no column {', '.join(missing + absent)} in the records of run "
+            f"{spec.run!r}",
+            hint=f"available: {', '.join(sorted(map(str, records.columns)))}",
+        )
+    ok = records[records["status"] == "ok"]
+    stat = _STATS[spec.stat]
+    grouped = ok.groupby([*spec.rows, *spec.columns], sort=True, dropna=False)[spec.values].agg(stat)
+    table = grouped.unstack(spec.columns).sort_index(axis=1) if spec.columns else grouped
+    table.attrs["stat"] = spec.stat
+    return table
+
+
+def _column_name(col: Any) -> str:
+    parts = col if isinstance(col, tuple) else (col,)
+    return " / ".join(str(p) for p in parts)
+
+
+def _direction(col: Any) -> str | None:
+    value = col[0] if isinstance(col, tuple) else col
+    name = str(value).split("@", 1)[0]
+    if name.startswith("time_"):
+        return "lower"
+    return METRICS[name].direction if name in METRICS else None
+
+
+def _best(table: pd.DataFrame) -> dict[Any, set[int]]:
+    best: dict[Any, set[int]] = {}
+    if len(table) < 2:
+        return best
+    for col in table.columns:
+        direction, values = _direction(col), pd.to_numeric(table[col], errors="coerce")
+        if direction and values.nunique() >= 2:
+            target = values.min() if direction == "lower" else values.max()
+            best[col] = {i for i, v in enumerate(values) if v == target}
+    return best
+
+
+def _fmt(v: Any) -> str:
+    return "–" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.4g}"
+
+
+def table_markdown(table: pd.DataFrame, title: str) -> str:
+    """Markdown with the best value per column in bold."""
+    index_names = [str(n) for n in (table.index.names or ["row"])]
+    cols = list(table.columns)
+    best = _best(table)
+    lines = [
+        f"**{title}** ({table.attrs.get('stat', '')} over ok records)",
+        "",
+        "| " + " | ".join([*index_names, *map(_column_name, cols)]) + " |",
+        "| " + " | ".join(["---"] * len(index_names) + ["---:"] * len(cols)) + " |",
+    ]
+    for i, (key, row) in enumerate(table.iterrows()):
+        keys = key if isinstance(key, tuple) else (key,)
+        cells = [
+            f"**{_fmt(v)}**" if i in best.get(c, ()) else _fmt(v) for c, v in zip(cols, row, strict=True)
+        ]
+        lines.append("| " + " | ".join([*map(str, keys), *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table_latex(table: pd.DataFrame, title: str) -> str:
+    """A booktabs tabular, best per column in \\textbf."""
+    from regbench.render import tex_escape
+
+    index_names = [str(n) for n in (table.index.names or ["row"])]
+    cols = list(table.columns)
+    best = _best(table)
+    lines = [
+        f"% {title} ({table.attrs.get('stat', '')} over ok records)",
+        f"\\begin{{tabular}}{{{'l' * len(index_names)}{'r' * len(cols)}}}",
+        "\\toprule",
+        " & ".join(tex_escape(x) for x in [*index_names, *map(_column_name, cols)]) + r" \\",
+        "\\midrule",
+    ]
+    for i, (key, row) in enumerate(table.iterrows()):
+        keys = key if isinstance(key, tuple) else (key,)
+        cells = [tex_escape(_fmt(v)).replace("–", "--") for v in row]
+        cells = [f"\\textbf{{{v}}}" if i in best.get(c, ()) else v for c, v in zip(cols, cells, strict=True)]
+        lines.append(" & ".join([*(tex_escape(str(k)) for k in keys), *cells]) + r" \\")
+    lines += ["\\bottomrule", "\\end{tabular}"]
+    return "\n".join(lines) + "\n"
+
+
+def write_table(table: pd.DataFrame, spec: TableSpec, out_dir: Path) -> dict[str, Path]:
+    """Write ``<name>.csv`` (full precision), ``.md`` and ``.tex``; returns the paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    title = spec.caption or spec.name
+    flat = table.copy()
+    flat.columns = [_column_name(c) for c in flat.columns]
+    paths = {
+        "csv": out_dir / f"{spec.name}.csv",
+        "md": out_dir / f"{spec.name}.md",
+        "tex": out_dir / f"{spec.name}.tex",
+    }
+    flat.to_csv(paths["csv"], float_format="%.10g")
+    paths["md"].write_text(table_markdown(table, title))
+    paths["tex"].write_text(table_latex(table, title))
+    return paths
+
+
+@dataclass
+class StudyResult:
+    """A finished study: its folder, each run's folder and the rendered tables (Markdown)."""
+
+    study_dir: Path
+    run_dirs: dict[str, Path]
+    tables: dict[str, str]
+
+
+def run_study(
+    path: Path | str,
+    *,
+    quick: bool = False,
+    out_root: Path | str = "results",
+    argv: Sequence[str] | None = None,
+    run_one: Callable[..., Any] | None = None,
+) -> StudyResult:
+    """Run every run of a study into one study folder, then build its tables from the stores.
+
+    Every run is validated (names, params, dataset) before the first job of the first run starts.
+    ``run_one`` is :func:`regbench.api.run` or a caller's wrapper of it (the CLI adds progress bars).
+    """
+    from regbench import api
+    from regbench.runner import prepare
+
+    study = load_study(Path(path), quick=quick)
+    for spec in study.runs.values():
+        prepare(spec)  # fails before anything runs or any folder is made
+    study_dir = create_run_dir(Path(out_root), f"study-{study.name}{'-quick' if quick else ''}")
+    info: dict[str, Any] = {
+        "study": study.name,
+        "file": str(study.path),
+        "profile": "quick" if quick else "full",
+        "argv": list(argv or []),
+        "started": utc_now(),
+        "runs": {},
+    }
+    write_run_json(study_dir, info)
+    run_one = run_one or api.run
+    run_dirs: dict[str, Path] = {}
+    for name, spec in study.runs.items():
+        result = run_one(spec, out_root=study_dir, argv=argv)
+        run_dirs[name] = result.run_dir
+        info["runs"][name] = result.run_dir.name
+        write_run_json(study_dir, info)
+    tables = {}
+    for spec in study.tables:
+        table = build_table(record_table(run_dirs[spec.run]), spec)
+        write_table(table, spec, study_dir / "tables")
+        tables[spec.name] = table_markdown(table, spec.caption or spec.name)
+    info["ended"] = utc_now()
+    info["tables"] = [t.name for t in study.tables]
+    write_run_json(study_dir, info)
+    (study_dir / "tables.md").write_text("\n".join(tables.values()))
+    update_latest(study_dir)
+    return StudyResult(study_dir, run_dirs, tables)
