@@ -142,3 +142,25 @@ def test_pipelines_in_a_run_multiply_jobs_and_record_mdelta_ro(tmp_path) -> None
     assert pre.loc["", "time_preprocess_s"].isna().all()
     # A pipeline that leaves the source empty becomes a failed record (the registrar rejects it), not a crash.
     assert set(pre.loc["crop:zmax=-100", "status"]) == {"failed"}
+
+
+def test_delta_ro_closed_form_on_a_labelled_cloud() -> None:
+    from regbench.runner import _preprocess
+
+    # 80 object points (label 1) on z = 0, 20 clutter points (label 0) at z = 5: RO_in = 0.2.
+    obj = np.c_[np.random.default_rng(3).uniform(0, 1, size=(80, 2)), np.zeros(80)]
+    junk = np.c_[np.random.default_rng(4).uniform(0, 1, size=(20, 2)), np.full(20, 5.0)]
+    cloud = PointCloud(np.vstack([obj, junk]), labels=np.r_[np.ones(80, int), np.zeros(20, int)])
+    pair = Pair("p", cloud, PointCloud(obj))
+    values = lambda extra: {m.metric: m.value for m in extra.metrics}  # noqa: E731
+    # Cropping to x ≤ 0.5 keeps part of each: RO_out = kept clutter / kept points.
+    _, extra = _preprocess(pair, Pipeline.parse("crop:zmax=5:xmax=0.5"), margin=0.1, measure_ro=True)
+    kept = cloud.points[:, 0] <= 0.5
+    n_obj, n_junk = int(kept[:80].sum()), int(kept[80:].sum())
+    expected_out = n_junk / (n_obj + n_junk)
+    assert values(extra)["ro_in"] == pytest.approx(0.2)
+    assert values(extra)["ro_out"] == pytest.approx(expected_out)
+    assert values(extra)["delta_ro"] == pytest.approx(0.2 - expected_out)
+    # Removing object points only raises RO: a negative ΔRO penalises the pipeline.
+    _, extra = _preprocess(pair, Pipeline.parse("crop:zmin=1"), margin=0.1, measure_ro=True)
+    assert values(extra)["ro_out"] == pytest.approx(1.0) and values(extra)["delta_ro"] == pytest.approx(-0.8)
