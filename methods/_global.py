@@ -7,7 +7,7 @@ Distances are given as multiples of the voxel size ``voxel_size`` (metres), as i
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -28,6 +28,8 @@ FEATURE_DEFAULTS: dict[str, Any] = {
 
 class FeatureRegistrar(Registrar):
     """A registrar that matches FPFH features of voxel-downsampled clouds."""
+
+    length_params: ClassVar[tuple[str, ...]] = ("voxel_size",)  # every other distance is a multiple of it
 
     voxel_size: float
     normal_factor: float

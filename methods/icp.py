@@ -57,6 +57,8 @@ class _OpenThreeDICP(Registrar):
     """Shared parameters, validation and the Open3D call; subclasses choose the estimation method."""
 
     info: ClassVar[RegistrarInfo] = RegistrarInfo(kind="local", needs_init=True)
+    # Open3D's "relative_rmse" is an absolute change of the inlier RMSE, i.e. a length in metres.
+    length_params: ClassVar[tuple[str, ...]] = ("max_correspondence_distance", "relative_rmse")
 
     max_correspondence_distance: float | None
     max_iteration: int
@@ -161,6 +163,11 @@ class PointToPlaneICP(_OpenThreeDICP):
 
     name: ClassVar[str] = "icp-plane"
     info: ClassVar[RegistrarInfo] = RegistrarInfo(kind="local", needs_init=True, needs_normals=True)
+    length_params: ClassVar[tuple[str, ...]] = (
+        "max_correspondence_distance",
+        "relative_rmse",
+        "normal_radius",
+    )
 
     def __init__(
         self,

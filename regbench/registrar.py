@@ -71,6 +71,10 @@ class Registrar:
     info: ClassVar[RegistrarInfo] = RegistrarInfo(kind="local")
     presets: ClassVar[Mapping[str, Preset]] = {}
     plugin_api: ClassVar[int] = PLUGIN_API
+    #: Params that are lengths in metres. Under ``--normalize`` the harness divides them by the pair's
+    #: normalisation scale, so a param never changes meaning with a flag; multiples of a voxel, fractions
+    #: and counts are not listed.
+    length_params: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def param_defaults(cls) -> dict[str, Any]:

@@ -25,7 +25,7 @@ import numpy as np
 
 from regbench.dataset import Dataset
 from regbench.errors import ConfigError, InvalidInputError, PairLoadError, RegbenchError
-from regbench.geometry import rigid_defect
+from regbench.geometry import Normalizer, rigid_defect
 from regbench.metrics import compute_metrics
 from regbench.perturb import PerturbationSpec, job_rng, subsample
 from regbench.preprocess import Pipeline, object_inliers, relative_outliers
@@ -35,7 +35,7 @@ from regbench.runspec import RunSpec
 from regbench.specs import RegistrarSpec, apply_param_overrides, resolve
 from regbench.store import RecordStore
 from regbench.success import SuccessCriterion, parse_success
-from regbench.types import MetricValue, Pair, Record
+from regbench.types import MetricValue, Pair, PointCloud, Record
 
 log = logging.getLogger("regbench")
 
@@ -128,6 +128,8 @@ def open_dataset(spec: RunSpec) -> Dataset:
 def prepare(spec: RunSpec) -> PreparedRun:
     """Resolve and validate everything; any problem raises before a single job runs."""
     spec.validate()
+    if spec.normalize is not None and spec.normalize not in NORMALIZERS:
+        raise ConfigError(f"--normalize {spec.normalize!r}: unknown", hint=f"one of {', '.join(NORMALIZERS)}")
     threads = spec.resolved_threads()
     apply_threads(threads)
     _check_device(spec.device)
@@ -394,14 +396,44 @@ def _preprocess(
     return ready, extra
 
 
+NORMALIZERS = {"unit-cube": Normalizer.unit_cube, "unit-sphere": Normalizer.unit_sphere}
+
+
+def _normalized(pair: Pair, name: str) -> tuple[Pair, Normalizer]:
+    """The pair in normalised coordinates (one (c, s) from the target for both clouds, GT and init)."""
+    norm = NORMALIZERS[name](pair.target.points)
+
+    def move(cloud: PointCloud) -> PointCloud:
+        return PointCloud(norm.points(cloud.points), cloud.normals, cloud.colors, cloud.labels)
+
+    T_gt = None if pair.T_gt is None else norm.transform(pair.T_gt)
+    return pair.replace(
+        source=move(pair.source),
+        target=move(pair.target),
+        T_gt=T_gt,
+        T_init=norm.transform(pair.T_init),
+        scale=1.0,
+    ), norm
+
+
 def _run_job(
     prepared: PreparedRun, job: Job, pair: Pair, taus: list[float], setup_s: float, extra: _Preprocessed
 ) -> Record:
+    """Register one pair, validate the output and score it (in metres, whatever the registrar saw)."""
     registrar = prepared.built[job.label]
     rng = job_rng(prepared.spec.seed, "register", job.pair_id, job.cell, job.repeat)
+    seen, norm, meta = pair, None, {k: v for k, v in pair.meta.items() if not k.startswith("perturb:")}
+    if prepared.spec.normalize:
+        seen, norm = _normalized(pair, prepared.spec.normalize)
+        # Under normalisation the pair scale is s: rte_norm is the error in normalised units.
+        pair = pair.replace(scale=norm.scale)
+        meta |= {"normalize": prepared.spec.normalize, "normalize_scale": norm.scale}
+        spec = prepared.registrars[job.label]
+        if spec.has_lengths:  # lengths are written in metres: divide them by s for this pair
+            registrar = spec.build(length_scale=1.0 / norm.scale)
     common: dict[str, Any] = {
         "perturbation": _perturbation_values(pair),
-        "meta": {k: v for k, v in pair.meta.items() if not k.startswith("perturb:")},
+        "meta": meta,
         "T_init": pair.T_init,
         "T_gt": pair.T_gt,
         "scale": pair.scale,
@@ -412,12 +444,14 @@ def _run_job(
     }
     t0 = time.perf_counter()
     try:
-        result = registrar.register(pair.source, pair.target, init=pair.T_init.copy(), rng=rng)
+        result = registrar.register(seen.source, seen.target, init=seen.T_init.copy(), rng=rng)
         elapsed = time.perf_counter() - t0
         T = np.asarray(result.T, dtype=np.float64)
         defect = rigid_defect(T)
         if defect is not None:
             raise InvalidOutputError(f"the estimated transform {defect}")
+        if norm is not None:
+            T = norm.denormalize_transform(T)
     except Exception as exc:  # a registrar's bug must not stop the run
         elapsed = time.perf_counter() - t0
         log.warning("%s on pair %s failed: %s: %s", job.label, job.pair_id, type(exc).__name__, exc)

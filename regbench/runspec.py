@@ -34,6 +34,9 @@ class RunSpec:
         preprocess: preprocessing pipelines (spec strings, see :mod:`regbench.preprocess`); each is run
             as its own set of jobs. ``None`` = none.
         repeats: repeats per (pair, cell), each with its own random stream.
+        normalize: ``unit-cube`` (Surfside) or ``unit-sphere``: registrars see both clouds mapped by one
+            (c, s) from the target; length params are divided by s; errors are reported in metres and
+            (``rte_norm``) in units of s. ``None``: metres throughout.
         taus: inlier distances τ in metres for hit rate / inlier RMSE; ``None`` = the dataset's default.
         success: success preset or rule string; ``None`` = the dataset's default.
         threads: thread count per job (Open3D/OpenMP, torch); ``None`` = all cores.
@@ -53,6 +56,7 @@ class RunSpec:
     perturb: list[str] | None = None
     preprocess: list[str] | None = None
     repeats: int = 1
+    normalize: str | None = None
     taus: list[float] | None = None
     success: str | None = None
     threads: int | None = None
@@ -164,7 +168,7 @@ def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, 
     if "tau" in run:
         t = run.pop("tau")
         out["taus"] = [float(x) for x in (t if isinstance(t, list) else [t])]
-    for key in ("repeats", "seed", "success", "threads", "device", "label"):
+    for key in ("repeats", "seed", "success", "threads", "device", "label", "normalize"):
         if key in run:
             out[key] = run.pop(key)
     if run:

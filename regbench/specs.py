@@ -40,9 +40,15 @@ class StepSpec:
         preset = self.cls.presets.get(self.preset) if self.preset else None
         return (preset.kind if preset and preset.kind else None) or self.cls.info.kind
 
-    def build(self) -> Registrar:
+    def build(self, length_scale: float = 1.0) -> Registrar:
+        """Instantiate and validate; ``length_scale`` multiplies the registrar's length params."""
+        params = dict(self.params)
+        if length_scale != 1.0:
+            for name in self.cls.length_params:
+                if params.get(name) is not None:
+                    params[name] = params[name] * length_scale
         try:
-            registrar = self.cls(**self.params)
+            registrar = self.cls(**params)
         except TypeError as exc:
             raise ConfigError(f"{self.label}: {exc}") from exc
         try:
@@ -68,11 +74,17 @@ class RegistrarSpec:
         """The registered name(s): ``icp``, or ``fgr+icp`` for a chain."""
         return "+".join(s.name for s in self.steps)
 
-    def build(self) -> Registrar:
-        """Instantiate and validate (ConfigError on bad params)."""
+    def build(self, length_scale: float = 1.0) -> Registrar:
+        """Instantiate and validate (ConfigError on bad params); ``length_scale`` multiplies every
+        step's length params (metres → normalised units under ``--normalize``)."""
         if len(self.steps) == 1:
-            return self.steps[0].build()
-        return Chain(steps=[(s.label, s.build()) for s in self.steps])
+            return self.steps[0].build(length_scale)
+        return Chain(steps=[(s.label, s.build(length_scale)) for s in self.steps])
+
+    @property
+    def has_lengths(self) -> bool:
+        """Whether any step has a length param set (so normalisation needs a rescaled instance)."""
+        return any(s.params.get(n) is not None for s in self.steps for n in s.cls.length_params)
 
     def params(self) -> dict[str, Any]:
         """The params to record: a flat dict for one step, ``{"<position>:<label>": params}`` for a chain."""

@@ -101,6 +101,13 @@ def run_command(
             "RMSE, comma-separated; default: the dataset's."
         ),
     ] = None,
+    normalize: Annotated[
+        str | None,
+        typer.Option(
+            help="unit-cube (Surfside) or unit-sphere: registrars see normalised clouds; length params "
+            "in metres are divided by the scale automatically."
+        ),
+    ] = None,
     device: Annotated[
         str | None,
         typer.Option(help="cpu or cuda (registrars that cannot use it run on cpu; the record says which)."),
@@ -129,6 +136,7 @@ def run_command(
         "success": success,
         "threads": threads,
         "device": device,
+        "normalize": normalize,
         "label": label,
         "param": param,
         "config": config,
@@ -162,7 +170,7 @@ def build_spec(*, config: Path | None, param: list[str] | None, **flags: Any) ->
     if flags["dataset"] is not None:
         name, _, root = flags["dataset"].partition(":")
         fields["dataset"], fields["dataset_root"] = name, (root or None)
-    for key in ("pairs", "points", "seed", "repeats", "success", "threads", "device", "label"):
+    for key in ("pairs", "points", "seed", "repeats", "success", "threads", "device", "label", "normalize"):
         if flags[key] is not None:
             fields[key] = flags[key]
     if flags["perturb"] is not None:
