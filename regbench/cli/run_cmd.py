@@ -202,15 +202,18 @@ class _Progress:
         self.task: Any = None
 
     def start(self, prepared: Any, todo: int) -> None:
+        self.begin(todo, f"{todo} jobs to run ({len(prepared.jobs)} in the run); threads {prepared.threads}")
+
+    def begin(self, total: int, header: str) -> None:
+        """Print ``header`` and show a bar for ``total`` jobs (nothing when quiet)."""
         if self.quiet:
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         from regbench.cli.main import err
 
-        err.print(
-            f"[dim]{todo} jobs to run ({len(prepared.jobs)} in the run); threads {prepared.threads}[/dim]"
-        )
+        self.stop()
+        err.print(f"[dim]{header}[/dim]", highlight=False)
         self.bar = Progress(
             TextColumn("{task.description}"),
             BarColumn(),
@@ -221,7 +224,7 @@ class _Progress:
             transient=True,
         )
         self.bar.start()
-        self.task = self.bar.add_task("registering", total=todo)
+        self.task = self.bar.add_task("registering", total=total)
 
     def advance(self, job: Any, record: Any) -> None:
         if self.bar is not None:

@@ -1,0 +1,138 @@
+"""``regbench sweep``: breakdown sweeps — how far a perturbation can go before each method fails."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+HELP = """Sweep a perturbation until each registrar stops succeeding, and report breakdown values.
+
+Per axis (--axes rx,ry,rz,tx,ty,tz, both signs) or per quantity (--vary rotation|translation|noise|
+outliers|points|overlap): a coarse doubling grid with early stop, then 6 bisection steps at the 50%
+success crossing, over K pairs × S repeats per magnitude. Writes breakdown.csv, curves.csv and plots/
+into the run folder; --resume continues (or re-plans under another --success).
+
+[bold]Examples[/bold]
+
+  regbench sweep --methods icp,cpd --axes rx,ry,rz,tx,ty,tz --points 2000 --pairs 4 --repeats 2
+  regbench sweep --methods icp,cpd --vary points --points 1000,2000,5000
+  regbench sweep --methods icp --vary rotation --normalize unit-cube --success surfside
+  regbench sweep --resume results/latest --success 3dmatch
+"""
+
+
+def sweep_command(
+    methods: Annotated[
+        str | None, typer.Option("--methods", "-m", help="Registrar labels, comma-separated.")
+    ] = None,
+    dataset: Annotated[str | None, typer.Option("--dataset", "-d", help="NAME or NAME:PATH.")] = None,
+    axes: Annotated[str | None, typer.Option(help="Per-axis curves, both signs: rx,ry,rz,tx,ty,tz.")] = None,
+    vary: Annotated[
+        str | None,
+        typer.Option(
+            help="rotation, translation (random axis / direction), noise, outliers, points, overlap."
+        ),
+    ] = None,
+    pairs: Annotated[int | None, typer.Option(help="K: pairs per magnitude.")] = None,
+    points: Annotated[
+        str | None,
+        typer.Option(
+            help="Points per cloud; with --vary points, the counts to compare, e.g. 1000,2000,5000."
+        ),
+    ] = None,
+    repeats: Annotated[int | None, typer.Option(help="S: repeats per pair and magnitude.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed.")] = None,
+    success: Annotated[
+        str | None, typer.Option(help="Success preset or rules the adaptive steps use.")
+    ] = None,
+    normalize: Annotated[str | None, typer.Option(help="unit-cube (Surfside) or unit-sphere.")] = None,
+    param: Annotated[list[str] | None, typer.Option(help="LABEL.KEY=VALUE, repeatable.")] = None,
+    config: Annotated[Path | None, typer.Option(help="Run config (TOML); flags override it.")] = None,
+    max_jobs: Annotated[
+        int | None, typer.Option(help="Cap on the number of jobs; says what it left out.")
+    ] = None,
+    threads: Annotated[int | None, typer.Option(help="Threads per job.")] = None,
+    label: Annotated[str | None, typer.Option(help="Run-folder label.")] = None,
+    out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
+    resume: Annotated[Path | None, typer.Option(help="Continue a sweep folder.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress or chatter.")] = False,
+) -> None:
+    from regbench.cli.main import err
+    from regbench.cli.main import out as stdout
+    from regbench.cli.run_cmd import _Progress, build_spec
+    from regbench.errors import ConfigError
+    from regbench.runspec import split_list
+    from regbench.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
+
+    progress = _Progress(quiet)
+
+    def on_round(k: int, n: int) -> None:
+        progress.begin(n, f"round {k}: {n} jobs")
+
+    if resume is not None:
+        others = [
+            n
+            for n, v in (
+                ("--methods", methods),
+                ("--dataset", dataset),
+                ("--axes", axes),
+                ("--vary", vary),
+                ("--pairs", pairs),
+                ("--points", points),
+            )
+            if v is not None
+        ]
+        if others:
+            raise ConfigError(f"--resume takes the sweep's saved settings; drop {', '.join(others)}")
+        result = resume_sweep(
+            resume, success=success, argv=sys.argv, on_round=on_round, on_record=progress.advance
+        )
+    else:
+        vary_list = split_list(vary)
+        counts = parse_ints(points) if points else []
+        point_counts = counts if "points" in vary_list else []
+        spec = build_spec(
+            config=config,
+            param=param,
+            methods=methods,
+            dataset=dataset,
+            pairs=pairs,
+            points=None if point_counts else (counts[0] if counts else None),
+            seed=seed,
+            repeats=repeats,
+            perturb=None,
+            preprocess=None,
+            tau=None,
+            success=success,
+            threads=threads,
+            device=None,
+            label=label,
+            normalize=normalize,
+        )
+        sweep = SweepSpec(axes=split_list(axes), vary=vary_list, point_counts=point_counts, max_jobs=max_jobs)
+        result = run_sweep(
+            spec, sweep, out_root=out, argv=sys.argv, on_round=on_round, on_record=progress.advance
+        )
+    progress.stop()
+    shown = result.breakdown[
+        [
+            "registrar",
+            "axis",
+            "breakdown",
+            "unit",
+            "monotone",
+            "first_failure_median",
+            "first_failure_iqr",
+            "n_magnitudes",
+        ]
+    ]
+    stdout.file.write(shown.to_string(index=False, float_format=lambda v: f"{v:.4g}") + "\n")
+    if result.left_out:
+        err.print(
+            f"[yellow]warning:[/yellow] --max-jobs left {result.left_out} planned jobs out", highlight=False
+        )
+    if not quiet:
+        err.print(f"run folder: {result.run_dir}", highlight=False)

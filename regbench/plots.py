@@ -1,0 +1,92 @@
+"""Plots people would rather look at than read (matplotlib, PNG and SVG, headless)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless: no display here or in CI
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, out_dir: Path, stem: str) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.svg"]
+    for p in paths:
+        fig.savefig(p, dpi=130, bbox_inches="tight")
+    return paths
+
+
+def plot_success_curves(curves: pd.DataFrame, out_dir: Path, *, title: str = "") -> list[Path]:
+    """Success rate vs magnitude: one panel per axis (both signs in it), one line per registrar.
+
+    ``curves`` has columns registrar, axis (``rx+``, ``tz-``, ``rotation``…), magnitude, unit, success.
+    """
+    plt = _pyplot()
+    curves = curves.assign(panel=curves["axis"].str.rstrip("+-"), sign=curves["axis"].str[-1])
+    panels = list(dict.fromkeys(curves["panel"]))
+    cols = min(3, len(panels))
+    rows = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    colors = {r: f"C{k}" for k, r in enumerate(dict.fromkeys(curves["registrar"]))}
+    for ax, panel in zip(axes.ravel(), panels, strict=False):
+        part = curves[curves["panel"] == panel]
+        for (reg, sign), line in part.groupby(["registrar", "sign"], sort=False):
+            line = line.sort_values("magnitude")
+            style = "--" if sign == "-" else "-"
+            label = f"{reg} ({sign})" if sign in "+-" else reg
+            ax.plot(
+                line["magnitude"],
+                100 * line["success"],
+                style,
+                marker="o",
+                ms=3,
+                color=colors[reg],
+                label=label,
+            )
+        ax.axhline(50, color="0.6", lw=0.8, ls=":")
+        ax.set_title(panel)
+        ax.set_xlabel(f"magnitude ({part['unit'].iloc[0]})")
+        ax.set_ylabel("success (%)")
+        ax.set_ylim(-3, 103)
+        if part["unit"].iloc[0] in ("scale", "deg") and (part["magnitude"] > 0).all():
+            ax.set_xscale("log")
+        ax.legend(fontsize=7)
+    for ax in axes.ravel()[len(panels) :]:
+        ax.axis("off")
+    if title:
+        fig.suptitle(f"success: {title}", fontsize=9)
+    fig.tight_layout()
+    paths = _save(fig, out_dir, "success_vs_magnitude")
+    plt.close(fig)
+    return paths
+
+
+def plot_point_counts(wide: pd.DataFrame, out_dir: Path) -> list[Path]:
+    """Median registration time and rotation error vs point count, log-log, one line per registrar."""
+    plt = _pyplot()
+    ok = wide[(wide["status"] == "ok") & wide["cell"].str.startswith("points=")].copy()
+    if ok.empty:
+        return []
+    ok["points"] = ok["cell"].str.split("=").str[1].astype(int)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
+    for reg, part in ok.groupby("registrar_label", sort=False):
+        med = part.groupby("points")[["time_register_s", "rre_deg"]].median()
+        a.loglog(med.index, med["time_register_s"], marker="o", label=reg)
+        b.loglog(med.index, med["rre_deg"].clip(lower=1e-6), marker="o", label=reg)
+    a.set(xlabel="points per cloud", ylabel="median time (s)", title="time vs point count")
+    b.set(xlabel="points per cloud", ylabel="median rotation error (°)", title="error vs point count")
+    for ax in (a, b):
+        ax.legend(fontsize=7)
+        ax.grid(True, which="both", lw=0.3)
+    fig.tight_layout()
+    paths = _save(fig, out_dir, "time_error_vs_points")
+    plt.close(fig)
+    return paths

@@ -1,0 +1,259 @@
+"""Running a breakdown sweep: rounds of jobs chosen from the records so far, into one run folder.
+
+Each round asks :func:`regbench.sweep.plan` for the next magnitude of every (registrar, curve), runs
+those cells over all pairs × repeats, and records them in the run's store; the sweep ends when every
+curve is finished or ``max_jobs`` is reached (what was left out is reported). Because the plan is
+re-derived from the store, ``resume_sweep`` continues an interrupted sweep, and resuming under another
+success criterion adds exactly the jobs that criterion's bisection needs.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from regbench.errors import ConfigError
+from regbench.perturb import PerturbationSpec
+from regbench.render import RENDERERS
+from regbench.runfolder import (
+    STORE,
+    attach_run_log,
+    create_run_dir,
+    detach_run_log,
+    read_run_json,
+    update_latest,
+    utc_now,
+    write_run_json,
+)
+from regbench.runner import Job, PreparedRun, execute, job_key, prepare, setup_registrars
+from regbench.runspec import RunSpec
+from regbench.store import RecordStore
+from regbench.summaries import summarize, wide_table
+from regbench.sweep import (
+    GRIDS,
+    Curve,
+    breakdown_rows,
+    curves_for,
+    magnitude_of,
+    plan,
+    rates_by_cell,
+    success_table,
+)
+
+log = logging.getLogger("regbench")
+
+
+@dataclass
+class SweepSpec:
+    """What to sweep: ``axes`` (both signs each), ``vary`` quantities, point counts for ``vary points``."""
+
+    axes: list[str] = field(default_factory=list)
+    vary: list[str] = field(default_factory=list)
+    point_counts: list[int] = field(default_factory=list)
+    max_jobs: int | None = None
+
+    def curves(self) -> list[Curve]:
+        return curves_for(self.axes, self.vary)
+
+    def grid(self, curve: Curve) -> Sequence[float]:
+        if curve.quantity == "points":
+            if not self.point_counts:
+                raise ConfigError("--vary points needs the point counts", hint="e.g. --points 1000,2000,5000")
+            return sorted(self.point_counts, reverse=True)  # fewer points is harder
+        return GRIDS[curve.quantity]
+
+    def adaptive(self, curve: Curve) -> bool:
+        return curve.quantity != "points"  # a point-count curve evaluates every requested count
+
+
+@dataclass
+class SweepResult:
+    run_dir: Path
+    breakdown: pd.DataFrame
+    curves: pd.DataFrame
+    left_out: int
+
+
+RoundCallback = Callable[[int, int], None]  # (round number, jobs in the round)
+
+
+def _cell_id(curve: Curve, m: float) -> str:
+    return PerturbationSpec.parse(curve.cell(m)).canonical()
+
+
+def _proposals(store: RecordStore, prepared: PreparedRun, sweep: SweepSpec) -> list[tuple[str, str]]:
+    """The (label, cell) pairs the plan wants next, given the records so far."""
+    wide = wide_table(store.records_frame(), store.metrics_frame())
+    rates = rates_by_cell(success_table(wide, prepared.criterion)) if not wide.empty else {}
+    wanted = []
+    for label in prepared.registrars:
+        for curve in sweep.curves():
+            known = {}
+            for (lab, cell), rate in rates.items():
+                m = magnitude_of(curve, cell) if lab == label else None
+                if m is not None:
+                    known[m] = rate
+            state = plan(sweep.grid(curve), known, adaptive=sweep.adaptive(curve))
+            wanted += [(label, _cell_id(curve, m)) for m in state.proposals]
+    return wanted
+
+
+def _jobs(prepared: PreparedRun, wanted: Sequence[tuple[str, str]]) -> list[Job]:
+    ds = prepared.dataset
+    return [
+        Job(job_key(label, ds.name, pid, cell, r), label, pid, cell, r)
+        for label, cell in wanted
+        for pid in ds.pair_ids()
+        for r in range(prepared.spec.repeats)
+    ]
+
+
+def run_sweep(
+    spec: RunSpec,
+    sweep: SweepSpec,
+    *,
+    out_root: Path | str = "results",
+    argv: Sequence[str] | None = None,
+    on_round: RoundCallback | None = None,
+    on_record: Callable[..., None] | None = None,
+) -> SweepResult:
+    """Run a new sweep; everything is validated before the run folder is made."""
+    spec = replace(spec, perturb=[""])
+    sweep.curves()  # validates axes / vary
+    if spec.points is None and sweep.point_counts:
+        spec = replace(spec, points=max(sweep.point_counts))
+    prepared = prepare(spec)
+    for curve in sweep.curves():
+        sweep.grid(curve)
+    setup_times = setup_registrars(prepared)
+    run_dir = create_run_dir(Path(out_root), spec.label or f"sweep-{prepared.dataset.name}")
+    from regbench.api import _run_info
+
+    info = _run_info(prepared, argv)
+    info["sweep"] = asdict(sweep)
+    return _loop(run_dir, prepared, sweep, info, setup_times, on_round, on_record)
+
+
+def resume_sweep(
+    run_dir: Path | str,
+    *,
+    success: str | None = None,
+    argv: Sequence[str] | None = None,
+    on_round: RoundCallback | None = None,
+    on_record: Callable[..., None] | None = None,
+) -> SweepResult:
+    """Continue a sweep from its store; ``success`` re-plans under another criterion (adding jobs)."""
+    run_dir = Path(run_dir)
+    info = read_run_json(run_dir)
+    if "sweep" not in info:
+        raise ConfigError(f"{run_dir} is not a sweep folder", hint="resume runs with `regbench run --resume`")
+    spec = RunSpec.from_dict({**info["spec"], **({"success": success} if success else {})})
+    sweep = SweepSpec(**info["sweep"])
+    prepared = prepare(replace(spec, perturb=[""]))
+    info["spec"] = spec.to_dict()
+    info["success"], info["success_spec"] = prepared.criterion.describe(), prepared.criterion.name
+    info.setdefault("resumes", []).append({"argv": list(argv or []), "at": utc_now()})
+    return _loop(run_dir, prepared, sweep, info, setup_registrars(prepared), on_round, on_record)
+
+
+def _loop(
+    run_dir: Path,
+    prepared: PreparedRun,
+    sweep: SweepSpec,
+    info: dict[str, Any],
+    setup_times: dict[str, float],
+    on_round: RoundCallback | None,
+    on_record: Callable[..., None] | None,
+) -> SweepResult:
+    handler = attach_run_log(run_dir)
+    info["status"] = "running"
+    write_run_json(run_dir, info)
+    store = RecordStore(run_dir / STORE)
+    cells: dict[str, PerturbationSpec] = {}
+    left_out = 0
+    try:
+        for round_no in range(1, 10_000):
+            wanted = _proposals(store, prepared, sweep)
+            if not wanted:
+                break
+            jobs = _jobs(prepared, wanted)
+            if sweep.max_jobs is not None:
+                room = sweep.max_jobs - len(store)
+                if room < len(jobs):
+                    # Whole magnitudes only: a partly run magnitude would give a rate over fewer pairs.
+                    per_cell = len(prepared.dataset.pair_ids()) * prepared.spec.repeats
+                    keep = max(0, room) // per_cell
+                    left_out = len(jobs) - keep * per_cell
+                    jobs = jobs[: keep * per_cell]
+                    if not jobs:
+                        break
+            for _, cell in wanted:
+                cells.setdefault(cell, PerturbationSpec.parse(cell))
+            if on_round:
+                on_round(round_no, len(jobs))
+            step = replace(prepared, cells=list(cells.values()), jobs=jobs)
+            execute(step, store, setup_times=setup_times, on_record=on_record)
+            if left_out:
+                break
+        if left_out:
+            log.warning(
+                "--max-jobs %d reached: %d planned jobs were left out; the breakdown values of "
+                "unfinished curves are blank (resume with a larger --max-jobs)",
+                sweep.max_jobs,
+                left_out,
+            )
+        info["status"] = "complete" if not left_out else "capped"
+        return _outputs(run_dir, store, prepared, sweep, left_out)
+    except KeyboardInterrupt:
+        info["status"] = "interrupted"
+        from regbench.api import RunInterrupted
+
+        raise RunInterrupted(run_dir) from None
+    finally:
+        info["ended"] = utc_now()
+        info["n_records"] = len(store)
+        info["cells"] = sorted(set(store.records_frame()["cell"])) if len(store) else []
+        info["left_out_jobs"] = left_out
+        write_run_json(run_dir, info)
+        store.close()
+        update_latest(run_dir)
+        detach_run_log(handler)
+
+
+def _outputs(
+    run_dir: Path, store: RecordStore, prepared: PreparedRun, sweep: SweepSpec, left_out: int
+) -> SweepResult:
+    """breakdown.csv, curves.csv, the ordinary summaries and the plots."""
+    from regbench.plots import plot_point_counts, plot_success_curves
+
+    wide = wide_table(store.records_frame(), store.metrics_frame())
+    table = success_table(wide, prepared.criterion)
+    breakdown, curves = breakdown_rows(
+        table, list(prepared.registrars), sweep.curves(), sweep.grid, sweep.adaptive
+    )
+    breakdown.to_csv(run_dir / "breakdown.csv", index=False, float_format="%.10g")
+    curves.to_csv(run_dir / "curves.csv", index=False, float_format="%.10g")
+    summary = summarize(wide, prepared.criterion, strict=False)
+    for fmt, render in RENDERERS.items():
+        (run_dir / f"summary.{fmt}").write_text(render(summary))
+    from regbench.api import write_records_csv
+
+    write_records_csv(run_dir / "records.csv", store)
+    plots = run_dir / "plots"
+    if not curves.empty:
+        plot_success_curves(curves, plots, title=prepared.criterion.describe())
+    if "points" in sweep.vary:
+        plot_point_counts(wide, plots)
+    return SweepResult(run_dir, breakdown, curves, left_out)
+
+
+def parse_ints(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"expected whole numbers separated by commas, got {text!r}") from None

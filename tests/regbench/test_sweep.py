@@ -1,0 +1,102 @@
+"""Breakdown sweeps: the adaptive schedule, the curve cells, and a sweep run with a cap and a resume."""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+import pytest
+
+from regbench.errors import ConfigError
+from regbench.perturb import PerturbationSpec
+from regbench.runspec import RunSpec
+from regbench.summaries import load_run
+from regbench.sweep import GRIDS, Curve, curves_for, is_monotone, magnitude_of, plan
+from regbench.sweep_run import SweepSpec, resume_sweep, run_sweep
+
+
+def drive(grid, rate) -> tuple[dict[float, float], float | None]:
+    """Run the schedule against a known success-rate function; returns evaluations and breakdown."""
+    rates: dict[float, float] = {}
+    for _ in range(100):
+        state = plan(grid, rates)
+        if state.finished:
+            return rates, state.breakdown
+        (m,) = state.proposals
+        rates[m] = rate(m)
+    raise AssertionError("the schedule did not finish")
+
+
+def test_step_function_is_bisected_to_its_edge() -> None:
+    rates, breakdown = drive(GRIDS["rotation"], lambda m: 1.0 if m < 10 else 0.0)
+    # Coarse 0.5 … 16 and one more zero (32) for the early stop, then 6 bisection steps in (8, 16].
+    assert {0.5, 1, 2, 4, 8, 16, 32} <= set(rates) and 64 not in rates
+    assert len(rates) == 13
+    assert 10 <= breakdown <= 10 + 8 / 2**6
+
+
+def test_a_method_that_never_fails_has_no_breakdown() -> None:
+    rates, breakdown = drive(GRIDS["translation"], lambda m: 1.0)
+    assert breakdown is None and len(rates) == len(GRIDS["translation"])
+
+
+def test_failure_at_the_easiest_step_bisects_towards_zero() -> None:
+    _, breakdown = drive(GRIDS["rotation"], lambda m: 0.0)
+    assert 0 < breakdown <= 0.5
+
+
+def test_decreasing_grid_for_overlap() -> None:
+    rates, breakdown = drive(GRIDS["overlap"], lambda m: 1.0 if m > 0.45 else 0.2)
+    assert 0.4 <= breakdown <= 0.45 + 1e-9
+    assert 0.1 in rates  # 20% is not 0%: no early stop on this curve
+
+
+def test_monotone_flag() -> None:
+    grid = GRIDS["rotation"]
+    assert is_monotone({1: 1.0, 2: 0.5, 4: 0.0}, grid)
+    assert not is_monotone({1: 1.0, 2: 0.2, 4: 0.8}, grid)
+    assert not is_monotone({0.9: 0.2, 0.5: 0.8}, GRIDS["overlap"])
+
+
+@pytest.mark.parametrize("curve", curves_for(["rx", "tz"], ["rotation", "noise", "overlap", "points"]))
+def test_cells_round_trip_through_their_canonical_form(curve: Curve) -> None:
+    values = {"points": (500.0, 2000.0), "overlap": (0.9, 0.45)}.get(curve.quantity, (0.0025, 0.5, 12.375))
+    for m in values:
+        cell = PerturbationSpec.parse(curve.cell(m)).canonical()
+        assert magnitude_of(curve, cell) == pytest.approx(m)
+    other = Curve("rotation", "y", +1)
+    if curve != other:
+        assert magnitude_of(other, PerturbationSpec.parse(curve.cell(values[0])).canonical()) is None
+
+
+def test_bad_axes_are_config_errors() -> None:
+    with pytest.raises(ConfigError, match="rw"):
+        curves_for(["rw"], [])
+    with pytest.raises(ConfigError, match="nothing to sweep"):
+        curves_for([], [])
+
+
+def test_capped_sweep_resumes_to_the_uncapped_result(tmp_path) -> None:
+    spec = RunSpec(methods=["icp"], pairs=2, points=600, repeats=1, seed=1)
+    sweep = SweepSpec(axes=["rx"])
+    full = run_sweep(spec, sweep, out_root=tmp_path / "full")
+    capped = run_sweep(spec, SweepSpec(axes=["rx"], max_jobs=10), out_root=tmp_path / "capped")
+    assert capped.left_out > 0 and len(load_run(capped.run_dir).records) == 10
+    assert math.isnan(capped.breakdown.loc[0, "breakdown"])  # an unfinished curve has no value
+    info = __import__("json").loads((capped.run_dir / "run.json").read_text())
+    assert info["status"] == "capped"
+    # Lift the cap in the saved settings and resume: the plan continues from the store.
+    info["sweep"]["max_jobs"] = None
+    (capped.run_dir / "run.json").write_text(__import__("json").dumps(info))
+    resumed = resume_sweep(capped.run_dir)
+    a = load_run(resumed.run_dir).records
+    b = load_run(full.run_dir).records
+    assert a["job_key"].is_unique and set(a["job_key"]) == set(b["job_key"])
+    pd.testing.assert_frame_equal(resumed.breakdown, full.breakdown)
+    for name in (
+        "breakdown.csv",
+        "curves.csv",
+        "plots/success_vs_magnitude.png",
+        "plots/success_vs_magnitude.svg",
+    ):
+        assert (resumed.run_dir / name).is_file(), name
