@@ -7,6 +7,8 @@ neighbourhood of radius ``normal_factor·v`` (≤ ``normal_max_nn`` points), FPF
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import open3d as o3d
@@ -69,3 +71,17 @@ def compute_features(cloud: PointCloud, recipe: FeatureRecipe, role: str) -> Fea
 def seed_open3d(seed: int) -> None:
     """Seed Open3D's global random engine (RANSAC sampling, FGR tuples) right before a call."""
     o3d.utility.random.seed(int(seed))
+
+
+@contextmanager
+def open3d_threads(n: int | None) -> Iterator[None]:
+    """Run the body with Open3D limited to ``n`` threads (``None``: leave it), then restore."""
+    if n is None:
+        yield
+        return
+    previous = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(int(n))
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(previous)

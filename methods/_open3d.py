@@ -6,10 +6,17 @@ Open3D copies data in and out of its own buffers, so nothing here can alias (or 
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import open3d as o3d
 
 from regbench.types import PointCloud
+
+# The harness fixes the run's thread count in OMP_NUM_THREADS before registrars are imported; Open3D's own
+# pool is sized separately, so apply it here too.
+if os.environ.get("OMP_NUM_THREADS", "").isdigit():
+    o3d.utility.set_max_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
 def _vector3d(a: np.ndarray) -> o3d.utility.Vector3dVector:

@@ -20,7 +20,7 @@ import numpy as np
 import open3d as o3d
 
 from regbench.errors import ConfigError
-from regbench.methods._features import compute_features, seed_open3d
+from regbench.methods._features import compute_features, open3d_threads, seed_open3d
 from regbench.methods._global import FEATURE_DEFAULTS, FeatureRegistrar
 from regbench.methods._open3d import as_transform
 from regbench.methods.icp import PointToPlaneICP, PointToPointICP
@@ -51,6 +51,9 @@ class FPFHRansac(FeatureRegistrar):
         edge_length: edge-length checker similarity (0.9).
         max_iteration, confidence: RANSAC convergence criteria.
         seed: Open3D random seed; ``None`` draws one from the job's rng (recorded in diagnostics).
+        ransac_threads: threads for the RANSAC search. Open3D's parallel RANSAC is not reproducible from
+            run to run even with a fixed seed (measured here: 1 of 6 identical calls differed by 0.14 at
+            2 threads), so the default is 1, which is; ``None`` uses the run's thread count.
     """
 
     name: ClassVar[str] = "frr"
@@ -81,6 +84,7 @@ class FPFHRansac(FeatureRegistrar):
         max_iteration: int = 100_000,
         confidence: float = 0.999,
         seed: int | None = None,
+        ransac_threads: int | None = 1,
     ) -> None:
         self.voxel_size = voxel_size
         self.normal_factor = normal_factor
@@ -94,10 +98,12 @@ class FPFHRansac(FeatureRegistrar):
         self.max_iteration = max_iteration
         self.confidence = confidence
         self.seed = seed
+        self.ransac_threads = ransac_threads
 
     def check_params(self) -> None:
         super().check_params()
         require_positive(self.distance_factor, "distance_factor")
+        require_positive(self.ransac_threads, "ransac_threads", allow_none=True, integer=True)
         require_positive(self.max_iteration, "max_iteration", integer=True)
         if isinstance(self.ransac_n, bool) or not isinstance(self.ransac_n, int) or self.ransac_n < 3:
             raise ConfigError(f"parameter ransac_n: expected an integer ≥ 3, got {self.ransac_n!r}")
@@ -124,22 +130,23 @@ class FPFHRansac(FeatureRegistrar):
         t1 = time.perf_counter()
         distance = self.distance_factor * recipe.voxel
         seed = self._seed(rng)
-        seed_open3d(seed)
-        result = _reg.registration_ransac_based_on_feature_matching(
-            src.cloud,
-            tgt.cloud,
-            src.fpfh,
-            tgt.fpfh,
-            bool(self.mutual_filter),
-            distance,
-            _reg.TransformationEstimationPointToPoint(False),
-            int(self.ransac_n),
-            [
-                _reg.CorrespondenceCheckerBasedOnEdgeLength(float(self.edge_length)),
-                _reg.CorrespondenceCheckerBasedOnDistance(distance),
-            ],
-            self.criteria(),
-        )
+        with open3d_threads(self.ransac_threads):
+            seed_open3d(seed)
+            result = _reg.registration_ransac_based_on_feature_matching(
+                src.cloud,
+                tgt.cloud,
+                src.fpfh,
+                tgt.fpfh,
+                bool(self.mutual_filter),
+                distance,
+                _reg.TransformationEstimationPointToPoint(False),
+                int(self.ransac_n),
+                [
+                    _reg.CorrespondenceCheckerBasedOnEdgeLength(float(self.edge_length)),
+                    _reg.CorrespondenceCheckerBasedOnDistance(distance),
+                ],
+                self.criteria(),
+            )
         t2 = time.perf_counter()
         return Result(
             T=as_transform(result.transformation),
@@ -192,6 +199,7 @@ class FPFHRansacICP(FPFHRansac):
         max_iteration: int = 100_000,
         confidence: float = 0.999,
         seed: int | None = None,
+        ransac_threads: int | None = 1,
         icp_method: str = "point-to-plane",
         icp_distance_factor: float = 0.4,
         icp_max_iteration: int = 30,
@@ -209,6 +217,7 @@ class FPFHRansacICP(FPFHRansac):
             max_iteration=max_iteration,
             confidence=confidence,
             seed=seed,
+            ransac_threads=ransac_threads,
         )
         self.icp_method = icp_method
         self.icp_distance_factor = icp_distance_factor

@@ -70,6 +70,8 @@ def open3d_tutorial_frr_icp(source: np.ndarray, target: np.ndarray, v: float, se
         )
 
     (src_down, src_f), (tgt_down, tgt_f) = prepare(source), prepare(target)
+    previous = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)  # the registrar's RANSAC thread count (parallel RANSAC is not repeatable)
     o3d.utility.random.seed(seed)
     coarse = _reg.registration_ransac_based_on_feature_matching(
         src_down,
@@ -86,6 +88,7 @@ def open3d_tutorial_frr_icp(source: np.ndarray, target: np.ndarray, v: float, se
         ],
         _reg.RANSACConvergenceCriteria(100000, 0.999),
     )
+    o3d.utility.set_max_threads(previous)
     full_src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source.copy()))
     full_tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target.copy()))
     full_tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
