@@ -41,6 +41,7 @@ from regbench.metrics import METRICS
 from regbench.runfolder import create_run_dir, update_latest, utc_now, write_run_json
 from regbench.runspec import RunSpec, config_fields, read_toml
 from regbench.summaries import load_run, wide_table
+from regbench.sweep_run import SweepSpec
 
 _RUN_KEYS = {"name", "quick", "methods", "params", "registrars", "dataset", "run"}
 _STATS: dict[str, Callable[[pd.Series], float]] = {
@@ -56,12 +57,14 @@ class TableSpec:
     """One paper-style table: ``values`` pivoted over ``rows`` × ``columns`` with ``stat``."""
 
     name: str
-    run: str
     rows: list[str]
+    run: str = ""
+    sweep: str = ""
     columns: list[str] = field(default_factory=list)
     values: list[str] = field(default_factory=list)
     stat: str = "mean"
     caption: str = ""
+    where: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -73,6 +76,7 @@ class Study:
     runs: dict[str, RunSpec]
     tables: list[TableSpec]
     path: Path
+    sweeps: dict[str, tuple[RunSpec, SweepSpec]] = field(default_factory=dict)
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -88,38 +92,63 @@ def load_study(path: Path, *, quick: bool = False) -> Study:
     """Parse a study file for the full profile or, with ``quick``, each run's ``quick`` overrides."""
     path = Path(path)
     data = read_toml(path)
-    unknown = set(data) - {"name", "description", "runs", "tables"}
+    unknown = set(data) - {"name", "description", "runs", "sweeps", "tables"}
     if unknown:
         raise ConfigError(f"study {path}: unknown keys {', '.join(sorted(unknown))}")
-    runs: dict[str, RunSpec] = {}
-    for k, table in enumerate(data.get("runs", [])):
-        bad = set(table) - _RUN_KEYS
-        name = table.get("name") or f"run{k}"
-        if bad:
-            raise ConfigError(f"study {path}: run {name!r} has unknown keys {', '.join(sorted(bad))}")
-        body = {key: value for key, value in table.items() if key not in ("name", "quick")}
-        if quick:
-            body = _merge(body, table.get("quick", {}))
-        fields = config_fields(body, base=path.parent, where=f"study {path}, run {name!r}")
-        fields.setdefault("label", name)
-        runs[name] = RunSpec(**fields)
-    if not runs:
-        raise ConfigError(f"study {path} defines no [[runs]]")
+    runs = {name: spec for name, spec, _ in _entries(data.get("runs", []), path, quick, "run", set())}
+    sweeps = {
+        name: (spec, SweepSpec(**extra))
+        for name, spec, extra in _entries(data.get("sweeps", []), path, quick, "sweep", _SWEEP_KEYS)
+    }
+    if not runs and not sweeps:
+        raise ConfigError(f"study {path} defines no [[runs]] or [[sweeps]]")
     tables = []
     for t in data.get("tables", []):
         try:
             spec = TableSpec(**t)
         except TypeError as exc:
             raise ConfigError(f"study {path}: table {t.get('name', '?')!r}: {exc}") from exc
-        if spec.run not in runs:
+        if bool(spec.run) == bool(spec.sweep):
+            raise ConfigError(f"study {path}: table {spec.name!r} needs exactly one of run = … or sweep = …")
+        if spec.run and spec.run not in runs:
             raise ConfigError(
                 f"study {path}: table {spec.name!r} names unknown run {spec.run!r}",
                 hint=f"runs: {', '.join(runs)}",
             )
+        if spec.sweep and spec.sweep not in sweeps:
+            raise ConfigError(
+                f"study {path}: table {spec.name!r} names unknown sweep {spec.sweep!r}",
+                hint=f"sweeps: {', '.join(sweeps)}",
+            )
         if spec.stat not in _STATS:
             raise ConfigError(f"study {path}: table {spec.name!r}: stat must be one of {', '.join(_STATS)}")
         tables.append(spec)
-    return Study(str(data.get("name", path.stem)), str(data.get("description", "")), runs, tables, path)
+    return Study(
+        str(data.get("name", path.stem)), str(data.get("description", "")), runs, tables, path, sweeps
+    )
+
+
+_SWEEP_KEYS = {"axes", "vary", "point_counts", "max_jobs"}
+
+
+def _entries(
+    tables: list[dict[str, Any]], path: Path, quick: bool, kind: str, extra_keys: set[str]
+) -> list[tuple[str, RunSpec, dict[str, Any]]]:
+    """(name, run spec, extra keys) of each [[runs]] / [[sweeps]] table, quick overrides merged."""
+    out = []
+    for k, table in enumerate(tables):
+        name = table.get("name") or f"{kind}{k}"
+        bad = set(table) - _RUN_KEYS - extra_keys
+        if bad:
+            raise ConfigError(f"study {path}: {kind} {name!r} has unknown keys {', '.join(sorted(bad))}")
+        body = {key: value for key, value in table.items() if key not in ("name", "quick")}
+        if quick:
+            body = _merge(body, table.get("quick", {}))
+        extra = {key: body.pop(key) for key in list(body) if key in extra_keys}
+        fields = config_fields(body, base=path.parent, where=f"study {path}, {kind} {name!r}")
+        fields.setdefault("label", name)
+        out.append((name, RunSpec(**fields), extra))
+    return out
 
 
 def record_table(run_dir: Path) -> pd.DataFrame:
@@ -145,6 +174,10 @@ def build_table(records: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
             hint=f"available: {', '.join(sorted(map(str, records.columns)))}",
         )
     ok = records[records["status"] == "ok"]
+    for column, value in spec.where.items():
+        if column not in ok.columns:
+            raise ConfigError(f"table {spec.name!r}: where names unknown column {column!r}")
+        ok = ok[ok[column] == value]
     stat = _STATS[spec.stat]
     grouped = ok.groupby([*spec.rows, *spec.columns], sort=True, dropna=False)[spec.values].agg(stat)
     table = grouped.unstack(spec.columns).sort_index(axis=1) if spec.columns else grouped
@@ -265,9 +298,10 @@ def run_study(
     """
     from regbench import api
     from regbench.runner import prepare
+    from regbench.sweep_run import run_sweep
 
     study = load_study(Path(path), quick=quick)
-    for spec in study.runs.values():
+    for spec in [*study.runs.values(), *(s for s, _ in study.sweeps.values())]:
         prepare(spec)  # fails before anything runs or any folder is made
     study_dir = create_run_dir(Path(out_root), f"study-{study.name}{'-quick' if quick else ''}")
     info: dict[str, Any] = {
@@ -286,9 +320,18 @@ def run_study(
         run_dirs[name] = result.run_dir
         info["runs"][name] = result.run_dir.name
         write_run_json(study_dir, info)
+    for name, (spec, sweep) in study.sweeps.items():
+        result = run_sweep(spec, sweep, out_root=study_dir, argv=argv)
+        run_dirs[name] = result.run_dir
+        info["runs"][name] = result.run_dir.name
+        write_run_json(study_dir, info)
     tables = {}
     for spec in study.tables:
-        table = build_table(record_table(run_dirs[spec.run]), spec)
+        if spec.sweep:
+            source = pd.read_csv(run_dirs[spec.sweep] / "breakdown.csv").assign(status="ok")
+        else:
+            source = record_table(run_dirs[spec.run])
+        table = build_table(source, spec)
         write_table(table, spec, study_dir / "tables")
         tables[spec.name] = table_markdown(table, spec.caption or spec.name)
     info["ended"] = utc_now()

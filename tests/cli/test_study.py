@@ -62,3 +62,74 @@ def test_quick_profile_merges_over_the_full_one() -> None:
     assert quick.runs["registration"].dataset_options["frames_per_setting"] == 1
     assert quick.runs["registration"].dataset_options["fps"] == "5"  # kept from the full profile
     assert quick.runs["registration"].methods == ["fgr", "frr", "frr-icp"]
+
+
+@pytest.mark.slow
+def test_surfside_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
+    res = cli("study", str(STUDIES / "surfside.toml"), "--quick", timeout=600)
+    assert res.returncode == 0, res.stderr
+    (study_dir,) = run_dirs(tmp_path / "results")
+    tables = study_dir / "tables"
+    breakdown = pd.read_csv(tables / "table2_breakdown.csv", index_col=0)
+    assert set(breakdown.index) == {"icp", "cpd"}
+    assert {"breakdown / rx+", "breakdown / rx-", "breakdown / tx+", "breakdown / tx-"} <= set(
+        breakdown.columns
+    )
+    rre = pd.read_csv(tables / "table1_rre.csv", index_col=0)
+    assert list(rre.columns) == ["rre_deg / points=1000", "rre_deg / points=3000"]
+    sweep_dir = study_dir / json.loads((study_dir / "run.json").read_text())["runs"]["breakdown"]
+    assert (sweep_dir / "breakdown.csv").is_file() and (
+        sweep_dir / "plots" / "success_vs_magnitude.svg"
+    ).is_file()
+
+
+def _toml_value(v: object) -> str:
+    return json.dumps(v)  # JSON strings, numbers and lists of them are valid TOML too
+
+
+def test_user_epochs_through_the_surfside_pipeline(tmp_path: Path) -> None:
+    """Two epochs built from the shared COLMAP model by a known transform, run as a user's own data with
+    the settings of the Surfside study's accuracy run."""
+    import tomllib
+
+    import numpy as np
+
+    from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
+    from regbench.study import run_study
+
+    colmap = (
+        STUDIES.parents[1] / "shared" / "data" / "sfm-maupertuis-drone-colmap" / "colmap" / "reconstruction"
+    )
+    if not colmap.is_dir():
+        pytest.skip(f"shared data not present: {colmap}")
+    from regbench.datasets.sfm_models import read_colmap
+
+    T = make_transform(axis_angle_rotation(np.array([0.3, -0.2, 1.0]), np.radians(3.0)), [0.8, -0.5, 0.2])
+    points = transform_points(T, read_colmap(colmap).points.points)
+    header = f"ply\nformat ascii 1.0\nelement vertex {len(points)}\nproperty double x\nproperty double y\n"
+    (tmp_path / "epoch_b.ply").write_text(
+        header
+        + "property double z\nend_header\n"
+        + "".join(f"{x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in points)
+    )
+    (tmp_path / "b_to_common.txt").write_text(" ".join(repr(float(v)) for v in invert(T).ravel()))
+    (tmp_path / "epochs.toml").write_text(
+        f'[[epochs]]\nname = "a"\nmodel = "{colmap}"\ntransform = "{" ".join(map(str, np.eye(4).ravel()))}"\n'
+        '[[epochs]]\nname = "b"\nmodel = "epoch_b.ply"\ntransform = "b_to_common.txt"\n'
+    )
+    accuracy = tomllib.loads((STUDIES / "surfside.toml").read_text())["runs"][0]
+    run = {k: v for k, v in accuracy["run"].items() if k != "perturb"}
+    study = tmp_path / "mine.toml"
+    study.write_text(
+        'name = "my-site"\n[[runs]]\nname = "accuracy"\n'
+        f"methods = {_toml_value(accuracy['methods'])}\nparams = {_toml_value(accuracy['params'])}\n"
+        f'[runs.dataset]\nname = "sfm"\nroot = "epochs.toml"\n[runs.run]\n'
+        + "".join(f"{k} = {_toml_value(v)}\n" for k, v in run.items())
+        + '[[tables]]\nname = "rre"\nrun = "accuracy"\nrows = ["registrar"]\n'
+        + 'values = ["rre_deg", "rte_norm"]\n'
+    )
+    result = run_study(study, out_root=tmp_path / "results")
+    table = pd.read_csv(result.study_dir / "tables" / "rre.csv", index_col=0)
+    assert set(table.index) == {"icp", "cpd"}
+    # A 3° / ~1 m misalignment of a 1039-point drone model: both methods must recover it closely.
+    assert (table["rre_deg"] < 1.0).all(), table
