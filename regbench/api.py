@@ -89,7 +89,7 @@ def run(
     prepared = prepare(spec)
     setup_times = setup_registrars(prepared)  # a setup failure leaves no run folder behind
     run_dir = create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
-    info = _run_info(prepared, argv)
+    info = run_info(prepared, argv)
     return _execute_in(run_dir, prepared, info, setup_times, on_start=on_start, on_record=on_record)
 
 
@@ -144,7 +144,7 @@ def _as_json(value: Any) -> str:
     return json.dumps(value, sort_keys=True, default=str)
 
 
-def _run_info(prepared: PreparedRun, argv: Sequence[str] | None) -> dict[str, Any]:
+def run_info(prepared: PreparedRun, argv: Sequence[str] | None) -> dict[str, Any]:
     spec = prepared.spec
     return {
         "schema_version": SCHEMA_VERSION,

@@ -17,6 +17,7 @@ from typing import Any
 
 import pandas as pd
 
+from regbench.api import RunInterrupted, run_info, write_records_csv
 from regbench.errors import ConfigError
 from regbench.perturb import PerturbationSpec
 from regbench.render import RENDERERS
@@ -132,9 +133,7 @@ def run_sweep(
         sweep.grid(curve)
     setup_times = setup_registrars(prepared)
     run_dir = create_run_dir(Path(out_root), spec.label or f"sweep-{prepared.dataset.name}")
-    from regbench.api import _run_info
-
-    info = _run_info(prepared, argv)
+    info = run_info(prepared, argv)
     info["sweep"] = asdict(sweep)
     return _loop(run_dir, prepared, sweep, info, setup_times, on_round, on_record)
 
@@ -211,8 +210,6 @@ def _loop(
         return _outputs(run_dir, store, prepared, sweep, left_out)
     except KeyboardInterrupt:
         info["status"] = "interrupted"
-        from regbench.api import RunInterrupted
-
         raise RunInterrupted(run_dir) from None
     finally:
         info["ended"] = utc_now()
@@ -241,8 +238,6 @@ def _outputs(
     summary = summarize(wide, prepared.criterion, strict=False)
     for fmt, render in RENDERERS.items():
         (run_dir / f"summary.{fmt}").write_text(render(summary))
-    from regbench.api import write_records_csv
-
     write_records_csv(run_dir / "records.csv", store)
     plots = run_dir / "plots"
     if not curves.empty:

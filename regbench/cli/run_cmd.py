@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from regbench.cli.progress import Progress
 from regbench.cli.tables import print_summary
 
 if TYPE_CHECKING:
@@ -141,7 +142,7 @@ def run_command(
         "param": param,
         "config": config,
     }
-    progress = _Progress(quiet)
+    progress = Progress(quiet)
     if resume is not None:
         given = [f"--{k}" for k, v in flags.items() if v is not None]
         if given:
@@ -191,49 +192,6 @@ def _parse_taus(text: str) -> list[float]:
         return [float(t) for t in text.split(",") if t.strip()]
     except ValueError:
         raise ConfigError(f"--tau {text!r}: expected lengths in metres, e.g. 0.05 or 0.025,0.05") from None
-
-
-class _Progress:
-    """A rich progress bar with ETA on stderr (nothing when quiet or when stderr is not a terminal)."""
-
-    def __init__(self, quiet: bool) -> None:
-        self.quiet = quiet
-        self.bar: Any = None
-        self.task: Any = None
-
-    def start(self, prepared: Any, todo: int) -> None:
-        self.begin(todo, f"{todo} jobs to run ({len(prepared.jobs)} in the run); threads {prepared.threads}")
-
-    def begin(self, total: int, header: str) -> None:
-        """Print ``header`` and show a bar for ``total`` jobs (nothing when quiet)."""
-        if self.quiet:
-            return
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        from regbench.cli.main import err
-
-        self.stop()
-        err.print(f"[dim]{header}[/dim]", highlight=False)
-        self.bar = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            console=err,
-            transient=True,
-        )
-        self.bar.start()
-        self.task = self.bar.add_task("registering", total=total)
-
-    def advance(self, job: Any, record: Any) -> None:
-        if self.bar is not None:
-            self.bar.update(self.task, advance=1, description=f"{job.label} {job.pair_id}")
-
-    def stop(self) -> None:
-        if self.bar is not None:
-            self.bar.stop()
-            self.bar = None
 
 
 def _report_outcome(result: Any, *, quiet: bool, strict: bool) -> None:

@@ -29,11 +29,11 @@ def study_command(
     from regbench import api
     from regbench.cli.main import err
     from regbench.cli.main import out as stdout
-    from regbench.cli.run_cmd import _Progress
+    from regbench.cli.progress import Progress
     from regbench.study import run_study
 
     def run_one(spec: Any, **kwargs: Any) -> Any:
-        progress = _Progress(quiet)
+        progress = Progress(quiet)
         if not quiet:
             err.print(f"[bold]run {spec.label}[/bold]", highlight=False)
         try:

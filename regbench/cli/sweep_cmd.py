@@ -62,12 +62,13 @@ def sweep_command(
 ) -> None:
     from regbench.cli.main import err
     from regbench.cli.main import out as stdout
-    from regbench.cli.run_cmd import _Progress, build_spec
+    from regbench.cli.progress import Progress
+    from regbench.cli.run_cmd import build_spec
     from regbench.errors import ConfigError
     from regbench.runspec import split_list
     from regbench.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
 
-    progress = _Progress(quiet)
+    progress = Progress(quiet)
 
     def on_round(k: int, n: int) -> None:
         progress.begin(n, f"round {k}: {n} jobs")
