@@ -188,6 +188,7 @@ class Outcome:
     failed: int = 0
     skipped_pairs: list[str] = field(default_factory=list)
     interrupted: threading.Event | None = field(default=None, repr=False)
+    warned: set[tuple[Any, ...]] = field(default_factory=set, repr=False)
 
 
 def setup_registrars(prepared: PreparedRun) -> dict[str, float]:
@@ -299,6 +300,7 @@ def _execute(
                 if spec.points is not None and not ds.samples_points:
                     pair = subsample(pair, spec.points, rng=rng)
                 pair = cells[cell].apply(pair, rng)
+                _warn_if_fewer_points(pair, outcome)
             except RegbenchError as exc:  # e.g. overlap cropping on a pair without GT
                 log.warning("pair %s, cell %r skipped: %s", pair_id, cell, exc)
                 outcome.skipped_pairs.append(pair_id)
@@ -313,6 +315,24 @@ def _execute(
                     record = _run_job(prepared, job, ready, taus, setup_times[job.label], extra)
                     _write(store, outcome, record, job, on_record)
     return outcome
+
+
+def _warn_if_fewer_points(pair: Pair, outcome: Outcome) -> None:
+    """A cloud with fewer points than asked for is used whole (its real count is in the record's
+    perturbation values); say so once per pair and request."""
+    requested = pair.meta.get("perturb:points")
+    for side in ("source", "target"):
+        actual = pair.meta.get(f"perturb:points_actual_{side}")
+        key = (pair.pair_id, side, requested)
+        if requested is not None and actual is not None and actual < requested and key not in outcome.warned:
+            outcome.warned.add(key)
+            log.warning(
+                "pair %s: the %s has %s points, fewer than the %s asked for; it is used whole",
+                pair.pair_id,
+                side,
+                actual,
+                requested,
+            )
 
 
 def _write(

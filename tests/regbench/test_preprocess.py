@@ -164,3 +164,12 @@ def test_delta_ro_closed_form_on_a_labelled_cloud() -> None:
     # Removing object points only raises RO: a negative ΔRO penalises the pipeline.
     _, extra = _preprocess(pair, Pipeline.parse("crop:zmin=1"), margin=0.1, measure_ro=True)
     assert values(extra)["ro_out"] == pytest.approx(1.0) and values(extra)["delta_ro"] == pytest.approx(-0.8)
+
+
+def test_a_cloud_smaller_than_asked_is_used_whole_with_a_warning(tmp_path, caplog) -> None:
+    result = api.run(methods=["identity"], pairs=2, points=500, perturb=["points=2000"], out_root=tmp_path)
+    data = load_run(result.run_dir)
+    assert (data.records["n_source"] == 500).all()
+    assert all(p["perturb:points_actual_source"] == 500 for p in data.records["perturbation"])
+    warnings = [r.getMessage() for r in caplog.records if "fewer than the 2000" in r.getMessage()]
+    assert len(warnings) == 4  # two pairs × source and target, once each
