@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from regbench.errors import InvalidInputError, PairLoadError
-from regbench.geometry import rigid_defect
+from regbench.geometry import nearest_rotation, rigid_defect
 from regbench.types import PointCloud
 
 __all__ = [
@@ -160,9 +160,8 @@ def rigid_transform(
     )
     if not near_rigid:
         raise PairLoadError(f"{where}: {defect}", field=where, path=path)
-    U, _, Vt = np.linalg.svd(R)
     T = T.copy()
-    T[:3, :3] = U @ Vt
+    T[:3, :3] = nearest_rotation(R)
     return T
 
 

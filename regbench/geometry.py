@@ -166,6 +166,15 @@ def kabsch(
     return make_transform(R, q_bar - R @ p_bar), True
 
 
+def nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation (3,3) nearest to ``R`` in the Frobenius norm (SVD projection, det +1).
+
+    For matrices that are rotations up to rounding, e.g. GT files written with a few decimals.
+    """
+    U, _, Vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
+    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0]) @ Vt
+
+
 def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
     """Geodesic angle between two rotations in degrees, accurate near 0° and near 180°.
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from regbench.datasets.readers import read_cloud
-from regbench.geometry import transform_points
+from regbench.geometry import make_transform, nearest_rotation, transform_points
 from regbench.methods.icp import PointToPointICP
 from regbench.metrics import hit_rate_and_inlier_rmse
 from regbench.types import PointCloud
@@ -57,14 +57,6 @@ def _require(*relative: str) -> list[Path]:
     return paths
 
 
-def _nearest_rigid(T: np.ndarray) -> np.ndarray:
-    """The rigid transform nearest to T: its rotation block projected onto SO(3) by SVD."""
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    out = T.copy()
-    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-    return out
-
-
 @pytest.fixture(scope="module")
 def tutorial_pair() -> tuple[np.ndarray, np.ndarray]:
     """(source, target) points: cloud_bin_0 stand-in (the aligned source un-aligned by inv(T_p2l)), bin_1."""
@@ -88,7 +80,7 @@ def test_tutorial_point_to_point(tutorial_pair: tuple[np.ndarray, np.ndarray]) -
     source, target = tutorial_pair
     # The tutorial's trans_init is rounded to 3 decimals (RᵀR − I ≈ 7e-4), which the registrar rejects as
     # non-rigid; start from the nearest rigid transform instead (Open3D would carry the skew along).
-    init = _nearest_rigid(TRANS_INIT)
+    init = make_transform(nearest_rotation(TRANS_INIT[:3, :3]), TRANS_INIT[:3, 3])
     icp = PointToPointICP(max_correspondence_distance=TAU, max_iteration=30)
     result = icp.register(PointCloud(source), PointCloud(target), init=init, rng=np.random.default_rng(0))
     fitness, rmse = hit_rate_and_inlier_rmse(source, target, result.T, TAU)

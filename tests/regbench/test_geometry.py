@@ -111,3 +111,12 @@ def test_unit_cube_has_unit_largest_extent() -> None:
     assert norm.scale == 4.0
     np.testing.assert_allclose(n.max(0) - n.min(0), [1.0, 0.25, 0.5])
     np.testing.assert_allclose((n.max(0) + n.min(0)) / 2, 0.0)
+
+
+def test_nearest_rotation_repairs_rounding_only() -> None:
+    R = g.axis_angle_rotation([1, 2, 3], 0.7)
+    rounded = np.round(R, 3)  # as a GT file with 3 decimals stores it
+    fixed = g.nearest_rotation(rounded)
+    assert g.rigid_defect(g.make_transform(fixed)) is None
+    assert g.rotation_error_deg(fixed, R) < 0.1
+    np.testing.assert_allclose(g.nearest_rotation(R), R, atol=1e-12)
