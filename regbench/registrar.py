@@ -15,14 +15,14 @@ regbench declares its own built-ins::
 from __future__ import annotations
 
 import inspect
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 
 from regbench.errors import ConfigError, InvalidInputError
-from regbench.types import PointCloud, Result
+from regbench.types import Pair, PointCloud, Result
 
 #: Version of this API; a plug-in may declare ``plugin_api`` to say which one it was written for.
 PLUGIN_API = 1
@@ -62,6 +62,27 @@ class Preset:
     params: Mapping[str, Any] = field(default_factory=dict)
     doc: str = ""
     kind: Kind | None = None
+
+
+@dataclass(frozen=True)
+class TrainingDefaults:
+    """How ``regbench train`` trains a learned registrar unless told otherwise.
+
+    Attributes:
+        batch_size: pairs per optimiser step.
+        lr, weight_decay: Adam's learning rate and weight decay.
+        epochs: passes over the training pairs.
+        max_iter: the registrar's inner iterations while training (e.g. IC-LK updates).
+        perturbation: the perturbation spec drawn afresh for every training pair and epoch
+            (:class:`~regbench.perturb.PerturbationSpec` syntax).
+    """
+
+    batch_size: int = 16
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    epochs: int = 20
+    max_iter: int = 10
+    perturbation: str = "rotate=0..90,translate=0..0.3"
 
 
 class Registrar:
@@ -104,6 +125,30 @@ class Registrar:
         Must not modify ``source``, ``target`` or ``init``. Randomness must come from ``rng`` only.
         """
         raise NotImplementedError
+
+    # Training hooks. ``regbench train`` (the harness) draws pairs from a dataset and calls these, so a
+    # registrar never needs to know where its training data come from. Only ``trainable`` registrars
+    # implement them; the types are ``Any`` because the core does not import torch.
+
+    #: Whether ``regbench train`` can train this registrar.
+    trainable: ClassVar[bool] = False
+    training_defaults: ClassVar[TrainingDefaults] = TrainingDefaults()
+
+    def training_module(self) -> Any:
+        """The torch module whose parameters are optimised (called after :meth:`setup`)."""
+        raise NotImplementedError(f"{self.name} is not trainable")
+
+    def training_batch(self, pairs: Sequence[Pair], rng: np.random.Generator) -> Any:
+        """Turn ground-truth pairs (target ← source ``T_gt``) into the registrar's batch of tensors."""
+        raise NotImplementedError(f"{self.name} is not trainable")
+
+    def training_loss(self, batch: Any, *, train: bool) -> dict[str, Any]:
+        """Scalar tensors of one batch: ``loss`` (optimised) and ``pose_error`` (validation pose error)."""
+        raise NotImplementedError(f"{self.name} is not trainable")
+
+    def save_weights(self, path: Any, *, card: dict[str, Any] | None = None) -> None:
+        """Write the current weights, in a file ``weights=PATH`` loads back."""
+        raise NotImplementedError(f"{self.name} is not trainable")
 
 
 def require_registrable(cloud: PointCloud, role: str, *, min_points: int = 3) -> None:
