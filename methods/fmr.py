@@ -78,7 +78,7 @@ class FMR(ICLKRegistrar):
         *,
         weights: str = "default",
         weights_seed: int = 0,
-        num_points: int | None = 1024,
+        num_points: int | None = 2048,
         max_iter: int | None = None,
         xtol: float = 1e-7,
         delta: float = 1e-2,
@@ -121,20 +121,19 @@ class FMR(ICLKRegistrar):
         always comes from the IC loop, so validation compares registrations, not reconstructions."""
         model = self.model()
         model.train(train)
-        recon = 0.0
+        recon = torch.zeros((), dtype=batch["p0"].dtype, device=batch["p0"].device)
         for key in ("p0", "p1"):
             cloud = batch[key] - batch[key].mean(dim=1, keepdim=True)
             recon = recon + chamfer(cloud, model.decoder(model.encoder(cloud))).mean()
         model.eval()
-        if self.training == "unsupervised" and train:
-            pose = torch.zeros((), dtype=batch["p0"].dtype, device=batch["p0"].device)
-            with torch.no_grad():
-                G, _ = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
-        else:
-            G, _ = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
+        semi = self.training == "semi-supervised"
+        if train and not semi:  # the IC loop adds nothing to the unsupervised loss: skip it (ALGORITHMS §4)
+            nan = torch.full((), float("nan"), dtype=recon.dtype, device=recon.device)
+            return {"loss": recon, "pose_error": nan, "chamfer": recon.detach()}
+        G, _ = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
         eye = torch.eye(4, dtype=G.dtype, device=G.device)
         pose_error = ((G @ batch["igt"] - eye) ** 2).sum(dim=(1, 2)).mean()
-        loss = recon + (pose_error if self.training == "semi-supervised" else pose)
+        loss = recon + pose_error if semi else recon
         return {"loss": loss, "pose_error": pose_error.detach(), "chamfer": recon.detach()}
 
     def save_weights(self, path: Any, *, card: dict[str, Any] | None = None) -> None:

@@ -90,3 +90,28 @@ def plot_point_counts(wide: pd.DataFrame, out_dir: Path) -> list[Path]:
     paths = _save(fig, out_dir, "time_error_vs_points")
     plt.close(fig)
     return paths
+
+
+def plot_training_curves(history: list[dict], path: Path, *, title: str = "") -> Path:
+    """Training and validation loss (log scale) and validation pose error per epoch, to one PNG."""
+    plt = _pyplot()
+    frame = pd.DataFrame(history)
+    fig, (ax_loss, ax_pose) = plt.subplots(1, 2, figsize=(9, 3.4))
+    trained = frame[frame["epoch"] > 0]
+    ax_loss.plot(trained["epoch"], trained["train_loss"], "o-", ms=3, label="train")
+    ax_loss.plot(frame["epoch"], frame["val_loss"], "s-", ms=3, label="validation")
+    ax_loss.set_yscale("log")
+    ax_loss.set_xlabel("epoch (0 = untrained)")
+    ax_loss.set_ylabel("loss")
+    ax_loss.legend()
+    ax_pose.plot(frame["epoch"], frame["val_pose_error"], "s-", ms=3, color="C1")
+    ax_pose.set_xlabel("epoch (0 = untrained)")
+    ax_pose.set_ylabel("validation ‖G·igt − I‖²_F")
+    for ax in (ax_loss, ax_pose):
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path

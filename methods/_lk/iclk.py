@@ -130,6 +130,6 @@ def inverse_compositional(
         G = se3_exp(dxi) @ G
         iterations += 1
         r_prev, r = r, phi(transform(G, p1)) - f0
-        if float(torch.linalg.vector_norm(dxi, dim=1).max()) < xtol:
+        if float(torch.linalg.vector_norm(dxi.detach(), dim=1).max()) < xtol:
             break
     return ICResult(G=G, r=r, r_prev=r_prev, iterations=iterations)

@@ -118,7 +118,7 @@ class ICLKRegistrar(Registrar):
         *,
         weights: str = "default",
         weights_seed: int = 0,
-        num_points: int | None = 1024,
+        num_points: int | None = 2048,
         max_iter: int | None = None,
         xtol: float = 1e-7,
         delta: float = 1e-2,

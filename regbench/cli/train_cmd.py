@@ -1,0 +1,138 @@
+"""``regbench train``: train a learned registrar on generated data and write its checkpoint and card."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+HELP = """Train a learned registrar (pointnetlk, pointnetlk-analytic, fmr) on generated pairs.
+
+Draws --train-pairs + --val-pairs pairs from --dataset (default: the procedural shapes of 'synthetic'),
+perturbs every training pair afresh each epoch (default: the registrar's training perturbation), keeps
+the weights with the lowest validation loss in --out, and writes a training card (OUT.card.json: the
+command, generator and seed, epochs, wall time, losses, sha256) and a loss curve (OUT.loss.png) beside it.
+--resume continues from --out; --max-minutes stops at the first epoch end past the budget.
+
+[bold]Examples[/bold]
+
+  regbench train pointnetlk --out my-pointnetlk.pt --epochs 10
+  regbench train fmr --out fmr.pt --option families=furniture --param num_points=512 --max-minutes 30
+  regbench train pointnetlk --out my-pointnetlk.pt --epochs 20 --resume
+  regbench run --methods pointnetlk --param pointnetlk.weights=my-pointnetlk.pt
+"""
+
+
+def _key_values(items: list[str] | None, flag: str) -> dict[str, object]:
+    from regbench.errors import ConfigError
+    from regbench.specs import parse_value
+
+    out: dict[str, object] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
+        out[key.strip()] = parse_value(value.strip())
+    return out
+
+
+def train_command(
+    name: Annotated[str, typer.Argument(help="The registrar to train (NAME or NAME@PRESET).")],
+    out: Annotated[Path, typer.Option(help="Checkpoint to write (and to resume from).")],
+    dataset: Annotated[str, typer.Option("--dataset", "-d", help="Dataset of training pairs.")] = "synthetic",
+    option: Annotated[
+        list[str] | None, typer.Option(help="Dataset option KEY=VALUE, repeatable (e.g. points=2048).")
+    ] = None,
+    param: Annotated[
+        list[str] | None, typer.Option(help="Registrar param KEY=VALUE, repeatable (e.g. num_points=512).")
+    ] = None,
+    train_pairs: Annotated[int, typer.Option(help="Training pairs.")] = 512,
+    val_pairs: Annotated[int, typer.Option(help="Validation pairs (a fixed perturbation each).")] = 64,
+    epochs: Annotated[int | None, typer.Option(help="Total epochs (default: the registrar's).")] = None,
+    batch_size: Annotated[int | None, typer.Option(help="Pairs per step.")] = None,
+    lr: Annotated[float | None, typer.Option(help="Adam learning rate.")] = None,
+    weight_decay: Annotated[float | None, typer.Option(help="Adam weight decay.")] = None,
+    perturb: Annotated[
+        str | None, typer.Option(help="Training perturbation, e.g. rotate=0..90,translate=0..0.3.")
+    ] = None,
+    val_perturb: Annotated[
+        str | None, typer.Option(help="Validation perturbation (default: --perturb).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Data seed and random-init seed.")] = 0,
+    device: Annotated[str, typer.Option(help="cpu, cuda, cuda:1 …")] = "cpu",
+    threads: Annotated[int | None, typer.Option(help="torch CPU threads.")] = None,
+    max_minutes: Annotated[float | None, typer.Option(help="Stop at the first epoch end past this.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from --out and its card.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    from regbench.cli.main import err
+    from regbench.cli.main import out as stdout
+    from regbench.cli.progress import Progress
+    from regbench.train import TrainSpec, card_path, curve_path, train
+
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
+    spec = TrainSpec(
+        registrar=name,
+        out=out,
+        params=_key_values(param, "--param"),
+        dataset=dataset,
+        dataset_options=_key_values(option, "--option"),
+        train_pairs=train_pairs,
+        val_pairs=val_pairs,
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        weight_decay=weight_decay,
+        perturbation=perturb,
+        val_perturbation=val_perturb,
+        seed=seed,
+        device=device,
+        max_minutes=max_minutes,
+        resume=resume,
+        command=shlex.join(["regbench", *sys.argv[1:]]),
+    )
+    bar = Progress(quiet)
+    state = {"stage": None}
+
+    def on_progress(stage: str, done: int, total: int, loss: float) -> None:
+        if quiet:
+            return
+        if stage != state["stage"]:
+            state["stage"] = stage
+            bar.begin(total, stage)
+        if bar.bar is not None:
+            text = stage if loss != loss else f"{stage} loss {loss:.4g}"  # NaN while loading
+            bar.bar.update(bar.task, completed=done, description=text)
+
+    outcome = train(spec, on_progress)
+    bar.stop()
+    card = outcome.card
+    for h in card["history"]:
+        stdout.print(
+            f"epoch {h['epoch']:>3}  train {h['train_loss']:.5g}  val {h['val_loss']:.5g}  "
+            f"val pose error {h['val_pose_error']:.5g}",
+            highlight=False,
+        )
+    best = card["best"]
+    stdout.print(
+        f"best epoch {best['epoch']}: val pose error {best['val_pose_error']:.5g} "
+        f"(untrained {card['untrained']['val_pose_error']:.5g})",
+        highlight=False,
+    )
+    if outcome.stopped_early:
+        err.print(
+            f"[yellow]stopped:[/yellow] {outcome.stopped_early}; continue with --resume", highlight=False
+        )
+    if not quiet:
+        err.print(
+            f"checkpoint {outcome.checkpoint} ({card['size_bytes'] / 1e6:.1f} MB, "
+            f"sha256 {card['sha256'][:12]}), "
+            f"card {card_path(outcome.checkpoint)}, curve {curve_path(outcome.checkpoint)}",
+            highlight=False,
+        )

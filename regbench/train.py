@@ -1,0 +1,427 @@
+"""``regbench train``: train a learned registrar on generated pairs, through its training hooks.
+
+The harness owns the data and the optimisation; the registrar owns the model and the loss
+(:class:`~regbench.registrar.Registrar` ``training_*`` hooks), so ``methods/`` never imports ``datasets/``.
+
+* Data: the dataset's pairs are loaded once (``train_pairs + val_pairs`` of them, e.g. procedural shapes
+  from ``synthetic``); the last ``val_pairs`` are the validation split. Every epoch draws a fresh
+  perturbation for each training pair (``job_rng(seed, "train", epoch, i)``) and a fresh order; the
+  validation pairs keep one fixed perturbation (``job_rng(seed, "val", i)``), so validation numbers are
+  comparable across epochs, sessions and networks.
+* Optimiser: Adam (lr, weight decay). After every epoch the validation loss and pose error are measured,
+  and the weights with the lowest validation loss are written to ``out`` in the registrar's weight format,
+  with a training card (``out`` with ``.card.json``) and a loss-curve PNG (``.loss.png``) beside it.
+* Resume: ``resume=True`` continues from ``out`` itself: its weights, epoch count, history and wall time
+  (the optimiser's moments restart). ``max_minutes`` stops at the first epoch end past the budget, so a
+  long training is a chain of short sessions.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from regbench.dataset import Dataset
+from regbench.errors import ConfigError
+from regbench.perturb import PerturbationSpec, job_rng
+from regbench.registrar import Registrar
+from regbench.registry import dataset_class
+from regbench.specs import resolve
+from regbench.types import Pair
+
+CARD_VERSION = 1
+
+
+@dataclass
+class TrainSpec:
+    """Everything one training needs; the card records all of it.
+
+    Attributes:
+        registrar: a registrar label (``NAME`` or ``NAME@PRESET``); it must be ``trainable``.
+        params: params set on it (e.g. ``{"num_points": 512}``).
+        out: the checkpoint to write (and, with ``resume``, to continue from).
+        dataset: dataset name; ``dataset_options`` its options (e.g. families, points).
+        train_pairs, val_pairs: sizes of the two splits.
+        epochs: total epochs (a resumed run continues up to this count).
+        batch_size, lr, weight_decay: default to the registrar's ``training_defaults``.
+        perturbation: spec of the training (and validation) perturbation; ``val_perturbation`` overrides
+            the latter.
+        seed: data seed (perturbations, order, resampling) and the random init (``weights_seed``).
+        device: torch device.
+        max_minutes: stop at the first epoch end after this much wall time in this call.
+        command: the command line, recorded in the card.
+    """
+
+    registrar: str
+    out: Path
+    params: dict[str, Any] = field(default_factory=dict)
+    dataset: str = "synthetic"
+    dataset_options: dict[str, Any] = field(default_factory=dict)
+    train_pairs: int = 512
+    val_pairs: int = 64
+    epochs: int | None = None
+    batch_size: int | None = None
+    lr: float | None = None
+    weight_decay: float | None = None
+    perturbation: str | None = None
+    val_perturbation: str | None = None
+    seed: int = 0
+    device: str = "cpu"
+    max_minutes: float | None = None
+    resume: bool = False
+    command: str = ""
+
+
+@dataclass
+class EpochStats:
+    """One line of the history: mean losses of an epoch (``val_*`` on the validation split)."""
+
+    epoch: int
+    train_loss: float
+    val_loss: float
+    val_pose_error: float
+    seconds: float
+    extras: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class TrainOutcome:
+    """What :func:`train` did: the card it wrote and whether the epoch target was reached."""
+
+    card: dict[str, Any]
+    checkpoint: Path
+    finished: bool
+    stopped_early: str | None = None
+
+
+Progress = Callable[[str, int, int, float], None]
+
+
+def _noop(stage: str, done: int, total: int, loss: float) -> None:
+    pass
+
+
+def _check_spec(spec: TrainSpec) -> None:
+    for name in ("train_pairs", "val_pairs"):
+        value = getattr(spec, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigError(f"train: {name.replace('_', '-')} must be an integer ≥ 1, got {value!r}")
+    if spec.epochs is not None and (isinstance(spec.epochs, bool) or spec.epochs < 1):
+        raise ConfigError(f"train: epochs must be an integer ≥ 1, got {spec.epochs!r}")
+    if spec.max_minutes is not None and not spec.max_minutes > 0:
+        raise ConfigError(f"train: max-minutes must be > 0, got {spec.max_minutes!r}")
+
+
+def _build(spec: TrainSpec) -> tuple[Registrar, dict[str, Any]]:
+    rspec = resolve(spec.registrar)
+    if len(rspec.steps) != 1:
+        raise ConfigError(f"train: {spec.registrar!r} is a chain; train one registrar at a time")
+    step = rspec.steps[0]
+    if not getattr(step.cls, "trainable", False):
+        raise ConfigError(
+            f"train: {step.name!r} is not trainable", hint="trainable: the registrars of kind 'learned'"
+        )
+    for key, value in spec.params.items():
+        rspec.set_param(key, value)
+    # Training starts from the seeded random init (or, resuming, from the checkpoint).
+    rspec.set_param("weights", str(spec.out) if spec.resume else "random")
+    rspec.set_param("weights_seed", spec.seed)
+    registrar = rspec.build()
+    return registrar, dict(rspec.steps[0].params)
+
+
+def _open_dataset(spec: TrainSpec) -> Dataset:
+    options = {"pairs": spec.train_pairs + spec.val_pairs, "seed": spec.seed, **spec.dataset_options}
+    cls = dataset_class(spec.dataset)
+    try:
+        return cls(**options)
+    except TypeError as exc:
+        raise ConfigError(f"dataset {spec.dataset!r}: {exc}") from exc
+
+
+def _load_pairs(dataset: Dataset, count: int, progress: Progress) -> list[Pair]:
+    ids = list(dataset.pair_ids())
+    if len(ids) < count:
+        raise ConfigError(f"train: dataset {dataset.name!r} has {len(ids)} pairs, {count} are needed")
+    pairs = []
+    for k, pair_id in enumerate(ids[:count]):
+        pairs.append(dataset.load(pair_id))
+        progress("loading pairs", k + 1, count, math.nan)
+    return pairs
+
+
+def _mean(values: list[float]) -> float:
+    return float(np.mean(values)) if values else math.nan
+
+
+def _batches(n: int, size: int, order: np.ndarray) -> list[np.ndarray]:
+    return [order[k : k + size] for k in range(0, n, size)]
+
+
+def _previous_card(out: Path) -> dict[str, Any]:
+    path = card_path(out)
+    if not path.is_file():
+        raise ConfigError(f"train --resume: {path} is missing, so the training cannot be continued")
+    return json.loads(path.read_text())
+
+
+def card_path(checkpoint: Path) -> Path:
+    return checkpoint.with_suffix(".card.json")
+
+
+def curve_path(checkpoint: Path) -> Path:
+    return checkpoint.with_suffix(".loss.png")
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
+    """Train ``spec.registrar`` and write the best checkpoint, its card and loss curve (see module doc)."""
+    import torch
+
+    _check_spec(spec)
+    out = Path(spec.out)
+    previous = _previous_card(out) if spec.resume else None
+    registrar, params = _build(spec)
+    defaults = registrar.training_defaults
+    epochs = spec.epochs if spec.epochs is not None else defaults.epochs
+    batch_size = spec.batch_size or defaults.batch_size
+    lr = spec.lr if spec.lr is not None else defaults.lr
+    weight_decay = spec.weight_decay if spec.weight_decay is not None else defaults.weight_decay
+    train_pert = PerturbationSpec.parse(spec.perturbation or defaults.perturbation)
+    val_pert = PerturbationSpec.parse(spec.val_perturbation or spec.perturbation or defaults.perturbation)
+    registrar.setup(spec.device)
+    torch.manual_seed(spec.seed)
+
+    dataset = _open_dataset(spec)
+    pairs = _load_pairs(dataset, spec.train_pairs + spec.val_pairs, progress)
+    train_set, val_set = pairs[: spec.train_pairs], pairs[spec.train_pairs :]
+    val_pairs = [val_pert.apply(p, job_rng(spec.seed, "val", i)) for i, p in enumerate(val_set)]
+
+    module = registrar.training_module()
+    trainable = [p for p in module.parameters() if p.requires_grad]
+    optimiser = torch.optim.Adam(trainable, lr=lr, weight_decay=weight_decay)
+
+    history: list[EpochStats] = [EpochStats(**h) for h in (previous or {}).get("history", [])]
+    start_epoch = len(history)
+    best = (previous or {}).get("best", {"epoch": None, "val_loss": math.inf, "val_pose_error": math.inf})
+    wall_before = float((previous or {}).get("wall_seconds", 0.0))
+    sessions = list((previous or {}).get("sessions", []))
+    started = time.perf_counter()
+    stopped_early = None
+
+    if start_epoch == 0:  # the untrained network's validation numbers: epoch 0 of the curves
+        val_loss, val_pose, extras = _validate(registrar, val_pairs, batch_size, spec.seed, progress)
+        history.append(EpochStats(0, math.nan, val_loss, val_pose, 0.0, extras))
+        start_epoch = 1
+
+    card: dict[str, Any] | None = None
+    for epoch in range(start_epoch, epochs + 1):
+        t0 = time.perf_counter()
+        order = job_rng(spec.seed, "order", epoch).permutation(len(train_set))
+        losses: list[float] = []
+        batches = _batches(len(train_set), batch_size, order)
+        for b, idx in enumerate(batches):
+            chosen = [train_pert.apply(train_set[i], job_rng(spec.seed, "train", epoch, int(i))) for i in idx]
+            batch = registrar.training_batch(chosen, job_rng(spec.seed, "resample", epoch, b))
+            module.train()
+            terms = registrar.training_loss(batch, train=True)
+            optimiser.zero_grad(set_to_none=True)
+            terms["loss"].backward()
+            optimiser.step()
+            losses.append(float(terms["loss"].detach()))
+            progress(f"epoch {epoch}/{epochs}", b + 1, len(batches), losses[-1])
+        val_loss, val_pose, extras = _validate(registrar, val_pairs, batch_size, spec.seed, progress)
+        stats = EpochStats(epoch, _mean(losses), val_loss, val_pose, time.perf_counter() - t0, extras)
+        history.append(stats)
+        if val_loss < best["val_loss"]:
+            best = {"epoch": epoch, "val_loss": val_loss, "val_pose_error": val_pose}
+            registrar.save_weights(out, card={"epoch": epoch, "registrar": registrar.name})
+        elif not out.is_file():
+            registrar.save_weights(out, card={"epoch": epoch, "registrar": registrar.name})
+        # The card is rewritten after every epoch, so a stopped session leaves a consistent, resumable pair.
+        card = write_card(
+            spec,
+            registrar,
+            params,
+            dataset,
+            history,
+            best,
+            wall_before,
+            started,
+            sessions,
+            start_epoch,
+            epochs,
+            (batch_size, lr, weight_decay),
+            (train_pert, val_pert),
+            out,
+        )
+        elapsed = time.perf_counter() - started
+        if spec.max_minutes is not None and elapsed > 60 * spec.max_minutes and epoch < epochs:
+            stopped_early = f"max-minutes {spec.max_minutes:g} reached after epoch {epoch}"
+            break
+    if card is None:  # no epoch ran (the target was already reached): the card of what is there
+        if not out.is_file():
+            registrar.save_weights(out, card={"epoch": history[-1].epoch, "registrar": registrar.name})
+        card = write_card(
+            spec,
+            registrar,
+            params,
+            dataset,
+            history,
+            best,
+            wall_before,
+            started,
+            sessions,
+            start_epoch,
+            epochs,
+            (batch_size, lr, weight_decay),
+            (train_pert, val_pert),
+            out,
+        )
+    return TrainOutcome(
+        card=card, checkpoint=out, finished=history[-1].epoch >= epochs, stopped_early=stopped_early
+    )
+
+
+def write_card(
+    spec: TrainSpec,
+    registrar: Registrar,
+    params: dict[str, Any],
+    dataset: Dataset,
+    history: list[EpochStats],
+    best: dict[str, Any],
+    wall_before: float,
+    started: float,
+    sessions: list[dict[str, Any]],
+    start_epoch: int,
+    epochs: int,
+    optimiser: tuple[int, float, float],
+    perturbations: tuple[PerturbationSpec, PerturbationSpec],
+    out: Path,
+) -> dict[str, Any]:
+    """Write the card (``.card.json``) and the loss curve (``.loss.png``) of ``out``; return the card."""
+    from regbench.plots import plot_training_curves
+
+    seconds = time.perf_counter() - started
+    this = {"command": spec.command, "epochs": [start_epoch, history[-1].epoch], "seconds": round(seconds, 1)}
+    card = _card(
+        spec,
+        registrar,
+        params,
+        dataset,
+        history,
+        best,
+        wall_before + seconds,
+        [*sessions, this],
+        epochs,
+        *optimiser,
+        *perturbations,
+        out,
+    )
+    card_path(out).write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
+    plot_training_curves(
+        [asdict(h) for h in history], curve_path(out), title=f"regbench train {registrar.name}"
+    )
+    return card
+
+
+def _validate(
+    registrar: Registrar, pairs: list[Pair], batch_size: int, seed: int, progress: Progress
+) -> tuple[float, float, dict[str, float]]:
+    """Mean validation loss and pose error (per pair), with the registrar's own extra terms."""
+    import torch
+
+    module = registrar.training_module()
+    module.eval()
+    sums: dict[str, float] = {}
+    batches = _batches(len(pairs), batch_size, np.arange(len(pairs)))
+    with torch.no_grad():
+        for b, idx in enumerate(batches):
+            batch = registrar.training_batch([pairs[i] for i in idx], job_rng(seed, "val-resample", b))
+            terms = registrar.training_loss(batch, train=False)
+            for key, value in terms.items():
+                sums[key] = sums.get(key, 0.0) + float(value) * len(idx)
+            progress("validation", b + 1, len(batches), float(terms["loss"]))
+    means = {k: v / len(pairs) for k, v in sums.items()}
+    extras = {k: v for k, v in means.items() if k not in ("loss", "pose_error")}
+    return means["loss"], means["pose_error"], extras
+
+
+def _card(
+    spec: TrainSpec,
+    registrar: Registrar,
+    params: dict[str, Any],
+    dataset: Dataset,
+    history: list[EpochStats],
+    best: dict[str, Any],
+    wall: float,
+    sessions: list[dict[str, Any]],
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    weight_decay: float,
+    train_pert: PerturbationSpec,
+    val_pert: PerturbationSpec,
+    out: Path,
+) -> dict[str, Any]:
+    import torch
+
+    last = history[-1]
+    return {
+        "card_version": CARD_VERSION,
+        "registrar": registrar.name,
+        "params": {k: v for k, v in params.items() if k not in ("weights", "weights_seed")},
+        "architecture": registrar.architecture() if hasattr(registrar, "architecture") else {},
+        "command": spec.command,
+        "sessions": sessions,
+        "generator": {
+            "dataset": dataset.name,
+            "version": dataset.version,
+            "options": {
+                "pairs": spec.train_pairs + spec.val_pairs,
+                "seed": spec.seed,
+                **spec.dataset_options,
+            },
+            "seed": spec.seed,
+            "train_pairs": spec.train_pairs,
+            "val_pairs": spec.val_pairs,
+            "perturbation": train_pert.canonical(),
+            "val_perturbation": val_pert.canonical(),
+        },
+        "optimiser": {
+            "name": "Adam",
+            "lr": lr,
+            "weight_decay": weight_decay,
+            "batch_size": batch_size,
+            "max_iter": registrar.training_defaults.max_iter,
+        },
+        "epochs": last.epoch,
+        "epochs_target": epochs,
+        "wall_seconds": round(wall, 1),
+        "final": {
+            "train_loss": last.train_loss,
+            "val_loss": last.val_loss,
+            "val_pose_error": last.val_pose_error,
+        },
+        "untrained": {"val_loss": history[0].val_loss, "val_pose_error": history[0].val_pose_error},
+        "best": best,
+        "history": [asdict(h) for h in history],
+        "checkpoint": out.name,
+        "sha256": sha256(out),
+        "size_bytes": out.stat().st_size,
+        "device": spec.device,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+    }
