@@ -75,6 +75,7 @@ class TrainingDefaults:
         max_iter: the registrar's inner iterations while training (e.g. IC-LK updates).
         perturbation: the perturbation spec drawn afresh for every training pair and epoch
             (:class:`~regbench.perturb.PerturbationSpec` syntax).
+        val_perturbation: the validation pairs' spec (drawn once per pair); ``None``: as training.
     """
 
     batch_size: int = 16
@@ -82,7 +83,8 @@ class TrainingDefaults:
     weight_decay: float = 0.0
     epochs: int = 20
     max_iter: int = 10
-    perturbation: str = "rotate=0..90,translate=0..0.3"
+    perturbation: str = "rotate=0..45,translate=0..0.3"
+    val_perturbation: str | None = None
 
 
 class Registrar:

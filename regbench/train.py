@@ -9,8 +9,9 @@ The harness owns the data and the optimisation; the registrar owns the model and
   validation pairs keep one fixed perturbation (``job_rng(seed, "val", i)``), so validation numbers are
   comparable across epochs, sessions and networks.
 * Optimiser: Adam (lr, weight decay). After every epoch the validation loss and pose error are measured,
-  and the weights with the lowest validation loss are written to ``out`` in the registrar's weight format,
-  with a training card (``out`` with ``.card.json``) and a loss-curve PNG (``.loss.png``) beside it.
+  and the weights with the lowest validation pose error (or loss, ``select``) are written to ``out`` in
+  the registrar's weight format, with a training card (``out`` with ``.card.json``) and a loss-curve
+  PNG (``.loss.png``) beside it.
 * Resume: ``resume=True`` continues from ``out`` itself: its weights, epoch count, history and wall time
   (the optimiser's moments restart). ``max_minutes`` stops at the first epoch end past the budget, so a
   long training is a chain of short sessions.
@@ -53,11 +54,14 @@ class TrainSpec:
         train_pairs, val_pairs: sizes of the two splits.
         epochs: total epochs (a resumed run continues up to this count).
         batch_size, lr, weight_decay: default to the registrar's ``training_defaults``.
-        perturbation: spec of the training (and validation) perturbation; ``val_perturbation`` overrides
-            the latter.
+        perturbation: spec of the training perturbation (default: the registrar's).
+        val_perturbation: spec of the validation perturbation (default: the registrar's validation spec,
+            else the training one).
         seed: data seed (perturbations, order, resampling) and the random init (``weights_seed``).
         device: torch device.
         max_minutes: stop at the first epoch end after this much wall time in this call.
+        select: what picks the best epoch: ``pose_error`` (validation mean ‖G·igt − I‖²_F, default:
+            comparable across networks and losses) or ``loss`` (the registrar's own validation loss).
         command: the command line, recorded in the card.
     """
 
@@ -78,6 +82,7 @@ class TrainSpec:
     device: str = "cpu"
     max_minutes: float | None = None
     resume: bool = False
+    select: str = "pose_error"
     command: str = ""
 
 
@@ -117,6 +122,8 @@ def _check_spec(spec: TrainSpec) -> None:
             raise ConfigError(f"train: {name.replace('_', '-')} must be an integer ≥ 1, got {value!r}")
     if spec.epochs is not None and (isinstance(spec.epochs, bool) or spec.epochs < 1):
         raise ConfigError(f"train: epochs must be an integer ≥ 1, got {spec.epochs!r}")
+    if spec.select not in ("pose_error", "loss"):
+        raise ConfigError(f"train: select must be pose_error or loss, got {spec.select!r}")
     if spec.max_minutes is not None and not spec.max_minutes > 0:
         raise ConfigError(f"train: max-minutes must be > 0, got {spec.max_minutes!r}")
 
@@ -200,7 +207,11 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
     lr = spec.lr if spec.lr is not None else defaults.lr
     weight_decay = spec.weight_decay if spec.weight_decay is not None else defaults.weight_decay
     train_pert = PerturbationSpec.parse(spec.perturbation or defaults.perturbation)
-    val_pert = PerturbationSpec.parse(spec.val_perturbation or spec.perturbation or defaults.perturbation)
+    # Validation: the flag, else the registrar's own validation set (comparable across trainings).
+    val_text = (
+        spec.val_perturbation or defaults.val_perturbation or spec.perturbation or defaults.perturbation
+    )
+    val_pert = PerturbationSpec.parse(val_text)
     registrar.setup(spec.device)
     torch.manual_seed(spec.seed)
 
@@ -245,7 +256,7 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
         val_loss, val_pose, extras = _validate(registrar, val_pairs, batch_size, spec.seed, progress)
         stats = EpochStats(epoch, _mean(losses), val_loss, val_pose, time.perf_counter() - t0, extras)
         history.append(stats)
-        if val_loss < best["val_loss"]:
+        if (val_pose if spec.select == "pose_error" else val_loss) < best[f"val_{spec.select}"]:
             best = {"epoch": epoch, "val_loss": val_loss, "val_pose_error": val_pose}
             registrar.save_weights(out, card={"epoch": epoch, "registrar": registrar.name})
         elif not out.is_file():
@@ -400,6 +411,7 @@ def _card(
             "perturbation": train_pert.canonical(),
             "val_perturbation": val_pert.canonical(),
         },
+        "select": spec.select,
         "optimiser": {
             "name": "Adam",
             "lr": lr,

@@ -110,7 +110,9 @@ class ICLKRegistrar(Registrar):
         weight_decay=0.0,
         epochs=20,
         max_iter=10,
-        perturbation="rotate=0..90,translate=0..0.3",
+        # PointNetLK's protocol: twists up to 0.8 (≈ 46°); validation reaches 90°, past the training range.
+        perturbation="rotate=0..45,translate=0..0.3",
+        val_perturbation="rotate=0..90,translate=0..0.3",
     )
 
     def __init__(

@@ -13,8 +13,9 @@ HELP = """Train a learned registrar (pointnetlk, pointnetlk-analytic, fmr) on ge
 
 Draws --train-pairs + --val-pairs pairs from --dataset (default: the procedural shapes of 'synthetic'),
 perturbs every training pair afresh each epoch (default: the registrar's training perturbation), keeps
-the weights with the lowest validation loss in --out, and writes a training card (OUT.card.json: the
-command, generator and seed, epochs, wall time, losses, sha256) and a loss curve (OUT.loss.png) beside it.
+the weights with the lowest validation pose error (mean |G·igt − I|²_F; or --select loss) in --out, and
+writes a training card (OUT.card.json: the command, generator and seed, epochs, wall time, losses,
+sha256) and a loss curve (OUT.loss.png) beside it.
 --resume continues from --out; --max-minutes stops at the first epoch end past the budget.
 
 [bold]Examples[/bold]
@@ -59,13 +60,16 @@ def train_command(
         str | None, typer.Option(help="Training perturbation, e.g. rotate=0..90,translate=0..0.3.")
     ] = None,
     val_perturb: Annotated[
-        str | None, typer.Option(help="Validation perturbation (default: --perturb).")
+        str | None, typer.Option(help="Validation perturbation (default: the registrar's).")
     ] = None,
     seed: Annotated[int, typer.Option(help="Data seed and random-init seed.")] = 0,
     device: Annotated[str, typer.Option(help="cpu, cuda, cuda:1 …")] = "cpu",
     threads: Annotated[int | None, typer.Option(help="torch CPU threads.")] = None,
     max_minutes: Annotated[float | None, typer.Option(help="Stop at the first epoch end past this.")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from --out and its card.")] = False,
+    select: Annotated[
+        str, typer.Option(help="Best epoch by validation pose_error (default) or loss.")
+    ] = "pose_error",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     from regbench.cli.main import err
@@ -95,6 +99,7 @@ def train_command(
         device=device,
         max_minutes=max_minutes,
         resume=resume,
+        select=select,
         command=shlex.join(["regbench", *sys.argv[1:]]),
     )
     bar = Progress(quiet)

@@ -1,0 +1,63 @@
+"""``regbench train`` end to end: checkpoint, card, curve, resume, and the weights used by ``run``."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from .conftest import RunCli, run_dirs
+
+TINY = (
+    "--train-pairs", "4", "--val-pairs", "2", "--batch-size", "2",
+    "--param", "num_points=64", "--option", "points=256", "--seed", "3",
+)  # fmt: skip
+
+
+def test_train_writes_checkpoint_card_and_curve_then_resumes(cli: RunCli, tmp_path: Path) -> None:
+    res = cli("train", "pointnetlk-analytic", "--out", "net.pt", "--epochs", "1", *TINY)
+    assert res.returncode == 0, res.stderr
+    assert "epoch   1" in res.stdout and "best epoch" in res.stdout
+    ckpt = tmp_path / "net.pt"
+    card = json.loads((tmp_path / "net.card.json").read_text())
+    assert card["sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    assert card["command"].startswith("regbench train pointnetlk-analytic --out net.pt")
+    assert card["generator"]["dataset"] == "synthetic" and card["generator"]["seed"] == 3
+    assert card["generator"]["options"]["points"] == 256
+    assert [h["epoch"] for h in card["history"]] == [0, 1]  # 0 = the untrained network
+    assert card["epochs"] == 1 and card["wall_seconds"] > 0
+    assert set(card["final"]) == {"train_loss", "val_loss", "val_pose_error"}
+    assert (tmp_path / "net.loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    res = cli("train", "pointnetlk-analytic", "--out", "net.pt", "--epochs", "2", "--resume", *TINY)
+    assert res.returncode == 0, res.stderr
+    resumed = json.loads((tmp_path / "net.card.json").read_text())
+    assert [h["epoch"] for h in resumed["history"]] == [0, 1, 2]
+    assert resumed["history"][:2] == card["history"]
+    assert len(resumed["sessions"]) == 2 and resumed["sessions"][1]["epochs"] == [2, 2]
+    assert resumed["wall_seconds"] > card["wall_seconds"]
+
+    # The checkpoint is a weights file any run can use.
+    res = cli(
+        "run", "--methods", "pointnetlk-analytic", "--param", "pointnetlk-analytic.weights=" + str(ckpt),
+        "--pairs", "2", "--points", "500", "--quiet",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    (run_dir,) = run_dirs(tmp_path / "results")
+    records = pd.read_csv(run_dir / "records.csv")
+    assert (records["status"] == "ok").all()
+    diagnostics = json.loads(records["diagnostics"].iloc[0])
+    assert diagnostics["weights_sha256"] == resumed["sha256"][:12]
+    assert diagnostics["weights_format"] == "regbench"
+
+
+def test_train_refuses_what_it_cannot_train(cli: RunCli, tmp_path: Path) -> None:
+    res = cli("train", "icp", "--out", "icp.pt")
+    assert res.returncode == 1 and "'icp' is not trainable" in res.stderr
+    res = cli("train", "pointnetlk", "--out", "absent.pt", "--resume")
+    assert res.returncode == 1 and "absent.card.json is missing" in res.stderr
+    res = cli("train", "pointnetlk", "--out", "x.pt", "--option", "pointz=3", *TINY[:2])
+    assert res.returncode == 1 and "pointz" in res.stderr
+    assert not (tmp_path / "x.pt").exists()
