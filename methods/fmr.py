@@ -18,7 +18,7 @@ from torch import nn
 from regbench.errors import ConfigError
 from regbench.methods._lk.checkpoints import write_weights
 from regbench.methods._lk.pointnet import WIDTHS_ORIGINAL
-from regbench.methods._lk.registrar import ICLKRegistrar, LKModel
+from regbench.methods._lk.registrar import PARAMS_DOC, ICLKRegistrar, LKModel
 
 __all__ = ["FMR", "FMRModel", "chamfer"]
 
@@ -60,12 +60,12 @@ def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 class FMR(ICLKRegistrar):
-    """Feature-metric registration; params as :class:`ICLKRegistrar`, plus
-
-    Args:
-        training: ``"unsupervised"`` (chamfer only, the paper's default) or ``"semi-supervised"``
-            (chamfer + pose term); used by ``regbench train`` only.
-    """
+    __doc__ = (
+        "Feature-metric registration: PointNet encoder + decoder, IC loop on the features.\n\n"
+        + PARAMS_DOC
+        + "\n\ntraining: 'unsupervised' (chamfer only, the paper's default) or 'semi-supervised' (chamfer +"
+        " pose term); used by regbench train only."
+    )
 
     name: ClassVar[str] = "fmr"
     widths: ClassVar[tuple[int, ...]] = WIDTHS_ORIGINAL

@@ -16,13 +16,13 @@ from __future__ import annotations
 from typing import ClassVar
 
 from regbench.methods._lk.pointnet import WIDTHS_ORIGINAL, WIDTHS_REVISITED
-from regbench.methods._lk.registrar import ICLKRegistrar
+from regbench.methods._lk.registrar import PARAMS_DOC, ICLKRegistrar
 
 __all__ = ["PointNetLK", "PointNetLKAnalytic"]
 
 
 class PointNetLK(ICLKRegistrar):
-    """PointNetLK with the numerical Jacobian; params as :class:`ICLKRegistrar`."""
+    __doc__ = "PointNetLK (learning3d architecture), numerical Jacobian.\n\n" + PARAMS_DOC
 
     name: ClassVar[str] = "pointnetlk"
     widths: ClassVar[tuple[int, ...]] = WIDTHS_ORIGINAL
@@ -30,7 +30,7 @@ class PointNetLK(ICLKRegistrar):
 
 
 class PointNetLKAnalytic(ICLKRegistrar):
-    """PointNetLK-revisited: the analytic Jacobian; params as :class:`ICLKRegistrar` (``delta`` unused)."""
+    __doc__ = "PointNetLK-revisited: analytic Jacobian (delta is unused).\n\n" + PARAMS_DOC
 
     name: ClassVar[str] = "pointnetlk-analytic"
     widths: ClassVar[tuple[int, ...]] = WIDTHS_REVISITED

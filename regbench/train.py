@@ -242,7 +242,8 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
         t0 = time.perf_counter()
         order = job_rng(spec.seed, "order", epoch).permutation(len(train_set))
         losses: list[float] = []
-        batches = _batches(len(train_set), batch_size, order)
+        # A lone last pair would make a train-mode BatchNorm over the batch undefined: it waits an epoch.
+        batches = [b for b in _batches(len(train_set), batch_size, order) if len(b) > 1] or [order]
         for b, idx in enumerate(batches):
             chosen = [train_pert.apply(train_set[i], job_rng(spec.seed, "train", epoch, int(i))) for i in idx]
             batch = registrar.training_batch(chosen, job_rng(spec.seed, "resample", epoch, b))

@@ -33,9 +33,7 @@ class PointNet(nn.Module):
         super().__init__()
         self.widths = tuple(int(w) for w in widths)
         channels = (in_channels, *self.widths)
-        self.convs = nn.ModuleList(
-            nn.Conv1d(a, b, 1) for a, b in itertools.pairwise(channels)
-        )
+        self.convs = nn.ModuleList(nn.Conv1d(a, b, 1) for a, b in itertools.pairwise(channels))
         self.bns = nn.ModuleList(nn.BatchNorm1d(b, momentum=0.1) for b in self.widths)
 
     @property

@@ -78,20 +78,28 @@ def resample(points: np.ndarray, n: int | None, rng: np.random.Generator) -> np.
     return np.concatenate((points, points[extra]))
 
 
+PARAMS_DOC = """Args:
+    weights: "default" (the checkpoint regbench ships), "random" (seeded random init: the @random
+        control) or the path of a regbench or public weight file.
+    weights_seed: seed of the random init.
+    num_points: points each cloud is resampled to, independently, with the run's rng (None: every
+        point). 2048 rather than the papers' 1024: max-pooled features of two independent 1024-point
+        subsets of one surface differ enough to bias the estimate by ~1° (measured on the conformance
+        fixture); repeats of a smaller cloud do not change a max-pool.
+    max_iter: IC updates at most (None: 20 for PointNetLK, 10 for FMR, as the papers test).
+    xtol: stop when every ‖Δξ‖ is below it.
+    delta: finite-difference step of the numerical Jacobian (a file's learned steps override it).
+    device: "cpu", "cuda[:N]", or None for the device given to setup().
+    dtype: "float32" or "float64".
+
+Diagnostics: iterations, residual (‖r‖ at the last evaluation), weights_format, weights_sha256 (first
+12 hex digits, or "random")."""
+
+
 class ICLKRegistrar(Registrar):
     """Base class: a PointNet encoder and the IC loop, with resampling, normalisation and training hooks.
 
-    Args:
-        weights: ``"default"`` (the shipped checkpoint), ``"random"`` (seeded random init) or a file path.
-        weights_seed: seed of the random init (``weights="random"``, and the start of training).
-        num_points: points each cloud is resampled to (``None``: use every point).
-        max_iter: IC updates at most; ``xtol``: stop when every ‖Δξ‖ is below it.
-        delta: finite-difference step of the numerical Jacobian (overridden by a file's learned steps).
-        device: ``"cpu"``, ``"cuda[:N]"``, or ``None`` for the device given to :meth:`setup`.
-        dtype: ``"float32"`` or ``"float64"``.
-
-    Diagnostics: ``iterations``, ``residual`` (‖r‖ of the last evaluation), ``weights_format``,
-    ``weights_sha256`` (first 12 hex digits; ``random`` for the control).
+    Params and diagnostics: see :data:`PARAMS_DOC`.
     """
 
     info: ClassVar[RegistrarInfo] = RegistrarInfo(
