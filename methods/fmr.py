@@ -84,6 +84,7 @@ class FMR(ICLKRegistrar):
         delta: float = 1e-2,
         device: str | None = None,
         dtype: str = "float32",
+        train_bn_statistics: bool = True,
         training: str = "unsupervised",
     ) -> None:
         super().__init__(
@@ -95,6 +96,7 @@ class FMR(ICLKRegistrar):
             delta=delta,
             device=device,
             dtype=dtype,
+            train_bn_statistics=train_bn_statistics,
         )
         self.training = training
 
@@ -121,6 +123,8 @@ class FMR(ICLKRegistrar):
         always comes from the IC loop, so validation compares registrations, not reconstructions."""
         model = self.model()
         model.train(train)
+        if not self.train_bn_statistics:
+            model.encoder.eval()  # the encoder's BN keeps its initial statistics (see PARAMS_DOC)
         recon = torch.zeros((), dtype=batch["p0"].dtype, device=batch["p0"].device)
         for key in ("p0", "p1"):
             cloud = batch[key] - batch[key].mean(dim=1, keepdim=True)

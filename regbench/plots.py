@@ -92,8 +92,13 @@ def plot_point_counts(wide: pd.DataFrame, out_dir: Path) -> list[Path]:
     return paths
 
 
-def plot_training_curves(history: list[dict], path: Path, *, title: str = "") -> Path:
-    """Training and validation loss (log scale) and validation pose error per epoch, to one PNG."""
+def plot_training_curves(
+    history: list[dict], path: Path, *, title: str = "", best_epoch: int | None = None
+) -> Path:
+    """Training and validation loss (log scale) and validation pose error per epoch, to one PNG.
+
+    Epoch 0 is the untrained network; ``best_epoch`` (the kept checkpoint) is marked.
+    """
     plt = _pyplot()
     frame = pd.DataFrame(history)
     fig, (ax_loss, ax_pose) = plt.subplots(1, 2, figsize=(9, 3.4))
@@ -105,10 +110,15 @@ def plot_training_curves(history: list[dict], path: Path, *, title: str = "") ->
     ax_loss.set_ylabel("loss")
     ax_loss.legend()
     ax_pose.plot(frame["epoch"], frame["val_pose_error"], "s-", ms=3, color="C1")
+    ax_pose.axhline(frame["val_pose_error"].iloc[0], color="0.5", ls=":", lw=1, label="untrained")
+    if best_epoch is not None:
+        ax_pose.axvline(best_epoch, color="C2", ls="--", lw=1, label=f"kept: epoch {best_epoch}")
+    ax_pose.legend()
     ax_pose.set_xlabel("epoch (0 = untrained)")
     ax_pose.set_ylabel("validation ‖G·igt − I‖²_F")
     for ax in (ax_loss, ax_pose):
         ax.grid(alpha=0.3)
+        ax.xaxis.get_major_locator().set_params(integer=True)
     if title:
         fig.suptitle(title)
     path.parent.mkdir(parents=True, exist_ok=True)

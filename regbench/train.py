@@ -343,9 +343,9 @@ def write_card(
         out,
     )
     card_path(out).write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
-    plot_training_curves(
-        [asdict(h) for h in history], curve_path(out), title=f"regbench train {registrar.name}"
-    )
+    title = f"regbench train {registrar.name}"
+    history_rows = [asdict(h) for h in history]
+    plot_training_curves(history_rows, curve_path(out), title=title, best_epoch=best.get("epoch"))
     return card
 
 

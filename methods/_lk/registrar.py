@@ -91,6 +91,10 @@ PARAMS_DOC = """Args:
     delta: finite-difference step of the numerical Jacobian (a file's learned steps override it).
     device: "cpu", "cuda[:N]", or None for the device given to setup().
     dtype: "float32" or "float64".
+    train_bn_statistics: training only. True (PointNetLK's protocol): a train-mode pass updates the
+        BatchNorm running statistics before each step. False: they stay at their initial (0, 1), so BN
+        is a learned affine map and training starts from the random control's operating point
+        (calibrating the statistics alone makes a random revisited net 2-3x worse at registration).
 
 Diagnostics: iterations, residual (‖r‖ at the last evaluation), weights_format, weights_sha256 (first
 12 hex digits, or "random")."""
@@ -134,6 +138,7 @@ class ICLKRegistrar(Registrar):
         delta: float = 1e-2,
         device: str | None = None,
         dtype: str = "float32",
+        train_bn_statistics: bool = True,
     ) -> None:
         self.weights = weights
         self.weights_seed = weights_seed
@@ -143,6 +148,7 @@ class ICLKRegistrar(Registrar):
         self.delta = delta
         self.device = device
         self.dtype = dtype
+        self.train_bn_statistics = train_bn_statistics
         self._model: LKModel | None = None
         self._setup_device = "cpu"
         self._weights_format = ""
@@ -181,6 +187,10 @@ class ICLKRegistrar(Registrar):
                 or value <= 0
             ):
                 raise ConfigError(f"parameter {name}: expected a positive number, got {value!r}")
+        if not isinstance(self.train_bn_statistics, bool):
+            raise ConfigError(
+                f"parameter train_bn_statistics: expected True or False, got {self.train_bn_statistics!r}"
+            )
         if self.dtype not in DTYPES:
             raise ConfigError(f"parameter dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
         if self.device is not None:
@@ -322,7 +332,7 @@ class ICLKRegistrar(Registrar):
     def training_loss(self, batch: dict[str, torch.Tensor], *, train: bool) -> dict[str, torch.Tensor]:
         """``loss`` (the optimised scalar) and ``pose_error`` = mean ‖G·igt − I‖²_F, plus its parts."""
         model = self.model()
-        if train:
+        if train and self.train_bn_statistics:
             self._update_bn_statistics(model, batch)
         model.eval()  # the IC loop always runs on running statistics
         G, out = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)

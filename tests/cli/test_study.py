@@ -30,7 +30,7 @@ def test_tof_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) ->
         for ext in ("csv", "md", "tex"):
             assert (tables / f"{name}.{ext}").is_file(), (name, ext)
     hr = pd.read_csv(tables / "table4_hit_rate.csv", index_col=0)
-    assert set(hr.index) == {"fgr", "frr", "frr-icp"}
+    assert set(hr.index) == {"fgr", "frr", "frr-icp", "fmr"}
     assert ((hr >= 0) & (hr <= 1)).all().all()
     # Table II: statistical outlier removal lowers the relative outliers at every frame rate; voxel
     # downsampling thins the dense, near object more than the far wall, and is penalised.
@@ -61,7 +61,7 @@ def test_quick_profile_merges_over_the_full_one() -> None:
     assert full.runs["registration"].dataset_options["frames_per_setting"] == 5
     assert quick.runs["registration"].dataset_options["frames_per_setting"] == 1
     assert quick.runs["registration"].dataset_options["fps"] == "5"  # kept from the full profile
-    assert quick.runs["registration"].methods == ["fgr", "frr", "frr-icp"]
+    assert quick.runs["registration"].methods == ["fgr", "frr", "frr-icp", "fmr"]
 
 
 @pytest.mark.slow
@@ -71,7 +71,7 @@ def test_surfside_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Pat
     (study_dir,) = run_dirs(tmp_path / "results")
     tables = study_dir / "tables"
     breakdown = pd.read_csv(tables / "table2_breakdown.csv", index_col=0)
-    assert set(breakdown.index) == {"icp", "cpd"}
+    assert set(breakdown.index) == {"icp", "cpd", "pointnetlk"}
     assert {"breakdown / rx+", "breakdown / rx-", "breakdown / tx+", "breakdown / tx-"} <= set(
         breakdown.columns
     )
@@ -130,6 +130,22 @@ def test_user_epochs_through_the_surfside_pipeline(tmp_path: Path) -> None:
     )
     result = run_study(study, out_root=tmp_path / "results")
     table = pd.read_csv(result.study_dir / "tables" / "rre.csv", index_col=0)
-    assert set(table.index) == {"icp", "cpd"}
+    assert set(table.index) == {"icp", "cpd", "pointnetlk"}
     # A 3° / ~1 m misalignment of a 1039-point drone model: both methods must recover it closely.
     assert (table["rre_deg"] < 1.0).all(), table
+
+
+@pytest.mark.slow
+def test_learned_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
+    """The learned study with the shipped checkpoints, the random control, FMR and ICP (no shared data)."""
+    res = cli("study", str(STUDIES / "learned.toml"), "--quick", timeout=900)
+    assert res.returncode == 0, res.stderr
+    (study_dir,) = run_dirs(tmp_path / "results")
+    expected = {"icp", "pointnetlk", "pointnetlk@random", "fmr"}
+    breakdown = pd.read_csv(study_dir / "tables" / "rotation_breakdown.csv", index_col=0)
+    assert set(breakdown.index) == expected and list(breakdown.columns) == ["breakdown / rotation"]
+    rre = pd.read_csv(study_dir / "tables" / "robustness_rre.csv", index_col=0)
+    assert set(rre.index) == expected
+    assert (rre.loc["pointnetlk"] < 5).all()  # a 30° start is within what the shipped weights solve
+    sweep_dir = study_dir / json.loads((study_dir / "run.json").read_text())["runs"]["rotation"]
+    assert (sweep_dir / "plots" / "success_vs_magnitude.png").is_file()
