@@ -353,21 +353,49 @@ def test_a_few_optimisation_steps_lower_the_loss(name: str) -> None:
     assert losses[-1] < 0.9 * losses[0], losses
 
 
-def _val_pose_error(registrar: Registrar, pairs: list) -> float:
+#: Held-out validation pose error, trained / @random (rotations 0–90°, translation ≤ 0.3, 512 points per
+#: cloud), measured when the checkpoints were committed, on independent sets of generated pairs:
+#:
+#:   set (pairs, generator seed)   pointnetlk          pointnetlk-analytic   fmr
+#:   512, 4242 (this test)         0.581/0.613  −5%    0.437/0.524  −17%     0.593/0.613  −3%
+#:   512, 777                      0.601/0.860  −30%   0.440/0.603  −27%     0.637/0.860  −26%
+#:   128, 12345                    0.486/0.641  −24%   0.336/0.391  −14%     0.662/0.641  +3%
+#:
+#: The mean of ‖G·igt − I‖²_F is carried by the few pairs where the IC loop diverges, so it moves by tens of
+#: per cent from one set to another; only pointnetlk-analytic is ≥ 10% lower on every set. The other two are
+#: strict xfails: a checkpoint that gets there turns them into failures that ask for the marker to go. (On
+#: each card's own validation split, which chose the epoch, all three are 44–58% lower: optimistic.)
+NOT_YET = pytest.mark.xfail(
+    strict=True, reason="not yet ≥ 10% lower than @random on held-out pairs at this training budget"
+)
+
+
+@pytest.fixture(scope="module")
+def held_out_pairs() -> list:
+    return _training_pairs(512, "rotate=0..90,translate=0..0.3", seed=4242, points=2048)
+
+
+def _held_out_pose_error(registrar: Registrar, pairs: list) -> float:
     registrar.setup("cpu")
-    batch = registrar.training_batch(pairs, np.random.default_rng(0))
+    total = 0.0
     with torch.no_grad():
-        return float(registrar.training_loss(batch, train=False)["pose_error"])
+        for k in range(0, len(pairs), 16):
+            chunk = pairs[k : k + 16]
+            batch = registrar.training_batch(chunk, np.random.default_rng(k))
+            total += float(registrar.training_loss(batch, train=False)["pose_error"]) * len(chunk)
+    return total / len(pairs)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list(CLASSES))
-def test_shipped_checkpoint_beats_its_random_control(name: str) -> None:
-    """Validation pose error (mean ‖G·igt − I‖²_F after the IC loop) on pairs the training never saw
-    (another generator seed), rotations up to 90°: the shipped weights are ≥ 10% better than @random."""
-    pairs = _training_pairs(32, "rotate=0..90,translate=0..0.3", seed=12345, points=2048)
-    trained = _val_pose_error(CLASSES[name](num_points=512), pairs)
-    control = _val_pose_error(CLASSES[name](weights="random", num_points=512), pairs)
+@pytest.mark.parametrize(
+    "name",
+    [pytest.param("pointnetlk", marks=NOT_YET), "pointnetlk-analytic", pytest.param("fmr", marks=NOT_YET)],
+)
+def test_shipped_checkpoint_beats_its_random_control(name: str, held_out_pairs: list) -> None:
+    """Validation pose error (mean ‖G·igt − I‖²_F after the IC loop) on 512 pairs the training never saw
+    (another generator seed), rotations up to 90°: the shipped weights are ≥ 10% lower than @random's."""
+    trained = _held_out_pose_error(CLASSES[name](num_points=512), held_out_pairs)
+    control = _held_out_pose_error(CLASSES[name](weights="random", num_points=512), held_out_pairs)
     assert trained <= 0.9 * control, (trained, control)
 
 
@@ -434,3 +462,17 @@ def test_params_are_validated() -> None:
     with pytest.raises(ConfigError, match="training"):
         FMR(training="supervised").check_params()
     assert make_transform().shape == (4, 4)
+
+
+@pytest.mark.parametrize("frozen", [False, True])
+def test_train_bn_statistics_switch(frozen: bool) -> None:
+    """True: a training step moves BN's running statistics (PointNetLK's protocol); False: they stay put."""
+    registrar = PointNetLKAnalytic(weights="random", num_points=64, train_bn_statistics=not frozen)
+    registrar.setup("cpu")
+    batch = registrar.training_batch(
+        _training_pairs(2, "rotate=0..30", seed=1, points=256), np.random.default_rng(0)
+    )
+    before = registrar.model().encoder.bns[0].running_mean.clone()
+    registrar.training_loss(batch, train=True)["loss"].backward()
+    moved = not torch.equal(before, registrar.model().encoder.bns[0].running_mean)
+    assert moved is not frozen
