@@ -237,6 +237,25 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
         history.append(EpochStats(0, math.nan, val_loss, val_pose, 0.0, extras))
         start_epoch = 1
 
+    def save_card() -> dict[str, Any]:
+        optimiser_settings = (batch_size, lr, weight_decay)
+        return write_card(
+            spec,
+            registrar,
+            params,
+            dataset,
+            history,
+            best,
+            wall_before,
+            started,
+            sessions,
+            start_epoch,
+            epochs,
+            optimiser_settings,
+            (train_pert, val_pert),
+            out,
+        )
+
     card: dict[str, Any] | None = None
     for epoch in range(start_epoch, epochs + 1):
         t0 = time.perf_counter()
@@ -263,22 +282,7 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
         elif not out.is_file():
             registrar.save_weights(out, card={"epoch": epoch, "registrar": registrar.name})
         # The card is rewritten after every epoch, so a stopped session leaves a consistent, resumable pair.
-        card = write_card(
-            spec,
-            registrar,
-            params,
-            dataset,
-            history,
-            best,
-            wall_before,
-            started,
-            sessions,
-            start_epoch,
-            epochs,
-            (batch_size, lr, weight_decay),
-            (train_pert, val_pert),
-            out,
-        )
+        card = save_card()
         elapsed = time.perf_counter() - started
         if spec.max_minutes is not None and elapsed > 60 * spec.max_minutes and epoch < epochs:
             stopped_early = f"max-minutes {spec.max_minutes:g} reached after epoch {epoch}"
@@ -286,22 +290,7 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
     if card is None:  # no epoch ran (the target was already reached): the card of what is there
         if not out.is_file():
             registrar.save_weights(out, card={"epoch": history[-1].epoch, "registrar": registrar.name})
-        card = write_card(
-            spec,
-            registrar,
-            params,
-            dataset,
-            history,
-            best,
-            wall_before,
-            started,
-            sessions,
-            start_epoch,
-            epochs,
-            (batch_size, lr, weight_decay),
-            (train_pert, val_pert),
-            out,
-        )
+        card = save_card()
     return TrainOutcome(
         card=card, checkpoint=out, finished=history[-1].epoch >= epochs, stopped_early=stopped_early
     )

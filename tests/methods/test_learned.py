@@ -225,8 +225,9 @@ def test_analytic_jacobian_equals_central_differences() -> None:
     assert float(active.float().mean()) > 0.5
     gaps = (top2[..., 0] - top2[..., 1])[active]
     assert float(gaps.min()) > 1e-6, "a tie in the max-pool: pick another seed"
-    J = analytic_jacobian(net, points)
-    ref = central_jacobian(net, points, 1e-6)
+    with torch.no_grad():
+        J = analytic_jacobian(net, points)
+        ref = central_jacobian(net, points, 1e-6)
     assert J.shape == (2, 48, 6)
     assert float(ref.abs().max()) > 0.1
     torch.testing.assert_close(J, ref, rtol=1e-4, atol=1e-4 * float(ref.abs().max()))
