@@ -122,15 +122,26 @@ def hash_generator(name: str, version: str, **settings: Any) -> str:
     return "sha256:" + hashlib.sha256(blob.encode()).hexdigest()
 
 
+def _update_with_file(h: Any, path: Path) -> None:
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+
+
 def hash_files(paths: Sequence[Path]) -> str:
     """Content hash of input files (their bytes, in order); a missing file hashes as its name."""
     h = hashlib.sha256()
     for path in paths:
         h.update(str(path.name).encode())
         try:
-            with open(path, "rb") as fh:
-                for chunk in iter(lambda: fh.read(1 << 20), b""):
-                    h.update(chunk)
+            _update_with_file(h, path)
         except OSError:
             h.update(b"<missing>")
     return "sha256:" + h.hexdigest()
+
+
+def file_sha256(path: Path) -> str:
+    """The plain sha256 hex digest of one file's bytes (e.g. a checkpoint, as ``sha256sum`` prints it)."""
+    h = hashlib.sha256()
+    _update_with_file(h, Path(path))
+    return h.hexdigest()

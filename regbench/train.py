@@ -19,7 +19,6 @@ The harness owns the data and the optimisation; the registrar owns the model and
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import platform
@@ -31,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from regbench.dataset import Dataset
+from regbench.dataset import Dataset, file_sha256
 from regbench.errors import ConfigError
 from regbench.perturb import PerturbationSpec, job_rng
 from regbench.registrar import Registrar
@@ -189,10 +188,6 @@ def curve_path(checkpoint: Path) -> Path:
     return checkpoint.with_suffix(".loss.png")
 
 
-def sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
     """Train ``spec.registrar`` and write the best checkpoint, its card and loss curve (see module doc)."""
     import torch
@@ -237,25 +232,23 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
         history.append(EpochStats(0, math.nan, val_loss, val_pose, 0.0, extras))
         start_epoch = 1
 
-    def save_card() -> dict[str, Any]:
-        optimiser_settings = (batch_size, lr, weight_decay)
-        return write_card(
-            spec,
-            registrar,
-            params,
-            dataset,
-            history,
-            best,
-            wall_before,
-            started,
-            sessions,
-            start_epoch,
-            epochs,
-            optimiser_settings,
-            (train_pert, val_pert),
-            out,
-        )
-
+    writer = _CardWriter(
+        spec,
+        registrar,
+        params,
+        dataset,
+        epochs,
+        batch_size,
+        lr,
+        weight_decay,
+        train_pert,
+        val_pert,
+        out,
+        sessions,
+        wall_before,
+        start_epoch,
+        started,
+    )
     card: dict[str, Any] | None = None
     for epoch in range(start_epoch, epochs + 1):
         t0 = time.perf_counter()
@@ -282,7 +275,7 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
         elif not out.is_file():
             registrar.save_weights(out, card={"epoch": epoch, "registrar": registrar.name})
         # The card is rewritten after every epoch, so a stopped session leaves a consistent, resumable pair.
-        card = save_card()
+        card = writer.write(history, best)
         elapsed = time.perf_counter() - started
         if spec.max_minutes is not None and elapsed > 60 * spec.max_minutes and epoch < epochs:
             stopped_early = f"max-minutes {spec.max_minutes:g} reached after epoch {epoch}"
@@ -290,52 +283,10 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
     if card is None:  # no epoch ran (the target was already reached): the card of what is there
         if not out.is_file():
             registrar.save_weights(out, card={"epoch": history[-1].epoch, "registrar": registrar.name})
-        card = save_card()
+        card = writer.write(history, best)
     return TrainOutcome(
         card=card, checkpoint=out, finished=history[-1].epoch >= epochs, stopped_early=stopped_early
     )
-
-
-def write_card(
-    spec: TrainSpec,
-    registrar: Registrar,
-    params: dict[str, Any],
-    dataset: Dataset,
-    history: list[EpochStats],
-    best: dict[str, Any],
-    wall_before: float,
-    started: float,
-    sessions: list[dict[str, Any]],
-    start_epoch: int,
-    epochs: int,
-    optimiser: tuple[int, float, float],
-    perturbations: tuple[PerturbationSpec, PerturbationSpec],
-    out: Path,
-) -> dict[str, Any]:
-    """Write the card (``.card.json``) and the loss curve (``.loss.png``) of ``out``; return the card."""
-    from regbench.plots import plot_training_curves
-
-    seconds = time.perf_counter() - started
-    this = {"command": spec.command, "epochs": [start_epoch, history[-1].epoch], "seconds": round(seconds, 1)}
-    card = _card(
-        spec,
-        registrar,
-        params,
-        dataset,
-        history,
-        best,
-        wall_before + seconds,
-        [*sessions, this],
-        epochs,
-        *optimiser,
-        *perturbations,
-        out,
-    )
-    card_path(out).write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
-    title = f"regbench train {registrar.name}"
-    history_rows = [asdict(h) for h in history]
-    plot_training_curves(history_rows, curve_path(out), title=title, best_epoch=best.get("epoch"))
-    return card
 
 
 def _validate(
@@ -360,70 +311,93 @@ def _validate(
     return means["loss"], means["pose_error"], extras
 
 
-def _card(
-    spec: TrainSpec,
-    registrar: Registrar,
-    params: dict[str, Any],
-    dataset: Dataset,
-    history: list[EpochStats],
-    best: dict[str, Any],
-    wall: float,
-    sessions: list[dict[str, Any]],
-    epochs: int,
-    batch_size: int,
-    lr: float,
-    weight_decay: float,
-    train_pert: PerturbationSpec,
-    val_pert: PerturbationSpec,
-    out: Path,
-) -> dict[str, Any]:
-    import torch
+@dataclass
+class _CardWriter:
+    """What a training card records that stays fixed during one ``train`` call; :meth:`write` adds the
+    history and writes the card (``.card.json``) and the loss curve (``.loss.png``) beside ``out``."""
 
-    last = history[-1]
-    return {
-        "card_version": CARD_VERSION,
-        "registrar": registrar.name,
-        "params": {k: v for k, v in params.items() if k not in ("weights", "weights_seed")},
-        "architecture": registrar.architecture() if hasattr(registrar, "architecture") else {},
-        "command": spec.command,
-        "sessions": sessions,
-        "generator": {
-            "dataset": dataset.name,
-            "version": dataset.version,
-            "options": {
-                "pairs": spec.train_pairs + spec.val_pairs,
-                "seed": spec.seed,
-                **spec.dataset_options,
+    spec: TrainSpec
+    registrar: Registrar
+    params: dict[str, Any]
+    dataset: Dataset
+    epochs: int
+    batch_size: int
+    lr: float
+    weight_decay: float
+    train_pert: PerturbationSpec
+    val_pert: PerturbationSpec
+    out: Path
+    sessions: list[dict[str, Any]]
+    wall_before: float
+    start_epoch: int
+    started: float
+
+    def write(self, history: list[EpochStats], best: dict[str, Any]) -> dict[str, Any]:
+        from regbench.plots import plot_training_curves
+
+        seconds = time.perf_counter() - self.started
+        this = {
+            "command": self.spec.command,
+            "epochs": [self.start_epoch, history[-1].epoch],
+            "seconds": round(seconds, 1),
+        }
+        card = self._card(history, best, self.wall_before + seconds, [*self.sessions, this])
+        card_path(self.out).write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
+        title = f"regbench train {self.registrar.name}"
+        rows = [asdict(h) for h in history]
+        plot_training_curves(rows, curve_path(self.out), title=title, best_epoch=best.get("epoch"))
+        return card
+
+    def _card(
+        self, history: list[EpochStats], best: dict[str, Any], wall: float, sessions: list[dict[str, Any]]
+    ) -> dict[str, Any]:
+        import torch
+
+        last = history[-1]
+        return {
+            "card_version": CARD_VERSION,
+            "registrar": self.registrar.name,
+            "params": {k: v for k, v in self.params.items() if k not in ("weights", "weights_seed")},
+            "architecture": self.registrar.architecture() if hasattr(self.registrar, "architecture") else {},
+            "command": self.spec.command,
+            "sessions": sessions,
+            "generator": {
+                "dataset": self.dataset.name,
+                "version": self.dataset.version,
+                "options": {
+                    "pairs": self.spec.train_pairs + self.spec.val_pairs,
+                    "seed": self.spec.seed,
+                    **self.spec.dataset_options,
+                },
+                "seed": self.spec.seed,
+                "train_pairs": self.spec.train_pairs,
+                "val_pairs": self.spec.val_pairs,
+                "perturbation": self.train_pert.canonical(),
+                "val_perturbation": self.val_pert.canonical(),
             },
-            "seed": spec.seed,
-            "train_pairs": spec.train_pairs,
-            "val_pairs": spec.val_pairs,
-            "perturbation": train_pert.canonical(),
-            "val_perturbation": val_pert.canonical(),
-        },
-        "select": spec.select,
-        "optimiser": {
-            "name": "Adam",
-            "lr": lr,
-            "weight_decay": weight_decay,
-            "batch_size": batch_size,
-            "max_iter": registrar.training_defaults.max_iter,
-        },
-        "epochs": last.epoch,
-        "epochs_target": epochs,
-        "wall_seconds": round(wall, 1),
-        "final": {
-            "train_loss": last.train_loss,
-            "val_loss": last.val_loss,
-            "val_pose_error": last.val_pose_error,
-        },
-        "untrained": {"val_loss": history[0].val_loss, "val_pose_error": history[0].val_pose_error},
-        "best": best,
-        "history": [asdict(h) for h in history],
-        "checkpoint": out.name,
-        "sha256": sha256(out),
-        "size_bytes": out.stat().st_size,
-        "device": spec.device,
-        "torch": torch.__version__,
-        "python": platform.python_version(),
-    }
+            "select": self.spec.select,
+            "optimiser": {
+                "name": "Adam",
+                "lr": self.lr,
+                "weight_decay": self.weight_decay,
+                "batch_size": self.batch_size,
+                "max_iter": self.registrar.training_defaults.max_iter,
+            },
+            "epochs": last.epoch,
+            "epochs_target": self.epochs,
+            "wall_seconds": round(wall, 1),
+            "final": {
+                "train_loss": last.train_loss,
+                "val_loss": last.val_loss,
+                "val_pose_error": last.val_pose_error,
+            },
+            "untrained": {"val_loss": history[0].val_loss, "val_pose_error": history[0].val_pose_error},
+            "best": best,
+            "history": [asdict(h) for h in history],
+            "checkpoint": self.out.name,
+            "sha256": file_sha256(self.out),
+            "size_bytes": self.out.stat().st_size,
+            "device": self.spec.device,
+            "torch": torch.__version__,
+            "python": platform.python_version(),
+        }

@@ -15,7 +15,6 @@ else is the path of a regbench or public weight file (see :mod:`.checkpoints`).
 
 from __future__ import annotations
 
-import hashlib
 import math
 from collections.abc import Sequence
 from importlib import resources
@@ -26,11 +25,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from regbench.dataset import file_sha256
 from regbench.errors import ConfigError
 from regbench.geometry import Normalizer, invert, make_transform, nearest_rotation
 from regbench.methods._lk.checkpoints import Weights, load_into, read_weights, write_weights
 from regbench.methods._lk.iclk import ICResult, analytic_jacobian, inverse_compositional, numerical_jacobian
 from regbench.methods._lk.pointnet import PointNet
+from regbench.methods._torch import device_type, require_available
 from regbench.registrar import Preset, Registrar, RegistrarInfo, TrainingDefaults, require_registrable
 from regbench.types import Pair, PointCloud, Result
 
@@ -46,14 +47,6 @@ RANDOM_PRESET = Preset(
 def shipped_weights(name: str) -> Path:
     """Path of the checkpoint regbench ships for registrar ``name`` (it may not exist yet)."""
     return Path(str(resources.files("regbench.methods") / "weights" / f"{name}.pt"))
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 class LKModel(nn.Module):
@@ -194,7 +187,7 @@ class ICLKRegistrar(Registrar):
         if self.dtype not in DTYPES:
             raise ConfigError(f"parameter dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
         if self.device is not None:
-            _device_type(self.device)
+            device_type(self.device)
 
     def architecture(self) -> dict[str, Any]:
         """What a weight file must match (recorded in regbench's files)."""
@@ -213,11 +206,10 @@ class ICLKRegistrar(Registrar):
 
     def setup(self, device: str = "cpu") -> None:
         """Build the model, load the weights (or the seeded random init), move it to the device, eval mode."""
-        _device_type(device)
+        device_type(device)
         self._setup_device = device
         target = self._device()
-        if target.type == "cuda" and not torch.cuda.is_available():
-            raise ConfigError(f"device {str(target)!r}: CUDA is not available", hint="use device='cpu'")
+        require_available(target)
         torch.manual_seed(self.weights_seed)
         model = self.new_model()
         if self.weights == "random":
@@ -347,13 +339,3 @@ class ICLKRegistrar(Registrar):
     def save_weights(self, path: Path | str, *, card: dict[str, Any] | None = None) -> None:
         """Write the current model in regbench's weight format."""
         write_weights(path, self.model(), registrar=self.name, architecture=self.architecture(), card=card)
-
-
-def _device_type(device: Any) -> str:
-    try:
-        kind = torch.device(device).type
-    except (RuntimeError, TypeError) as exc:
-        raise ConfigError(f"parameter device: expected 'cpu' or 'cuda[:N]', got {device!r}") from exc
-    if kind not in ("cpu", "cuda"):
-        raise ConfigError(f"parameter device: expected 'cpu' or 'cuda[:N]', got {device!r}")
-    return kind

@@ -31,6 +31,7 @@ import torch
 
 from regbench.errors import ConfigError
 from regbench.geometry import Normalizer, as_rigid_transform, make_transform, transform_points
+from regbench.methods._torch import device_type, require_available
 from regbench.methods.cpd.mstep import Similarity
 from regbench.methods.cpd.solver import EMSettings, Stage, exact_schedule, fast_schedule
 from regbench.registrar import Registrar, RegistrarInfo, require_positive, require_registrable
@@ -147,7 +148,7 @@ class RigidCPD(Registrar):
         _require(self.mode in MODES, "mode", f"one of {MODES}", self.mode)
         _require(self.dtype in DTYPES, "dtype", f"one of {tuple(DTYPES)}", self.dtype)
         if self.device is not None:
-            _device_type(self.device)
+            device_type(self.device)
         require_positive(self.block_size, "block_size", integer=True)
         require_positive(self.coarse_points, "coarse_points", integer=True)
         _require(self.coarse_points >= 10, "coarse_points", "an integer ≥ 10", self.coarse_points)
@@ -158,9 +159,9 @@ class RigidCPD(Registrar):
 
     def setup(self, device: str = "cpu") -> None:
         """Remember ``device`` for runs with ``device=None``; fail early if it is not available."""
-        _device_type(device)
+        device_type(device)
         self._setup_device = device
-        _require_available(self._device())
+        require_available(self._device())
 
     def _device(self) -> torch.device:
         return torch.device(self.device if self.device is not None else self._setup_device)
@@ -183,7 +184,7 @@ class RigidCPD(Registrar):
         require_registrable(target, "target")
         T0 = as_rigid_transform(init, "init")
         device = self._device()
-        _require_available(device)
+        require_available(device)
         norm = Normalizer.unit_cube(target.points)
         X64 = torch.from_numpy(norm.points(target.points)).to(device)
         Y64 = torch.from_numpy(norm.points(transform_points(T0, source.points))).to(device)
@@ -229,19 +230,3 @@ class RigidCPD(Registrar):
             eps=float(self.truncation_eps),
             **common,
         )
-
-
-def _device_type(device: Any) -> str:
-    """The type (cpu | cuda) of a device string; ConfigError for anything else."""
-    try:
-        kind = torch.device(device).type
-    except (RuntimeError, TypeError) as exc:
-        raise ConfigError(f"parameter device: expected 'cpu' or 'cuda[:N]', got {device!r}") from exc
-    if kind not in RigidCPD.info.devices:
-        raise ConfigError(f"parameter device: expected 'cpu' or 'cuda[:N]', got {device!r}")
-    return kind
-
-
-def _require_available(device: torch.device) -> None:
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"device {str(device)!r}: CUDA is not available", hint="use device='cpu'")

@@ -3,6 +3,7 @@ accuracy, training, the shipped checkpoints against their random controls, and t
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from collections.abc import Callable
@@ -15,7 +16,7 @@ import torch
 from torch.nn import functional
 
 from regbench.errors import ConfigError
-from regbench.geometry import make_transform, rotation_error_deg, se3_exp, translation_error
+from regbench.geometry import rotation_error_deg, se3_exp, translation_error
 from regbench.methods._lk.checkpoints import read_weights
 from regbench.methods._lk.iclk import analytic_jacobian, central_jacobian
 from regbench.methods._lk.pointnet import PointNet
@@ -404,8 +405,6 @@ def test_shipped_checkpoint_beats_its_random_control(name: str, held_out_pairs: 
 def test_shipped_checkpoint_has_its_card(name: str) -> None:
     path = shipped_weights(name)
     card = json.loads(path.with_suffix(".card.json").read_text())
-    import hashlib
-
     assert card["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
     assert path.stat().st_size < 16e6
     assert card["registrar"] == name
@@ -462,7 +461,6 @@ def test_params_are_validated() -> None:
             PointNetLK(**bad).check_params()
     with pytest.raises(ConfigError, match="training"):
         FMR(training="supervised").check_params()
-    assert make_transform().shape == (4, 4)
 
 
 @pytest.mark.parametrize("frozen", [False, True])
