@@ -93,11 +93,18 @@ def plot_point_counts(wide: pd.DataFrame, out_dir: Path) -> list[Path]:
 
 
 def plot_training_curves(
-    history: list[dict], path: Path, *, title: str = "", best_epoch: int | None = None
+    history: list[dict],
+    path: Path,
+    *,
+    title: str = "",
+    best_epoch: int | None = None,
+    untrained: list[tuple[int, dict]] | None = None,
 ) -> Path:
     """Training and validation loss (log scale) and validation pose error per epoch, to one PNG.
 
-    Epoch 0 is the untrained network; ``best_epoch`` (the kept checkpoint) is marked.
+    Epoch 0 is the untrained network; ``best_epoch`` (the kept checkpoint) is marked. ``untrained``
+    lists ``(first epoch, {"val_pose_error": …})`` per validation split when a resumed session changed
+    it: each change is marked, and the untrained level is drawn per split.
     """
     plt = _pyplot()
     frame = pd.DataFrame(history)
@@ -110,7 +117,19 @@ def plot_training_curves(
     ax_loss.set_ylabel("loss")
     ax_loss.legend()
     ax_pose.plot(frame["epoch"], frame["val_pose_error"], "s-", ms=3, color="C1")
-    ax_pose.axhline(frame["val_pose_error"].iloc[0], color="0.5", ls=":", lw=1, label="untrained")
+    levels = untrained or [(0, {"val_pose_error": frame["val_pose_error"].iloc[0]})]
+    last = int(frame["epoch"].max())
+    for k, (first, numbers) in enumerate(levels):
+        end = levels[k + 1][0] - 0.5 if k + 1 < len(levels) else last
+        start = first - 0.5 if k else 0
+        label = "untrained" if k == 0 else None
+        ax_pose.hlines(
+            numbers["val_pose_error"], start, max(end, start + 0.5), color="0.5", ls=":", label=label
+        )
+        if k:
+            ax_pose.axvline(
+                start, color="0.3", ls="-.", lw=1, label="new validation split" if k == 1 else None
+            )
     if best_epoch is not None:
         ax_pose.axvline(best_epoch, color="C2", ls="--", lw=1, label=f"kept: epoch {best_epoch}")
     ax_pose.legend()

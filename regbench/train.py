@@ -14,7 +14,11 @@ The harness owns the data and the optimisation; the registrar owns the model and
   PNG (``.loss.png``) beside it.
 * Resume: ``resume=True`` continues from ``out`` itself: its weights, epoch count, history and wall time
   (the optimiser's moments restart). ``max_minutes`` stops at the first epoch end past the budget, so a
-  long training is a chain of short sessions.
+  long training is a chain of short sessions. A resumed session may change the training perturbation or
+  the learning rate freely; if it changes what the validation numbers measure (the split, its
+  perturbation, the params, the batch size), the resumed checkpoint and the untrained network are first
+  measured again on the new split, so that "best" and "untrained" always refer to the split in use; the
+  session's entry in the card records both, and the curve marks the change.
 """
 
 from __future__ import annotations
@@ -127,7 +131,7 @@ def _check_spec(spec: TrainSpec) -> None:
         raise ConfigError(f"train: max-minutes must be > 0, got {spec.max_minutes!r}")
 
 
-def _build(spec: TrainSpec) -> tuple[Registrar, dict[str, Any]]:
+def _build(spec: TrainSpec, *, from_checkpoint: bool) -> tuple[Registrar, dict[str, Any]]:
     rspec = resolve(spec.registrar)
     if len(rspec.steps) != 1:
         raise ConfigError(f"train: {spec.registrar!r} is a chain; train one registrar at a time")
@@ -139,7 +143,7 @@ def _build(spec: TrainSpec) -> tuple[Registrar, dict[str, Any]]:
     for key, value in spec.params.items():
         rspec.set_param(key, value)
     # Training starts from the seeded random init (or, resuming, from the checkpoint).
-    rspec.set_param("weights", str(spec.out) if spec.resume else "random")
+    rspec.set_param("weights", str(spec.out) if from_checkpoint else "random")
     rspec.set_param("weights_seed", spec.seed)
     registrar = rspec.build()
     return registrar, dict(rspec.steps[0].params)
@@ -195,7 +199,7 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
     _check_spec(spec)
     out = Path(spec.out)
     previous = _previous_card(out) if spec.resume else None
-    registrar, params = _build(spec)
+    registrar, params = _build(spec, from_checkpoint=spec.resume)
     defaults = registrar.training_defaults
     epochs = spec.epochs if spec.epochs is not None else defaults.epochs
     batch_size = spec.batch_size or defaults.batch_size
@@ -224,13 +228,29 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
     best = (previous or {}).get("best", {"epoch": None, "val_loss": math.inf, "val_pose_error": math.inf})
     wall_before = float((previous or {}).get("wall_seconds", 0.0))
     sessions = list((previous or {}).get("sessions", []))
+    split = _validation_split(spec, dataset, val_pert, params, batch_size, registrar)
     started = time.perf_counter()
     stopped_early = None
+    remeasured: dict[str, Any] = {}
 
     if start_epoch == 0:  # the untrained network's validation numbers: epoch 0 of the curves
         val_loss, val_pose, extras = _validate(registrar, val_pairs, batch_size, spec.seed, progress)
         history.append(EpochStats(0, math.nan, val_loss, val_pose, 0.0, extras))
         start_epoch = 1
+    elif previous is not None and previous.get("validation_split") != split:
+        # Numbers from another split are not comparable: measure the checkpoint being resumed and the
+        # untrained network (the @random control, same seed) again on this one.
+        val_loss, val_pose, _ = _validate(registrar, val_pairs, batch_size, spec.seed, progress)
+        best = {"epoch": best.get("epoch"), "val_loss": val_loss, "val_pose_error": val_pose}
+        control, _ = _build(spec, from_checkpoint=False)
+        control.setup(spec.device)
+        u_loss, u_pose, _ = _validate(control, val_pairs, batch_size, spec.seed, progress)
+        del control
+        remeasured = {
+            "new_validation_split": True,
+            "resumed_checkpoint": {"val_loss": val_loss, "val_pose_error": val_pose},
+            "untrained": {"val_loss": u_loss, "val_pose_error": u_pose},
+        }
 
     writer = _CardWriter(
         spec,
@@ -248,6 +268,8 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
         wall_before,
         start_epoch,
         started,
+        split,
+        remeasured,
     )
     card: dict[str, Any] | None = None
     for epoch in range(start_epoch, epochs + 1):
@@ -331,6 +353,8 @@ class _CardWriter:
     wall_before: float
     start_epoch: int
     started: float
+    split: dict[str, Any]
+    remeasured: dict[str, Any]
 
     def write(self, history: list[EpochStats], best: dict[str, Any]) -> dict[str, Any]:
         from regbench.plots import plot_training_curves
@@ -340,12 +364,20 @@ class _CardWriter:
             "command": self.spec.command,
             "epochs": [self.start_epoch, history[-1].epoch],
             "seconds": round(seconds, 1),
+            **self.remeasured,
         }
-        card = self._card(history, best, self.wall_before + seconds, [*self.sessions, this])
+        sessions = [*self.sessions, this]
+        card = self._card(history, best, self.wall_before + seconds, sessions)
         card_path(self.out).write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
         title = f"regbench train {self.registrar.name}"
         rows = [asdict(h) for h in history]
-        plot_training_curves(rows, curve_path(self.out), title=title, best_epoch=best.get("epoch"))
+        plot_training_curves(
+            rows,
+            curve_path(self.out),
+            title=title,
+            best_epoch=best.get("epoch"),
+            untrained=_untrained_levels(history, sessions),
+        )
         return card
 
     def _card(
@@ -391,7 +423,9 @@ class _CardWriter:
                 "val_loss": last.val_loss,
                 "val_pose_error": last.val_pose_error,
             },
-            "untrained": {"val_loss": history[0].val_loss, "val_pose_error": history[0].val_pose_error},
+            # On the split in use: epoch 0, or the re-measurement of the last session that changed it.
+            "untrained": _untrained_levels(history, sessions)[-1][1],
+            "validation_split": self.split,
             "best": best,
             "history": [asdict(h) for h in history],
             "checkpoint": self.out.name,
@@ -401,3 +435,33 @@ class _CardWriter:
             "torch": torch.__version__,
             "python": platform.python_version(),
         }
+
+
+def _validation_split(
+    spec: TrainSpec,
+    dataset: Dataset,
+    val_pert: PerturbationSpec,
+    params: dict[str, Any],
+    batch_size: int,
+    registrar: Registrar,
+) -> dict[str, Any]:
+    """What the validation numbers depend on; two sessions whose values differ are not comparable."""
+    return {
+        "dataset": dataset.name,
+        "version": dataset.version,
+        "options": {"seed": spec.seed, **spec.dataset_options},
+        "val_pairs": [spec.train_pairs, spec.train_pairs + spec.val_pairs],
+        "val_perturbation": val_pert.canonical(),
+        "params": {k: v for k, v in params.items() if k not in ("weights", "weights_seed")},
+        "batch_size": batch_size,
+        "max_iter": registrar.training_defaults.max_iter,
+    }
+
+
+def _untrained_levels(history: list[EpochStats], sessions: list[dict[str, Any]]) -> list[tuple[int, dict]]:
+    """(first epoch, untrained validation numbers) for each validation split the history used."""
+    levels = [(0, {"val_loss": history[0].val_loss, "val_pose_error": history[0].val_pose_error})]
+    for session in sessions:
+        if session.get("new_validation_split"):
+            levels.append((int(session["epochs"][0]), session["untrained"]))
+    return levels

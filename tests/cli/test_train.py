@@ -38,6 +38,8 @@ def test_train_writes_checkpoint_card_and_curve_then_resumes(cli: RunCli, tmp_pa
     assert resumed["history"][:2] == card["history"]
     assert len(resumed["sessions"]) == 2 and resumed["sessions"][1]["epochs"] == [2, 2]
     assert resumed["wall_seconds"] > card["wall_seconds"]
+    assert "new_validation_split" not in resumed["sessions"][1]  # same split: nothing re-measured
+    assert resumed["best"] == card["best"] or resumed["best"]["epoch"] == 2
 
     # The checkpoint is a weights file any run can use.
     res = cli(
@@ -51,6 +53,27 @@ def test_train_writes_checkpoint_card_and_curve_then_resumes(cli: RunCli, tmp_pa
     diagnostics = json.loads(records["diagnostics"].iloc[0])
     assert diagnostics["weights_sha256"] == resumed["sha256"][:12]
     assert diagnostics["weights_format"] == "regbench"
+
+
+def test_resume_on_another_validation_split_measures_again(cli: RunCli, tmp_path: Path) -> None:
+    """A resumed session that changes the validation split re-measures the checkpoint it starts from and
+    the untrained network on the new split, so that "best" and "untrained" refer to the split in use."""
+    assert cli("train", "pointnetlk", "--out", "a.pt", "--epochs", "1", *TINY).returncode == 0
+    wider = (*TINY[:2], "--val-pairs", "3", *TINY[4:])
+    res = cli("train", "pointnetlk", "--out", "a.pt", "--epochs", "2", "--resume", *wider)
+    assert res.returncode == 0, res.stderr
+    card = json.loads((tmp_path / "a.card.json").read_text())
+    session = card["sessions"][1]
+    assert session["new_validation_split"] is True
+    assert card["validation_split"]["val_pairs"] == [4, 7]
+    # The untrained network on the new split is exactly epoch 0 of a fresh training on that split.
+    assert cli("train", "pointnetlk", "--out", "b.pt", "--epochs", "1", *wider).returncode == 0
+    fresh = json.loads((tmp_path / "b.card.json").read_text())
+    assert session["untrained"]["val_pose_error"] == fresh["history"][0]["val_pose_error"]
+    assert card["untrained"] == session["untrained"]
+    # "best" is either the re-measured starting checkpoint or a later epoch, all on the new split.
+    assert card["best"]["val_pose_error"] <= session["resumed_checkpoint"]["val_pose_error"]
+    assert card["history"][0] != fresh["history"][0]  # the old epoch 0 stays as it was measured
 
 
 def test_train_refuses_what_it_cannot_train(cli: RunCli, tmp_path: Path) -> None:
