@@ -10,7 +10,10 @@ import typer
 HELP = """Re-render the summary of one or more run folders from their stores.
 
 Success is re-derived from the stored errors, so a run can be re-scored under another preset without
-re-running. Several runs are put side by side (a `run` column).
+re-running. Several runs are put side by side (a `run` column). For a sweep folder the breakdown
+table is re-derived too (and, with --out, breakdown.csv, curves.csv and plots/ are written there); a
+curve whose crossing under the new criterion needs magnitudes that were never run is shown unfinished:
+`regbench sweep --resume RUN --success …` runs them.
 
 [bold]Examples[/bold]
 
@@ -18,6 +21,7 @@ re-running. Several runs are put side by side (a `run` column).
   regbench report results/latest --success 3dmatch
   regbench report RUN_A RUN_B --format tex > table.tex
   regbench report results/latest --out paper/  # writes summary.{csv,md,tex}
+  regbench report SWEEP_RUN --success "rre<2,rte<0.01" --out strict/  # breakdown + curves under it
 """
 
 
@@ -37,9 +41,11 @@ def report_command(
     ] = None,
 ) -> None:
     from regbench import api
+    from regbench.cli.main import err
     from regbench.cli.main import out as stdout
-    from regbench.cli.tables import print_summary
+    from regbench.cli.tables import breakdown_text, print_summary
     from regbench.render import RENDERERS
+    from regbench.sweep_run import is_sweep_folder, rescore_sweep
 
     text, summary = api.report(runs, success=success, fmt=fmt or "md")
     if out is not None:
@@ -50,3 +56,16 @@ def report_command(
         print_summary(summary, title=f"success: {summary.attrs.get('success', '')}")
     else:
         stdout.file.write(text)
+    if len(runs) == 1 and is_sweep_folder(runs[0]):
+        result = rescore_sweep(runs[0], success=success, out=out)
+        if fmt is None:  # a machine-readable format stays one table; the files hold the breakdown
+            stdout.file.write(breakdown_text(result.breakdown))
+        unfinished = int((~result.breakdown["finished"]).sum()) if not result.breakdown.empty else 0
+        if unfinished:
+            err.print(
+                f"[yellow]note:[/yellow] {unfinished} curve(s) unfinished under this criterion; "
+                f"`regbench sweep --resume {runs[0]}"
+                + (f" --success '{success}'" if success else "")
+                + "` runs the magnitudes they need",
+                highlight=False,
+            )

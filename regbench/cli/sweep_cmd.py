@@ -64,6 +64,7 @@ def sweep_command(
     from regbench.cli.main import out as stdout
     from regbench.cli.progress import Progress
     from regbench.cli.run_cmd import build_spec
+    from regbench.cli.tables import breakdown_text
     from regbench.errors import ConfigError
     from regbench.runspec import split_list
     from regbench.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
@@ -118,19 +119,7 @@ def sweep_command(
             spec, sweep, out_root=out, argv=sys.argv, on_round=on_round, on_record=progress.advance
         )
     progress.stop()
-    shown = result.breakdown[
-        [
-            "registrar",
-            "axis",
-            "breakdown",
-            "unit",
-            "monotone",
-            "first_failure_median",
-            "first_failure_iqr",
-            "n_magnitudes",
-        ]
-    ]
-    stdout.file.write(shown.to_string(index=False, float_format=lambda v: f"{v:.4g}") + "\n")
+    stdout.file.write(breakdown_text(result.breakdown))
     if result.left_out:
         err.print(
             f"[yellow]warning:[/yellow] --max-jobs left {result.left_out} planned jobs out", highlight=False

@@ -59,3 +59,23 @@ def print_summary(summary: pd.DataFrame, *, title: str | None = None) -> None:
     if not out.is_terminal:  # piped or captured: don't squeeze the table into 80 columns
         out.width = max(out.width, 160)
     out.print(summary_table(summary, title=title))
+
+
+BREAKDOWN_COLUMNS = (
+    "registrar",
+    "axis",
+    "breakdown",
+    "unit",
+    "monotone",
+    "first_failure_median",
+    "first_failure_iqr",
+    "n_magnitudes",
+)
+
+
+def breakdown_text(breakdown: pd.DataFrame) -> str:
+    """The breakdown table of a sweep as plain text (one row per registrar and curve)."""
+    if breakdown.empty:
+        return "no breakdown rows (the sweep has no records yet)\n"
+    shown = breakdown[list(BREAKDOWN_COLUMNS)]
+    return shown.to_string(index=False, float_format=lambda v: f"{v:.4g}") + "\n"

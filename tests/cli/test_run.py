@@ -213,3 +213,21 @@ def test_resume_refuses_changed_registrar_params(cli: RunCli, tmp_path: Path) ->
     (run_dir / "run.json").write_text(json.dumps(info))
     res = cli("run", "--resume", str(run_dir))
     assert res.returncode == 1 and "parameters changed" in res.stderr
+
+
+def test_report_rescores_a_sweep_folder(cli: RunCli, tmp_path: Path) -> None:
+    res = cli("sweep", "--methods", "icp", "--vary", "rotation", "--pairs", "2", "--points", "600", "--quiet")
+    assert res.returncode == 0, res.stderr
+    (sweep_dir,) = run_dirs(tmp_path / "results")
+    own = pd.read_csv(sweep_dir / "breakdown.csv")
+    res = cli("report", str(sweep_dir))
+    assert res.returncode == 0, res.stderr
+    assert "breakdown" in res.stdout and "first_failure_median" in res.stdout
+    assert f"{own.loc[0, 'breakdown']:.4g}" in res.stdout
+    res = cli("report", str(sweep_dir), "--success", "rre_deg<0", "--out", "strict")
+    assert res.returncode == 0, res.stderr
+    assert "1 curve(s) unfinished" in res.stderr and "regbench sweep --resume" in res.stderr
+    strict = pd.read_csv(tmp_path / "strict" / "breakdown.csv")
+    assert not strict["finished"].any()
+    assert (tmp_path / "strict" / "plots" / "success_vs_magnitude.png").is_file()
+    assert (tmp_path / "strict" / "summary.csv").is_file()

@@ -1,4 +1,5 @@
-"""Breakdown sweeps: the adaptive schedule, the curve cells, and a sweep run with a cap and a resume."""
+"""Breakdown sweeps: the adaptive schedule, the curve cells, a sweep run with a cap and a resume, and
+re-scoring a finished sweep from its store."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from regbench.perturb import PerturbationSpec
 from regbench.runspec import RunSpec
 from regbench.summaries import load_run
 from regbench.sweep import GRIDS, Curve, curves_for, is_monotone, magnitude_of, plan
-from regbench.sweep_run import SweepSpec, resume_sweep, run_sweep
+from regbench.sweep_run import SweepSpec, is_sweep_folder, rescore_sweep, resume_sweep, run_sweep
 
 
 def drive(grid, rate) -> tuple[dict[float, float], float | None]:
@@ -100,3 +101,32 @@ def test_capped_sweep_resumes_to_the_uncapped_result(tmp_path) -> None:
         "plots/success_vs_magnitude.svg",
     ):
         assert (resumed.run_dir / name).is_file(), name
+
+
+def test_a_sweep_is_rescored_from_its_store_alone(tmp_path) -> None:
+    import hashlib
+
+    spec = RunSpec(methods=["icp"], pairs=2, points=600, repeats=1, seed=1)
+    swept = run_sweep(spec, SweepSpec(vary=["rotation"]), out_root=tmp_path / "results")
+    assert is_sweep_folder(swept.run_dir) and not is_sweep_folder(tmp_path)
+
+    def fingerprint() -> dict[str, str]:
+        files = sorted(p for p in swept.run_dir.rglob("*") if p.is_file())
+        return {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+
+    before = fingerprint()
+    same = rescore_sweep(swept.run_dir)
+    pd.testing.assert_frame_equal(same.breakdown, swept.breakdown)
+    pd.testing.assert_frame_equal(same.curves, swept.curves)
+
+    # Nobody meets this criterion, so the easiest magnitude run already fails: its crossing lies below
+    # 0.5°, where nothing was run, and the curve is unfinished rather than given a made-up value.
+    strict = rescore_sweep(swept.run_dir, success="rre_deg<0", out=tmp_path / "strict")
+    assert (strict.curves["success"] == 0).all()
+    assert not strict.breakdown["finished"].any() and strict.breakdown["breakdown"].isna().all()
+    assert (tmp_path / "strict" / "breakdown.csv").is_file()
+    assert (tmp_path / "strict" / "plots" / "success_vs_magnitude.png").is_file()
+    # Everybody meets this one at every magnitude run, up to 90°: finished, with no breakdown value.
+    lenient = rescore_sweep(swept.run_dir, success="rre_deg<181")
+    assert lenient.breakdown["finished"].all() and lenient.breakdown["breakdown"].isna().all()
+    assert fingerprint() == before  # re-scoring never touches the run folder
