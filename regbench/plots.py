@@ -98,38 +98,58 @@ def plot_training_curves(
     *,
     title: str = "",
     best_epoch: int | None = None,
-    untrained: list[tuple[int, dict]] | None = None,
+    splits: list[dict] | None = None,
 ) -> Path:
     """Training and validation loss (log scale) and validation pose error per epoch, to one PNG.
 
-    Epoch 0 is the untrained network; ``best_epoch`` (the kept checkpoint) is marked. ``untrained``
-    lists ``(first epoch, {"val_pose_error": …})`` per validation split when a resumed session changed
-    it: each change is marked, and the untrained level is drawn per split.
+    Epoch 0 is the untrained network; ``best_epoch`` (the kept checkpoint) is marked. ``splits`` lists
+    the validation splits when a resumed session changed it, each ``{"first_epoch": E, "untrained":
+    {"val_pose_error": …}, "resumed_checkpoint": {…} or None}``: validation curves break at each change
+    (numbers from two splits are not comparable), the untrained level is drawn per split, and the resumed
+    checkpoint's re-measurement is a hollow marker just before the split's first epoch.
     """
     plt = _pyplot()
     frame = pd.DataFrame(history)
     fig, (ax_loss, ax_pose) = plt.subplots(1, 2, figsize=(9, 3.4))
     trained = frame[frame["epoch"] > 0]
     ax_loss.plot(trained["epoch"], trained["train_loss"], "o-", ms=3, label="train")
-    ax_loss.plot(frame["epoch"], frame["val_loss"], "s-", ms=3, label="validation")
-    ax_loss.set_yscale("log")
-    ax_loss.set_xlabel("epoch (0 = untrained)")
-    ax_loss.set_ylabel("loss")
-    ax_loss.legend()
-    ax_pose.plot(frame["epoch"], frame["val_pose_error"], "s-", ms=3, color="C1")
-    levels = untrained or [(0, {"val_pose_error": frame["val_pose_error"].iloc[0]})]
+    levels = splits or [{"first_epoch": 0, "untrained": {"val_pose_error": frame["val_pose_error"].iloc[0]}}]
     last = int(frame["epoch"].max())
-    for k, (first, numbers) in enumerate(levels):
-        end = levels[k + 1][0] - 0.5 if k + 1 < len(levels) else last
+    for k, split in enumerate(levels):
+        first = int(split["first_epoch"])
+        end = int(levels[k + 1]["first_epoch"]) - 1 if k + 1 < len(levels) else last
+        part = frame[(frame["epoch"] >= first) & (frame["epoch"] <= end)]
+        ax_loss.plot(
+            part["epoch"], part["val_loss"], "s-", ms=3, color="C1", label=None if k else "validation"
+        )
+        ax_pose.plot(part["epoch"], part["val_pose_error"], "s-", ms=3, color="C1")
         start = first - 0.5 if k else 0
-        label = "untrained" if k == 0 else None
         ax_pose.hlines(
-            numbers["val_pose_error"], start, max(end, start + 0.5), color="0.5", ls=":", label=label
+            split["untrained"]["val_pose_error"],
+            start,
+            max(end, start + 0.5),
+            color="0.5",
+            ls=":",
+            label=None if k else "untrained",
         )
         if k:
             ax_pose.axvline(
                 start, color="0.3", ls="-.", lw=1, label="new validation split" if k == 1 else None
             )
+            resumed = split.get("resumed_checkpoint")
+            if resumed:
+                ax_pose.plot(
+                    [start],
+                    [resumed["val_pose_error"]],
+                    "o",
+                    mfc="none",
+                    color="C1",
+                    label="resumed checkpoint, re-measured" if k == 1 else None,
+                )
+    ax_loss.set_yscale("log")
+    ax_loss.set_xlabel("epoch (0 = untrained)")
+    ax_loss.set_ylabel("loss")
+    ax_loss.legend()
     if best_epoch is not None:
         ax_pose.axvline(best_epoch, color="C2", ls="--", lw=1, label=f"kept: epoch {best_epoch}")
     ax_pose.legend()

@@ -376,7 +376,7 @@ class _CardWriter:
             curve_path(self.out),
             title=title,
             best_epoch=best.get("epoch"),
-            untrained=_untrained_levels(history, sessions),
+            splits=_validation_splits(history, sessions),
         )
         return card
 
@@ -424,7 +424,7 @@ class _CardWriter:
                 "val_pose_error": last.val_pose_error,
             },
             # On the split in use: epoch 0, or the re-measurement of the last session that changed it.
-            "untrained": _untrained_levels(history, sessions)[-1][1],
+            "untrained": _validation_splits(history, sessions)[-1]["untrained"],
             "validation_split": self.split,
             "best": best,
             "history": [asdict(h) for h in history],
@@ -458,10 +458,23 @@ def _validation_split(
     }
 
 
-def _untrained_levels(history: list[EpochStats], sessions: list[dict[str, Any]]) -> list[tuple[int, dict]]:
-    """(first epoch, untrained validation numbers) for each validation split the history used."""
-    levels = [(0, {"val_loss": history[0].val_loss, "val_pose_error": history[0].val_pose_error})]
+def _validation_splits(history: list[EpochStats], sessions: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each validation split the history used: its first epoch, the untrained network's numbers on it and
+    (after the first) the resumed checkpoint's re-measurement."""
+    splits: list[dict[str, Any]] = [
+        {
+            "first_epoch": 0,
+            "untrained": {"val_loss": history[0].val_loss, "val_pose_error": history[0].val_pose_error},
+            "resumed_checkpoint": None,
+        }
+    ]
     for session in sessions:
         if session.get("new_validation_split"):
-            levels.append((int(session["epochs"][0]), session["untrained"]))
-    return levels
+            splits.append(
+                {
+                    "first_epoch": int(session["epochs"][0]),
+                    "untrained": session["untrained"],
+                    "resumed_checkpoint": session["resumed_checkpoint"],
+                }
+            )
+    return splits
