@@ -136,9 +136,15 @@ class FMR(ICLKRegistrar):
             return {"loss": recon, "pose_error": nan, "chamfer": recon.detach()}
         G, _ = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
         eye = torch.eye(4, dtype=G.dtype, device=G.device)
-        pose_error = ((G @ batch["igt"] - eye) ** 2).sum(dim=(1, 2)).mean()
+        per_pair = ((G @ batch["igt"] - eye) ** 2).sum(dim=(1, 2))
+        pose_error = per_pair.mean()
         loss = recon + pose_error if semi else recon
-        return {"loss": loss, "pose_error": pose_error.detach(), "chamfer": recon.detach()}
+        return {
+            "loss": loss,
+            "pose_error": pose_error.detach(),
+            "chamfer": recon.detach(),
+            "pose_errors": per_pair.detach(),
+        }
 
     def save_weights(self, path: Any, *, card: dict[str, Any] | None = None) -> None:
         write_weights(

@@ -145,7 +145,9 @@ class Registrar:
         raise NotImplementedError(f"{self.name} is not trainable")
 
     def training_loss(self, batch: Any, *, train: bool) -> dict[str, Any]:
-        """Scalar tensors of one batch: ``loss`` (optimised) and ``pose_error`` (validation pose error)."""
+        """Scalar tensors of one batch: ``loss`` (optimised) and ``pose_error`` (validation pose error),
+        plus any named parts; optionally ``pose_errors``, the per-pair pose errors (shape (B,)), from which
+        the harness reports the median and the share of converged pairs beside the mean."""
         raise NotImplementedError(f"{self.name} is not trainable")
 
     def save_weights(self, path: Any, *, card: dict[str, Any] | None = None) -> None:

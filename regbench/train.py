@@ -43,6 +43,9 @@ from regbench.specs import resolve
 from regbench.types import Pair
 
 CARD_VERSION = 1
+#: ‖G·igt − I‖²_F below this counts a validation pair as converged: a pure rotation error θ gives
+#: 4(1 − cos θ) ≈ 2θ², so 0.01 is about 4°; a translation error of 0.1 (normalised units) alone gives 0.01.
+CONVERGED_POSE_ERROR = 0.01
 
 
 @dataclass
@@ -240,16 +243,16 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
     elif previous is not None and previous.get("validation_split") != split:
         # Numbers from another split are not comparable: measure the checkpoint being resumed and the
         # untrained network (the @random control, same seed) again on this one.
-        val_loss, val_pose, _ = _validate(registrar, val_pairs, batch_size, spec.seed, progress)
+        val_loss, val_pose, extras = _validate(registrar, val_pairs, batch_size, spec.seed, progress)
         best = {"epoch": best.get("epoch"), "val_loss": val_loss, "val_pose_error": val_pose}
         control, _ = _build(spec, from_checkpoint=False)
         control.setup(spec.device)
-        u_loss, u_pose, _ = _validate(control, val_pairs, batch_size, spec.seed, progress)
+        u_loss, u_pose, u_extras = _validate(control, val_pairs, batch_size, spec.seed, progress)
         del control
         remeasured = {
             "new_validation_split": True,
-            "resumed_checkpoint": {"val_loss": val_loss, "val_pose_error": val_pose},
-            "untrained": {"val_loss": u_loss, "val_pose_error": u_pose},
+            "resumed_checkpoint": {"val_loss": val_loss, "val_pose_error": val_pose, "extras": extras},
+            "untrained": {"val_loss": u_loss, "val_pose_error": u_pose, "extras": u_extras},
         }
 
     writer = _CardWriter(
@@ -314,22 +317,34 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
 def _validate(
     registrar: Registrar, pairs: list[Pair], batch_size: int, seed: int, progress: Progress
 ) -> tuple[float, float, dict[str, float]]:
-    """Mean validation loss and pose error (per pair), with the registrar's own extra terms."""
+    """Mean validation loss and pose error (per pair), with the registrar's own extra terms.
+
+    The mean pose error is carried by the few pairs where the IC loop diverges, so when the registrar
+    gives per-pair errors the extras also hold their median (``pose_error_median``) and the share of
+    pairs under ``CONVERGED_POSE_ERROR`` (``converged``).
+    """
     import torch
 
     module = registrar.training_module()
     module.eval()
     sums: dict[str, float] = {}
+    per_pair: list[float] = []
     batches = _batches(len(pairs), batch_size, np.arange(len(pairs)))
     with torch.no_grad():
         for b, idx in enumerate(batches):
             batch = registrar.training_batch([pairs[i] for i in idx], job_rng(seed, "val-resample", b))
-            terms = registrar.training_loss(batch, train=False)
+            terms = dict(registrar.training_loss(batch, train=False))
+            errors = terms.pop("pose_errors", None)
+            if errors is not None:
+                per_pair += [float(e) for e in errors.reshape(-1)]
             for key, value in terms.items():
                 sums[key] = sums.get(key, 0.0) + float(value) * len(idx)
             progress("validation", b + 1, len(batches), float(terms["loss"]))
     means = {k: v / len(pairs) for k, v in sums.items()}
     extras = {k: v for k, v in means.items() if k not in ("loss", "pose_error")}
+    if per_pair:
+        extras["pose_error_median"] = float(np.median(per_pair))
+        extras["converged"] = float(np.mean(np.asarray(per_pair) < CONVERGED_POSE_ERROR))
     return means["loss"], means["pose_error"], extras
 
 
@@ -464,7 +479,11 @@ def _validation_splits(history: list[EpochStats], sessions: list[dict[str, Any]]
     splits: list[dict[str, Any]] = [
         {
             "first_epoch": 0,
-            "untrained": {"val_loss": history[0].val_loss, "val_pose_error": history[0].val_pose_error},
+            "untrained": {
+                "val_loss": history[0].val_loss,
+                "val_pose_error": history[0].val_pose_error,
+                "extras": history[0].extras,
+            },
             "resumed_checkpoint": None,
         }
     ]

@@ -329,12 +329,18 @@ class ICLKRegistrar(Registrar):
         model.eval()  # the IC loop always runs on running statistics
         G, out = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
         eye = torch.eye(4, dtype=G.dtype, device=G.device)
-        pose = ((G @ batch["igt"] - eye) ** 2).sum(dim=(1, 2)).mean()
+        per_pair = ((G @ batch["igt"] - eye) ** 2).sum(dim=(1, 2))
+        pose = per_pair.mean()
         if self.jacobian == "analytic":  # revisited: the change of the residual over the last step
             feature = ((out.r - out.r_prev) ** 2).sum(dim=1).mean()
         else:
             feature = (out.r**2).sum(dim=1).mean()
-        return {"loss": pose + feature, "pose_error": pose, "feature": feature}
+        return {
+            "loss": pose + feature,
+            "pose_error": pose,
+            "feature": feature,
+            "pose_errors": per_pair.detach(),
+        }
 
     def save_weights(self, path: Path | str, *, card: dict[str, Any] | None = None) -> None:
         """Write the current model in regbench's weight format."""

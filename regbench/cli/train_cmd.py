@@ -119,9 +119,15 @@ def train_command(
     bar.stop()
     card = outcome.card
     for h in card["history"]:
+        extras = h.get("extras", {})
+        spread = (
+            f"  (median {extras['pose_error_median']:.3g}, converged {extras['converged']:.0%})"
+            if "converged" in extras
+            else ""
+        )
         stdout.print(
             f"epoch {h['epoch']:>3}  train {h['train_loss']:.5g}  val {h['val_loss']:.5g}  "
-            f"val pose error {h['val_pose_error']:.5g}",
+            f"val pose error {h['val_pose_error']:.5g}{spread}",
             highlight=False,
         )
     best = card["best"]

@@ -29,6 +29,9 @@ def test_train_writes_checkpoint_card_and_curve_then_resumes(cli: RunCli, tmp_pa
     assert [h["epoch"] for h in card["history"]] == [0, 1]  # 0 = the untrained network
     assert card["epochs"] == 1 and card["wall_seconds"] > 0
     assert set(card["final"]) == {"train_loss", "val_loss", "val_pose_error"}
+    for h in card["history"]:  # the spread of the per-pair errors beside their mean
+        assert h["extras"]["pose_error_median"] >= 0 and 0 <= h["extras"]["converged"] <= 1
+    assert "converged" in res.stdout
     assert (tmp_path / "net.loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     res = cli("train", "pointnetlk-analytic", "--out", "net.pt", "--epochs", "2", "--resume", *TINY)

@@ -355,6 +355,19 @@ def test_a_few_optimisation_steps_lower_the_loss(name: str) -> None:
     assert losses[-1] < 0.9 * losses[0], losses
 
 
+@pytest.mark.parametrize("name", list(CLASSES))
+def test_per_pair_pose_errors_average_to_the_pose_error(name: str) -> None:
+    """The per-pair errors (the harness's median and converged share) are those the mean is taken over."""
+    registrar = CLASSES[name](weights="random", num_points=128)
+    registrar.setup("cpu")
+    batch = registrar.training_batch(_training_pairs(5, "rotate=0..90", seed=8), np.random.default_rng(1))
+    with torch.no_grad():
+        terms = registrar.training_loss(batch, train=False)
+    assert terms["pose_errors"].shape == (5,)
+    assert float(terms["pose_errors"].mean()) == pytest.approx(float(terms["pose_error"]), rel=1e-6)
+    assert float(terms["pose_errors"].min()) >= 0
+
+
 #: Held-out validation pose error, trained / @random (rotations 0–90°, translation ≤ 0.3, 512 points per
 #: cloud), measured when the checkpoints were committed, on independent sets of generated pairs:
 #:
