@@ -1,0 +1,207 @@
+"""The training card: what ``regbench train`` writes beside every checkpoint, and how it is read back.
+
+``NAME.card.json`` holds the command of every session, the data (dataset, version, options, seed, the
+two splits and their perturbations), the optimiser, the per-epoch history, the untrained network's and
+the best epoch's validation numbers, the checkpoint's sha256 and size; ``NAME.loss.png`` the curves.
+It is rewritten after every epoch, so a stopped training always leaves a consistent, resumable pair.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from regbench.dataset import Dataset, file_sha256
+from regbench.errors import ConfigError
+from regbench.perturb import PerturbationSpec
+from regbench.registrar import Registrar
+
+if TYPE_CHECKING:
+    from regbench.train import TrainSpec
+
+CARD_VERSION = 1
+#: ‖G·igt − I‖²_F below this counts a validation pair as converged: a pure rotation error θ gives
+#: 4(1 − cos θ) ≈ 2θ², so 0.01 is about 4°; a translation error of 0.1 (normalised units) alone gives 0.01.
+CONVERGED_POSE_ERROR = 0.01
+
+
+@dataclass
+class EpochStats:
+    """One line of the history: mean losses of an epoch (``val_*`` on the validation split)."""
+
+    epoch: int
+    train_loss: float
+    val_loss: float
+    val_pose_error: float
+    seconds: float
+    extras: dict[str, float] = field(default_factory=dict)
+
+
+def previous_card(out: Path) -> dict[str, Any]:
+    path = card_path(out)
+    if not path.is_file():
+        raise ConfigError(f"train --resume: {path} is missing, so the training cannot be continued")
+    return json.loads(path.read_text())
+
+
+def card_path(checkpoint: Path) -> Path:
+    return checkpoint.with_suffix(".card.json")
+
+
+def curve_path(checkpoint: Path) -> Path:
+    return checkpoint.with_suffix(".loss.png")
+
+
+@dataclass
+class CardWriter:
+    """What a training card records that stays fixed during one ``train`` call; :meth:`write` adds the
+    history and writes the card (``.card.json``) and the loss curve (``.loss.png``) beside ``out``."""
+
+    spec: TrainSpec
+    registrar: Registrar
+    params: dict[str, Any]
+    dataset: Dataset
+    epochs: int
+    batch_size: int
+    lr: float
+    weight_decay: float
+    train_pert: PerturbationSpec
+    val_pert: PerturbationSpec
+    out: Path
+    sessions: list[dict[str, Any]]
+    wall_before: float
+    start_epoch: int
+    started: float
+    split: dict[str, Any]
+    remeasured: dict[str, Any]
+
+    def write(self, history: list[EpochStats], best: dict[str, Any]) -> dict[str, Any]:
+        from regbench.plots import plot_training_curves
+
+        seconds = time.perf_counter() - self.started
+        this = {
+            "command": self.spec.command,
+            "epochs": [self.start_epoch, history[-1].epoch],
+            "seconds": round(seconds, 1),
+            **self.remeasured,
+        }
+        sessions = [*self.sessions, this]
+        card = self._card(history, best, self.wall_before + seconds, sessions)
+        card_path(self.out).write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
+        title = f"regbench train {self.registrar.name}"
+        rows = [asdict(h) for h in history]
+        plot_training_curves(
+            rows,
+            curve_path(self.out),
+            title=title,
+            best_epoch=best.get("epoch"),
+            splits=_validation_splits(history, sessions),
+        )
+        return card
+
+    def _card(
+        self, history: list[EpochStats], best: dict[str, Any], wall: float, sessions: list[dict[str, Any]]
+    ) -> dict[str, Any]:
+        import torch
+
+        last = history[-1]
+        return {
+            "card_version": CARD_VERSION,
+            "registrar": self.registrar.name,
+            "params": {k: v for k, v in self.params.items() if k not in ("weights", "weights_seed")},
+            "architecture": self.registrar.architecture() if hasattr(self.registrar, "architecture") else {},
+            "command": self.spec.command,
+            "sessions": sessions,
+            "generator": {
+                "dataset": self.dataset.name,
+                "version": self.dataset.version,
+                "options": {
+                    "pairs": self.spec.train_pairs + self.spec.val_pairs,
+                    "seed": self.spec.seed,
+                    **self.spec.dataset_options,
+                },
+                "seed": self.spec.seed,
+                "train_pairs": self.spec.train_pairs,
+                "val_pairs": self.spec.val_pairs,
+                "perturbation": self.train_pert.canonical(),
+                "val_perturbation": self.val_pert.canonical(),
+            },
+            "select": self.spec.select,
+            "optimiser": {
+                "name": "Adam",
+                "lr": self.lr,
+                "weight_decay": self.weight_decay,
+                "batch_size": self.batch_size,
+                "max_iter": self.registrar.training_defaults.max_iter,
+            },
+            "epochs": last.epoch,
+            "epochs_target": self.epochs,
+            "wall_seconds": round(wall, 1),
+            "final": {
+                "train_loss": last.train_loss,
+                "val_loss": last.val_loss,
+                "val_pose_error": last.val_pose_error,
+            },
+            # On the split in use: epoch 0, or the re-measurement of the last session that changed it.
+            "untrained": _validation_splits(history, sessions)[-1]["untrained"],
+            "validation_split": self.split,
+            "best": best,
+            "history": [asdict(h) for h in history],
+            "checkpoint": self.out.name,
+            "sha256": file_sha256(self.out),
+            "size_bytes": self.out.stat().st_size,
+            "device": self.spec.device,
+            "torch": torch.__version__,
+            "python": platform.python_version(),
+        }
+
+
+def validation_split(
+    spec: TrainSpec,
+    dataset: Dataset,
+    val_pert: PerturbationSpec,
+    params: dict[str, Any],
+    batch_size: int,
+    registrar: Registrar,
+) -> dict[str, Any]:
+    """What the validation numbers depend on; two sessions whose values differ are not comparable."""
+    return {
+        "dataset": dataset.name,
+        "version": dataset.version,
+        "options": {"seed": spec.seed, **spec.dataset_options},
+        "val_pairs": [spec.train_pairs, spec.train_pairs + spec.val_pairs],
+        "val_perturbation": val_pert.canonical(),
+        "params": {k: v for k, v in params.items() if k not in ("weights", "weights_seed")},
+        "batch_size": batch_size,
+        "max_iter": registrar.training_defaults.max_iter,
+    }
+
+
+def _validation_splits(history: list[EpochStats], sessions: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each validation split the history used: its first epoch, the untrained network's numbers on it and
+    (after the first) the resumed checkpoint's re-measurement."""
+    splits: list[dict[str, Any]] = [
+        {
+            "first_epoch": 0,
+            "untrained": {
+                "val_loss": history[0].val_loss,
+                "val_pose_error": history[0].val_pose_error,
+                "extras": history[0].extras,
+            },
+            "resumed_checkpoint": None,
+        }
+    ]
+    for session in sessions:
+        if session.get("new_validation_split"):
+            splits.append(
+                {
+                    "first_epoch": int(session["epochs"][0]),
+                    "untrained": session["untrained"],
+                    "resumed_checkpoint": session["resumed_checkpoint"],
+                }
+            )
+    return splits
