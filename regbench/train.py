@@ -81,7 +81,7 @@ class TrainSpec:
     dataset: str = "synthetic"
     dataset_options: dict[str, Any] = field(default_factory=dict)
     train_pairs: int = 512
-    val_pairs: int = 64
+    val_pairs: int = 256  # the mean pose error is heavy-tailed: 64 pairs disagree by tens of per cent
     epochs: int | None = None
     batch_size: int | None = None
     lr: float | None = None

@@ -16,7 +16,9 @@ perturbs every training pair afresh each epoch (default: the registrar's trainin
 the weights with the lowest validation pose error (mean |G·igt − I|²_F; or --select loss) in --out, and
 writes a training card (OUT.card.json: the command, generator and seed, epochs, wall time, losses,
 sha256) and a loss curve (OUT.loss.png) beside it.
---resume continues from --out; --max-minutes stops at the first epoch end past the budget.
+--resume continues from --out (a changed --val-pairs or --val-perturb re-measures the checkpoint and the
+untrained network on the new split first); --max-minutes stops at the first epoch end past the budget.
+See docs/training.md for the card and the recipes of the shipped checkpoints.
 
 [bold]Examples[/bold]
 
@@ -51,7 +53,7 @@ def train_command(
         list[str] | None, typer.Option(help="Registrar param KEY=VALUE, repeatable (e.g. num_points=512).")
     ] = None,
     train_pairs: Annotated[int, typer.Option(help="Training pairs.")] = 512,
-    val_pairs: Annotated[int, typer.Option(help="Validation pairs (a fixed perturbation each).")] = 64,
+    val_pairs: Annotated[int, typer.Option(help="Validation pairs (a fixed perturbation each).")] = 256,
     epochs: Annotated[int | None, typer.Option(help="Total epochs (default: the registrar's).")] = None,
     batch_size: Annotated[int | None, typer.Option(help="Pairs per step.")] = None,
     lr: Annotated[float | None, typer.Option(help="Adam learning rate.")] = None,
