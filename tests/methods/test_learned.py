@@ -369,20 +369,17 @@ def test_per_pair_pose_errors_average_to_the_pose_error(name: str) -> None:
 
 
 #: Held-out validation pose error, trained / @random (rotations 0–90°, translation ≤ 0.3, 512 points per
-#: cloud), measured when the checkpoints were committed, on independent sets of generated pairs:
+#: cloud), measured when the checkpoints were committed, on independent sets of generated pairs (in
+#: brackets: the share of pairs with ‖G·igt − I‖²_F < 0.01, about 4°):
 #:
-#:   set (pairs, generator seed)   pointnetlk          pointnetlk-analytic   fmr
-#:   512, 4242 (this test)         0.581/0.613  −5%    0.437/0.524  −17%     0.593/0.613  −3%
-#:   512, 777                      0.601/0.860  −30%   0.440/0.603  −27%     0.637/0.860  −26%
-#:   128, 12345                    0.486/0.641  −24%   0.336/0.391  −14%     0.662/0.641  +3%
+#:   set (pairs, generator seed)   pointnetlk                 pointnetlk-analytic   fmr
+#:   512, 4242 (this test)         0.365/0.613 −40% (75/75%)  0.437/0.524 −17%      0.437/0.613 −29% (82/75%)
+#:   512, 777                      0.342/0.860 −60% (74/72%)  0.440/0.603 −27%      0.475/0.860 −45% (81/72%)
 #:
-#: The mean of ‖G·igt − I‖²_F is carried by the few pairs where the IC loop diverges, so it moves by tens of
-#: per cent from one set to another; only pointnetlk-analytic is ≥ 10% lower on every set. The other two are
-#: strict xfails: a checkpoint that gets there turns them into failures that ask for the marker to go. (On
-#: each card's own validation split, which chose the epoch, all three are 44–58% lower: optimistic.)
-NOT_YET = pytest.mark.xfail(
-    strict=True, reason="not yet ≥ 10% lower than @random on held-out pairs at this training budget"
-)
+#: The mean of ‖G·igt − I‖²_F is carried by the few pairs where the IC loop diverges (the medians are
+#: 0.002–0.003 for every network), so it moves by tens of per cent from one set to another; the trained
+#: networks diverge less often than their controls. The first checkpoints (pointnetlk trained on ≤ 45°,
+#: fmr unsupervised) were −5% and −3% on this set: see docs/training.md for what changed.
 
 
 @pytest.fixture(scope="module")
@@ -402,10 +399,7 @@ def _held_out_pose_error(registrar: Registrar, pairs: list) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "name",
-    [pytest.param("pointnetlk", marks=NOT_YET), "pointnetlk-analytic", pytest.param("fmr", marks=NOT_YET)],
-)
+@pytest.mark.parametrize("name", list(CLASSES))
 def test_shipped_checkpoint_beats_its_random_control(name: str, held_out_pairs: list) -> None:
     """Validation pose error (mean ‖G·igt − I‖²_F after the IC loop) on 512 pairs the training never saw
     (another generator seed), rotations up to 90°: the shipped weights are ≥ 10% lower than @random's."""
