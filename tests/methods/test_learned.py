@@ -372,9 +372,9 @@ def test_per_pair_pose_errors_average_to_the_pose_error(name: str) -> None:
 #: cloud), measured when the checkpoints were committed, on independent sets of generated pairs (in
 #: brackets: the share of pairs with ‖G·igt − I‖²_F < 0.01, about 4°):
 #:
-#:   set (pairs, generator seed)   pointnetlk                 pointnetlk-analytic   fmr
-#:   512, 4242 (this test)         0.365/0.613 −40% (75/75%)  0.437/0.524 −17%      0.437/0.613 −29% (82/75%)
-#:   512, 777                      0.342/0.860 −60% (74/72%)  0.440/0.603 −27%      0.475/0.860 −45% (81/72%)
+#:   pairs, seed       pointnetlk                 pointnetlk-analytic        fmr
+#:   512, 4242 (here)  0.365/0.613 −40% (75/75%)  0.437/0.524 −17% (82/79%)  0.437/0.613 −29% (82/75%)
+#:   512, 777          0.342/0.860 −60% (74/72%)  0.440/0.603 −27% (81/77%)  0.475/0.860 −45% (81/72%)
 #:
 #: The mean of ‖G·igt − I‖²_F is carried by the few pairs where the IC loop diverges (the medians are
 #: 0.002–0.003 for every network), so it moves by tens of per cent from one set to another; the trained
