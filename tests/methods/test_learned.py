@@ -377,8 +377,9 @@ def test_per_pair_pose_errors_average_to_the_pose_error(name: str) -> None:
 #:   512, 777          0.342/0.860 −60% (74/72%)  0.440/0.603 −27% (81/77%)  0.475/0.860 −45% (81/72%)
 #:
 #: The mean of ‖G·igt − I‖²_F is carried by the few pairs where the IC loop diverges (the medians are
-#: 0.002–0.003 for every network), so it moves by tens of per cent from one set to another; the trained
-#: networks diverge less often than their controls. The first checkpoints (pointnetlk trained on ≤ 45°,
+#: 0.002–0.003 for every network), so it moves by tens of per cent from one set to another. The gain is
+#: in that tail: the trained networks' failures end closer to the truth (pointnetlk's converged share
+#: equals its control's, its mean is 40% lower). The first checkpoints (pointnetlk trained on ≤ 45°,
 #: fmr unsupervised) were −5% and −3% on this set: see docs/training.md for what changed.
 
 
