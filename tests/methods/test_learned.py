@@ -181,7 +181,7 @@ def test_own_format_round_trips(name: str, tmp_path: Path) -> None:
     a.save_weights(tmp_path / "w.pt", card={"note": "test"})
     b = CLASSES[name](weights=str(tmp_path / "w.pt"))
     b.setup("cpu")
-    cloud = torch.as_tensor(asymmetric_fixture(300, seed=1).points, dtype=torch.float32)[None]
+    cloud = torch.as_tensor(asymmetric_fixture(300, seed=1).points.copy(), dtype=torch.float32)[None]
     with torch.no_grad():
         torch.testing.assert_close(a.model().encoder(cloud), b.model().encoder(cloud))
     assert read_weights(tmp_path / "w.pt").meta["card"] == {"note": "test"}
