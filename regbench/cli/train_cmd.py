@@ -120,7 +120,16 @@ def train_command(
     outcome = train(spec, on_progress)
     bar.stop()
     card = outcome.card
+    new_splits = {int(x["epochs"][0]): x for x in card["sessions"] if x.get("new_validation_split")}
     for h in card["history"]:
+        if h["epoch"] in new_splits:  # numbers above and below this line are not comparable
+            change = new_splits[h["epoch"]]
+            stdout.print(
+                f"new validation split from epoch {h['epoch']}: resumed checkpoint "
+                f"{change['resumed_checkpoint']['val_pose_error']:.5g}, untrained "
+                f"{change['untrained']['val_pose_error']:.5g}",
+                highlight=False,
+            )
         extras = h.get("extras", {})
         spread = (
             f"  (median {extras['pose_error_median']:.3g}, converged {extras['converged']:.0%})"

@@ -68,6 +68,7 @@ def test_resume_on_another_validation_split_measures_again(cli: RunCli, tmp_path
     card = json.loads((tmp_path / "a.card.json").read_text())
     session = card["sessions"][1]
     assert session["new_validation_split"] is True
+    assert "new validation split from epoch 2: resumed checkpoint" in res.stdout
     assert card["validation_split"]["val_pairs"] == [4, 7]
     # The untrained network on the new split is exactly epoch 0 of a fresh training on that split.
     assert cli("train", "pointnetlk", "--out", "b.pt", "--epochs", "1", *wider).returncode == 0
