@@ -66,6 +66,7 @@ BREAKDOWN_COLUMNS = (
     "axis",
     "breakdown",
     "unit",
+    "finished",
     "monotone",
     "first_failure_median",
     "first_failure_iqr",
