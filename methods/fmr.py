@@ -18,7 +18,7 @@ from torch import nn
 from regbench.errors import ConfigError
 from regbench.methods._lk.checkpoints import write_weights
 from regbench.methods._lk.pointnet import WIDTHS_ORIGINAL
-from regbench.methods._lk.registrar import PARAMS_DOC, ICLKRegistrar, LKModel
+from regbench.methods._lk.registrar import PARAMS_DOC, ICLKRegistrar, LKModel, pose_errors
 
 __all__ = ["FMR", "FMRModel", "chamfer"]
 
@@ -135,8 +135,7 @@ class FMR(ICLKRegistrar):
             nan = torch.full((), float("nan"), dtype=recon.dtype, device=recon.device)
             return {"loss": recon, "pose_error": nan, "chamfer": recon.detach()}
         G, _ = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
-        eye = torch.eye(4, dtype=G.dtype, device=G.device)
-        per_pair = ((G @ batch["igt"] - eye) ** 2).sum(dim=(1, 2))
+        per_pair = pose_errors(G, batch["igt"])
         pose_error = per_pair.mean()
         loss = recon + pose_error if semi else recon
         return {

@@ -61,6 +61,12 @@ class LKModel(nn.Module):
         self.delta = nn.Parameter(torch.full((6,), float(delta)), requires_grad=learn_delta)
 
 
+def pose_errors(G: torch.Tensor, igt: torch.Tensor) -> torch.Tensor:
+    """‖G·igt − I‖²_F per pair (B,), for estimates G and ground truths igt (B, 4, 4), source → template."""
+    eye = torch.eye(4, dtype=G.dtype, device=G.device)
+    return ((G @ igt - eye) ** 2).sum(dim=(1, 2))
+
+
 def resample(points: np.ndarray, n: int | None, rng: np.random.Generator) -> np.ndarray:
     """``n`` rows of (M, 3) ``points``: a random subset when M ≥ n, else all plus random repeats."""
     if n is None or len(points) == n:
@@ -328,8 +334,7 @@ class ICLKRegistrar(Registrar):
             self._update_bn_statistics(model, batch)
         model.eval()  # the IC loop always runs on running statistics
         G, out = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
-        eye = torch.eye(4, dtype=G.dtype, device=G.device)
-        per_pair = ((G @ batch["igt"] - eye) ** 2).sum(dim=(1, 2))
+        per_pair = pose_errors(G, batch["igt"])
         pose = per_pair.mean()
         if self.jacobian == "analytic":  # revisited: the change of the residual over the last step
             feature = ((out.r - out.r_prev) ** 2).sum(dim=1).mean()

@@ -21,7 +21,7 @@ curve whose crossing under the new criterion needs magnitudes that were never ru
   regbench report results/latest --success 3dmatch
   regbench report RUN_A RUN_B --format tex > table.tex
   regbench report results/latest --out paper/  # writes summary.{csv,md,tex}
-  regbench report SWEEP_RUN --success "rre<2,rte<0.01" --out strict/  # breakdown + curves under it
+  regbench report SWEEP_RUN --success "rre_deg<2,rte_norm<0.01" --out strict/  # breakdown + curves under it
 """
 
 
