@@ -14,7 +14,7 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_LAZY = {"run": "regbench.api", "report": "regbench.api", "resume": "regbench.api"}
+_LAZY = {"run": "regbench.harness.api", "report": "regbench.harness.api", "resume": "regbench.harness.api"}
 
 
 def __getattr__(name: str) -> Any:

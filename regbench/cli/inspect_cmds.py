@@ -22,10 +22,10 @@ INFO_HELP = """Describe one registrar or dataset: its parameters with defaults, 
 
 def list_command() -> None:
     from regbench.cli.main import out
+    from regbench.harness.preprocess import STAGES
+    from regbench.harness.registry import dataset_entries, registrar_entries
     from regbench.metrics import METRICS
     from regbench.perturb import SPEC_KEYS
-    from regbench.preprocess import STAGES
-    from regbench.registry import dataset_entries, registrar_entries
     from regbench.success import PRESETS
 
     reg = Table(title="registrars", title_justify="left")
@@ -88,7 +88,7 @@ def _registrar_summary(entry: Any) -> tuple[str, str]:
 def info_command(name: Annotated[str, typer.Argument(help="A registrar or dataset name.")]) -> None:
     from regbench.cli.main import out
     from regbench.errors import UnknownNameError
-    from regbench.registry import dataset_entries, did_you_mean, registrar_class, registrar_entries
+    from regbench.harness.registry import dataset_entries, did_you_mean, registrar_class, registrar_entries
 
     if name in registrar_entries():
         cls = registrar_class(name)

@@ -85,7 +85,7 @@ def _console_filter(record: logging.LogRecord) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``regbench`` console script; returns the exit code."""
-    from regbench.api import RunInterrupted, UnexpectedError
+    from regbench.harness.api import RunInterrupted, UnexpectedError
 
     args = sys.argv[1:] if argv is None else argv
     _setup_console_logging(quiet="--quiet" in args or "-q" in args)

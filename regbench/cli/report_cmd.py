@@ -40,12 +40,12 @@ def report_command(
         Path | None, typer.Option(help="Also write summary.{csv,md,tex} into this folder.")
     ] = None,
 ) -> None:
-    from regbench import api
     from regbench.cli.main import err
     from regbench.cli.main import out as stdout
     from regbench.cli.tables import breakdown_text, print_summary
-    from regbench.render import RENDERERS
-    from regbench.sweep_run import is_sweep_folder, rescore_sweep
+    from regbench.harness import api
+    from regbench.harness.render import RENDERERS
+    from regbench.harness.sweep_run import is_sweep_folder, rescore_sweep
 
     text, summary = api.report(runs, success=success, fmt=fmt or "md")
     if out is not None:

@@ -12,7 +12,7 @@ from regbench.cli.progress import Progress
 from regbench.cli.tables import print_summary
 
 if TYPE_CHECKING:
-    from regbench.runspec import RunSpec
+    from regbench.harness.runspec import RunSpec
 
 HELP = """Run registrars on a dataset and write records and summary tables.
 
@@ -121,8 +121,8 @@ def run_command(
     strict: Annotated[bool, typer.Option(help="Exit 1 when any pair was skipped or any job failed.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or chatter.")] = False,
 ) -> None:
-    from regbench import api
     from regbench.errors import ConfigError
+    from regbench.harness import api
 
     flags = {
         "methods": methods,
@@ -163,7 +163,7 @@ def run_command(
 
 def build_spec(*, config: Path | None, param: list[str] | None, **flags: Any) -> RunSpec:
     """Merge a TOML config and flags (flags win) into a RunSpec."""
-    from regbench.runspec import RunSpec, load_config, split_list
+    from regbench.harness.runspec import RunSpec, load_config, split_list
 
     fields: dict[str, Any] = load_config(config) if config is not None else {}
     if flags["methods"] is not None:

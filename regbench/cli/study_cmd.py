@@ -26,11 +26,11 @@ def study_command(
     out: Annotated[Path, typer.Option(help="Root folder of the study folder.")] = Path("results"),
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or chatter.")] = False,
 ) -> None:
-    from regbench import api
     from regbench.cli.main import err
     from regbench.cli.main import out as stdout
     from regbench.cli.progress import Progress
-    from regbench.study import run_study
+    from regbench.harness import api
+    from regbench.harness.study import run_study
 
     def run_one(spec: Any, **kwargs: Any) -> Any:
         progress = Progress(quiet)

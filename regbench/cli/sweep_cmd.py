@@ -66,8 +66,8 @@ def sweep_command(
     from regbench.cli.run_cmd import build_spec
     from regbench.cli.tables import breakdown_text
     from regbench.errors import ConfigError
-    from regbench.runspec import split_list
-    from regbench.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
+    from regbench.harness.runspec import split_list
+    from regbench.harness.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
 
     progress = Progress(quiet)
 

@@ -31,7 +31,7 @@ See docs/training.md for the card and the recipes of the shipped checkpoints.
 
 def _key_values(items: list[str] | None, flag: str) -> dict[str, object]:
     from regbench.errors import ConfigError
-    from regbench.specs import parse_value
+    from regbench.harness.specs import parse_value
 
     out: dict[str, object] = {}
     for item in items or []:
@@ -77,7 +77,7 @@ def train_command(
     from regbench.cli.main import err
     from regbench.cli.main import out as stdout
     from regbench.cli.progress import Progress
-    from regbench.train import TrainSpec, card_path, curve_path, train
+    from regbench.harness.train import TrainSpec, card_path, curve_path, train
 
     if threads is not None:
         import torch

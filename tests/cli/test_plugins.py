@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from regbench.summaries import load_run
+from regbench.harness.summaries import load_run
 
 from .conftest import RunCli, run_dirs
 

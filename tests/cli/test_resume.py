@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from regbench.summaries import load_run
+from regbench.harness.summaries import load_run
 
 from .conftest import regbench_argv, run_dirs
 

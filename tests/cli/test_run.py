@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from regbench.summaries import load_run, wide_table
+from regbench.harness.summaries import load_run, wide_table
 
 from .conftest import RunCli, run_dirs
 

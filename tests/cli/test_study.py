@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.study import load_study
+from regbench.harness.study import load_study
 
 from .conftest import RunCli, run_dirs
 
@@ -95,7 +95,7 @@ def test_user_epochs_through_the_surfside_pipeline(tmp_path: Path) -> None:
     import numpy as np
 
     from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
-    from regbench.study import run_study
+    from regbench.harness.study import run_study
 
     colmap = (
         STUDIES.parents[1] / "shared" / "data" / "sfm-maupertuis-drone-colmap" / "colmap" / "reconstruction"

@@ -9,10 +9,10 @@ import open3d as o3d
 import pytest
 
 from regbench.errors import ConfigError
+from regbench.harness.specs import apply_param_overrides, resolve
 from regbench.methods.fgr import FastGlobalRegistration
 from regbench.methods.frr import FPFHRansac, FPFHRansacICP
 from regbench.metrics import rre_deg, rte_m
-from regbench.specs import apply_param_overrides, resolve
 from regbench.success import parse_success
 from regbench.testing import registrar_checks
 from regbench.types import PointCloud
@@ -173,7 +173,7 @@ def test_voxel_too_coarse_for_the_cloud_is_a_clear_error() -> None:
 @pytest.mark.slow
 def test_redkitchen_low_overlap_pair_is_an_ok_record_and_a_3dmatch_miss(tmp_path: Path) -> None:
     """21 ↔ 34 (≈25% overlap): the tutorial recipe fails here, and the summary must say so honestly."""
-    from regbench import api
+    from regbench.harness import api
 
     root = require(KITCHEN)
     # T_21←34 from MANIFEST §7 (the 3DLoMatch block; 3DMatch's gt.log does not list this pair).
@@ -193,7 +193,7 @@ def test_redkitchen_low_overlap_pair_is_an_ok_record_and_a_3dmatch_miss(tmp_path
         taus=[0.05],
         out_root=tmp_path / "results",
     )
-    from regbench.summaries import load_run
+    from regbench.harness.summaries import load_run
 
     records = load_run(result.run_dir).records
     assert list(records["status"]) == ["ok"]

@@ -11,10 +11,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-CORE = {"types", "geometry", "errors", "metrics", "perturb", "success", "registrar", "dataset", "testing"}
-# Every other module of regbench/ is harness, so a new module is held to the floors without being listed.
-HARNESS = {p.stem for p in (ROOT / "regbench").glob("*.py")} - CORE - {"__init__"}
 THIRD_PARTY_CORE = {"numpy", "scipy", "pytest"}
+
+# The floors are folders (docs/architecture.md): regbench/*.py is the core and plug-in API, regbench/harness/
+# the harness, regbench/cli/ the face; methods/ and datasets/ are the plug-ins. Nothing is listed by hand, so
+# a new module is held to the floor of the folder it is put in.
+CORE_FILES = sorted((ROOT / "regbench").glob("*.py"))
+HARNESS_FILES = sorted((ROOT / "regbench" / "harness").rglob("*.py"))
+SUBPACKAGES = {p.name for p in (ROOT / "regbench").iterdir() if (p / "__init__.py").is_file()}
 
 
 def imports_of(path: Path) -> set[str]:
@@ -42,40 +46,71 @@ def is_stdlib(name: str) -> bool:
     return name.split(".")[0] in sys.stdlib_module_names
 
 
-def test_core_imports_only_numpy_scipy_and_core() -> None:
+def core_allowed(name: str) -> bool:
+    """The core imports the standard library, numpy, scipy and regbench's own top-level modules only."""
+    top = name.split(".")
+    if is_stdlib(name) or top[0] in THIRD_PARTY_CORE:
+        return True
+    return top[0] == "regbench" and (len(top) == 1 or top[1] not in SUBPACKAGES | {"methods", "datasets"})
+
+
+def plugin_allowed(folder: str, other: str):
     def allowed(name: str) -> bool:
         top = name.split(".")
-        if is_stdlib(name) or top[0] in THIRD_PARTY_CORE:
+        if top[0] != "regbench" or len(top) == 1:
             return True
-        return top[0] == "regbench" and (len(top) == 1 or top[1] in CORE or top[1] == "__version__")
+        if top[1] in (other, "harness", "cli"):
+            return False
+        return top[1] == folder or top[1] not in SUBPACKAGES
 
-    bad = {p.name: floor_violations(p, allowed) for p in (ROOT / "regbench").glob("*.py") if p.stem in CORE}
+    return allowed
+
+
+def harness_allowed(name: str) -> bool:
+    top = name.split(".")
+    return not (top[0] == "regbench" and len(top) > 1 and top[1] in ("methods", "datasets", "cli"))
+
+
+def test_the_floor_folders_exist() -> None:
+    assert CORE_FILES and HARNESS_FILES
+    assert {"harness", "cli"} <= SUBPACKAGES
+
+
+def test_core_imports_only_numpy_scipy_and_core() -> None:
+    bad = {p.name: floor_violations(p, core_allowed) for p in CORE_FILES}
     assert not {k: v for k, v in bad.items() if v}
 
 
 @pytest.mark.parametrize("folder,other", [("methods", "datasets"), ("datasets", "methods")])
 def test_plugins_import_core_but_never_each_other_or_the_harness(folder: str, other: str) -> None:
-    def allowed(name: str) -> bool:
-        top = name.split(".")
-        if top[0] != "regbench" or len(top) == 1:
-            return True
-        if top[1] == other or top[1] in HARNESS or top[1] == "cli":
-            return False
-        return top[1] in CORE or top[1] == folder
-
+    allowed = plugin_allowed(folder, other)
     bad = {str(p.relative_to(ROOT)): floor_violations(p, allowed) for p in module_files(folder)}
     assert not {k: v for k, v in bad.items() if v}
 
 
 def test_harness_names_no_concrete_plugin_and_never_the_cli() -> None:
-    def allowed(name: str) -> bool:
-        top = name.split(".")
-        return not (top[0] == "regbench" and len(top) > 1 and top[1] in ("methods", "datasets", "cli"))
-
-    bad = {
-        p.name: floor_violations(p, allowed) for p in (ROOT / "regbench").glob("*.py") if p.stem in HARNESS
-    }
+    bad = {str(p.relative_to(ROOT)): floor_violations(p, harness_allowed) for p in HARNESS_FILES}
     assert not {k: v for k, v in bad.items() if v}
+
+
+@pytest.mark.parametrize(
+    "folder,line,allowed",
+    [
+        ("regbench", "from regbench.harness.store import RecordStore", core_allowed),
+        ("regbench", "import open3d", core_allowed),
+        ("regbench", "from regbench.cli.main import app", core_allowed),
+        ("methods", "from regbench.harness.runner import Job", plugin_allowed("methods", "datasets")),
+        ("methods", "from regbench.datasets.synthetic import X", plugin_allowed("methods", "datasets")),
+        ("datasets", "from regbench.methods.icp import X", plugin_allowed("datasets", "methods")),
+        ("harness", "from regbench.methods.icp import X", harness_allowed),
+        ("harness", "from regbench.cli import main", harness_allowed),
+    ],
+)
+def test_the_floor_rules_catch_an_upward_import(tmp_path: Path, folder: str, line: str, allowed) -> None:
+    """A module in a lower folder that imports a higher one is reported (the rules above can fail)."""
+    path = tmp_path / "offender.py"
+    path.write_text(f"{line}\n")
+    assert floor_violations(path, allowed)
 
 
 def test_no_relative_imports_in_the_packages() -> None:

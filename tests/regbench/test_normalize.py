@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from regbench import api
 from regbench.errors import ConfigError
+from regbench.harness import api
+from regbench.harness.specs import resolve
+from regbench.harness.summaries import load_run
 from regbench.metrics import rte_m
-from regbench.specs import resolve
-from regbench.summaries import load_run
 
 
 def test_length_params_are_divided_by_the_scale() -> None:

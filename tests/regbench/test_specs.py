@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from regbench.chain import Chain
 from regbench.errors import ConfigError, UnknownNameError
-from regbench.specs import apply_param_overrides, parse_value, resolve
+from regbench.harness.chain import Chain
+from regbench.harness.specs import apply_param_overrides, parse_value, resolve
 from regbench.types import PointCloud
 
 

@@ -9,11 +9,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from regbench import api
 from regbench.errors import ConfigError
-from regbench.render import tex_escape, to_csv, to_latex, to_markdown
+from regbench.harness import api
+from regbench.harness.render import tex_escape, to_csv, to_latex, to_markdown
+from regbench.harness.summaries import column_direction, summarize
 from regbench.success import parse_success
-from regbench.summaries import column_direction, summarize
 
 
 def wide(rows: list[dict]) -> pd.DataFrame:

@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
+from regbench.harness.runspec import RunSpec
+from regbench.harness.summaries import load_run
+from regbench.harness.sweep import GRIDS, Curve, curves_for, is_monotone, magnitude_of, plan
+from regbench.harness.sweep_run import SweepSpec, is_sweep_folder, rescore_sweep, resume_sweep, run_sweep
 from regbench.perturb import PerturbationSpec
-from regbench.runspec import RunSpec
-from regbench.summaries import load_run
-from regbench.sweep import GRIDS, Curve, curves_for, is_monotone, magnitude_of, plan
-from regbench.sweep_run import SweepSpec, is_sweep_folder, rescore_sweep, resume_sweep, run_sweep
 
 
 def drive(grid, rate) -> tuple[dict[float, float], float | None]:

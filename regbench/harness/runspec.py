@@ -31,8 +31,8 @@ class RunSpec:
         dataset_options: further keyword options of the dataset.
         pairs, points, seed: the common dataset options (None = the dataset's default).
         perturb: perturbation cells (spec strings); ``None`` = the dataset's default perturbation.
-        preprocess: preprocessing pipelines (spec strings, see :mod:`regbench.preprocess`); each is run
-            as its own set of jobs. ``None`` = none.
+        preprocess: preprocessing pipelines (spec strings, see :mod:`regbench.harness.preprocess`); each is
+            run as its own set of jobs. ``None`` = none.
         repeats: repeats per (pair, cell), each with its own random stream.
         normalize: ``unit-cube`` (Surfside) or ``unit-sphere``: registrars see both clouds mapped by one
             (c, s) from the target; length params are divided by s; errors are reported in metres and

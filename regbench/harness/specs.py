@@ -16,10 +16,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from regbench.chain import Chain
 from regbench.errors import ConfigError, UnknownNameError
+from regbench.harness.chain import Chain
+from regbench.harness.registry import did_you_mean, registrar_class
 from regbench.registrar import Registrar
-from regbench.registry import did_you_mean, registrar_class
 
 
 @dataclass

@@ -5,7 +5,7 @@ A study file (``studies/*.toml``) holds::
     name = "tof"
     description = "…"
 
-    [[runs]]                      # each run table has the layout of a run config (regbench.runspec)
+    [[runs]]                      # each run table has the layout of a run config (regbench.harness.runspec)
     name = "registration"
     methods = ["fgr", "frr@tof-seed"]
     [runs.dataset]
@@ -37,11 +37,11 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
+from regbench.harness.runfolder import create_run_dir, update_latest, utc_now, write_run_json
+from regbench.harness.runspec import RunSpec, config_fields, read_toml
+from regbench.harness.summaries import load_run, wide_table
+from regbench.harness.sweep_run import SweepSpec
 from regbench.metrics import METRICS
-from regbench.runfolder import create_run_dir, update_latest, utc_now, write_run_json
-from regbench.runspec import RunSpec, config_fields, read_toml
-from regbench.summaries import load_run, wide_table
-from regbench.sweep_run import SweepSpec
 
 _RUN_KEYS = {"name", "quick", "methods", "params", "registrars", "dataset", "run"}
 _STATS: dict[str, Callable[[pd.Series], float]] = {
@@ -236,7 +236,7 @@ def table_markdown(table: pd.DataFrame, title: str) -> str:
 
 def table_latex(table: pd.DataFrame, title: str) -> str:
     """A booktabs tabular, best per column in \\textbf."""
-    from regbench.render import tex_escape
+    from regbench.harness.render import tex_escape
 
     index_names = [str(n) for n in (table.index.names or ["row"])]
     cols = list(table.columns)
@@ -294,11 +294,11 @@ def run_study(
     """Run every run of a study into one study folder, then build its tables from the stores.
 
     Every run is validated (names, params, dataset) before the first job of the first run starts.
-    ``run_one`` is :func:`regbench.api.run` or a caller's wrapper of it (the CLI adds progress bars).
+    ``run_one`` is :func:`regbench.harness.api.run` or a caller's wrapper of it (the CLI adds progress bars).
     """
-    from regbench import api
-    from regbench.runner import prepare
-    from regbench.sweep_run import run_sweep
+    from regbench.harness import api
+    from regbench.harness.runner import prepare
+    from regbench.harness.sweep_run import run_sweep
 
     study = load_study(Path(path), quick=quick)
     for spec in [*study.runs.values(), *(s for s, _ in study.sweeps.values())]:

@@ -18,8 +18,8 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
+from regbench.harness.store import RecordStore
 from regbench.metrics import METRICS, metric_key
-from regbench.store import RecordStore
 from regbench.success import SuccessCriterion
 
 #: Metrics summarised with mean / median / p90, in table order.

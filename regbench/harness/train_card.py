@@ -21,7 +21,7 @@ from regbench.perturb import PerturbationSpec
 from regbench.registrar import Registrar
 
 if TYPE_CHECKING:
-    from regbench.train import TrainSpec
+    from regbench.harness.train import TrainSpec
 
 CARD_VERSION = 1
 #: ‖G·igt − I‖²_F below this counts a validation pair as converged: a pure rotation error θ gives
@@ -80,7 +80,7 @@ class CardWriter:
     remeasured: dict[str, Any]
 
     def write(self, history: list[EpochStats], best: dict[str, Any]) -> dict[str, Any]:
-        from regbench.plots import plot_training_curves
+        from regbench.harness.plots import plot_training_curves
 
         seconds = time.perf_counter() - self.started
         this = {

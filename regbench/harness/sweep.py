@@ -24,8 +24,8 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
+from regbench.harness.summaries import success_column
 from regbench.success import SuccessCriterion
-from regbench.summaries import success_column
 
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 VARY = ("rotation", "translation", "noise", "outliers", "points", "overlap")

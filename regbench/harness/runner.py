@@ -9,9 +9,7 @@ and distributed executors plug in at :func:`execute`.
 from __future__ import annotations
 
 import logging
-import os
 import signal
-import sys
 import threading
 import time
 import traceback
@@ -26,14 +24,15 @@ import numpy as np
 from regbench.dataset import Dataset
 from regbench.errors import ConfigError, InvalidInputError, PairLoadError, RegbenchError
 from regbench.geometry import Normalizer, rigid_defect
+from regbench.harness.preprocess import Pipeline, object_inliers, relative_outliers
+from regbench.harness.registry import dataset_class
+from regbench.harness.runspec import RunSpec
+from regbench.harness.specs import RegistrarSpec, apply_param_overrides, resolve
+from regbench.harness.store import RecordStore
+from regbench.harness.threads import apply_threads
 from regbench.metrics import compute_metrics
 from regbench.perturb import PerturbationSpec, job_rng, subsample
-from regbench.preprocess import Pipeline, object_inliers, relative_outliers
 from regbench.registrar import Registrar
-from regbench.registry import dataset_class
-from regbench.runspec import RunSpec
-from regbench.specs import RegistrarSpec, apply_param_overrides, resolve
-from regbench.store import RecordStore
 from regbench.success import SuccessCriterion, parse_success
 from regbench.types import MetricValue, Pair, PointCloud, Record
 
@@ -79,26 +78,6 @@ class PreparedRun:
 def job_key(label: str, dataset: str, pair_id: str, cell: str, repeat: int, preprocess: str = "") -> str:
     """A stable, readable job key: ``label|dataset|pair|cell|preprocess|r<repeat>``."""
     return f"{label}|{dataset}|{pair_id}|{cell}|{preprocess}|r{repeat}"
-
-
-def apply_threads(threads: int) -> None:
-    """Fix the thread count of the numerical back-ends for this process (for the rest of its life).
-
-    The process is pinned to ``threads`` of its cores (``sched_setaffinity``, where the OS has it), which
-    also sizes Open3D's TBB pool when Open3D is first imported after this call; OpenMP reads
-    ``OMP_NUM_THREADS``; torch is set directly when it is loaded. The CLI calls this before any registrar
-    module is imported; a library caller who imported Open3D earlier keeps Open3D's pool size.
-    """
-    os.environ["OMP_NUM_THREADS"] = str(threads)
-    if hasattr(os, "sched_setaffinity"):
-        cores = sorted(os.sched_getaffinity(0))
-        if threads < len(cores):
-            os.sched_setaffinity(0, set(cores[:threads]))
-            if "open3d" in sys.modules:
-                log.debug("open3d was imported before --threads %d took effect", threads)
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        torch.set_num_threads(threads)
 
 
 def _check_device(device: str) -> None:

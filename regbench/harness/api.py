@@ -17,9 +17,9 @@ import pandas as pd
 
 from regbench import __version__
 from regbench.errors import ConfigError, RegbenchError
-from regbench.provenance import git_commit, machine, package_versions
-from regbench.render import RENDERERS
-from regbench.runfolder import (
+from regbench.harness.provenance import git_commit, machine, package_versions
+from regbench.harness.render import RENDERERS
+from regbench.harness.runfolder import (
     STORE,
     attach_run_log,
     create_run_dir,
@@ -29,11 +29,11 @@ from regbench.runfolder import (
     utc_now,
     write_run_json,
 )
-from regbench.runner import Job, Outcome, PreparedRun, execute, prepare, setup_registrars
-from regbench.runspec import RunSpec
-from regbench.store import SCHEMA_VERSION, RecordStore
+from regbench.harness.runner import Job, Outcome, PreparedRun, execute, prepare, setup_registrars
+from regbench.harness.runspec import RunSpec
+from regbench.harness.store import SCHEMA_VERSION, RecordStore
+from regbench.harness.summaries import combine_runs, load_run, summarize, wide_table
 from regbench.success import SuccessCriterion, parse_success
-from regbench.summaries import combine_runs, load_run, summarize, wide_table
 from regbench.types import Record
 
 log = logging.getLogger("regbench")

@@ -11,7 +11,7 @@ from typing import Any
 
 import pandas as pd
 
-from regbench.summaries import column_direction
+from regbench.harness.summaries import column_direction
 
 _KEY_COLUMNS = ("run", "registrar", "dataset", "cell", "preprocess", "n", "n_ok")
 

@@ -1,6 +1,6 @@
 """Running a breakdown sweep: rounds of jobs chosen from the records so far, into one run folder.
 
-Each round asks :func:`regbench.sweep.plan` for the next magnitude of every (registrar, curve), runs
+Each round asks :func:`regbench.harness.sweep.plan` for the next magnitude of every (registrar, curve), runs
 those cells over all pairs × repeats, and records them in the run's store; the sweep ends when every
 curve is finished or ``max_jobs`` is reached (what was left out is reported). Because the plan is
 re-derived from the store, ``resume_sweep`` continues an interrupted sweep, and resuming under another
@@ -17,11 +17,10 @@ from typing import Any
 
 import pandas as pd
 
-from regbench.api import RunInterrupted, run_info, write_records_csv
 from regbench.errors import ConfigError
-from regbench.perturb import PerturbationSpec
-from regbench.render import RENDERERS
-from regbench.runfolder import (
+from regbench.harness.api import RunInterrupted, run_info, write_records_csv
+from regbench.harness.render import RENDERERS
+from regbench.harness.runfolder import (
     STORE,
     attach_run_log,
     create_run_dir,
@@ -31,11 +30,11 @@ from regbench.runfolder import (
     utc_now,
     write_run_json,
 )
-from regbench.runner import Job, PreparedRun, execute, job_key, prepare, setup_registrars
-from regbench.runspec import RunSpec
-from regbench.store import RecordStore
-from regbench.summaries import summarize, wide_table
-from regbench.sweep import (
+from regbench.harness.runner import Job, PreparedRun, execute, job_key, prepare, setup_registrars
+from regbench.harness.runspec import RunSpec
+from regbench.harness.store import RecordStore
+from regbench.harness.summaries import summarize, wide_table
+from regbench.harness.sweep import (
     GRIDS,
     Curve,
     breakdown_rows,
@@ -45,6 +44,7 @@ from regbench.sweep import (
     rates_by_cell,
     success_table,
 )
+from regbench.perturb import PerturbationSpec
 
 log = logging.getLogger("regbench")
 
@@ -226,7 +226,7 @@ def _outputs(
     run_dir: Path, store: RecordStore, prepared: PreparedRun, sweep: SweepSpec, left_out: int
 ) -> SweepResult:
     """breakdown.csv, curves.csv, the ordinary summaries and the plots."""
-    from regbench.plots import plot_point_counts, plot_success_curves
+    from regbench.harness.plots import plot_point_counts, plot_success_curves
 
     wide = wide_table(store.records_frame(), store.metrics_frame())
     table = success_table(wide, prepared.criterion)
@@ -263,9 +263,9 @@ def rescore_sweep(
     curve is reported unfinished (blank breakdown) — ``regbench sweep --resume RUN_DIR --success …`` runs
     what it needs. With ``out``, writes breakdown.csv, curves.csv and plots/ there.
     """
-    from regbench.plots import plot_point_counts, plot_success_curves
+    from regbench.harness.plots import plot_point_counts, plot_success_curves
+    from regbench.harness.summaries import load_run
     from regbench.success import parse_success
-    from regbench.summaries import load_run
 
     run = load_run(Path(run_dir))
     if "sweep" not in run.info:

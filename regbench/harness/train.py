@@ -34,11 +34,9 @@ import numpy as np
 
 from regbench.dataset import Dataset
 from regbench.errors import ConfigError
-from regbench.perturb import PerturbationSpec, job_rng
-from regbench.registrar import Registrar
-from regbench.registry import dataset_class
-from regbench.specs import resolve
-from regbench.train_card import (
+from regbench.harness.registry import dataset_class
+from regbench.harness.specs import resolve
+from regbench.harness.train_card import (
     CONVERGED_POSE_ERROR,
     CardWriter,
     EpochStats,
@@ -47,6 +45,8 @@ from regbench.train_card import (
     previous_card,
     validation_split,
 )
+from regbench.perturb import PerturbationSpec, job_rng
+from regbench.registrar import Registrar
 from regbench.types import Pair
 
 __all__ = ["TrainOutcome", "TrainSpec", "card_path", "curve_path", "train"]

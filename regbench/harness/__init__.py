@@ -1,0 +1,2 @@
+"""The harness: plans runs, executes jobs, stores records, renders reports (imports the core, finds plug-ins
+through the registry, never imports the CLI)."""
