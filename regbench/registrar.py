@@ -116,6 +116,15 @@ class Registrar:
     def check_params(self) -> None:
         """Raise :class:`~regbench.errors.ConfigError` for out-of-range params (override to add checks)."""
 
+    def expected_failed_checks(self) -> Mapping[str, str]:
+        """Conformance checks (:mod:`regbench.testing`) this instance is known to fail: check name → reason.
+
+        The suite still runs them and reports them as expected failures (the reason shows in the test ids);
+        one that passes is an error, so a declaration cannot outlive its reason. Like scikit-learn's
+        ``expected_failed_checks``; an instance method, so it may depend on the params. Default: none.
+        """
+        return {}
+
     def setup(self, device: str = "cpu") -> None:
         """Load heavy state (weights) and move to ``device``. Called once per run, timed apart."""
 

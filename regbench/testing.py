@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -70,18 +70,22 @@ from regbench.registrar import KINDS, Registrar, RegistrarInfo
 from regbench.types import PointCloud, Result
 
 __all__ = [
+    "DEFAULT_SEED",
+    "DEFAULT_TRIALS",
     "KNOWN_TRANSFORM",
-    "KNOWN_TRANSFORM_POINTS",
+    "ConformanceCheck",
     "ConformanceError",
     "KnownTransformSpec",
+    "TrialDraw",
     "asymmetric_fixture",
     "check_registrar",
     "parametrize_checks",
+    "pytest_params",
     "registrar_checks",
+    "trial_draws",
 ]
 
 Factory = Callable[[], Registrar]
-Check = Callable[[], None]
 
 
 class ConformanceError(AssertionError):
@@ -90,26 +94,35 @@ class ConformanceError(AssertionError):
 
 @dataclass(frozen=True)
 class KnownTransformSpec:
-    """Magnitude of the ``known_transform`` perturbation and the accuracy required to pass it.
+    """Magnitude of the ``known_transform`` perturbation, the accuracy required to pass it, the cloud size.
 
     Attributes:
         rotation_deg: rotation about a random axis through the fixture centre, degrees.
         translation: translation length as a fraction of the fixture scale.
         rotation_tol_deg: allowed rotation error, degrees.
         translation_tol: allowed translation error as a fraction of the fixture scale.
+        points: points per cloud (source and target are independent samplings of this size).
     """
 
     rotation_deg: float
     translation: float
     rotation_tol_deg: float
     translation_tol: float
+    points: int
 
 
 #: Per registrar kind. Baselines and controls have no entry: they skip ``known_transform``.
+#:
+#: Cloud sizes. Point-to-point ICP between two independent samplings is biased by the sampling itself: on
+#: this fixture at 2000 points a correct ICP lands 0.1–0.6° off (p90 0.55°), outside the 0.5° local
+#: tolerance; at 10 000 points (≈1.4 cm spacing) Open3D's point-to-point ICP with default criteria stayed
+#: within 0.46° / 0.2% over 72 random 10° motions (p90 0.29°), so local keeps 10 000. Global registrars
+#: voxel-downsample (1–3 cm on this 1 m fixture) and learned ones resample to their ``num_points``
+#: (2048), so more points than that only cost time: both get GLOBAL_POINTS / LEARNED_POINTS.
 KNOWN_TRANSFORM: dict[str, KnownTransformSpec] = {
-    "local": KnownTransformSpec(10.0, 0.05, 0.5, 0.005),
-    "global": KnownTransformSpec(90.0, 0.05, 2.0, 0.02),
-    "learned": KnownTransformSpec(20.0, 0.05, 2.0, 0.02),
+    "local": KnownTransformSpec(10.0, 0.05, 0.5, 0.005, points=10_000),
+    "global": KnownTransformSpec(90.0, 0.05, 2.0, 0.02, points=5_000),
+    "learned": KnownTransformSpec(20.0, 0.05, 2.0, 0.02, points=4_000),
 }
 
 #: Tolerances of ``identity_pair`` (degrees; fraction of the scale) and ``determinism`` (matrix entries).
@@ -117,12 +130,16 @@ IDENTITY_TOL_DEG = 0.5
 IDENTITY_TOL = 0.005
 DETERMINISM_TOL = 1e-9
 
+#: The accuracy checks' default trial count and suite seed. A trial is one independent draw (motion,
+#: both samplings, the registrar's rng); a check passes when at least K − 1 of its K trials and the
+#: median trial are within tolerance, so one unlucky draw cannot fail a correct registrar and one lucky
+#: draw cannot pass a broken one.
+DEFAULT_TRIALS = 5
+DEFAULT_SEED = 0
+
 _N_POINTS = 2000
-#: Points per cloud in ``known_transform``. Point-to-point ICP between two independent samplings is biased
-#: by the sampling itself: on this fixture at 2000 points a correct ICP lands 0.1–0.6° off (p90 0.55°),
-#: so the 0.5° local tolerance would fail textbook ICP; at 10 000 points (≈1.4 cm spacing) Open3D's
-#: point-to-point ICP with default criteria stayed within 0.46° / 0.2% over 72 random 10° motions (p90 0.29°).
-KNOWN_TRANSFORM_POINTS = 10_000
+#: Seeds of the one fixed pair the contract checks (output, mutation, determinism, rejections) use: they
+#: test exact properties, not accuracy, so one pair is enough.
 _SEED_A, _SEED_B, _SEED_MOTION = 1, 2, 20240601
 
 
@@ -197,14 +214,15 @@ def _inside_any(pts: np.ndarray, skip: int) -> np.ndarray:
     return inside
 
 
-def asymmetric_fixture(n: int = _N_POINTS, *, seed: int = 0) -> PointCloud:
+def asymmetric_fixture(n: int = _N_POINTS, *, seed: int | np.random.SeedSequence = 0) -> PointCloud:
     """The suite's own test object: ``n`` points sampled uniformly on the surface of an asymmetric solid.
 
     An L-bracket (base plate 1.0 × 0.5 × 0.05 m, upright 0.05 × 0.5 × 0.63 m), an off-axis cylinder
     (r = 8 cm) standing on the base and a sphere (r = 10 cm) half sunk into it. Only the outer surface of
     the union is sampled (points inside another part are dropped), with outward unit normals. The
     bounding box, 1.0 × 0.5 × 0.65 m (largest extent 1 m), is centred on the origin in every sampling, so
-    two seeds give two independent samplings of the same surface in the same frame.
+    two seeds give two independent samplings of the same surface in the same frame. ``seed`` is an int or
+    a :class:`numpy.random.SeedSequence` (the accuracy checks pass one spawned per trial).
 
     Returns:
         A :class:`PointCloud` with (n,3) points in metres and (n,3) normals.
@@ -260,61 +278,141 @@ def _build(make: Factory, check: str, device: str) -> Registrar:
 
 
 def _register(
-    registrar: Registrar, check: str, source: PointCloud, target: PointCloud, init: np.ndarray | None = None
+    registrar: Registrar,
+    check: str,
+    source: PointCloud,
+    target: PointCloud,
+    init: np.ndarray | None = None,
+    *,
+    rng: np.random.Generator | None = None,
+    where: str = "",
 ) -> Result:
-    """Call ``register`` with a fresh rng(0); any exception or a non-Result becomes a failure of ``check``."""
+    """Call ``register`` (rng: a fresh rng(0) unless given); an exception or a non-Result fails ``check``.
+
+    ``where`` (e.g. ``"trial 2: "``) prefixes the reason, so a failure names the trial it happened in.
+    """
     init = np.eye(4) if init is None else init
+    rng = np.random.default_rng(0) if rng is None else rng
     try:
-        result = registrar.register(source, target, init=init, rng=np.random.default_rng(0))
+        result = registrar.register(source, target, init=init, rng=rng)
     except Exception as exc:
-        raise _fail(check, f"register raised {type(exc).__name__}: {exc}") from exc
+        raise _fail(check, f"{where}register raised {type(exc).__name__}: {exc}") from exc
     if not isinstance(result, Result):
-        raise _fail(check, f"register returned {type(result).__name__}, expected regbench.types.Result")
+        raise _fail(
+            check, f"{where}register returned {type(result).__name__}, expected regbench.types.Result"
+        )
     return result
 
 
-def _as_transform(result: Result, check: str, *, rigid: bool = False) -> np.ndarray:
+def _as_transform(result: Result, check: str, *, rigid: bool = False, where: str = "") -> np.ndarray:
     """``result.T`` if it is a finite 4×4 array (and, with ``rigid``, a rigid transform); else a failure."""
     T = result.T
     if not isinstance(T, np.ndarray) or T.shape != (4, 4) or not np.all(np.isfinite(T)):
         shape = getattr(T, "shape", None)
-        raise _fail(check, f"Result.T is not a finite 4×4 array (got {type(T).__name__} of shape {shape})")
+        raise _fail(
+            check, f"{where}Result.T is not a finite 4×4 array (got {type(T).__name__} of shape {shape})"
+        )
     # An accuracy check measures rotation error, which is meaningless for a non-rotation (a reflection
     # diag(1, 1, −1) even reads as 0° off the identity), so it rejects those first.
     defect = rigid_defect(T) if rigid else None
     if defect is not None:
-        raise _fail(check, f"Result.T {defect}, so its accuracy cannot be measured")
+        raise _fail(check, f"{where}Result.T {defect}, so its accuracy cannot be measured")
     return T
 
 
-def _motion(spec: KnownTransformSpec, scale: float) -> np.ndarray:
-    """The known T: rotation about a random axis through the fixture centre (the origin) + a translation."""
-    rng = np.random.default_rng(_SEED_MOTION)
+def _motion(spec: KnownTransformSpec, scale: float, seed: int | np.random.SeedSequence) -> np.ndarray:
+    """A known T of the spec's size: a rotation about a random axis through the fixture centre (the
+    origin) and a translation in a random direction, both drawn from ``seed``."""
+    rng = np.random.default_rng(seed)
     R = axis_angle_rotation(random_unit_vector(rng), np.radians(spec.rotation_deg))
     return make_transform(R, spec.translation * scale * random_unit_vector(rng))
 
 
 def _known_pair(
-    spec: KnownTransformSpec, *, n: int = _N_POINTS, normals: bool = True
+    spec: KnownTransformSpec,
+    *,
+    n: int = _N_POINTS,
+    normals: bool = True,
+    seeds: tuple[int | np.random.SeedSequence, ...] = (_SEED_A, _SEED_B, _SEED_MOTION),
 ) -> tuple[PointCloud, PointCloud, np.ndarray, float]:
-    """Source (seed A), the known T applied to an independent sampling (seed B), T, and the scale (m)."""
-    source = asymmetric_fixture(n, seed=_SEED_A)
+    """Source, the known T applied to an independent sampling, T, and the scale (m).
+
+    ``seeds`` are (source sampling, target sampling, motion); the default is the contract checks' fixed pair.
+    """
+    seed_source, seed_target, seed_motion = seeds
+    source = asymmetric_fixture(n, seed=seed_source)
     scale = source.bbox_extent()
-    T_true = _motion(spec, scale)
-    target = asymmetric_fixture(n, seed=_SEED_B).transformed(T_true)
+    T_true = _motion(spec, scale, seed_motion)
+    target = asymmetric_fixture(n, seed=seed_target).transformed(T_true)
     if not normals:
         source, target = source.without_normals(), target.without_normals()
     return source, target, T_true, scale
 
 
-def _accuracy(T: np.ndarray, T_true: np.ndarray, scale: float, tol_deg: float, tol: float) -> str | None:
+# --------------------------------------------------------------------------------------------------
+# Trials: an accuracy check is a statistic over K independent draws, not one draw.
+
+
+@dataclass(frozen=True)
+class TrialDraw:
+    """The independent seeds of one trial of an accuracy check, spawned from the suite seed.
+
+    Attributes:
+        index: the trial's position, 0 … K−1.
+        source, target: seeds of the two independent samplings of the fixture.
+        motion: seed of the known motion's axis and translation direction.
+        registrar: seed of the ``rng`` passed to ``register``.
+    """
+
+    index: int
+    source: np.random.SeedSequence
+    target: np.random.SeedSequence
+    motion: np.random.SeedSequence
+    registrar: np.random.SeedSequence
+
+
+def trial_draws(seed: int = DEFAULT_SEED, trials: int = DEFAULT_TRIALS) -> list[TrialDraw]:
+    """K trials from ``SeedSequence(seed).spawn(K)``; each child spawns its own four streams, so no two
+    trials (and no two roles within a trial) share random numbers, and the same seed gives the same draws."""
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise ValueError(f"trials: expected a positive integer, got {trials!r}")
+    out = []
+    for k, child in enumerate(np.random.SeedSequence(seed).spawn(trials)):
+        source, target, motion, registrar = child.spawn(4)
+        out.append(TrialDraw(k, source, target, motion, registrar))
+    return out
+
+
+@dataclass(frozen=True)
+class _TrialError:
+    rre_deg: float  # rotation error, degrees
+    rte: float  # translation error as a fraction of the scale
+    ok: bool
+
+
+def _trial_error(T: np.ndarray, T_true: np.ndarray, scale: float, tol_deg: float, tol: float) -> _TrialError:
     rre = rotation_error_deg(T[:3, :3], T_true[:3, :3])
     rte = translation_error(T, T_true) / scale
-    if rre <= tol_deg and rte <= tol:
-        return None
-    return (
-        f"expected a rotation error ≤ {tol_deg}° and a translation error ≤ {tol:.2%} of the scale "
-        f"({scale:.3g} m), got {rre:.3f}° and {rte:.3%}"
+    return _TrialError(rre, rte, bool(rre <= tol_deg and rte <= tol))
+
+
+def _judge(check: str, what: str, errors: list[_TrialError], tol_deg: float, tol: float, seed: int) -> None:
+    """Pass when at least K − 1 trials and the median trial are within tolerance; else list every trial."""
+    k = len(errors)
+    n_ok = sum(e.ok for e in errors)
+    median_rre = float(np.median([e.rre_deg for e in errors]))
+    median_rte = float(np.median([e.rte for e in errors]))
+    if n_ok >= k - 1 and median_rre <= tol_deg and median_rte <= tol:
+        return
+    trials = "\n".join(
+        f"    trial {i}: {e.rre_deg:.3f}° {e.rte:.3%} {'ok' if e.ok else 'FAIL'}"
+        for i, e in enumerate(errors)
+    )
+    raise _fail(
+        check,
+        f"{what}: {n_ok} of {k} trials within {tol_deg}° and {tol:.2%} of the scale (median "
+        f"{median_rre:.3f}° / {median_rte:.3%}); needed at least {k - 1} and the median within "
+        f"(suite seed {seed}), rotation and translation error per trial:\n{trials}",
     )
 
 
@@ -398,41 +496,62 @@ def check_params(make: Factory, device: str = "cpu") -> None:
         )
 
 
-def check_identity_pair(make: Factory, device: str = "cpu") -> None:
-    """Source and target are the same cloud, init = I: expect T = I within 0.5° and 0.5% of the scale."""
+def check_identity_pair(
+    make: Factory, device: str = "cpu", *, seed: int = DEFAULT_SEED, trials: int = DEFAULT_TRIALS
+) -> None:
+    """Source and target are the same cloud, init = I: T = I within 0.5° and 0.5% of the scale.
+
+    K trials (a sampling and a registrar rng each, from ``seed``); passes when K − 1 and the median do.
+    """
     name = "identity_pair"
     registrar = _build(make, name, device)
-    cloud = asymmetric_fixture(seed=0)
-    T = _as_transform(_register(registrar, name, cloud, cloud), name, rigid=True)
-    problem = _accuracy(T, np.eye(4), cloud.bbox_extent(), IDENTITY_TOL_DEG, IDENTITY_TOL)
-    if problem:
-        raise _fail(name, f"same cloud as source and target, identity init: {problem}")
+    errors = []
+    for draw in trial_draws(seed, trials):
+        cloud = asymmetric_fixture(_N_POINTS, seed=draw.source)
+        rng = np.random.default_rng(draw.registrar)
+        where = f"trial {draw.index}: "
+        result = _register(registrar, name, cloud, cloud, rng=rng, where=where)
+        T = _as_transform(result, name, rigid=True, where=where)
+        errors.append(_trial_error(T, np.eye(4), cloud.bbox_extent(), IDENTITY_TOL_DEG, IDENTITY_TOL))
+    _judge(
+        name, "same cloud as source and target, identity init", errors, IDENTITY_TOL_DEG, IDENTITY_TOL, seed
+    )
 
 
-def _known_transform_check(kind: str, *, normals: bool) -> Callable[[Factory, str], None]:
+def check_known_transform(
+    make: Factory,
+    device: str = "cpu",
+    *,
+    kind: str = "local",
+    normals: bool = True,
+    seed: int = DEFAULT_SEED,
+    trials: int = DEFAULT_TRIALS,
+) -> None:
+    """Recover a known motion (size and tolerance: :data:`KNOWN_TRANSFORM` ``[kind]``) between independent
+    samplings, from init = I; ``normals=False`` drops the normals (the ``estimates_normals`` check).
+
+    K trials, each its own motion, samplings and registrar rng (:func:`trial_draws`); passes when at least
+    K − 1 trials and the median trial are within tolerance. The failure lists every trial's errors.
+    """
     spec = KNOWN_TRANSFORM[kind]
     name = "known_transform" if normals else "estimates_normals"
-
-    def check(make: Factory, device: str = "cpu") -> None:
-        registrar = _build(make, name, device)
-        source, target, T_true, scale = _known_pair(spec, n=KNOWN_TRANSFORM_POINTS, normals=normals)
-        T = _as_transform(_register(registrar, name, source, target), name, rigid=True)
-        problem = _accuracy(T, T_true, scale, spec.rotation_tol_deg, spec.translation_tol)
-        if problem:
-            clouds = "independent samplings" if normals else "independent samplings without normals"
-            raise _fail(
-                name,
-                f"{kind} registrar, {clouds}, {spec.rotation_deg:g}° + {spec.translation:.0%} of the scale "
-                f"from identity init: {problem}",
-            )
-
-    check.__name__ = f"check_{name}"
-    check.__doc__ = (
-        f"Recover a known {spec.rotation_deg:g}° + {spec.translation:.0%} motion between independent "
-        f"samplings{'' if normals else ' without normals'} within {spec.rotation_tol_deg}° and "
-        f"{spec.translation_tol:.1%}."
+    registrar = _build(make, name, device)
+    errors = []
+    for draw in trial_draws(seed, trials):
+        seeds = (draw.source, draw.target, draw.motion)
+        source, target, T_true, scale = _known_pair(spec, n=spec.points, normals=normals, seeds=seeds)
+        where = f"trial {draw.index}: "
+        rng = np.random.default_rng(draw.registrar)
+        T = _as_transform(
+            _register(registrar, name, source, target, rng=rng, where=where), name, rigid=True, where=where
+        )
+        errors.append(_trial_error(T, T_true, scale, spec.rotation_tol_deg, spec.translation_tol))
+    clouds = "independent samplings" if normals else "independent samplings without normals"
+    what = (
+        f"{kind} registrar, {clouds} of {spec.points} points, {spec.rotation_deg:g}° + "
+        f"{spec.translation:.0%} of the scale from identity init"
     )
-    return check
+    _judge(name, what, errors, spec.rotation_tol_deg, spec.translation_tol, seed)
 
 
 def check_output_contract(make: Factory, device: str = "cpu") -> None:
@@ -552,60 +671,110 @@ def check_rejects_bad_normals(make: Factory, device: str = "cpu") -> None:
 # Public entry points
 
 
-def _resolve_kind(make: Factory, kind: str | None) -> tuple[str, RegistrarInfo | None]:
+class ConformanceCheck:
+    """One check bound to a factory: call it to run it (it raises :class:`ConformanceError` on failure).
+
+    Attributes:
+        name: the check's name (``known_transform``, …).
+        expected_failure: the declared reason when the check is an expected failure, else ``None``.
+            Calling the check still runs it; :func:`check_registrar` and :func:`pytest_params` turn a
+            failure into an expected one, and a pass into an error (the declaration is out of date).
+    """
+
+    def __init__(self, name: str, run: Callable[[], None], doc: str | None, expected_failure: str | None):
+        self.name = name
+        self.expected_failure = expected_failure
+        self._run = run
+        self.__name__ = self.__qualname__ = name
+        self.__doc__ = doc
+
+    def __call__(self) -> None:
+        self._run()
+
+    def __repr__(self) -> str:
+        xfail = f", expected_failure={self.expected_failure!r}" if self.expected_failure else ""
+        return f"ConformanceCheck({self.name!r}{xfail})"
+
+
+def _resolve_kind(make: Factory, kind: str | None) -> tuple[str, RegistrarInfo | None, dict[str, str]]:
+    """The kind to check against, the class's info, and the registrar's own declared expected failures."""
+    info: RegistrarInfo | None = None
+    declared: dict[str, str] = {}
     try:
-        info: RegistrarInfo | None = type(make()).info
+        registrar = make()
+        info = type(registrar).info
+        declared = dict(registrar.expected_failed_checks())
     except Exception:
-        info = None  # the ``params`` check reports the broken factory by name
+        pass  # the ``params`` check reports the broken factory (or a broken declaration) by name
     if kind is None:
         kind = info.kind if isinstance(info, RegistrarInfo) else "local"
     if kind not in KINDS:
         raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
-    return kind, info
+    return kind, info, declared
 
 
 def registrar_checks(
-    make: Factory, *, kind: str | None = None, device: str = "cpu"
-) -> list[tuple[str, Check]]:
-    """The conformance checks for one registrar factory, as ``(name, zero-argument check)`` pairs.
+    make: Factory,
+    *,
+    kind: str | None = None,
+    device: str = "cpu",
+    seed: int = DEFAULT_SEED,
+    trials: int = DEFAULT_TRIALS,
+    expected_failures: Mapping[str, str] | None = None,
+) -> list[tuple[str, ConformanceCheck]]:
+    """The conformance checks for one registrar factory, as ``(name, check)`` pairs.
 
     Args:
         make: zero-argument callable returning a fresh registrar (a class, or a lambda with params).
         kind: the kind whose ``known_transform`` magnitude and tolerance apply; defaults to
-            ``make().info.kind`` (pass it for a preset that changes the kind). ``baseline`` and ``control``
-            skip ``known_transform`` (and ``estimates_normals``).
+            ``type(make()).info.kind`` (pass it for a preset that changes the kind). ``baseline`` and
+            ``control`` skip ``known_transform`` (and ``estimates_normals``).
         device: passed to ``setup()`` before each check.
+        seed: the suite seed the accuracy checks' trials are spawned from (:func:`trial_draws`).
+        trials: K, the accuracy checks' trial count.
+        expected_failures: check name → reason, for checks this factory is known to fail; merged over
+            (and overriding) the registrar's own :meth:`~regbench.registrar.Registrar.expected_failed_checks`.
+            A name that is not one of this factory's checks is a ``ValueError`` (a typo must not hide).
 
     Each check raises :class:`ConformanceError`, whose message starts with the check's name.
     """
-    kind, info = _resolve_kind(make, kind)
-    funcs: list[tuple[str, Callable[[Factory, str], None]]] = [
-        ("params", check_params),
-        ("identity_pair", check_identity_pair),
+    kind, info, declared = _resolve_kind(make, kind)
+    trial_draws(seed, trials)  # validates ``trials`` here rather than inside every check
+    accuracy = {"seed": seed, "trials": trials}
+    funcs: list[tuple[str, Callable[..., None], dict[str, Any]]] = [
+        ("params", check_params, {}),
+        ("identity_pair", check_identity_pair, accuracy),
     ]
     if kind in KNOWN_TRANSFORM:
-        funcs.append(("known_transform", _known_transform_check(kind, normals=True)))
+        funcs.append(("known_transform", check_known_transform, {**accuracy, "kind": kind}))
         if info is not None and info.needs_normals:
-            funcs.append(("estimates_normals", _known_transform_check(kind, normals=False)))
+            funcs.append(
+                ("estimates_normals", check_known_transform, {**accuracy, "kind": kind, "normals": False})
+            )
     funcs += [
-        ("output_contract", check_output_contract),
-        ("no_mutation", check_no_mutation),
-        ("determinism", check_determinism),
-        ("rejects_empty", check_rejects_empty),
-        ("rejects_two_points", check_rejects_two_points),
-        ("rejects_collinear", check_rejects_collinear),
-        ("rejects_bad_normals", check_rejects_bad_normals),
+        ("output_contract", check_output_contract, {}),
+        ("no_mutation", check_no_mutation, {}),
+        ("determinism", check_determinism, {}),
+        ("rejects_empty", check_rejects_empty, {}),
+        ("rejects_two_points", check_rejects_two_points, {}),
+        ("rejects_collinear", check_rejects_collinear, {}),
+        ("rejects_bad_normals", check_rejects_bad_normals, {}),
     ]
+    names = [check_name for check_name, _, _ in funcs]
+    unknown = sorted(set(expected_failures or {}) - set(names))
+    if unknown:
+        raise ValueError(
+            f"expected_failures: no check named {', '.join(unknown)}; the checks are {', '.join(names)}"
+        )
+    reasons = {**{k: v for k, v in declared.items() if k in names}, **dict(expected_failures or {})}
 
-    def bind(func: Callable[[Factory, str], None], check_name: str) -> Check:
+    def bind(func: Callable[..., None], check_name: str, kwargs: dict[str, Any]) -> ConformanceCheck:
         def run() -> None:
-            func(make, device)
+            func(make, device, **kwargs)
 
-        run.__name__ = run.__qualname__ = check_name
-        run.__doc__ = func.__doc__
-        return run
+        return ConformanceCheck(check_name, run, func.__doc__, reasons.get(check_name))
 
-    return [(check_name, bind(func, check_name)) for check_name, func in funcs]
+    return [(check_name, bind(func, check_name, kwargs)) for check_name, func, kwargs in funcs]
 
 
 def _label(make: Factory) -> str:
@@ -616,22 +785,38 @@ def _label(make: Factory) -> str:
         return getattr(make, "__name__", repr(make))
 
 
-def check_registrar(make: Factory, *, kind: str | None = None, device: str = "cpu") -> None:
+def check_registrar(
+    make: Factory,
+    *,
+    kind: str | None = None,
+    device: str = "cpu",
+    seed: int = DEFAULT_SEED,
+    trials: int = DEFAULT_TRIALS,
+    expected_failures: Mapping[str, str] | None = None,
+) -> None:
     """Run every conformance check; raise one :class:`ConformanceError` listing each failure by name.
 
     Args: as :func:`registrar_checks`. A check that crashes with an unexpected exception counts as failed.
+    An expected failure that fails is not counted; one that passes is (its declaration is out of date).
     """
-    checks = registrar_checks(make, kind=kind, device=device)
+    checks = registrar_checks(
+        make, kind=kind, device=device, seed=seed, trials=trials, expected_failures=expected_failures
+    )
     failures: list[str] = []
     for check_name, check in checks:
         try:
             check()
         except ConformanceError as exc:
-            failures.append(str(exc))
-        except (
-            Exception
-        ) as exc:  # a bug surfacing outside register (e.g. in get_params) still fails the check
+            if check.expected_failure is None:
+                failures.append(str(exc))
+        except Exception as exc:  # a bug outside register (e.g. in get_params) fails even an expected failure
             failures.append(f"{check_name}: unexpected {type(exc).__name__}: {exc}")
+        else:
+            if check.expected_failure is not None:
+                failures.append(
+                    f"{check_name}: declared an expected failure ({check.expected_failure}) but passed; "
+                    "remove the declaration"
+                )
     if failures:
         lines = "\n".join(f"  - {failure}" for failure in failures)
         raise ConformanceError(
@@ -639,18 +824,62 @@ def check_registrar(make: Factory, *, kind: str | None = None, device: str = "cp
         )
 
 
-def parametrize_checks(factories: dict[str, Factory]) -> list[tuple[str, Check]]:
-    """``(id, check)`` pairs for every check of every factory, ids ``"<label>:<check name>"``.
+def parametrize_checks(
+    factories: Mapping[str, Factory],
+    *,
+    seed: int = DEFAULT_SEED,
+    trials: int = DEFAULT_TRIALS,
+    expected_failures: Mapping[str, Mapping[str, str]] | None = None,
+    kinds: Mapping[str, str] | None = None,
+) -> list[tuple[str, ConformanceCheck]]:
+    """``(id, check)`` pairs for every check of every factory, ids ``"<label>:<check name>"``, or
+    ``"<label>:<check name>[xfail: <reason>]"`` for an expected failure.
 
-    Made for ``pytest.mark.parametrize`` (pytest itself is not imported here)::
+    Args:
+        factories: label → factory.
+        seed, trials: as :func:`registrar_checks`.
+        expected_failures: label → (check name → reason); see :func:`registrar_checks`.
+        kinds: label → kind, for factories whose kind is not their class's (e.g. a ``@random`` control).
+
+    Made for ``pytest.mark.parametrize`` (pytest itself is not imported here); :func:`pytest_params`
+    adds the expected failures' xfail marks::
 
         CHECKS = parametrize_checks({"icp": PointToPointICP})
 
-        @pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[i for i, _ in CHECKS])
+        @pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
         def test_conformance(check_id, check):
             check()
     """
-    out: list[tuple[str, Check]] = []
+    for what, table in (("expected_failures", expected_failures), ("kinds", kinds)):
+        unknown = sorted(set(table or {}) - set(factories))
+        if unknown:
+            raise ValueError(
+                f"{what}: no factory labelled {', '.join(unknown)}; the labels are {', '.join(factories)}"
+            )
+    out: list[tuple[str, ConformanceCheck]] = []
     for label, make in factories.items():
-        out += [(f"{label}:{check_name}", check) for check_name, check in registrar_checks(make)]
+        checks = registrar_checks(
+            make,
+            kind=(kinds or {}).get(label),
+            seed=seed,
+            trials=trials,
+            expected_failures=(expected_failures or {}).get(label),
+        )
+        for check_name, check in checks:
+            xfail = f"[xfail: {check.expected_failure}]" if check.expected_failure else ""
+            out.append((f"{label}:{check_name}{xfail}", check))
     return out
+
+
+def pytest_params(checks: Sequence[tuple[str, ConformanceCheck]]) -> list[Any]:
+    """``pytest.param(id, check)`` for each pair, an expected failure marked
+    ``xfail(reason, raises=ConformanceError, strict=True)``: it must fail with a ConformanceError, and a
+    pass fails the test (the declaration is out of date). Imports pytest when called, never at import."""
+    import pytest  # only a test run calls this; the module itself needs no pytest
+
+    params = []
+    for check_id, check in checks:
+        reason = getattr(check, "expected_failure", None)
+        marks = [pytest.mark.xfail(reason=reason, raises=ConformanceError, strict=True)] if reason else []
+        params.append(pytest.param(check_id, check, id=check_id, marks=marks))
+    return params
