@@ -6,6 +6,7 @@ The registrars here are pure numpy/scipy, so this file needs neither Open3D nor 
 from __future__ import annotations
 
 import ast
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import ClassVar
@@ -15,14 +16,22 @@ import pytest
 from scipy.spatial import cKDTree
 
 import regbench.testing as rt
-from regbench.geometry import axis_angle_rotation, kabsch, transform_points
+from regbench.geometry import (
+    axis_angle_rotation,
+    kabsch,
+    make_transform,
+    rotation_error_deg,
+    transform_points,
+)
 from regbench.registrar import Registrar, RegistrarInfo, require_registrable
 from regbench.testing import (
     ConformanceError,
     asymmetric_fixture,
     check_registrar,
     parametrize_checks,
+    pytest_params,
     registrar_checks,
+    trial_draws,
 )
 from regbench.types import PointCloud, Result
 
@@ -186,8 +195,9 @@ def test_baseline_toy_passes_and_skips_accuracy() -> None:
 
 @pytest.mark.parametrize(("make", "failing"), BROKEN.values(), ids=BROKEN.keys())
 def test_broken_registrar_is_caught(make: Callable[[], Registrar], failing: str) -> None:
+    # One trial: these breakages are contract ones, seen on any draw; the K-trial rule is tested below.
     with pytest.raises(ConformanceError) as info:
-        check_registrar(make)
+        check_registrar(make, trials=1)
     message = str(info.value)
     assert f"- {failing}:" in message, message
     # Breakages that only one check can see must not fail unrelated checks.
@@ -214,7 +224,7 @@ def test_kind_override_applies_the_accuracy_check() -> None:
 
 def test_failure_message_lists_every_failed_check() -> None:
     with pytest.raises(ConformanceError) as info:
-        check_registrar(NaNOutput)
+        check_registrar(NaNOutput, trials=1)
     message = str(info.value)
     assert message.startswith("numpy-icp failed")
     for name in ("identity_pair", "known_transform", "output_contract", "determinism"):
@@ -258,10 +268,166 @@ def test_parametrize_checks_ids() -> None:
 
 
 def test_known_transform_tolerances_by_kind() -> None:
-    assert rt.KNOWN_TRANSFORM["local"] == rt.KnownTransformSpec(10.0, 0.05, 0.5, 0.005)
-    assert rt.KNOWN_TRANSFORM["global"] == rt.KnownTransformSpec(90.0, 0.05, 2.0, 0.02)
-    assert rt.KNOWN_TRANSFORM["learned"] == rt.KnownTransformSpec(20.0, 0.05, 2.0, 0.02)
+    assert rt.KNOWN_TRANSFORM["local"] == rt.KnownTransformSpec(10.0, 0.05, 0.5, 0.005, points=10_000)
+    assert rt.KNOWN_TRANSFORM["global"] == rt.KnownTransformSpec(90.0, 0.05, 2.0, 0.02, points=5_000)
+    assert rt.KNOWN_TRANSFORM["learned"] == rt.KnownTransformSpec(20.0, 0.05, 2.0, 0.02, points=4_000)
     assert "baseline" not in rt.KNOWN_TRANSFORM and "control" not in rt.KNOWN_TRANSFORM
+
+
+# --- K trials ---------------------------------------------------------------------------------------
+
+
+class TrialOracle(Registrar):
+    """Exact on the suite's own trials, except on the trials listed in ``miss``, where it is 5° off.
+
+    It regenerates each trial's samplings from the public :func:`trial_draws` and
+    :func:`asymmetric_fixture`, recognises the trial by its source cloud and solves the target's motion by
+    Kabsch with exact correspondences. Which trials fail is fixed by index, not by a lucky draw. On any
+    other pair (the contract checks' fixed pair) it returns ``init``.
+    """
+
+    name: ClassVar[str] = "oracle"
+    info: ClassVar[RegistrarInfo] = RegistrarInfo(kind="local")
+
+    def __init__(self, *, miss: tuple[int, ...] = (), seed: int = 0, trials: int = 5) -> None:
+        self.miss = miss
+        self.seed = seed
+        self.trials = trials
+
+    def register(
+        self, source: PointCloud, target: PointCloud, *, init: np.ndarray, rng: np.random.Generator
+    ) -> Result:
+        require_registrable(source, "source")
+        require_registrable(target, "target")
+        for draw in trial_draws(self.seed, self.trials):
+            if not np.array_equal(asymmetric_fixture(len(source), seed=draw.source).points, source.points):
+                continue
+            truth = np.eye(4)
+            if not np.array_equal(source.points, target.points):  # known_transform, not identity_pair
+                truth, _ = kabsch(asymmetric_fixture(len(target), seed=draw.target).points, target.points)
+            if draw.index in self.miss:
+                truth = truth @ make_transform(
+                    axis_angle_rotation(np.array([0.0, 0.0, 1.0]), np.radians(5.0)), [0, 0, 0]
+                )
+            return Result(T=truth)
+        return Result(T=np.array(init, dtype=np.float64))
+
+
+#: (trials that miss by 5°, K, whether the accuracy checks pass): K − 1 and the median must be within.
+TRIAL_CASES = [
+    ((), 5, True),
+    ((3,), 5, True),  # 4 of 5, median within
+    ((0, 2), 5, False),  # 3 of 5
+    ((0, 1, 2, 3, 4), 5, False),
+    ((1,), 3, True),  # 2 of 3, median within
+    ((1,), 2, False),  # 1 of 2 is K − 1, but the median (2.5°) is outside 0.5°
+    ((), 1, True),
+    ((0,), 1, False),
+]
+
+
+@pytest.mark.parametrize(("miss", "trials", "passes"), TRIAL_CASES, ids=[str(c) for c in TRIAL_CASES])
+@pytest.mark.parametrize("check_name", ["known_transform", "identity_pair"])
+def test_accuracy_checks_need_k_minus_1_trials_and_the_median(
+    check_name: str, miss: tuple[int, ...], trials: int, passes: bool
+) -> None:
+    seed = 7  # not the default: the suite seed reaches every trial
+    checks = dict(
+        registrar_checks(lambda: TrialOracle(miss=miss, seed=seed, trials=trials), seed=seed, trials=trials)
+    )
+    if passes:
+        checks[check_name]()
+        return
+    with pytest.raises(ConformanceError) as info:
+        checks[check_name]()
+    message = str(info.value)
+    assert message.startswith(f"{check_name}: ")
+    assert f"{trials - len(miss)} of {trials} trials" in message and "suite seed 7" in message
+    for k in range(trials):  # every trial is listed, with its rotation (°) and translation (%) errors
+        line = next(line for line in message.splitlines() if line.strip().startswith(f"trial {k}:"))
+        assert re.search(r"\d\.\d{3}° \d+\.\d{3}% (ok|FAIL)$", line), line
+        assert line.endswith("FAIL") == (k in miss), line
+        assert (line.split()[2] == "5.000°") == (k in miss), line  # the planted 5° error, to the digit
+
+
+def test_trial_draws_are_independent_and_reproducible() -> None:
+    draws = trial_draws(3, 5)
+    seeds = [
+        tuple(int(x) for x in s.generate_state(2))
+        for d in draws
+        for s in (d.source, d.target, d.motion, d.registrar)
+    ]
+    assert len(set(seeds)) == 20  # no two trials (or roles) share a stream
+    again = [tuple(int(x) for x in d.motion.generate_state(2)) for d in trial_draws(3, 5)]
+    assert again == seeds[2::4]
+    other = [tuple(int(x) for x in d.motion.generate_state(2)) for d in trial_draws(4, 5)]
+    assert not set(other) & set(again)
+    with pytest.raises(ValueError, match="trials"):
+        trial_draws(0, 0)
+    # Each trial has its own motion (axis and translation direction), of the spec's size.
+    spec = rt.KNOWN_TRANSFORM["global"]
+    motions = [rt._motion(spec, 1.0, d.motion) for d in draws]
+    assert all(abs(rotation_error_deg(T[:3, :3], np.eye(3)) - 90.0) < 1e-9 for T in motions)
+    axes = {tuple(np.round(T[:3, 3], 6)) for T in motions}
+    assert len(axes) == 5
+
+
+class DeclaresMiss(TrialOracle):
+    """Declares its own expected failure, as a plug-in would."""
+
+    def expected_failed_checks(self) -> dict[str, str]:
+        return {"known_transform": "misses trials 0 and 2", "identity_pair": "misses trials 0 and 2"}
+
+
+def test_declared_expected_failure_is_run_and_must_still_fail() -> None:
+    check_registrar(lambda: DeclaresMiss(miss=(0, 2)))  # fails known_transform as declared: not an error
+    with pytest.raises(
+        ConformanceError, match=r"known_transform: declared an expected failure .* but passed"
+    ):
+        check_registrar(DeclaresMiss)
+    # The test's own declaration works the same way and names the check…
+    both = {"known_transform": "planted", "identity_pair": "planted"}
+    check_registrar(lambda: TrialOracle(miss=(0, 2)), expected_failures=both)
+    with pytest.raises(
+        ConformanceError,
+        match=r"^oracle failed 1 of 10 conformance checks:\n  - identity_pair: .*: 3 of 5 trials",
+    ):
+        check_registrar(lambda: TrialOracle(miss=(0, 2)), expected_failures={"known_transform": "planted"})
+    # …and a declaration of a check that does not exist is a typo, not a silent pass.
+    with pytest.raises(ValueError, match="no check named known_transfrom"):
+        registrar_checks(TrialOracle, expected_failures={"known_transfrom": "typo"})
+
+
+def test_expected_failures_show_in_ids_and_marks() -> None:
+    cases = parametrize_checks(
+        {"miss": lambda: TrialOracle(miss=(0, 2)), "declares": lambda: DeclaresMiss(miss=(0, 2))},
+        expected_failures={"miss": {"identity_pair": "planted"}},
+    )
+    ids = [case_id for case_id, _ in cases]
+    assert "miss:identity_pair[xfail: planted]" in ids and "miss:known_transform" in ids
+    assert "declares:known_transform[xfail: misses trials 0 and 2]" in ids
+    marked = {p.id: p.marks for p in pytest_params(cases)}
+    (mark,) = marked["miss:identity_pair[xfail: planted]"]
+    assert mark.name == "xfail" and mark.kwargs == {
+        "reason": "planted",
+        "raises": ConformanceError,
+        "strict": True,
+    }
+    assert not marked["miss:known_transform"]
+    with pytest.raises(ValueError, match="no factory labelled nope"):
+        parametrize_checks({"a": TrialOracle}, expected_failures={"nope": {"params": "x"}})
+
+
+# Run as pytest itself runs a plug-in's suite: the planted miss shows as an xfail with its reason in the id.
+XFAIL_CASES = parametrize_checks(
+    {"oracle-miss": lambda: TrialOracle(miss=(1, 4))},
+    expected_failures={"oracle-miss": {"known_transform": "misses trials 1 and 4 on purpose"}},
+)
+
+
+@pytest.mark.parametrize(("check_id", "check"), pytest_params(XFAIL_CASES))
+def test_pytest_params_run_the_suite(check_id: str, check: Callable[[], None]) -> None:
+    check()
 
 
 # --- the fixture ------------------------------------------------------------------------------------
@@ -310,9 +476,15 @@ def test_fixture_has_no_rotational_symmetry() -> None:
 
 
 def test_testing_module_imports_only_the_core() -> None:
+    """numpy, scipy and the core at module level; pytest only inside pytest_params (called by tests)."""
     tree = ast.parse(Path(rt.__file__).read_text())
-    modules = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
-    modules |= {node.module or "" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+
+    def imported(nodes: list[ast.AST]) -> set[str]:
+        names = {alias.name for node in nodes if isinstance(node, ast.Import) for alias in node.names}
+        return names | {node.module or "" for node in nodes if isinstance(node, ast.ImportFrom)}
+
+    top = imported(list(tree.body))
+    nested = imported(list(ast.walk(tree))) - top
     allowed_roots = {
         "__future__",
         "copy",
@@ -324,5 +496,8 @@ def test_testing_module_imports_only_the_core() -> None:
         "scipy",
     }
     core = {"regbench.types", "regbench.geometry", "regbench.registrar", "regbench.errors"}
-    bad = {m for m in modules if m.split(".")[0] not in allowed_roots and m not in core}
+    bad = {m for m in top if m.split(".")[0] not in allowed_roots and m not in core}
     assert not bad, f"regbench.testing imports outside numpy/scipy/core: {bad}"
+    assert nested == {"pytest"}
+    (func,) = [n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and imported(list(ast.walk(n)))]
+    assert func.name == "pytest_params"
