@@ -26,7 +26,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_files, unit_to_metres
-from regbench.datasets.readers import GT_ROUNDING_TOL, read_cloud, read_matrix, rigid_transform
+from regbench.datasets.io.clouds import read_cloud
+from regbench.datasets.io.matrices import GT_ROUNDING_TOL, read_matrix, rigid_transform
 from regbench.errors import DatasetError, InvalidInputError, PairLoadError
 from regbench.types import Pair
 

@@ -31,8 +31,10 @@ from typing import Any, ClassVar
 import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_files, hash_generator
-from regbench.datasets.meshes import MESH_SUFFIXES, read_mesh, sample_surface, sample_vertices
-from regbench.datasets.shapes import FAMILIES, Shape, make_shape
+from regbench.datasets.gen.families import FAMILIES, make_shape
+from regbench.datasets.gen.primitives import Shape
+from regbench.datasets.gen.sampling import sample_surface, sample_vertices
+from regbench.datasets.io.meshes import MESH_SUFFIXES, read_mesh
 from regbench.errors import ConfigError, InvalidInputError, PairLoadError
 from regbench.geometry import Normalizer, invert, make_transform, se3_exp, so3_exp
 from regbench.types import Pair, PointCloud
@@ -261,7 +263,7 @@ class PerturbationSetDataset(Dataset):
         format: ``rotvec`` (default; FMR's pert_*.csv) or ``twist`` (se(3) twists, Revisited gt_poses.csv).
         shapes: a mesh/cloud file, a folder of them (``*.off``, ``*.obj``, ``*.ply``, ``*.pcd``, ``*.xyz``,
             ``*.npy``, sorted), a comma-separated list or sequence of those, or ``generated:FAMILY[,…]``
-            (procedural shapes of :mod:`regbench.datasets.shapes`, cycled; default
+            (procedural shapes of :mod:`regbench.datasets.gen.families`, cycled; default
             ``generated:primitives,furniture,rubble``).
         count: the number of generated shapes (default 3; only with ``generated:``).
         rows: use the first ``rows`` rows of the CSV (default: all).

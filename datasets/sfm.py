@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_files, unit_to_metres
-from regbench.datasets.sfm_models import FORMATS, SfMModel, read_model, read_transform
+from regbench.datasets.io.sfm_models import FORMATS, SfMModel, read_model, read_transform
 from regbench.errors import DatasetError, InvalidInputError, PairLoadError
 from regbench.geometry import invert
 from regbench.types import Pair

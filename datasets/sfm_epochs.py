@@ -39,7 +39,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_generator
-from regbench.datasets.shapes import Box, HeightField, Primitive, Shape
+from regbench.datasets.gen.primitives import Box, HeightField, Primitive, Shape
 from regbench.errors import ConfigError, PairLoadError
 from regbench.geometry import (
     axis_angle_rotation,

@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_files
-from regbench.datasets.readers import read_cloud
+from regbench.datasets.io.clouds import read_cloud
 from regbench.errors import DatasetError, InvalidInputError, PairLoadError
 from regbench.geometry import invert, make_transform
 from regbench.types import Pair

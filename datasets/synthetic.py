@@ -1,6 +1,6 @@
 """The ``synthetic`` dataset: procedural shapes sampled twice, with no downloads.
 
-Pair ``i`` draws a shape of family ``families[i % len(families)]`` (see :mod:`regbench.datasets.shapes`)
+Pair ``i`` draws a shape of family ``families[i % len(families)]`` (see :mod:`regbench.datasets.gen.families`)
 from ``SeedSequence(seed, spawn_key=(i,))`` and samples its surface twice, independently, into the source
 and the target (``points`` points each, with normals). Source and target share one frame, so the ground
 truth is the identity: the misalignment, noise and cropping come from the run's perturbations. Because
@@ -17,7 +17,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_generator
-from regbench.datasets.shapes import FAMILIES, Shape, make_shape
+from regbench.datasets.gen.families import FAMILIES, make_shape
+from regbench.datasets.gen.primitives import Shape
 from regbench.errors import ConfigError, PairLoadError
 from regbench.types import Pair, PointCloud
 

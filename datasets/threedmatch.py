@@ -17,7 +17,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_files
-from regbench.datasets.readers import read_cloud, read_info, read_log, rigid_transform
+from regbench.datasets.io.clouds import read_cloud
+from regbench.datasets.io.matrices import read_info, read_log, rigid_transform
 from regbench.errors import DatasetError, InvalidInputError, PairLoadError
 from regbench.types import Pair
 

@@ -16,10 +16,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-from regbench.errors import PairLoadError
+from regbench.errors import DatasetError, PairLoadError
 from regbench.types import Pair
 
 Modality = Literal["synthetic", "rgbd", "sfm", "tof", "generic"]
+#: What a dataset's ``root`` must be: a folder, a file, or either (a folder or the index file in it).
+RootKind = Literal["dir", "file", "either"]
 
 #: Length units a loader accepts for ``unit``, in metres.
 UNITS: dict[str, float] = {
@@ -114,6 +116,67 @@ class Dataset(ABC):
 
     def __len__(self) -> int:
         return len(self.pair_ids())
+
+
+class RootedDataset(Dataset):
+    """A dataset read from files under one ``root`` path, checked once here with one clear error.
+
+    Subclasses set ``root_kind`` (``"dir"``, ``"file"`` or ``"either"``) and ``root_expects`` (what the
+    root should be, for messages: ``"a scene folder with gt.log"``), and list the files their pairs read
+    in :meth:`input_files`, over which :meth:`input_hash` is taken. A dataset that also generates pairs
+    without files sets ``root_optional`` (then ``root`` may be None, and it overrides ``input_hash``).
+
+    Raises:
+        DatasetError: from ``__init__``, naming the dataset and the path, when ``root`` is not given or is
+            not a folder / file of the kind the dataset reads.
+    """
+
+    root_kind: ClassVar[RootKind] = "dir"
+    root_expects: ClassVar[str] = "a folder"
+    root_optional: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        root: str | Path | None = None,
+        *,
+        pairs: int | None = None,
+        points: int | None = None,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(pairs=pairs, points=points, seed=seed)
+        self.root: Path | None = None
+        if root is not None or not self.root_optional:
+            self.root = check_root(self.name, root, self.root_kind, self.root_expects)
+
+    def input_files(self) -> Sequence[Path]:
+        """Every file the pairs are read from, in a stable order (missing ones hash as missing)."""
+        raise NotImplementedError(f"{type(self).__name__} lists no input files")
+
+    def input_hash(self) -> str:
+        """sha256 over the bytes of :meth:`input_files` (see :func:`hash_files`)."""
+        return hash_files(list(dict.fromkeys(self.input_files())))
+
+    def options(self) -> dict[str, Any]:
+        return {**super().options(), "root": None if self.root is None else str(self.root)}
+
+
+def check_root(dataset: str, root: str | Path | None, kind: RootKind, expects: str) -> Path:
+    """``root`` as a Path (``~`` expanded) once it is a folder / file of ``kind``.
+
+    Raises:
+        DatasetError: ``"<dataset>: needs root = <expects>"``, ``"<dataset>: root <path> not found
+            (expected <expects>)"`` or ``"... is not a folder / is not a file (expected …)"``.
+    """
+    if root is None:
+        raise DatasetError(f"{dataset}: needs root = {expects}")
+    path = Path(root).expanduser()
+    if not path.exists():
+        raise DatasetError(f"{dataset}: root {path} not found (expected {expects})")
+    if kind == "dir" and not path.is_dir():
+        raise DatasetError(f"{dataset}: root {path} is not a folder (expected {expects})")
+    if kind == "file" and not path.is_file():
+        raise DatasetError(f"{dataset}: root {path} is not a file (expected {expects})")
+    return path
 
 
 def hash_generator(name: str, version: str, **settings: Any) -> str:

@@ -1,6 +1,6 @@
 """A seeded procedural satellite CAD model, its triangle mesh and a ray caster for depth cameras.
 
-The model (:func:`make_satellite`) is a union of posed primitives from :mod:`regbench.datasets.shapes`
+The model (:func:`make_satellite`) is a union of posed primitives from :mod:`regbench.datasets.gen.primitives`
 plus an open paraboloid :class:`Dish`, in the **model frame** (metres): origin at the bus centre, x along
 the solar-panel booms, z "up" (the face the model hangs from), the antenna dish on the −y face.
 
@@ -35,7 +35,7 @@ from functools import cached_property
 import numpy as np
 import open3d as o3d
 
-from regbench.datasets.shapes import Box, Cone, Cylinder, Primitive, Samples, Shape, Sphere
+from regbench.datasets.gen.primitives import Box, Cone, Cylinder, Primitive, Samples, Shape, Sphere
 from regbench.geometry import axis_angle_rotation, make_transform, transform_points
 
 __all__ = [

@@ -4,8 +4,8 @@ Camera frame (OpenCV): x right, y down, z forward along the optical axis, metres
 centre at column u, row v; its ray is ((u − cx)/fx, (v − cy)/fy, 1). Depth images hold z-depth (the
 distance along the optical axis), 0 = no measurement.
 
-**Scene** (:func:`make_scene`). The satellite (:mod:`regbench.datasets.satellite`) hangs on a thin wire with
-its model origin on the optical axis at ``distance`` (default 1 m), in the fixed orientation
+**Scene** (:func:`make_scene`). The satellite (:mod:`regbench.datasets.gen.satellite`) hangs on a thin
+wire with its model origin on the optical axis at ``distance`` (default 1 m), in the fixed orientation
 :data:`HANG_ROTATION`: model z up, the dish face toward the camera, turned 35° about the vertical and
 tipped 20° toward the camera, so three bus faces, both panels and the dish are in view. Behind it: a
 floor 0.8–1.0 m below the camera, a wall at 2.5–3.0 m and 3–5 boxes and cylinders standing on the floor
@@ -41,11 +41,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 
-from regbench.datasets.satellite import PART_NAMES, Mesh, RayCaster, Satellite, triangulate
-from regbench.datasets.shapes import Box, Cylinder, Primitive
+from regbench.datasets.gen.primitives import Box, Cylinder, Primitive
+from regbench.datasets.gen.satellite import PART_NAMES, Mesh, RayCaster, Satellite, triangulate
 from regbench.geometry import axis_angle_rotation, make_transform, transform_points
 from regbench.types import PointCloud
 
@@ -353,3 +354,25 @@ def render_frame(
     return ToFFrame(
         depth, labels, part, clean, flying & valid, edges, np.where(valid, sigma, 0.0), intrinsics, level
     )
+
+
+@dataclass(frozen=True, eq=False)
+class ToFView:
+    """One camera-frame cloud with its CAD target, before a starting-pose preset is applied.
+
+    Attributes:
+        cloud: the measured points (N,3) in the camera frame, metres (labels when known).
+        target: the CAD model's cloud in the model frame, metres.
+        T_model_cam: (4,4) ground truth model ← camera, or None when the frame has no pose.
+        pose: the starting-pose preset the pair asks for (``"camera"``, ``"pose1"``…).
+        meta: what the record keeps about the frame; extras: arrays the pair carries (``K``…).
+        source: the file the frame came from (None for a simulated one), for messages.
+    """
+
+    cloud: PointCloud
+    target: PointCloud
+    T_model_cam: np.ndarray | None
+    pose: str
+    meta: dict
+    extras: dict
+    source: Path | None = None

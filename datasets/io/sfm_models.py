@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from regbench.datasets.readers import CLOUD_SUFFIXES, read_cloud, read_matrix, rigid_transform
+from regbench.datasets.io.clouds import CLOUD_SUFFIXES, read_cloud
+from regbench.datasets.io.matrices import read_matrix, rigid_transform
 from regbench.errors import DatasetError, PairLoadError
 from regbench.geometry import invert, make_transform, so3_exp
 from regbench.types import PointCloud
@@ -439,7 +440,7 @@ def read_transform(
 
 
 def read_cloud_model(path: Path | str, *, transform: Any = None, unit_scale: float = 1.0) -> SfMModel:
-    """Read a point cloud (PLY, or any format of :func:`~regbench.datasets.readers.read_cloud`) with an
+    """Read a point cloud (PLY, or any format of :func:`~regbench.datasets.io.clouds.read_cloud`) with an
     optional transform T_common←cloud (see :func:`read_transform`); the model has no cameras."""
     path = Path(path)
     try:

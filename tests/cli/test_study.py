@@ -102,7 +102,7 @@ def test_user_epochs_through_the_surfside_pipeline(tmp_path: Path) -> None:
     )
     if not colmap.is_dir():
         pytest.skip(f"shared data not present: {colmap}")
-    from regbench.datasets.sfm_models import read_colmap
+    from regbench.datasets.io.sfm_models import read_colmap
 
     T = make_transform(axis_angle_rotation(np.array([0.3, -0.2, 1.0]), np.radians(3.0)), [0.8, -0.5, 0.2])
     points = transform_points(T, read_colmap(colmap).points.points)

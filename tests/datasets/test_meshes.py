@@ -1,5 +1,5 @@
-"""Tests of regbench.datasets.meshes: OFF/OBJ/PLY meshes on tiny hand-written files and the shared data,
-and the two samplers."""
+"""Tests of regbench.datasets.io.meshes (OFF/OBJ/PLY meshes on tiny hand-written files and the shared data)
+and of the two samplers in regbench.datasets.gen.sampling."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regbench.datasets.meshes import MESH_SUFFIXES, read_mesh, sample_surface, sample_vertices
+from regbench.datasets.gen.sampling import sample_surface, sample_vertices
+from regbench.datasets.io.meshes import MESH_SUFFIXES, read_mesh
 from regbench.errors import PairLoadError
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"

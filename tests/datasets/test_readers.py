@@ -1,4 +1,4 @@
-"""Tests of regbench.datasets.readers: every format on tiny generated files and on the real shared data."""
+"""Tests of the readers in regbench.datasets.io: every format on tiny generated files and on shared data."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regbench.datasets.readers import read_cloud, read_info, read_log, read_matrix, rigid_transform
+from regbench.datasets.io.clouds import read_cloud
+from regbench.datasets.io.matrices import read_info, read_log, read_matrix, rigid_transform
 from regbench.errors import PairLoadError
 from regbench.geometry import rigid_defect
 

@@ -1,4 +1,4 @@
-"""Tests of the SfM model readers (regbench.datasets.sfm_models) and the ``sfm`` dataset (a user's epochs)."""
+"""Tests of the SfM model readers (regbench.datasets.io.sfm_models) and the ``sfm`` dataset (user epochs)."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from regbench.datasets.sfm import SfMDataset
-from regbench.datasets.sfm_models import (
+from regbench.datasets.io.sfm_models import (
     detect_format,
     read_cloud_model,
     read_colmap,
     read_model,
     read_opensfm,
 )
+from regbench.datasets.sfm import SfMDataset
 from regbench.errors import DatasetError, PairLoadError
 from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from regbench.datasets.gen.primitives import Box
 from regbench.datasets.sfm_epochs import (
     CLASS_FLOATER,
     CLASS_STRUCTURE,
@@ -16,7 +17,6 @@ from regbench.datasets.sfm_epochs import (
     LABEL_SURFACE,
     SfMEpochsDataset,
 )
-from regbench.datasets.shapes import Box
 from regbench.errors import ConfigError, PairLoadError
 from regbench.geometry import invert, transform_points
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from regbench.datasets.shapes import (
-    FAMILIES,
+from regbench.datasets.gen.families import FAMILIES, make_shape
+from regbench.datasets.gen.primitives import (
     Box,
     Cone,
     Cylinder,
@@ -17,7 +17,6 @@ from regbench.datasets.shapes import (
     Shape,
     Sphere,
     Torus,
-    make_shape,
 )
 from regbench.geometry import (
     axis_angle_rotation,

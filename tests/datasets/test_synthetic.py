@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from regbench.dataset import Dataset, hash_generator
-from regbench.datasets.shapes import make_shape
+from regbench.datasets.gen.families import make_shape
 from regbench.datasets.synthetic import SyntheticDataset
 from regbench.errors import ConfigError, PairLoadError
 

@@ -15,10 +15,9 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from regbench.dataset import Dataset
-from regbench.datasets.satellite import PART_NAMES, Dish, Mesh, RayCaster, make_satellite, triangulate
-from regbench.datasets.shapes import Box
-from regbench.datasets.tof import POSE_ANGLES_DEG, POSES, TOF_SUCCESS, ToFDataset, pose_rotation
-from regbench.datasets.tof_camera import (
+from regbench.datasets.gen.primitives import Box
+from regbench.datasets.gen.satellite import PART_NAMES, Dish, Mesh, RayCaster, make_satellite, triangulate
+from regbench.datasets.gen.tof_camera import (
     FLYING_JUMP_M,
     FRAME_RATES,
     LABEL_FLYING,
@@ -26,6 +25,7 @@ from regbench.datasets.tof_camera import (
     Intrinsics,
     render_frame,
 )
+from regbench.datasets.tof import POSE_ANGLES_DEG, POSES, TOF_SUCCESS, ToFDataset, pose_rotation
 from regbench.errors import ConfigError, DatasetError, PairLoadError
 from regbench.geometry import invert, make_transform, rotation_error_deg, transform_points
 from regbench.success import parse_success

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regbench.datasets.readers import read_cloud
+from regbench.datasets.io.clouds import read_cloud
 from regbench.geometry import make_transform, nearest_rotation, transform_points
 from regbench.methods.icp import PointToPointICP
 from regbench.metrics import hit_rate_and_inlier_rmse
