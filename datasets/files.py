@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from regbench.dataset import Dataset, Modality, hash_files, unit_to_metres
+from regbench.dataset import Modality, RootedDataset, RootKind, unit_to_metres
 from regbench.datasets.io.clouds import read_cloud
 from regbench.datasets.io.matrices import GT_ROUNDING_TOL, read_matrix, rigid_transform
 from regbench.errors import DatasetError, InvalidInputError, PairLoadError
@@ -56,7 +56,7 @@ class _Row:
     problem: str | None = None
 
 
-class FilesDataset(Dataset):
+class FilesDataset(RootedDataset):
     """Pairs listed in a CSV or TOML file.
 
     Args:
@@ -73,6 +73,8 @@ class FilesDataset(Dataset):
     modality: ClassVar[Modality] = "generic"
     default_success: ClassVar[str] = "3dmatch"
     default_perturbation: ClassVar[str] = ""
+    root_kind: ClassVar[RootKind] = "file"
+    root_expects: ClassVar[str] = "a pair list (.csv or .toml)"
 
     def __init__(
         self,
@@ -83,17 +85,13 @@ class FilesDataset(Dataset):
         seed: int = 0,
         unit: str = "m",
     ) -> None:
-        super().__init__(pairs=pairs, points=points, seed=seed)
-        if root is None:
-            raise DatasetError("files: needs root = a pair list (.csv or .toml)")
-        self.root = Path(root)
+        super().__init__(root, pairs=pairs, points=points, seed=seed)
+        assert self.root is not None
         self.unit = unit
         try:
             unit_to_metres(unit, where="unit")
         except PairLoadError as exc:
             raise DatasetError(f"files: {exc.message}") from None
-        if not self.root.is_file():
-            raise DatasetError(f"{self.root}: pair list not found")
         rows, list_unit = _read_list(self.root)
         if list_unit is not None:
             self.unit = list_unit
@@ -122,8 +120,8 @@ class FilesDataset(Dataset):
                 f"{row.where}: {exc.message}", path=exc.path, field=exc.field, hint=exc.hint
             ) from exc
 
-    def input_hash(self) -> str:
-        """sha256 over the list file and every cloud/matrix file it references (missing ones as missing)."""
+    def input_files(self) -> Sequence[Path]:
+        """The list file and every cloud/matrix file it references (missing ones hash as missing)."""
         paths = [self.root]
         for row in self._rows:
             for key in ("source", "target"):
@@ -133,10 +131,10 @@ class FilesDataset(Dataset):
                 path = self._matrix_path(row.values.get(key))
                 if path is not None:
                     paths.append(path)
-        return hash_files(list(dict.fromkeys(paths)))
+        return paths
 
     def options(self) -> dict[str, Any]:
-        return {**super().options(), "root": str(self.root), "unit": self.unit}
+        return {**super().options(), "unit": self.unit}
 
     # -- one row --------------------------------------------------------------------------------------
 

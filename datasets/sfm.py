@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from regbench.dataset import Dataset, Modality, hash_files, unit_to_metres
+from regbench.dataset import Modality, RootedDataset, RootKind, hash_files, unit_to_metres
 from regbench.datasets.io.sfm_models import FORMATS, SfMModel, read_model, read_transform
 from regbench.errors import DatasetError, InvalidInputError, PairLoadError
 from regbench.geometry import invert
@@ -72,7 +72,7 @@ def _length(doc: dict[str, Any], key: str, where: str) -> float | None:
     return float(value)
 
 
-class SfMDataset(Dataset):
+class SfMDataset(RootedDataset):
     """Every ordered pair of a site's epochs (module docstring).
 
     Args:
@@ -90,6 +90,8 @@ class SfMDataset(Dataset):
     version: ClassVar[str] = "1"
     default_success: ClassVar[str] = "surfside"
     default_perturbation: ClassVar[str] = ""
+    root_kind: ClassVar[RootKind] = "either"
+    root_expects: ClassVar[str] = f"a folder with {INDEX_NAME}, or that file (see docs/sfm-layout.md)"
 
     def __init__(
         self,
@@ -100,11 +102,9 @@ class SfMDataset(Dataset):
         seed: int = 0,
         unit: str | float = "m",
     ) -> None:
-        super().__init__(pairs=pairs, points=points, seed=seed)
-        if root is None:
-            raise DatasetError(f"sfm: needs root = a folder with {INDEX_NAME} (see docs/sfm-layout.md)")
-        root = Path(root).expanduser()
-        self.index = root / INDEX_NAME if root.is_dir() else root
+        super().__init__(root, pairs=pairs, points=points, seed=seed)
+        assert self.root is not None
+        self.index = self.root / INDEX_NAME if self.root.is_dir() else self.root
         if not self.index.is_file():
             raise DatasetError(
                 f"{self.index}: not found (the sfm dataset needs {INDEX_NAME}, docs/sfm-layout.md)"
@@ -128,8 +128,8 @@ class SfMDataset(Dataset):
         ]
         self._pairs = {pid: (i, j) for pid, i, j in (ids if pairs is None else ids[:pairs])}
         # Hashed now, with the bytes just parsed, so a later edit of a file cannot pass as these inputs.
-        files = [self.index] + [f for e in self._epochs for f in e.files]
-        self._hash = hash_files(list(dict.fromkeys(files)))
+        self._files = list(dict.fromkeys([self.index] + [f for e in self._epochs for f in e.files]))
+        self._hash = hash_files(self._files)
 
     # -- reading epochs.toml ------------------------------------------------------------------------
 
@@ -223,6 +223,10 @@ class SfMDataset(Dataset):
     def default_tau(self) -> float | None:
         """The ``tau`` (metres) that ``epochs.toml`` declares, else None (SfM scale is the user's)."""
         return self._tau
+
+    def input_files(self) -> Sequence[Path]:
+        """``epochs.toml`` and every model and transform file it names, in order."""
+        return self._files
 
     def input_hash(self) -> str:
         """sha256 over ``epochs.toml`` and every model and transform file, in order (taken on opening)."""

@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from regbench.dataset import Dataset, Modality, hash_files
+from regbench.dataset import Modality, RootedDataset, RootKind
 from regbench.datasets.io.clouds import read_cloud
 from regbench.errors import DatasetError, InvalidInputError, PairLoadError
 from regbench.geometry import invert, make_transform
@@ -40,7 +40,7 @@ class _Scan:
         return self.path.stem
 
 
-class StanfordDataset(Dataset):
+class StanfordDataset(RootedDataset):
     """Every pair (i < j, conf order) of the scans on disk: source = scan j, target = scan i.
 
     T_gt = inv(T_ref←i) @ T_ref←j; pair ids are ``f"{stem_j}-to-{stem_i}"``. Scans the conf lists but
@@ -55,6 +55,8 @@ class StanfordDataset(Dataset):
     modality: ClassVar[Modality] = "generic"
     #: "3dmatch" (15°, 30 cm) would pass anything on a 15 cm bunny.
     default_success: ClassVar[str] = "rre_deg<2,rte_m<0.005"
+    root_kind: ClassVar[RootKind] = "dir"
+    root_expects: ClassVar[str] = "a folder with a .conf file"
 
     def __init__(
         self,
@@ -64,10 +66,8 @@ class StanfordDataset(Dataset):
         points: int | None = None,
         seed: int = 0,
     ) -> None:
-        super().__init__(pairs=pairs, points=points, seed=seed)
-        if root is None or not Path(root).is_dir():
-            raise DatasetError(f"stanford: root {root} is not a folder (expected one with a .conf file)")
-        self.root = Path(root)
+        super().__init__(root, pairs=pairs, points=points, seed=seed)
+        assert self.root is not None
         self._conf = _find_conf(self.root)
         scans = _read_conf(self._conf)
         self._scans = [s for s in scans if s.path.is_file()]
@@ -94,9 +94,9 @@ class StanfordDataset(Dataset):
         except InvalidInputError as exc:
             raise PairLoadError(f"stanford pair {pair_id}: {exc.message}") from exc
 
-    def input_hash(self) -> str:
-        """sha256 over the conf and the scans on disk."""
-        return hash_files([self._conf, *(s.path for s in self._scans)])
+    def input_files(self) -> Sequence[Path]:
+        """The conf and the scans on disk."""
+        return [self._conf, *(s.path for s in self._scans)]
 
     def default_tau(self) -> float:
         """0.002 m: a few of the bunny scans' ~0.5 mm point spacings."""
@@ -111,9 +111,6 @@ class StanfordDataset(Dataset):
                 + ", ".join(self._missing)
             )
         return info
-
-    def options(self) -> dict[str, Any]:
-        return {**super().options(), "root": str(self.root)}
 
 
 def quaternion_to_rotation(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:

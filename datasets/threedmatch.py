@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from regbench.dataset import Dataset, Modality, hash_files
+from regbench.dataset import Modality, RootedDataset, RootKind
 from regbench.datasets.io.clouds import read_cloud
 from regbench.datasets.io.matrices import read_info, read_log, rigid_transform
 from regbench.errors import DatasetError, InvalidInputError, PairLoadError
@@ -31,7 +31,7 @@ _FRAGMENT = re.compile(r"^cloud_bin_(\d+)$")
 _TAU_M = 0.05
 
 
-class ThreeDMatchDataset(Dataset):
+class ThreeDMatchDataset(RootedDataset):
     """The pairs of one 3DMatch scene whose fragments are on disk.
 
     Pair ids are ``f"{i}-{j}"`` (gt.log order). ``pair.extras["gt_info"]`` holds the 6×6 information
@@ -46,6 +46,8 @@ class ThreeDMatchDataset(Dataset):
     name: ClassVar[str] = "3dmatch"
     modality: ClassVar[Modality] = "generic"
     default_success: ClassVar[str] = "3dmatch"
+    root_kind: ClassVar[RootKind] = "dir"
+    root_expects: ClassVar[str] = "a scene folder with gt.log"
 
     def __init__(
         self,
@@ -55,10 +57,8 @@ class ThreeDMatchDataset(Dataset):
         points: int | None = None,
         seed: int = 0,
     ) -> None:
-        super().__init__(pairs=pairs, points=points, seed=seed)
-        if root is None or not Path(root).is_dir():
-            raise DatasetError(f"3dmatch: root {root} is not a folder (expected a scene folder with gt.log)")
-        self.root = Path(root)
+        super().__init__(root, pairs=pairs, points=points, seed=seed)
+        assert self.root is not None
         self._log = _find_gt_log(self.root)
         self._info = self._log.with_name("gt.info")
         self._overlap_log = self._log.with_name("gt_overlap.log")
@@ -104,11 +104,11 @@ class ThreeDMatchDataset(Dataset):
         except InvalidInputError as exc:
             raise PairLoadError(f"3dmatch pair {pair_id}: {exc.message}") from exc
 
-    def input_hash(self) -> str:
-        """sha256 over gt.log, gt.info, gt_overlap.log (when present) and the fragments the pairs use."""
+    def input_files(self) -> Sequence[Path]:
+        """gt.log, gt.info, gt_overlap.log (when present) and the fragments the pairs use."""
         used = sorted({k for i, j, _ in self._pairs.values() for k in (i, j)})
         extra = [p for p in (self._info, self._overlap_log) if p.is_file()]
-        return hash_files([self._log, *extra, *(self._fragments[k] for k in used)])
+        return [self._log, *extra, *(self._fragments[k] for k in used)]
 
     def default_tau(self) -> float:
         """0.05 m: two 2.5 cm voxels of the 3DMatch fragments."""
@@ -122,9 +122,6 @@ class ThreeDMatchDataset(Dataset):
             "gt_blocks": self._n_blocks,
             "note": f"{len(self._pairs)} of {self._n_blocks} gt.log pairs have both fragments on disk",
         }
-
-    def options(self) -> dict[str, Any]:
-        return {**super().options(), "root": str(self.root)}
 
     # -- lazily read side files -----------------------------------------------------------------------
 

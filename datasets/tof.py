@@ -46,7 +46,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from regbench.dataset import Modality, RootedDataset, hash_files, hash_generator, unit_to_metres
+from regbench.dataset import Modality, RootedDataset, RootKind, hash_files, hash_generator, unit_to_metres
 from regbench.datasets.gen.tof_camera import FRAME_RATES, ToFScene, ToFView
 from regbench.datasets.gen.tof_frames import ToFGenerator
 from regbench.datasets.io.tof_folder import ToFFolder
@@ -165,7 +165,7 @@ class ToFDataset(RootedDataset):
     default_success: ClassVar[str] = TOF_SUCCESS
     default_perturbation: ClassVar[str] = ""
     samples_points: ClassVar[bool] = False
-    root_kind: ClassVar[str] = "dir"
+    root_kind: ClassVar[RootKind] = "dir"
     root_expects: ClassVar[str] = "a folder with intrinsics, cad.ply and frames/ (docs/tof-layout.md)"
     root_optional: ClassVar[bool] = True
 

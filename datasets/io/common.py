@@ -19,8 +19,8 @@ from regbench.types import PointCloud
 
 #: The longest header a reader scans for its end (PLY ``end_header``, PCD ``DATA``); real ones are < 4 KiB.
 MAX_HEADER_BYTES = 1 << 20
-#: Decimal digits a header count may have: 10¹⁸ elements is already far beyond any file.
-_MAX_COUNT_DIGITS = 18
+#: Decimal digits a header count may have: larger counts cannot be real, and need no big-int parsing.
+_MAX_COUNT_DIGITS = 30
 _COUNT = re.compile(r"[0-9]+")
 
 
@@ -81,9 +81,9 @@ def read_header(path: Path, marker: bytes, what: str) -> bytes:
 
 
 def parse_count(path: Path, text: str, where: str) -> int:
-    """A non-negative decimal count from a header; anything else (sign, letters, 10¹⁸ and more) raises."""
+    """A non-negative decimal count from a header; anything else (sign, letters, 10³⁰ and more) raises."""
     if not _COUNT.fullmatch(text) or len(text.lstrip("0")) > _MAX_COUNT_DIGITS:
-        raise fail(path, f"{where}: {text!r} is not a count (a non-negative integer below 10^18)")
+        raise fail(path, f"{where}: {text!r} is not a count (a non-negative integer below 10^30)")
     return int(text)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -27,26 +28,34 @@ def read_npy_array(path: Path, *, kinds: str = NUMERIC_KINDS) -> np.ndarray:
     size = file_size(path)
     try:
         with open(path, "rb") as fh:
-            version = np.lib.format.read_magic(fh)
-            if version == (1, 0):
-                shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
-            elif version in ((2, 0), (3, 0)):
-                shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
-            else:
-                raise fail(path, f"not a readable .npy array (unsupported format version {version})")
+            shape, fortran, dtype = _header(path, fh)
             if dtype.hasobject or dtype.names is not None or dtype.subdtype is not None:
                 raise fail(path, f"holds {dtype} values, expected a plain numeric array (no objects)")
             if dtype.kind not in kinds:
                 raise fail(path, f"holds {dtype} values, expected a numeric array")
             if any(d < 0 for d in shape):
                 raise fail(path, f"declares the negative shape {shape}")
-            check_fits(path, math.prod(shape), dtype.itemsize, size - fh.tell(), "array values")
             count = math.prod(shape)
+            check_fits(path, count, dtype.itemsize, size - fh.tell(), "array values")
             data = np.frombuffer(fh.read(count * dtype.itemsize), dtype=dtype, count=count)
-    except (OSError, ValueError, EOFError, SyntaxError, TypeError) as exc:
-        # numpy's own header parser raises ValueError (bad magic, bad dict, header too long) or EOFError.
-        raise fail(path, f"not a readable .npy array ({type(exc).__name__}: {exc})") from None
+    except OSError as exc:
+        raise fail(path, f"cannot be read ({exc.strerror or exc})") from exc
     return data.reshape(shape, order="F" if fortran else "C")
+
+
+def _header(path: Path, fh: BinaryIO) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """(shape, fortran order, dtype) from the header; numpy parses it as a Python literal, no pickle."""
+    try:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            return np.lib.format.read_array_header_1_0(fh)
+        if version in ((2, 0), (3, 0)):
+            return np.lib.format.read_array_header_2_0(fh)
+    except (
+        Exception
+    ) as exc:  # numpy's parser of untrusted text: any failure (ValueError, TokenError…) is ours
+        raise fail(path, f"not a readable .npy array ({type(exc).__name__}: {exc})") from None
+    raise fail(path, f"not a readable .npy array (unsupported format version {version})")
 
 
 def read_npy_cloud(path: Path) -> Columns:

@@ -109,7 +109,9 @@ def test_quaternion_to_rotation_matches_scipy() -> None:
 
 
 def test_dataset_errors(tmp_path: Path) -> None:
-    with pytest.raises(DatasetError, match="not a folder"):
+    with pytest.raises(
+        DatasetError, match=r"stanford: root .*nope not found \(expected a folder with a \.conf"
+    ):
         StanfordDataset(tmp_path / "nope")
     with pytest.raises(DatasetError, match=r"no .conf"):
         StanfordDataset(tmp_path)
