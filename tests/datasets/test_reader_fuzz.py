@@ -9,6 +9,7 @@ numpy ValueError, an IndexError — fails the test, and every PairLoadError must
 from __future__ import annotations
 
 import pickle
+import re
 import struct
 import time
 import tracemalloc
@@ -120,7 +121,7 @@ def _mutate(data: bytes, tokens: list[bytes], rng: np.random.Generator) -> bytes
         buf[at:at] = bytes(rng.integers(0, 256, int(rng.integers(1, 9)), dtype=np.uint8))
     else:
         token = tokens[int(rng.integers(len(tokens)))]
-        starts = [k for k in range(len(buf)) if buf.startswith(token, k)][:40]  # header tokens come first
+        starts = [m.start() for m in re.finditer(re.escape(token), data)][:40]  # header tokens first
         if starts:
             at = starts[int(rng.integers(len(starts)))]
             new = _BAD_TOKENS[int(rng.integers(len(_BAD_TOKENS)))].encode()

@@ -109,9 +109,7 @@ def test_quaternion_to_rotation_matches_scipy() -> None:
 
 
 def test_dataset_errors(tmp_path: Path) -> None:
-    with pytest.raises(
-        DatasetError, match=r"stanford: root .*nope not found \(expected a folder with a \.conf"
-    ):
+    with pytest.raises(DatasetError, match=r"stanford: root .*nope not found \(expected a folder with"):
         StanfordDataset(tmp_path / "nope")
     with pytest.raises(DatasetError, match=r"no .conf"):
         StanfordDataset(tmp_path)

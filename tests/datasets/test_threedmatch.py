@@ -151,7 +151,7 @@ def test_unknown_pair_id(scene: Path) -> None:
 def test_dataset_errors(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match=r"3dmatch: root .*missing not found \(expected a scene folder"):
         ThreeDMatchDataset(tmp_path / "missing")
-    with pytest.raises(DatasetError, match="3dmatch: needs root = a scene folder with gt.log"):
+    with pytest.raises(DatasetError, match=r"3dmatch: needs root = a scene folder with gt\.log"):
         ThreeDMatchDataset()
     (tmp_path / "gt.log").write_text("")
     with pytest.raises(DatasetError, match=r"3dmatch: root .*gt\.log is not a folder"):
