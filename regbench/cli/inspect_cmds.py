@@ -69,11 +69,15 @@ def list_command() -> None:
         pt.add_row(key, doc)
     out.print(pt)
 
-    pre = Table(title="preprocessing stages (--preprocess NAME:KEY=VALUE,...)", title_justify="left")
+    pre = Table(
+        title="preprocessing stages (--preprocess NAME:KEY=VALUE:on=source|target|both,...)",
+        title_justify="left",
+    )
     pre.add_column("stage")
+    pre.add_column("changes (default on=)")
     pre.add_column("what it does")
     for name, stage in STAGES.items():
-        pre.add_row(name, stage.doc)
+        pre.add_row(name, stage.default_on, stage.doc)
     out.print(pre)
 
 

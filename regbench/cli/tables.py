@@ -18,6 +18,8 @@ CONSOLE_COLUMNS = (
     "n",
     "n_ok",
     "success",
+    "n_source_median",
+    "n_target_median",
     "rre_deg_median",
     "rte_m_median",
     "rte_norm_median",

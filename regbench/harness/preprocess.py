@@ -4,9 +4,13 @@ A pipeline is written as stages separated by commas, each ``NAME`` or ``NAME:KEY
 
     sor:nb_neighbors=20:std_ratio=2.0,voxel:size=0.01
 
-Its canonical text is the pipeline's label, which every record carries and tables can group by. Each
-stage acts on the source (the sensor data) unless ``on=target`` or ``on=both``. Stages keep per-point
-labels, so relative-outlier metrics can be measured before and after (:func:`relative_outliers`).
+Its canonical text is the pipeline's label, which every record carries and tables can group by. Each stage
+says which clouds it changes, ``on=source|target|both``, and the label always spells it out. Left out, a
+resampling stage (``voxel``, ``normals``) acts on both clouds — downsampling only the source leaves a
+full-size target that slows every registrar and changes what is compared — and a denoiser or crop (``sor``,
+``radius``, ``crop``) acts on the source only (the sensor data of the ToF seed; its target is the model).
+Stages keep per-point labels, so relative-outlier metrics can be measured before and after
+(:func:`relative_outliers`).
 
 The statistical and radius filters follow Open3D's ``remove_statistical_outlier`` /
 ``remove_radius_outlier`` semantics (a test compares them), computed here with scipy so the core stays
@@ -122,16 +126,21 @@ def estimate_normals(cloud: PointCloud, *, k: int = 30, orient: str = "sensor") 
 
 @dataclass(frozen=True)
 class StageDef:
+    """A stage function, its one-line description and the clouds it changes when ``on`` is not given."""
+
     fn: StageFn
     doc: str
+    default_on: str
 
 
 STAGES: dict[str, StageDef] = {
-    "sor": StageDef(statistical_outlier_removal, "statistical outlier removal (nb_neighbors, std_ratio)"),
-    "radius": StageDef(radius_outlier_removal, "radius outlier removal (nb_points, radius m)"),
-    "crop": StageDef(crop_box, "crop to a box (xmin … zmax, metres)"),
-    "voxel": StageDef(voxel_downsample, "voxel downsampling (size m)"),
-    "normals": StageDef(estimate_normals, "PCA normals (k, orient = sensor | +z | none)"),
+    "sor": StageDef(
+        statistical_outlier_removal, "statistical outlier removal (nb_neighbors, std_ratio)", "source"
+    ),
+    "radius": StageDef(radius_outlier_removal, "radius outlier removal (nb_points, radius m)", "source"),
+    "crop": StageDef(crop_box, "crop to a box (xmin … zmax, metres)", "source"),
+    "voxel": StageDef(voxel_downsample, "voxel downsampling (size m)", "both"),
+    "normals": StageDef(estimate_normals, "PCA normals (k, orient = sensor | +z | none)", "both"),
 }
 _ON = ("source", "target", "both")
 
@@ -143,17 +152,16 @@ def _stage_params(name: str) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Stage:
-    """One stage with its parameters (``on`` says which clouds it changes)."""
+    """One stage with its parameters; ``on`` (source | target | both) says which clouds it changes."""
 
     name: str
     params: tuple[tuple[str, Any], ...] = ()
     on: str = "source"
 
     def text(self) -> str:
+        """``NAME:KEY=VALUE…:on=SIDE`` — the side is always written, so a label never hides it."""
         items = [f"{k}={_fmt(v)}" for k, v in self.params]
-        if self.on != "source":
-            items.append(f"on={self.on}")
-        return ":".join([self.name, *items])
+        return ":".join([self.name, *items, f"on={self.on}"])
 
     def apply(self, cloud: PointCloud) -> PointCloud:
         return STAGES[self.name].fn(cloud, **dict(self.params))
@@ -210,7 +218,7 @@ class Pipeline:
                 raise ConfigError(f"unknown preprocessing stage {name!r}", hint=_hint(name, list(STAGES)))
             defaults = _stage_params(name)
             params: dict[str, Any] = {}
-            on = "source"
+            on = STAGES[name].default_on
             for pair in pairs:
                 key, eq, value = pair.partition("=")
                 if not eq:

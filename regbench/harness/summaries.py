@@ -103,8 +103,10 @@ def summarize(
 ) -> pd.DataFrame:
     """The summary table: one row per registrar label × dataset (× cell, × run).
 
-    Columns: n, n_ok, success (fraction), then mean / median / p90 of each metric over ok records,
-    then the median registration time in seconds. The cell column is kept only when cells differ.
+    Columns: n, n_ok, success (fraction), the median point counts of the clouds the registrars received
+    (``n_source_median``, ``n_target_median``, after preprocessing), then mean / median / p90 of each
+    metric over ok records, then the median registration time in seconds. The cell column is kept only when
+    cells differ.
     A criterion on a metric the records do not hold raises ConfigError (``strict``) or warns.
     """
     df = wide.copy()
@@ -133,6 +135,9 @@ def summarize(
         row["n"] = len(part)
         row["n_ok"] = len(ok)
         row["success"] = float(counted.astype(bool).mean()) if len(counted) else np.nan
+        for side in ("n_source", "n_target"):  # what the registrars received, after preprocessing
+            counts = part[side].dropna().to_numpy(dtype=float) if side in part.columns else np.empty(0)
+            row[f"{side}_median"] = float(np.median(counts)) if len(counts) else np.nan
         for col in metric_cols:
             vals = ok[col].dropna().to_numpy(dtype=float)
             for stat, fn in (("mean", np.mean), ("median", np.median), ("p90", _p90)):

@@ -82,7 +82,7 @@ def test_sensor_oriented_normals_face_the_camera() -> None:
 
 def test_pipeline_parse_canonical_and_errors() -> None:
     p = Pipeline.parse("sor:std_ratio=1.5:nb_neighbors=10, voxel:size=0.02:on=both")
-    assert p.canonical() == "sor:nb_neighbors=10:std_ratio=1.5,voxel:size=0.02:on=both"
+    assert p.canonical() == "sor:nb_neighbors=10:std_ratio=1.5:on=source,voxel:size=0.02:on=both"
     assert Pipeline.parse(p.canonical()) == p
     assert not Pipeline.parse("none") and Pipeline.parse("").canonical() == ""
     with pytest.raises(ConfigError) as exc:
@@ -95,6 +95,38 @@ def test_pipeline_parse_canonical_and_errors() -> None:
     with pytest.raises(ConfigError, match="positive"):
         Pipeline.parse("voxel:size=0")
     assert Pipeline.parse("crop:zmin=-1").stages[0].params == (("zmin", -1.0),)
+
+
+@pytest.mark.parametrize(
+    "text,label,source_n,target_n",
+    [
+        # Resampling stages change both clouds unless told otherwise; denoisers and crops only the source.
+        ("voxel:size=0.5", "voxel:size=0.5:on=both", "fewer", "fewer"),
+        ("voxel:size=0.5:on=source", "voxel:size=0.5:on=source", "fewer", "same"),
+        ("normals:k=8", "normals:k=8:on=both", "same", "same"),
+        ("sor:nb_neighbors=8:std_ratio=0.5", "sor:nb_neighbors=8:std_ratio=0.5:on=source", "fewer", "same"),
+        ("radius:nb_points=50:radius=0.1", "radius:nb_points=50:radius=0.1:on=source", "fewer", "same"),
+        ("crop:zmax=0", "crop:zmax=0:on=source", "fewer", "same"),
+        ("crop:zmax=0:on=both", "crop:zmax=0:on=both", "fewer", "fewer"),
+        (
+            "sor:nb_neighbors=8:std_ratio=0.5:on=target",
+            "sor:nb_neighbors=8:std_ratio=0.5:on=target",
+            "same",
+            "fewer",
+        ),
+    ],
+)
+def test_each_stage_says_which_clouds_it_changes(text: str, label: str, source_n: str, target_n: str) -> None:
+    rng = np.random.default_rng(3)
+    cloud = PointCloud(rng.uniform(-1, 1, size=(2000, 3)))
+    pipeline = Pipeline.parse(text)
+    assert pipeline.canonical() == label
+    assert Pipeline.parse(label) == pipeline
+    ready, _ = pipeline.apply(Pair("p", cloud, cloud))
+    for got, expected in ((len(ready.source), source_n), (len(ready.target), target_n)):
+        assert (got < len(cloud)) if expected == "fewer" else (got == len(cloud))
+    if text.startswith("normals"):
+        assert ready.source.normals is not None and ready.target.normals is not None
 
 
 def test_relative_outliers_closed_form() -> None:
@@ -130,18 +162,22 @@ def test_pipelines_in_a_run_multiply_jobs_and_record_mdelta_ro(tmp_path) -> None
     )
     data = load_run(result.run_dir)
     assert len(data.records) == 9
-    assert set(data.records["preprocess"]) == {"", "sor:nb_neighbors=20:std_ratio=1", "crop:zmax=-100"}
+    assert set(data.records["preprocess"]) == {
+        "",
+        "sor:nb_neighbors=20:std_ratio=1:on=source",
+        "crop:zmax=-100:on=source",
+    }
     s = result.summary.set_index("preprocess")
     # Synthetic clouds carry no labels, so RO comes from the GT-posed model's box (inflated by 2τ): only
     # the outliers outside it count, which is why MΔRO is small here; SOR removes some (positive), the
     # empty pipeline none (exactly 0).
     assert s.loc["none", "delta_ro_mean"] == pytest.approx(0.0)
-    assert s.loc["sor:nb_neighbors=20:std_ratio=1", "delta_ro_mean"] > 0.01
+    assert s.loc["sor:nb_neighbors=20:std_ratio=1:on=source", "delta_ro_mean"] > 0.01
     pre = data.records.set_index("preprocess")
-    assert pre.loc["sor:nb_neighbors=20:std_ratio=1", "time_preprocess_s"].min() > 0
+    assert pre.loc["sor:nb_neighbors=20:std_ratio=1:on=source", "time_preprocess_s"].min() > 0
     assert pre.loc["", "time_preprocess_s"].isna().all()
     # A pipeline that leaves the source empty becomes a failed record (the registrar rejects it), not a crash.
-    assert set(pre.loc["crop:zmax=-100", "status"]) == {"failed"}
+    assert set(pre.loc["crop:zmax=-100:on=source", "status"]) == {"failed"}
 
 
 def test_delta_ro_closed_form_on_a_labelled_cloud() -> None:
