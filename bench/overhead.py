@@ -57,6 +57,8 @@ def write_pair(folder: Path, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def direct_calls(threads: int) -> dict[str, Callable[[np.ndarray, np.ndarray], object]]:
     """The library call behind each registrar, with that registrar's default settings."""
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # before the pools start
+        os.environ[name] = str(threads)
     import open3d as o3d
     import torch
 
@@ -149,7 +151,10 @@ def run_processes(
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     outs = [Path(tempfile.mkdtemp(dir=folder)) for _ in range(count)]
     t0 = time.perf_counter()
-    procs = [subprocess.Popen(regbench_command(folder, o, threads, repeats), env=env) for o in outs]
+    procs = [
+        subprocess.Popen(regbench_command(folder, o, threads, repeats), env=env, stdout=subprocess.DEVNULL)
+        for o in outs
+    ]
     walls = []
     for proc in procs:
         if proc.wait() != 0:
