@@ -12,18 +12,11 @@ from regbench.datasets.files import FilesDataset
 from regbench.errors import DatasetError, PairLoadError
 from regbench.geometry import axis_angle_rotation, make_transform, rigid_defect, transform_points
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+from ..conftest import shared
 
 RNG = np.random.default_rng(3)
 CLOUD = RNG.uniform(0, 100, size=(50, 3))  # millimetres in the mm fixtures
 T_GT = make_transform(axis_angle_rotation(np.array([0.0, 0.0, 1.0]), 0.4), np.array([10.0, -20.0, 5.0]))
-
-
-def shared(rel: str) -> Path:
-    path = SHARED / rel
-    if not path.exists():
-        pytest.skip(f"shared data {rel} not present (expected under {SHARED})")
-    return path
 
 
 def flat(T: np.ndarray) -> str:

@@ -13,19 +13,11 @@ from regbench.datasets.gen.sampling import sample_surface, sample_vertices
 from regbench.datasets.io.meshes import MESH_SUFFIXES, read_mesh
 from regbench.errors import PairLoadError
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+from ..conftest import shared
 
 CUBE_V = np.array([[x, y, z] for x in (0.0, 2.0) for y in (0.0, 2.0) for z in (0.0, 2.0)])
 #: The six faces of CUBE_V as quads (outward winding is not checked anywhere).
 CUBE_QUADS = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-
-
-def shared(rel: str) -> Path:
-    """A file of ../shared/data, or skip the test when the shared folder (or the file) is absent."""
-    path = SHARED / rel
-    if not path.exists():
-        pytest.skip(f"shared data {rel} not present (expected under {SHARED})")
-    return path
 
 
 def cube_off(path: Path, *, header: str = "OFF\n8 6 0\n") -> Path:

@@ -17,7 +17,7 @@ from regbench.datasets.perturbations import (
 from regbench.errors import ConfigError, PairLoadError
 from regbench.geometry import invert, make_transform, rotation_error_deg, se3_exp, so3_exp, transform_points
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+from ..conftest import shared
 
 #: Three rows: none, a general motion, 90° about z with a translation.
 ROWS = np.array(
@@ -30,14 +30,6 @@ ROWS = np.array(
 #: A cube of side 2 away from the origin, so that normalising it matters.
 CUBE_V = np.array([[x, y, z] for x in (3.0, 5.0) for y in (-1.0, 1.0) for z in (10.0, 12.0)])
 CUBE_QUADS = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-
-
-def shared(rel: str) -> Path:
-    """A file of ../shared/data, or skip the test when the shared folder (or the file) is absent."""
-    path = SHARED / rel
-    if not path.exists():
-        pytest.skip(f"shared data {rel} not present (expected under {SHARED})")
-    return path
 
 
 def write_csv(path: Path, rows: np.ndarray = ROWS) -> Path:

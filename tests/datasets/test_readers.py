@@ -13,20 +13,12 @@ from regbench.datasets.io.matrices import read_info, read_log, read_matrix, rigi
 from regbench.errors import PairLoadError
 from regbench.geometry import rigid_defect
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+from ..conftest import shared
 
 RNG = np.random.default_rng(7)
 PTS = RNG.uniform(-1, 1, size=(5, 3)).astype(np.float32).astype(np.float64)
 NRM = np.tile([0.0, 0.0, 1.0], (5, 1))
 RGB8 = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [10, 20, 30], [128, 128, 128]], dtype=np.uint8)
-
-
-def shared(rel: str) -> Path:
-    """A file of ../shared/data, or skip the test when the shared folder (or the file) is absent."""
-    path = SHARED / rel
-    if not path.exists():
-        pytest.skip(f"shared data {rel} not present (expected under {SHARED})")
-    return path
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -21,18 +21,12 @@ from regbench.datasets.sfm import SfMDataset
 from regbench.errors import DatasetError, PairLoadError
 from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+from ..conftest import SHARED_DATA, shared
+
 COLMAP = "sfm-maupertuis-drone-colmap/colmap/reconstruction"
 OPENSFM = "sfm-berlin-opensfm/opensfm/reconstruction.json"
 #: A known motion of the whole site between two epochs (a few metres and ~11°, as SfM offsets go).
 T_MOVE = make_transform(axis_angle_rotation(np.array([0.3, -0.2, 1.0]), 0.2), np.array([2.5, -1.0, 0.7]))
-
-
-def shared(rel: str) -> Path:
-    path = SHARED / rel
-    if not path.exists():
-        pytest.skip(f"shared data {rel} not present (expected under {SHARED})")
-    return path
 
 
 def world_to_camera(T_world_cam: np.ndarray) -> np.ndarray:
@@ -197,9 +191,9 @@ def test_read_model_detects_formats(tmp_path: Path, tiny: Path) -> None:
     cloud = write_ply(tmp_path / "c.ply", np.eye(3))
     assert detect_format(cloud) == "ply"
     assert read_model(cloud).format == "ply" and read_model(tiny).format == "colmap"
-    if (SHARED / OPENSFM).exists():
-        assert detect_format((SHARED / OPENSFM).parent) == "opensfm"
-        assert len(read_model((SHARED / OPENSFM).parent).points) == 1702
+    if (SHARED_DATA / OPENSFM).exists():
+        assert detect_format((SHARED_DATA / OPENSFM).parent) == "opensfm"
+        assert len(read_model((SHARED_DATA / OPENSFM).parent).points) == 1702
     with pytest.raises(DatasetError, match="cannot tell the model format"):
         detect_format(write_ply(tmp_path / "model.abc", np.eye(3)))
 

@@ -13,7 +13,7 @@ from regbench.datasets.stanford import StanfordDataset, quaternion_to_rotation
 from regbench.errors import DatasetError, PairLoadError
 from regbench.geometry import invert, make_transform, transform_points
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+from ..conftest import shared
 
 RNG = np.random.default_rng(5)
 BASE = RNG.uniform(-0.05, 0.05, size=(300, 3))  # the object, in the conf's reference frame (metres)
@@ -24,13 +24,6 @@ CONF = {
     "s2.ply": (np.array([0.01, 0.02, 0.0]), Rotation.from_euler("xz", [20, -60], degrees=True).as_quat()),
     "gone.ply": (np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])),
 }
-
-
-def shared(rel: str) -> Path:
-    path = SHARED / rel
-    if not path.exists():
-        pytest.skip(f"shared data {rel} not present (expected under {SHARED})")
-    return path
 
 
 def pose_ref(name: str) -> np.ndarray:

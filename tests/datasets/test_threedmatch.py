@@ -12,7 +12,8 @@ from regbench.datasets.threedmatch import ThreeDMatchDataset
 from regbench.errors import DatasetError, PairLoadError
 from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+from ..conftest import shared
+
 REDKITCHEN = "3dmatch-redkitchen-predator"
 
 #: T_21←34 as MANIFEST §7 quotes it (the 3DLoMatch block; the staged 3DMatch gt.log does not hold this pair).
@@ -34,13 +35,6 @@ POSES = {
     )
     for k in range(6)
 }
-
-
-def shared(rel: str) -> Path:
-    path = SHARED / rel
-    if not path.exists():
-        pytest.skip(f"shared data {rel} not present (expected under {SHARED})")
-    return path
 
 
 def log_text(blocks: list[tuple[int, int, np.ndarray]], rows: int = 4) -> str:
