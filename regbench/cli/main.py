@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         app(args=args, prog_name="regbench", standalone_mode=False)
     except RunInterrupted as exc:
         err.print(f"[yellow]{exc.message}[/yellow]", highlight=False)
-        err.print(f"continue with: [bold]regbench run --resume {exc.run_dir}[/bold]", highlight=False)
+        err.print(f"continue with: [bold]{_escape(exc.resume_command)}[/bold]", highlight=False)
         return 130
     except RegbenchError as exc:
         hint = f" [dim](hint: {exc.hint})[/dim]" if exc.hint else ""

@@ -9,6 +9,10 @@ import typer
 
 HELP = """Re-render the summary of one or more run folders from their stores.
 
+A run that is not complete (interrupted, crashed, capped, killed) is said so above the table, with its
+jobs planned vs recorded and the --resume command that continues it. A folder without run.json needs
+--success (its criterion is unknown).
+
 Success is re-derived from the stored errors, so a run can be re-scored under another preset without
 re-running. Several runs are put side by side (a `run` column). For a sweep folder the breakdown
 table is re-derived too (and, with --out, breakdown.csv, curves.csv and plots/ are written there); a
@@ -48,6 +52,10 @@ def report_command(
     from regbench.harness.sweep_run import is_sweep_folder, rescore_sweep
 
     text, summary = api.report(runs, success=success, fmt=fmt or "md")
+    for run in runs:  # on top of the table, on stderr so that --format output stays one table
+        state = api.run_state(run) if (run / "run.json").is_file() else None
+        if state:
+            err.print(f"[yellow]{_escape(state)}[/yellow]", highlight=False)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         for name, render in RENDERERS.items():
@@ -69,3 +77,9 @@ def report_command(
                 + "` runs the magnitudes they need",
                 highlight=False,
             )
+
+
+def _escape(text: str) -> str:
+    from rich.markup import escape
+
+    return escape(text)

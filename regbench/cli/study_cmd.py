@@ -12,11 +12,13 @@ HELP = """Run a study (several runs plus paper-style tables) from a TOML file.
 
 Each run becomes an ordinary run folder inside the study folder (so `regbench report` and
 `regbench run --resume` work on it); the tables are written to `tables/` as CSV, Markdown and LaTeX.
+--resume STUDY_DIR continues an interrupted study: complete runs are kept, unfinished ones continued.
 
 [bold]Examples[/bold]
 
   regbench study studies/tof.toml --quick
   regbench study studies/tof.toml --out paper-results
+  regbench study studies/tof.toml --quick --resume results/latest  # continue an interrupted study
 """
 
 
@@ -24,6 +26,9 @@ def study_command(
     file: Annotated[Path, typer.Argument(help="The study file (studies/*.toml).", show_default=False)],
     quick: Annotated[bool, typer.Option(help="Use each run's small 'quick' profile.")] = False,
     out: Annotated[Path, typer.Option(help="Root folder of the study folder.")] = Path("results"),
+    resume: Annotated[
+        Path | None, typer.Option(help="Continue this study folder (same FILE and --quick).")
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or chatter.")] = False,
 ) -> None:
     from regbench.cli.main import err
@@ -41,7 +46,18 @@ def study_command(
         finally:
             progress.stop()
 
-    result = run_study(file, quick=quick, out_root=out, argv=sys.argv, run_one=run_one)
+    def resume_one(run_dir: Path, **kwargs: Any) -> Any:
+        progress = Progress(quiet)
+        if not quiet:
+            err.print(f"[bold]resume {run_dir.name}[/bold]", highlight=False)
+        try:
+            return api.resume(run_dir, on_start=progress.start, on_record=progress.advance, **kwargs)
+        finally:
+            progress.stop()
+
+    result = run_study(
+        file, quick=quick, out_root=out, argv=sys.argv, run_one=run_one, resume_one=resume_one, resume=resume
+    )
     for text in result.tables.values():
         stdout.file.write(text + "\n")
     if not quiet:

@@ -13,7 +13,8 @@ HELP = """Sweep a perturbation until each registrar stops succeeding, and report
 Per axis (--axes rx,ry,rz,tx,ty,tz, both signs) or per quantity (--vary rotation|translation|noise|
 outliers|points|overlap): a coarse doubling grid with early stop, then 6 bisection steps at the 50%
 success crossing, over K pairs × S repeats per magnitude. Writes breakdown.csv, curves.csv and plots/
-into the run folder; --resume continues (or re-plans under another --success).
+into the run folder; --resume continues (or re-plans under another --success, or goes on under a
+larger --max-jobs).
 
 [bold]Examples[/bold]
 
@@ -75,22 +76,36 @@ def sweep_command(
         progress.begin(n, f"round {k}: {n} jobs")
 
     if resume is not None:
-        others = [
-            n
-            for n, v in (
-                ("--methods", methods),
-                ("--dataset", dataset),
-                ("--axes", axes),
-                ("--vary", vary),
-                ("--pairs", pairs),
-                ("--points", points),
-            )
-            if v is not None
-        ]
+        saved = {
+            "--methods": methods,
+            "--dataset": dataset,
+            "--axes": axes,
+            "--vary": vary,
+            "--pairs": pairs,
+            "--points": points,
+            "--repeats": repeats,
+            "--normalize": normalize,
+            "--config": config,
+            "--threads": threads,
+            "--label": label,
+        }
+        others = [flag for flag, value in saved.items() if value is not None]
         if others:
             raise ConfigError(f"--resume takes the sweep's saved settings; drop {', '.join(others)}")
+        changing = [flag for flag, value in (("--seed", seed), ("--param", param)) if value is not None]
+        if changing:
+            raise ConfigError(
+                f"--resume: {' and '.join(changing)} would change the records of the jobs already run, "
+                "so the resumed sweep would mix records; drop them",
+                hint="start a new sweep to change them (--max-jobs and --success may change on --resume)",
+            )
         result = resume_sweep(
-            resume, success=success, argv=sys.argv, on_round=on_round, on_record=progress.advance
+            resume,
+            success=success,
+            max_jobs=max_jobs,
+            argv=sys.argv,
+            on_round=on_round,
+            on_record=progress.advance,
         )
     else:
         vary_list = split_list(vary)

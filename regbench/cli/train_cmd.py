@@ -117,8 +117,10 @@ def train_command(
             text = stage if loss != loss else f"{stage} loss {loss:.4g}"  # NaN while loading
             bar.bar.update(bar.task, completed=done, description=text)
 
-    outcome = train(spec, on_progress)
-    bar.stop()
+    try:  # Ctrl-C: train() keeps the last finished epoch and raises RunInterrupted with the --resume command
+        outcome = train(spec, on_progress)
+    finally:
+        bar.stop()
     card = outcome.card
     new_splits = {int(x["epochs"][0]): x for x in card["sessions"] if x.get("new_validation_split")}
     for h in card["history"]:

@@ -16,50 +16,33 @@ from typing import Any
 import pandas as pd
 
 from regbench import __version__
-from regbench.errors import ConfigError, RegbenchError
+from regbench.errors import ConfigError
+from regbench.harness.execute import Outcome, execute
+from regbench.harness.plan import Job, PreparedRun, prepare, setup_registrars
 from regbench.harness.provenance import git_commit, machine, package_versions
 from regbench.harness.render import RENDERERS
-from regbench.harness.runfolder import (
-    STORE,
-    attach_run_log,
-    create_run_dir,
-    detach_run_log,
-    read_run_json,
-    update_latest,
-    utc_now,
-    write_run_json,
-)
-from regbench.harness.runner import Job, Outcome, PreparedRun, execute, prepare, setup_registrars
+from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now
 from regbench.harness.runspec import RunSpec
+from regbench.harness.session import (
+    RunInterrupted,
+    RunLock,
+    RunSession,
+    UnexpectedError,
+    check_resumable,
+    lock_holder,
+)
 from regbench.harness.store import SCHEMA_VERSION, RecordStore
 from regbench.harness.summaries import combine_runs, load_run, summarize, wide_table
 from regbench.success import SuccessCriterion, parse_success
 from regbench.types import Record
+
+__all__ = ["RunInterrupted", "RunResult", "UnexpectedError", "report", "resume", "run", "run_state"]
 
 log = logging.getLogger("regbench")
 
 #: Called once before the first job with (prepared run, number of jobs to run) and after each record.
 StartCallback = Callable[[PreparedRun, int], None]
 RecordCallback = Callable[[Job, Record], None]
-
-
-class RunInterrupted(RegbenchError):
-    """Ctrl-C during a run: every finished job is in the store; ``resume`` continues it."""
-
-    def __init__(self, run_dir: Path) -> None:
-        super().__init__(
-            f"interrupted: the records written so far are in {run_dir}",
-            hint=f"continue with: regbench run --resume {run_dir}",
-        )
-        self.run_dir = run_dir
-
-
-class UnexpectedError(Exception):
-    """A bug: carries the run folder whose run.log holds the traceback."""
-
-    def __init__(self, exc: BaseException, run_dir: Path) -> None:
-        super().__init__(f"{type(exc).__name__}: {exc}")
-        self.run_dir = run_dir
 
 
 @dataclass
@@ -79,16 +62,18 @@ def run(
     argv: Sequence[str] | None = None,
     on_start: StartCallback | None = None,
     on_record: RecordCallback | None = None,
+    run_dir: Path | None = None,
     **fields: Any,
 ) -> RunResult:
-    """Run a spec (or RunSpec fields given as keywords) into a fresh run folder under ``out_root``.
+    """Run a spec (or RunSpec fields given as keywords) into a fresh run folder under ``out_root`` (or
+    into ``run_dir``, an empty folder made by the caller, e.g. a study).
 
     Everything is validated before the folder is made, so a bad flag leaves nothing behind.
     """
     spec = spec or RunSpec(**fields)
     prepared = prepare(spec)
     setup_times = setup_registrars(prepared)  # a setup failure leaves no run folder behind
-    run_dir = create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
+    run_dir = run_dir or create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
     info = run_info(prepared, argv)
     return _execute_in(run_dir, prepared, info, setup_times, on_start=on_start, on_record=on_record)
 
@@ -100,48 +85,25 @@ def resume(
     on_start: StartCallback | None = None,
     on_record: RecordCallback | None = None,
 ) -> RunResult:
-    """Continue an interrupted run: the same spec, only the jobs missing from its store."""
+    """Continue an interrupted run: the same spec, only the jobs missing from its store.
+
+    The folder is locked first, so a second resume of the same folder refuses at once.
+    """
     run_dir = Path(run_dir)
     info = read_run_json(run_dir)
-    if not (run_dir / STORE).is_file():
-        raise ConfigError(f"{run_dir}: {STORE} is missing, nothing to resume")
-    if info.get("schema_version") != SCHEMA_VERSION:
-        raise ConfigError(
-            f"{run_dir}: schema version {info.get('schema_version')}, expected {SCHEMA_VERSION}"
-        )
-    prepared = prepare(RunSpec.from_dict(info["spec"]))
-    _check_resumable(run_dir, prepared, info)
-    setup_times = setup_registrars(prepared)
+    lock = RunLock(run_dir)
+    try:
+        info = read_run_json(run_dir)  # as the last writer left it
+        prepared = prepare(RunSpec.from_dict(info["spec"]))
+        check_resumable(run_dir, prepared, info, cells=True)
+        setup_times = setup_registrars(prepared)
+    except BaseException:
+        lock.release()
+        raise
     info.setdefault("resumes", []).append({"argv": list(argv or sys.argv), "at": utc_now()})
-    return _execute_in(run_dir, prepared, info, setup_times, on_start=on_start, on_record=on_record)
-
-
-def _check_resumable(run_dir: Path, prepared: PreparedRun, info: dict[str, Any]) -> None:
-    """Refuse to mix records made under different inputs, registrar params or perturbation cells."""
-    changed = []
-    if prepared.input_hash != info["dataset"]["input_hash"]:
-        changed.append("the dataset's inputs (input hash)")
-    if _as_json(prepared.registrar_params()) != _as_json(info.get("registrars")):
-        changed.append("the registrars' parameters")
-    if [c.canonical() for c in prepared.cells] != info.get("cells"):
-        changed.append("the perturbation cells")
-    if changed:
-        raise ConfigError(
-            f"{run_dir}: {' and '.join(changed)} changed since the run started, so resuming would mix "
-            "records",
-            hint="start a new run instead of resuming",
-        )
-    if info.get("regbench_version") != __version__:
-        log.warning(
-            "%s was started with regbench %s, resumed with %s",
-            run_dir,
-            info.get("regbench_version"),
-            __version__,
-        )
-
-
-def _as_json(value: Any) -> str:
-    return json.dumps(value, sort_keys=True, default=str)
+    return _execute_in(
+        run_dir, prepared, info, setup_times, on_start=on_start, on_record=on_record, lock=lock
+    )
 
 
 def run_info(prepared: PreparedRun, argv: Sequence[str] | None) -> dict[str, Any]:
@@ -171,6 +133,10 @@ def run_info(prepared: PreparedRun, argv: Sequence[str] | None) -> dict[str, Any
     }
 
 
+def resume_command(run_dir: Path) -> str:
+    return f"regbench run --resume {run_dir}"
+
+
 def _execute_in(
     run_dir: Path,
     prepared: PreparedRun,
@@ -179,44 +145,20 @@ def _execute_in(
     *,
     on_start: StartCallback | None,
     on_record: RecordCallback | None,
+    lock: RunLock | None = None,
 ) -> RunResult:
-    handler = attach_run_log(run_dir)
-    info["status"] = "running"
-    write_run_json(run_dir, info)
-    store = RecordStore(run_dir / STORE)
-    try:
+    def exports(session: RunSession) -> None:
+        _finish(run_dir, session.store, prepared.criterion)
+
+    session = RunSession(run_dir, info, resume_command=resume_command(run_dir), exports=exports, lock=lock)
+    with session:
+        store = session.store
         log.info("run %s: %d jobs, %d already recorded", run_dir.name, len(prepared.jobs), len(store))
         done = store.keys()
-        todo = sum(job.key not in done for job in prepared.jobs)
         if on_start:
-            on_start(prepared, todo)
-        try:
-            outcome = execute(prepared, store, setup_times=setup_times, on_record=on_record)
-        except KeyboardInterrupt:
-            log.warning("interrupted; %d records in the store", len(store))
-            info["status"] = "interrupted"
-            raise RunInterrupted(run_dir) from None
-        info["status"] = "complete"
+            on_start(prepared, sum(job.key not in done for job in prepared.jobs))
+        outcome = execute(prepared, store, setup_times=setup_times, on_record=on_record, stop=session.stop)
         return RunResult(run_dir, outcome, *_finish(run_dir, store, prepared.criterion))
-    except RegbenchError:
-        info["status"] = "failed"
-        raise
-    except Exception as exc:
-        log.exception("unexpected error")
-        info["status"] = "crashed"
-        raise UnexpectedError(exc, run_dir) from exc
-    finally:
-        if info["status"] != "complete":
-            try:  # exports of what was recorded; the store itself is already safe
-                _finish(run_dir, store, prepared.criterion)
-            except Exception:
-                log.exception("could not export the records of %s", run_dir)
-        info["ended"] = utc_now()
-        info["n_records"] = len(store)
-        write_run_json(run_dir, info)
-        store.close()
-        update_latest(run_dir)
-        detach_run_log(handler)
 
 
 def _finish(
@@ -262,6 +204,13 @@ def report(
         raise ConfigError("no run folders given", hint="e.g. regbench report results/latest")
     runs = [load_run(Path(d)) for d in run_dirs]
     if success is None:
+        unknown = [str(r.run_dir) for r in runs if not r.info]
+        if unknown:
+            raise ConfigError(
+                f"{unknown[0]}: run.json is missing, so the success criterion the run was scored under "
+                "is unknown",
+                hint="pass --success PRESET or rules, e.g. --success synthetic",
+            )
         own = {_run_success(r.info) for r in runs}
         if len(own) > 1:
             raise ConfigError(
@@ -281,3 +230,38 @@ def report(
 def _run_success(info: dict[str, Any]) -> str:
     """The success spec a run was scored under (its flag, else its dataset's default)."""
     return str(info.get("success_spec") or "synthetic")
+
+
+def run_state(run_dir: Path | str) -> str | None:
+    """One line saying how a run folder that is not complete stands (None when it is complete).
+
+    Jobs planned vs recorded (a sweep plans as it goes: recorded and left out), and the command that
+    continues it; a folder whose run.json still says ``running`` is either being written now (its lock
+    is held) or was left by a process that ended without closing it (killed).
+    """
+    run_dir = Path(run_dir)
+    info = read_run_json(run_dir)
+    status = info.get("status", "complete")
+    if status == "complete":
+        return None
+    with RecordStore(run_dir / "records.sqlite") as store:
+        recorded = len(store)
+    kind = "sweep" if "sweep" in info else "run"
+    if kind == "sweep":
+        counts = f"{recorded} jobs recorded so far (a sweep plans its rounds from them)"
+        if status == "capped":
+            counts = f"{recorded} jobs recorded, {info.get('left_out_jobs', '?')} planned jobs left out"
+    else:
+        counts = f"{recorded} of {info.get('n_jobs', '?')} planned jobs recorded"
+    command = f"regbench {kind} --resume {run_dir}"
+    if status == "capped":
+        cap = info["sweep"].get("max_jobs")
+        return f"capped: --max-jobs {cap} reached; {counts}; continue with: {command} --max-jobs N"
+    if status == "running":
+        pid = lock_holder(run_dir)
+        if pid is not None:
+            return f"running: being written by regbench process {pid or '?'} now; {counts}"
+        status = "stopped (its process ended without closing it, e.g. killed)"
+    elif status == "crashed":
+        status += f" (the traceback is in {run_dir / 'run.log'})"
+    return f"incomplete run, {status}: {counts}; continue with: {command}"

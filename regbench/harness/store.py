@@ -72,6 +72,11 @@ def _json_default(value: Any) -> Any:
     return str(value)
 
 
+def _number(value: Any) -> Any:
+    """A numpy scalar as the Python number it holds (anything else unchanged)."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
 def encode_matrix(T: np.ndarray | None) -> str | None:
     """A 4×4 matrix as JSON (16 numbers, row-major); Python's float repr round-trips exactly."""
     return None if T is None else json.dumps(np.asarray(T, dtype=np.float64).ravel().tolist())
@@ -135,13 +140,18 @@ class RecordStore:
             row[name] = encode_matrix(row[name])
         if row["converged"] is not None:
             row["converged"] = int(bool(row["converged"]))
+        # sqlite3 stores a numpy scalar (np.int64(7)) as an 8-byte BLOB: store the number it holds.
+        row = {name: _number(value) for name, value in row.items()}
         names = ", ".join(row) + ", seq"
         marks = ", ".join("?" for _ in row) + ", (SELECT COUNT(*) FROM records)"
         with self._transaction() as db:
             db.execute(f"INSERT INTO records ({names}) VALUES ({marks})", tuple(row.values()))
             db.executemany(
                 "INSERT INTO metrics VALUES (?, ?, ?, ?, ?)",
-                [(record.job_key, m.metric, m.value, m.unit, m.param) for m in record.metrics],
+                [
+                    (record.job_key, m.metric, _number(m.value), m.unit, _number(m.param))
+                    for m in record.metrics
+                ],
             )
 
     def records_frame(self) -> pd.DataFrame:

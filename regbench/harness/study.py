@@ -23,13 +23,16 @@ A study file (``studies/*.toml``) holds::
     stat = "mean"                 # mean | median | p90 | count, over ok records
 
 Each run of a study is an ordinary run folder inside the study folder, so ``regbench report`` and
-``regbench run --resume`` work on it. Tables are rebuilt from the stores, never from memory.
+``regbench run --resume`` work on it. Tables are rebuilt from the stores, never from memory. The study
+folder's run.json keeps its status like a run's (``interrupted``, ``crashed`` …), and
+``regbench study FILE --resume STUDY_DIR`` continues it: complete runs are kept, the others continued.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,8 +40,9 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
-from regbench.harness.runfolder import create_run_dir, update_latest, utc_now, write_run_json
+from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now, write_run_json
 from regbench.harness.runspec import RunSpec, config_fields, read_toml
+from regbench.harness.session import RunLock, RunSession
 from regbench.harness.summaries import load_run, wide_table
 from regbench.harness.sweep_run import SweepSpec
 from regbench.metrics import METRICS
@@ -122,6 +126,7 @@ def load_study(path: Path, *, quick: bool = False) -> Study:
             )
         if spec.stat not in _STATS:
             raise ConfigError(f"study {path}: table {spec.name!r}: stat must be one of {', '.join(_STATS)}")
+        _check_table(spec, path)
         tables.append(spec)
     return Study(
         str(data.get("name", path.stem)), str(data.get("description", "")), runs, tables, path, sweeps
@@ -129,6 +134,60 @@ def load_study(path: Path, *, quick: bool = False) -> Study:
 
 
 _SWEEP_KEYS = {"axes", "vary", "point_counts", "max_jobs"}
+#: The columns of a sweep's breakdown.csv (regbench.harness.sweep.breakdown_rows), numeric ones apart.
+_BREAKDOWN_COLUMNS = {"registrar", "axis", "sign", "unit", "finished", "monotone", "first_failure_per_pair"}
+_BREAKDOWN_VALUES = {"breakdown", "n_magnitudes", "first_failure_median", "first_failure_iqr"}
+#: Numeric record columns a run table may aggregate besides the metrics.
+_RECORD_VALUES = {
+    "time_setup_s",
+    "time_register_s",
+    "time_preprocess_s",
+    "iterations",
+    "converged",
+    "n_source",
+    "n_target",
+    "scale",
+}
+
+
+def _check_table(spec: TableSpec, path: Path) -> None:
+    """What a table names that can be checked before any run: its values (metrics, ``name@param``, or
+    numeric record columns) and, for a sweep table, every column (breakdown.csv's are fixed). A run
+    table's rows and columns may name a dataset's meta keys, known only from its records."""
+    where = f"study {path}: table {spec.name!r}"
+    if not spec.values:
+        raise ConfigError(f"{where}: values is empty", hint='e.g. values = ["rre_deg"]')
+    if spec.sweep:
+        bad = [
+            c
+            for c in [*spec.rows, *spec.columns, *spec.where]
+            if c not in _BREAKDOWN_COLUMNS | _BREAKDOWN_VALUES
+        ]
+        bad += [v for v in spec.values if v not in _BREAKDOWN_VALUES]
+        if bad:
+            raise ConfigError(
+                f"{where}: no breakdown column {', '.join(map(repr, bad))}",
+                hint=f"values: {', '.join(sorted(_BREAKDOWN_VALUES))}; rows/columns: "
+                f"{', '.join(sorted(_BREAKDOWN_COLUMNS))}",
+            )
+        return
+    for value in spec.values:
+        name, at, param = value.partition("@")
+        ok = value in _RECORD_VALUES or (name in METRICS and (not at or _is_number(param)))
+        if not ok:
+            raise ConfigError(
+                f"{where}: value {value!r} is neither a metric (NAME or NAME@PARAM) nor a numeric record "
+                "column",
+                hint=f"metrics: {', '.join(METRICS)}; columns: {', '.join(sorted(_RECORD_VALUES))}",
+            )
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _entries(
@@ -290,53 +349,116 @@ def run_study(
     out_root: Path | str = "results",
     argv: Sequence[str] | None = None,
     run_one: Callable[..., Any] | None = None,
+    resume_one: Callable[..., Any] | None = None,
+    resume: Path | str | None = None,
 ) -> StudyResult:
     """Run every run of a study into one study folder, then build its tables from the stores.
 
-    Every run is validated (names, params, dataset) before the first job of the first run starts.
-    ``run_one`` is :func:`regbench.harness.api.run` or a caller's wrapper of it (the CLI adds progress bars).
+    Every run and table is validated (names, params, dataset, table values) before the first job of the
+    first run starts. With ``resume`` (a study folder of the same file and profile), complete runs are
+    kept, unfinished ones continued and missing ones started; the tables are then built from all of them.
+    ``run_one`` is :func:`regbench.harness.api.run` or a caller's wrapper of it (the CLI adds progress
+    bars), ``resume_one`` the same for :func:`regbench.harness.api.resume`.
     """
     from regbench.harness import api
-    from regbench.harness.runner import prepare
-    from regbench.harness.sweep_run import run_sweep
+    from regbench.harness.plan import prepare
+    from regbench.harness.sweep_run import resume_sweep, run_sweep
 
     study = load_study(Path(path), quick=quick)
     for spec in [*study.runs.values(), *(s for s, _ in study.sweeps.values())]:
         prepare(spec)  # fails before anything runs or any folder is made
-    study_dir = create_run_dir(Path(out_root), f"study-{study.name}{'-quick' if quick else ''}")
-    info: dict[str, Any] = {
-        "study": study.name,
-        "file": str(study.path),
-        "profile": "quick" if quick else "full",
-        "argv": list(argv or []),
-        "started": utc_now(),
-        "runs": {},
+    wanted = {
+        **{name: {"spec": spec.to_dict()} for name, spec in study.runs.items()},
+        **{name: {"spec": spec.to_dict(), "sweep": asdict(sw)} for name, (spec, sw) in study.sweeps.items()},
     }
-    write_run_json(study_dir, info)
-    run_one = run_one or api.run
+    lock = None
+    if resume is not None:
+        study_dir = Path(resume)
+        info = read_run_json(study_dir)
+        lock = RunLock(study_dir)
+        try:
+            info = read_run_json(study_dir)
+            _check_study_resumable(study_dir, info, study, quick, wanted)
+        except BaseException:
+            lock.release()
+            raise
+        info.setdefault("resumes", []).append({"argv": list(argv or []), "at": utc_now()})
+    else:
+        study_dir = create_run_dir(Path(out_root), f"study-{study.name}{'-quick' if quick else ''}")
+        info = {
+            "study": study.name,
+            "file": str(study.path),
+            "profile": "quick" if quick else "full",
+            "argv": list(argv or []),
+            "started": utc_now(),
+            "specs": wanted,
+            "runs": {},
+        }
+    command = f"regbench study {study.path}{' --quick' if quick else ''} --resume {study_dir}"
+    run_one, resume_one = run_one or api.run, resume_one or api.resume
     run_dirs: dict[str, Path] = {}
-    for name, spec in study.runs.items():
-        result = run_one(spec, out_root=study_dir, argv=argv)
-        run_dirs[name] = result.run_dir
-        info["runs"][name] = result.run_dir.name
-        write_run_json(study_dir, info)
-    for name, (spec, sweep) in study.sweeps.items():
-        result = run_sweep(spec, sweep, out_root=study_dir, argv=argv)
-        run_dirs[name] = result.run_dir
-        info["runs"][name] = result.run_dir.name
-        write_run_json(study_dir, info)
-    tables = {}
-    for spec in study.tables:
-        if spec.sweep:
-            source = pd.read_csv(run_dirs[spec.sweep] / "breakdown.csv").assign(status="ok")
-        else:
-            source = record_table(run_dirs[spec.run])
-        table = build_table(source, spec)
-        write_table(table, spec, study_dir / "tables")
-        tables[spec.name] = table_markdown(table, spec.caption or spec.name)
-    info["ended"] = utc_now()
-    info["tables"] = [t.name for t in study.tables]
-    write_run_json(study_dir, info)
-    (study_dir / "tables.md").write_text("\n".join(tables.values()))
-    update_latest(study_dir)
+    with RunSession(study_dir, info, resume_command=command, with_store=False, lock=lock) as session:
+        jobs = [(name, spec, None) for name, spec in study.runs.items()]
+        jobs += [(name, spec, sweep) for name, (spec, sweep) in study.sweeps.items()]
+        for name, spec, sweep in jobs:
+            session.check_stop()
+            run_dir = study_dir / info["runs"][name] if name in info["runs"] else None
+            status = (
+                read_run_json(run_dir).get("status") if run_dir and (run_dir / "run.json").is_file() else None
+            )
+            if run_dir is not None and status == "complete":
+                run_dirs[name] = run_dir
+                continue
+            if run_dir is None:  # recorded before it starts, so a killed study resumes this very folder
+                run_dir = create_run_dir(study_dir, spec.label or name)
+                info["runs"][name] = run_dir.name
+                write_run_json(study_dir, info)
+            if sweep is None:
+                result = (
+                    resume_one(run_dir, argv=argv) if status else run_one(spec, run_dir=run_dir, argv=argv)
+                )
+            else:
+                result = (
+                    resume_sweep(run_dir, argv=argv)
+                    if status
+                    else run_sweep(spec, sweep, run_dir=run_dir, argv=argv)
+                )
+            run_dirs[name] = result.run_dir
+        tables = {}
+        for spec in study.tables:
+            if spec.sweep:
+                source = pd.read_csv(run_dirs[spec.sweep] / "breakdown.csv").assign(status="ok")
+            else:
+                source = record_table(run_dirs[spec.run])
+            table = build_table(source, spec)
+            write_table(table, spec, study_dir / "tables")
+            tables[spec.name] = table_markdown(table, spec.caption or spec.name)
+        info["tables"] = [t.name for t in study.tables]
+        (study_dir / "tables.md").write_text("\n".join(tables.values()))
     return StudyResult(study_dir, run_dirs, tables)
+
+
+def _check_study_resumable(
+    study_dir: Path, info: dict[str, Any], study: Study, quick: bool, wanted: dict[str, Any]
+) -> None:
+    """Refuse to resume a study folder of another study, profile or run settings (it would mix runs)."""
+    if "study" not in info:
+        raise ConfigError(
+            f"{study_dir} is not a study folder", hint="resume runs with `regbench run --resume`"
+        )
+    profile = "quick" if quick else "full"
+    if info["study"] != study.name or info.get("profile") != profile:
+        raise ConfigError(
+            f"{study_dir} holds study {info['study']!r} ({info.get('profile')} profile), not {study.name!r} "
+            f"({profile})",
+            hint="pass the same study file (and --quick) it was started with",
+        )
+    saved = json.loads(json.dumps(info.get("specs", {}), default=str))
+    now = json.loads(json.dumps(wanted, default=str))
+    changed = sorted(n for n in set(saved) | set(now) if saved.get(n) != now.get(n))
+    if changed:
+        raise ConfigError(
+            f"{study_dir}: the settings of {', '.join(changed)} changed in the study file since the study "
+            "started, so resuming would mix runs",
+            hint="start the study afresh",
+        )

@@ -9,6 +9,7 @@ success criterion adds exactly the jobs that criterion's bisection needs.
 
 from __future__ import annotations
 
+import itertools
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -18,20 +19,13 @@ from typing import Any
 import pandas as pd
 
 from regbench.errors import ConfigError
-from regbench.harness.api import RunInterrupted, run_info, write_records_csv
+from regbench.harness.api import run_info, write_records_csv
+from regbench.harness.execute import execute
+from regbench.harness.plan import Job, PreparedRun, job_key, prepare, setup_registrars
 from regbench.harness.render import RENDERERS
-from regbench.harness.runfolder import (
-    STORE,
-    attach_run_log,
-    create_run_dir,
-    detach_run_log,
-    read_run_json,
-    update_latest,
-    utc_now,
-    write_run_json,
-)
-from regbench.harness.runner import Job, PreparedRun, execute, job_key, prepare, setup_registrars
+from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now
 from regbench.harness.runspec import RunSpec
+from regbench.harness.session import RunLock, RunSession, check_resumable
 from regbench.harness.store import RecordStore
 from regbench.harness.summaries import summarize, wide_table
 from regbench.harness.sweep import (
@@ -88,15 +82,28 @@ def _cell_id(curve: Curve, m: float) -> str:
 
 
 def _proposals(store: RecordStore, prepared: PreparedRun, sweep: SweepSpec) -> list[tuple[str, str]]:
-    """The (label, cell) pairs the plan wants next, given the records so far."""
-    wide = wide_table(store.records_frame(), store.metrics_frame())
+    """The (label, cell) pairs to run next, given the records so far.
+
+    A cell recorded for only some of its pairs × repeats (a sweep killed mid-round) comes first, alone:
+    its rate over fewer pairs is not the rate the plan asked for, so no plan is made from it. Otherwise
+    each curve's next magnitudes, planned from complete cells only — the same plan an uninterrupted sweep
+    makes at this point.
+    """
+    records = store.records_frame()
+    per_cell = len(prepared.dataset.pair_ids()) * prepared.spec.repeats
+    counts = records.groupby(["registrar_label", "cell"]).size() if len(records) else {}
+    complete = {key for key, n in dict(counts).items() if n >= per_cell}
+    partial = [key for key in dict(counts) if key not in complete and key[0] in prepared.registrars]
+    if partial:
+        return sorted(partial)
+    wide = wide_table(records, store.metrics_frame())
     rates = rates_by_cell(success_table(wide, prepared.criterion)) if not wide.empty else {}
     wanted = []
     for label in prepared.registrars:
         for curve in sweep.curves():
             known = {}
             for (lab, cell), rate in rates.items():
-                m = magnitude_of(curve, cell) if lab == label else None
+                m = magnitude_of(curve, cell) if lab == label and (lab, cell) in complete else None
                 if m is not None:
                     known[m] = rate
             state = plan(sweep.grid(curve), known, adaptive=sweep.adaptive(curve))
@@ -122,8 +129,10 @@ def run_sweep(
     argv: Sequence[str] | None = None,
     on_round: RoundCallback | None = None,
     on_record: Callable[..., None] | None = None,
+    run_dir: Path | None = None,
 ) -> SweepResult:
-    """Run a new sweep; everything is validated before the run folder is made."""
+    """Run a new sweep into a fresh folder under ``out_root`` (or into ``run_dir``, an empty folder made
+    by the caller); everything is validated before the run folder is made."""
     spec = replace(spec, perturb=[""])
     sweep.curves()  # validates axes / vary
     if spec.points is None and sweep.point_counts:
@@ -132,7 +141,7 @@ def run_sweep(
     for curve in sweep.curves():
         sweep.grid(curve)
     setup_times = setup_registrars(prepared)
-    run_dir = create_run_dir(Path(out_root), spec.label or f"sweep-{prepared.dataset.name}")
+    run_dir = run_dir or create_run_dir(Path(out_root), spec.label or f"sweep-{prepared.dataset.name}")
     info = run_info(prepared, argv)
     info["sweep"] = asdict(sweep)
     return _loop(run_dir, prepared, sweep, info, setup_times, on_round, on_record)
@@ -142,22 +151,41 @@ def resume_sweep(
     run_dir: Path | str,
     *,
     success: str | None = None,
+    max_jobs: int | None = None,
     argv: Sequence[str] | None = None,
     on_round: RoundCallback | None = None,
     on_record: Callable[..., None] | None = None,
 ) -> SweepResult:
-    """Continue a sweep from its store; ``success`` re-plans under another criterion (adding jobs)."""
+    """Continue a sweep from its store: first the rest of any partly recorded cell, then new rounds.
+
+    ``success`` re-plans under another criterion (adding jobs); ``max_jobs`` replaces the saved cap (e.g.
+    raises it to continue a ``capped`` sweep). The folder is locked before it is read.
+    """
     run_dir = Path(run_dir)
     info = read_run_json(run_dir)
     if "sweep" not in info:
         raise ConfigError(f"{run_dir} is not a sweep folder", hint="resume runs with `regbench run --resume`")
-    spec = RunSpec.from_dict({**info["spec"], **({"success": success} if success else {})})
-    sweep = SweepSpec(**info["sweep"])
-    prepared = prepare(replace(spec, perturb=[""]))
+    lock = RunLock(run_dir)
+    try:
+        info = read_run_json(run_dir)  # as the last writer left it
+        spec = RunSpec.from_dict({**info["spec"], **({"success": success} if success else {})})
+        if max_jobs is not None:
+            info["sweep"]["max_jobs"] = max_jobs
+        sweep = SweepSpec(**info["sweep"])
+        prepared = prepare(replace(spec, perturb=[""]))
+        check_resumable(run_dir, prepared, info, cells=False)
+        setup_times = setup_registrars(prepared)
+    except BaseException:
+        lock.release()
+        raise
     info["spec"] = spec.to_dict()
     info["success"], info["success_spec"] = prepared.criterion.describe(), prepared.criterion.name
     info.setdefault("resumes", []).append({"argv": list(argv or []), "at": utc_now()})
-    return _loop(run_dir, prepared, sweep, info, setup_registrars(prepared), on_round, on_record)
+    return _loop(run_dir, prepared, sweep, info, setup_times, on_round, on_record, lock=lock)
+
+
+def resume_command(run_dir: Path) -> str:
+    return f"regbench sweep --resume {run_dir}"
 
 
 def _loop(
@@ -168,27 +196,46 @@ def _loop(
     setup_times: dict[str, float],
     on_round: RoundCallback | None,
     on_record: Callable[..., None] | None,
+    *,
+    lock: RunLock | None = None,
 ) -> SweepResult:
-    handler = attach_run_log(run_dir)
-    info["status"] = "running"
-    write_run_json(run_dir, info)
-    store = RecordStore(run_dir / STORE)
     cells: dict[str, PerturbationSpec] = {}
     left_out = 0
-    try:
+
+    def exports(session: RunSession) -> None:
+        _outputs(run_dir, session.store, prepared, sweep, left_out)
+
+    def on_close(session: RunSession) -> None:
+        records = session.store.records_frame()
+        info["cells"] = sorted(set(records["cell"])) if len(records) else []
+        info["left_out_jobs"] = left_out
+
+    session = RunSession(
+        run_dir, info, resume_command=resume_command(run_dir), exports=exports, on_close=on_close, lock=lock
+    )
+    with session:
+        store = session.store
         for round_no in range(1, 10_000):
+            session.check_stop()
             wanted = _proposals(store, prepared, sweep)
-            if not wanted:
+            done = store.keys()
+            jobs = [job for job in _jobs(prepared, wanted) if job.key not in done]
+            if not jobs:
+                if wanted:  # e.g. cells whose every pair was skipped: no rate, and nothing left to run
+                    log.warning("sweep: no success rate for %s; their curves stay unfinished", wanted)
                 break
-            jobs = _jobs(prepared, wanted)
             if sweep.max_jobs is not None:
                 room = sweep.max_jobs - len(store)
                 if room < len(jobs):
-                    # Whole magnitudes only: a partly run magnitude would give a rate over fewer pairs.
-                    per_cell = len(prepared.dataset.pair_ids()) * prepared.spec.repeats
-                    keep = max(0, room) // per_cell
-                    left_out = len(jobs) - keep * per_cell
-                    jobs = jobs[: keep * per_cell]
+                    # Whole cells only: a partly run cell would give a rate over fewer pairs.
+                    keep: list[Job] = []
+                    for _, group in itertools.groupby(jobs, key=lambda j: (j.label, j.cell)):
+                        part = list(group)
+                        if len(keep) + len(part) > max(0, room):
+                            break
+                        keep += part
+                    left_out = len(jobs) - len(keep)
+                    jobs = keep
                     if not jobs:
                         break
             for _, cell in wanted:
@@ -196,7 +243,7 @@ def _loop(
             if on_round:
                 on_round(round_no, len(jobs))
             step = replace(prepared, cells=list(cells.values()), jobs=jobs)
-            execute(step, store, setup_times=setup_times, on_record=on_record)
+            execute(step, store, setup_times=setup_times, on_record=on_record, stop=session.stop)
             if left_out:
                 break
         if left_out:
@@ -206,20 +253,8 @@ def _loop(
                 sweep.max_jobs,
                 left_out,
             )
-        info["status"] = "complete" if not left_out else "capped"
+        session.status = "complete" if not left_out else "capped"
         return _outputs(run_dir, store, prepared, sweep, left_out)
-    except KeyboardInterrupt:
-        info["status"] = "interrupted"
-        raise RunInterrupted(run_dir) from None
-    finally:
-        info["ended"] = utc_now()
-        info["n_records"] = len(store)
-        info["cells"] = sorted(set(store.records_frame()["cell"])) if len(store) else []
-        info["left_out_jobs"] = left_out
-        write_run_json(run_dir, info)
-        store.close()
-        update_latest(run_dir)
-        detach_run_log(handler)
 
 
 def _outputs(

@@ -23,7 +23,11 @@ The harness owns the data and the optimisation; the registrar owns the model and
 
 from __future__ import annotations
 
+import json
 import math
+import shlex
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,6 +39,7 @@ import numpy as np
 from regbench.dataset import Dataset
 from regbench.errors import ConfigError
 from regbench.harness.registry import dataset_class
+from regbench.harness.session import RunInterrupted, catch_sigint
 from regbench.harness.specs import resolve
 from regbench.harness.train_card import (
     CONVERGED_POSE_ERROR,
@@ -172,11 +177,52 @@ def _batches(n: int, size: int, order: np.ndarray) -> list[np.ndarray]:
     return [order[k : k + size] for k in range(0, n, size)]
 
 
+def resume_command(spec: TrainSpec) -> str:
+    """The command that continues this training (its own command line with ``--resume``)."""
+    command = spec.command or shlex.join(["regbench", "train", spec.registrar, "--out", str(spec.out)])
+    return command if "--resume" in shlex.split(command) else f"{command} --resume"
+
+
 def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
-    """Train ``spec.registrar`` and write the best checkpoint, its card and loss curve (see module doc)."""
+    """Train ``spec.registrar`` and write the best checkpoint, its card and loss curve (see module doc).
+
+    The first Ctrl-C stops at the next batch: the epoch in progress is dropped, the checkpoint and card
+    of the last finished epoch (epoch 0, the untrained network, at the least) stay as they are, and
+    :class:`~regbench.harness.session.RunInterrupted` carries the ``--resume`` command.
+    """
+    _check_spec(spec)
+    stop = threading.Event()
+    previous_handler = catch_sigint(stop, resume_command(spec))
+
+    def checked(stage: str, done: int, total: int, loss: float) -> None:
+        if stop.is_set():  # every batch and loaded pair reports here: the place to stop between them
+            raise KeyboardInterrupt
+        progress(stage, done, total, loss)
+
+    try:
+        return _train(spec, checked)
+    except KeyboardInterrupt:
+        card = card_path(Path(spec.out))
+        if not card.is_file():
+            raise RunInterrupted(
+                Path(spec.out),
+                spec.command or resume_command(spec).removesuffix(" --resume"),
+                message="interrupted before the first epoch was written: there is nothing to resume",
+            ) from None
+        epoch = json.loads(card.read_text()).get("epochs")
+        raise RunInterrupted(
+            Path(spec.out),
+            resume_command(spec),
+            message=f"interrupted: the checkpoint and card of epoch {epoch} are {spec.out} and {card}",
+        ) from None
+    finally:
+        if previous_handler is not None:
+            signal.signal(signal.SIGINT, previous_handler)
+
+
+def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
     import torch
 
-    _check_spec(spec)
     out = Path(spec.out)
     previous = previous_card(out) if spec.resume else None
     registrar, params = _build(spec, from_checkpoint=spec.resume)
@@ -252,6 +298,10 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
         remeasured,
     )
     card: dict[str, Any] | None = None
+    if len(history) == 1 and previous is None:
+        # Epoch 0 (the untrained network) is a finished epoch too: an interrupted first epoch resumes here.
+        registrar.save_weights(out, card={"epoch": 0, "registrar": registrar.name})
+        card = writer.write(history, best)
     for epoch in range(start_epoch, epochs + 1):
         t0 = time.perf_counter()
         order = job_rng(spec.seed, "order", epoch).permutation(len(train_set))

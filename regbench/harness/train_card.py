@@ -13,15 +13,26 @@ import platform
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from regbench.dataset import Dataset, file_sha256
 from regbench.errors import ConfigError
 from regbench.perturb import PerturbationSpec
 from regbench.registrar import Registrar
 
-if TYPE_CHECKING:
-    from regbench.harness.train import TrainSpec
+
+class TrainSettings(Protocol):
+    """What a card records of a training's settings (:class:`regbench.harness.train.TrainSpec` has it;
+    named here so that the card module does not import the training module that imports it)."""
+
+    command: str
+    train_pairs: int
+    val_pairs: int
+    seed: int
+    dataset_options: dict[str, Any]
+    select: str
+    device: str
+
 
 CARD_VERSION = 1
 #: ‖G·igt − I‖²_F below this counts a validation pair as converged: a pure rotation error θ gives
@@ -61,7 +72,7 @@ class CardWriter:
     """What a training card records that stays fixed during one ``train`` call; :meth:`write` adds the
     history and writes the card (``.card.json``) and the loss curve (``.loss.png``) beside ``out``."""
 
-    spec: TrainSpec
+    spec: TrainSettings
     registrar: Registrar
     params: dict[str, Any]
     dataset: Dataset
@@ -161,7 +172,7 @@ class CardWriter:
 
 
 def validation_split(
-    spec: TrainSpec,
+    spec: TrainSettings,
     dataset: Dataset,
     val_pert: PerturbationSpec,
     params: dict[str, Any],

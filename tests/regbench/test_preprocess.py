@@ -145,7 +145,7 @@ def test_pipelines_in_a_run_multiply_jobs_and_record_mdelta_ro(tmp_path) -> None
 
 
 def test_delta_ro_closed_form_on_a_labelled_cloud() -> None:
-    from regbench.harness.runner import _preprocess
+    from regbench.harness.execute import _preprocess
 
     # 80 object points (label 1) on z = 0, 20 clutter points (label 0) at z = 5: RO_in = 0.2.
     obj = np.c_[np.random.default_rng(3).uniform(0, 1, size=(80, 2)), np.zeros(80)]

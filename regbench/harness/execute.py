@@ -1,160 +1,34 @@
-"""Expands a run spec into jobs with stable keys and executes the ones not yet in the store.
+"""Job execution: runs the jobs of a :class:`~regbench.harness.plan.PreparedRun` not yet in the store.
 
 The harness, not the registrar, measures time, catches failures and validates each output. A registrar
-that raises becomes a ``failed`` record; a pair that cannot be loaded becomes a ``skipped`` record; the run
-goes on either way. Jobs run one at a time in this process (the ``local`` executor); process isolation
-and distributed executors plug in at :func:`execute`.
+that raises or returns something that is not a valid :class:`~regbench.types.Result` becomes a ``failed``
+record; a pair that cannot be loaded, or whose cloud is degenerate (fewer than 3 points, or all points
+equal), becomes a ``skipped`` record; the run goes on either way. Jobs run one at a time in this process
+(the ``local`` executor); process isolation and distributed executors plug in at :func:`execute`.
 """
 
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from regbench.dataset import Dataset
-from regbench.errors import ConfigError, InvalidInputError, PairLoadError, RegbenchError
+from regbench.errors import InvalidInputError, PairLoadError, RegbenchError
 from regbench.geometry import Normalizer, rigid_defect
+from regbench.harness.plan import NORMALIZERS, Job, PreparedRun
 from regbench.harness.preprocess import Pipeline, object_inliers, relative_outliers
-from regbench.harness.registry import dataset_class
-from regbench.harness.runspec import RunSpec
-from regbench.harness.specs import RegistrarSpec, apply_param_overrides, resolve
 from regbench.harness.store import RecordStore
-from regbench.harness.threads import apply_threads
 from regbench.metrics import compute_metrics
-from regbench.perturb import PerturbationSpec, job_rng, subsample
-from regbench.registrar import Registrar
-from regbench.success import SuccessCriterion, parse_success
-from regbench.types import MetricValue, Pair, PointCloud, Record
+from regbench.perturb import job_rng, subsample
+from regbench.types import MetricValue, Pair, PointCloud, Record, Result
 
 log = logging.getLogger("regbench")
-
-
-@dataclass(frozen=True)
-class Job:
-    """One registrar on one pair, cell and repeat. ``key`` is stable across runs of the same spec."""
-
-    key: str
-    label: str
-    pair_id: str
-    cell: str
-    repeat: int
-    preprocess: str = ""
-
-
-@dataclass
-class PreparedRun:
-    """A run spec with every name resolved and every registrar built and checked."""
-
-    spec: RunSpec
-    dataset: Dataset
-    registrars: dict[str, RegistrarSpec]
-    built: dict[str, Registrar]
-    cells: list[PerturbationSpec]
-    pipelines: list[Pipeline]
-    criterion: SuccessCriterion
-    jobs: list[Job]
-    threads: int
-    devices: dict[str, str]
-    input_hash: str
-
-    def registrar_params(self) -> dict[str, Any]:
-        """Label → recorded params, name and kind (for run.json)."""
-        return {
-            label: {"name": spec.name, "kind": spec.kind, "params": spec.params()}
-            for label, spec in self.registrars.items()
-        }
-
-
-def job_key(label: str, dataset: str, pair_id: str, cell: str, repeat: int, preprocess: str = "") -> str:
-    """A stable, readable job key: ``label|dataset|pair|cell|preprocess|r<repeat>``."""
-    return f"{label}|{dataset}|{pair_id}|{cell}|{preprocess}|r{repeat}"
-
-
-def _check_device(device: str) -> None:
-    if device == "cpu":
-        return
-    try:
-        import torch
-    except ImportError:
-        raise ConfigError(f"--device {device}: torch is not installed", hint="use --device cpu") from None
-    if not torch.cuda.is_available():
-        raise ConfigError(f"--device {device}: no CUDA device is available here", hint="use --device cpu")
-
-
-def open_dataset(spec: RunSpec) -> Dataset:
-    """Build the dataset of a spec (DatasetError / ConfigError when it cannot be opened)."""
-    cls = dataset_class(spec.dataset)
-    kwargs: dict[str, Any] = {"pairs": spec.pairs, "points": spec.points, "seed": spec.seed}
-    kwargs.update(spec.dataset_options)
-    if spec.dataset_root is not None:
-        kwargs["root"] = spec.dataset_root
-    try:
-        return cls(**kwargs)
-    except TypeError as exc:
-        raise ConfigError(f"dataset {spec.dataset!r}: {exc}") from exc
-
-
-def prepare(spec: RunSpec) -> PreparedRun:
-    """Resolve and validate everything; any problem raises before a single job runs."""
-    spec.validate()
-    if spec.normalize is not None and spec.normalize not in NORMALIZERS:
-        raise ConfigError(f"--normalize {spec.normalize!r}: unknown", hint=f"one of {', '.join(NORMALIZERS)}")
-    threads = spec.resolved_threads()
-    apply_threads(threads)
-    _check_device(spec.device)
-    labels = list(dict.fromkeys(spec.methods))
-    registrars = {label: resolve(label, spec.variants) for label in labels}
-    apply_param_overrides(registrars, spec.params)
-    built = {label: rs.build() for label, rs in registrars.items()}
-    dataset = open_dataset(spec)
-    perturb = spec.perturb if spec.perturb is not None else [dataset.default_perturbation]
-    cells = [PerturbationSpec.parse(p) for p in (perturb or [""])]
-    criterion = parse_success(spec.success or dataset.default_success)
-    cell_ids = list(dict.fromkeys(c.canonical() for c in cells))
-    if len(cell_ids) != len(cells):
-        raise ConfigError("two --perturb cells are the same after normalisation", hint=", ".join(cell_ids))
-    pipelines = [Pipeline.parse(p) for p in (spec.preprocess or [""])]
-    pre_ids = list(dict.fromkeys(p.canonical() for p in pipelines))
-    if len(pre_ids) != len(pipelines):
-        raise ConfigError(
-            "two --preprocess pipelines are the same after normalisation", hint=", ".join(pre_ids)
-        )
-    jobs = [
-        Job(job_key(label, dataset.name, pid, cell, r, pre), label, pid, cell, r, pre)
-        for pid in dataset.pair_ids()
-        for cell in cell_ids
-        for r in range(spec.repeats)
-        for pre in pre_ids
-        for label in labels
-    ]
-    devices = {
-        label: (spec.device if spec.device.split(":")[0] in reg.info.devices else "cpu")
-        for label, reg in built.items()
-    }
-    return PreparedRun(
-        spec,
-        dataset,
-        registrars,
-        built,
-        cells,
-        pipelines,
-        criterion,
-        jobs,
-        threads,
-        devices,
-        dataset.input_hash(),
-    )
-
 
 ProgressCallback = Callable[[Job, Record], None]
 
@@ -166,23 +40,8 @@ class Outcome:
     written: int = 0
     failed: int = 0
     skipped_pairs: list[str] = field(default_factory=list)
-    interrupted: threading.Event | None = field(default=None, repr=False)
+    stop: threading.Event | None = field(default=None, repr=False)
     warned: set[tuple[Any, ...]] = field(default_factory=set, repr=False)
-
-
-def setup_registrars(prepared: PreparedRun) -> dict[str, float]:
-    """Call each registrar's ``setup`` once, timed apart from registration (seconds per label)."""
-    times = {}
-    for label, registrar in prepared.built.items():
-        t0 = time.perf_counter()
-        try:
-            registrar.setup(prepared.devices[label])
-        except RegbenchError:
-            raise
-        except Exception as exc:
-            raise ConfigError(f"{label}: setup failed: {type(exc).__name__}: {exc}") from exc
-        times[label] = time.perf_counter() - t0
-    return times
 
 
 Group = tuple[str, int, dict[str, list[Job]]]
@@ -205,45 +64,15 @@ def execute(
     *,
     setup_times: dict[str, float],
     on_record: ProgressCallback | None = None,
+    stop: threading.Event | None = None,
 ) -> Outcome:
     """Run every job whose key is not yet in ``store``; write each record as it finishes.
 
-    The first Ctrl-C (SIGINT) stops the run after the job in progress has been recorded, by raising
-    KeyboardInterrupt between jobs; a second one ends the process at once. Either way the store holds every
-    finished job exactly once (one transaction per record).
+    ``stop`` is the run session's Ctrl-C flag (:mod:`regbench.harness.session`): once set, the job in
+    progress is recorded and KeyboardInterrupt is raised between jobs. The store holds every finished job
+    exactly once (one transaction per record), however the process ends.
     """
-    with _interrupt_between_jobs(store.path.parent) as interrupted:
-        return _execute(prepared, store, setup_times, on_record, interrupted)
-
-
-@contextmanager
-def _interrupt_between_jobs(run_dir: Path) -> Iterator[threading.Event]:
-    """Turn the first SIGINT into a flag checked between jobs; a second one kills the process at once.
-
-    Python cannot interrupt native code (Open3D's C++ loops), and a KeyboardInterrupt raised while it
-    returns can crash the process, so the first interrupt waits for the job in progress. The second gets
-    the default action (the process ends there); the store is transactional, so every record written
-    before stays intact and ``--resume`` continues.
-    """
-    flag = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield flag
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        flag.set()
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-        log.warning(
-            "interrupt: stopping after the job in progress (Ctrl-C again to stop now; the records "
-            "written so far are safe, resume with: regbench run --resume %s)",
-            run_dir,
-        )
-
-    previous = signal.signal(signal.SIGINT, handler)
-    try:
-        yield flag
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    return _execute(prepared, store, setup_times, on_record, stop)
 
 
 def _execute(
@@ -251,9 +80,9 @@ def _execute(
     store: RecordStore,
     setup_times: dict[str, float],
     on_record: ProgressCallback | None,
-    interrupted: threading.Event,
+    stop: threading.Event | None,
 ) -> Outcome:
-    outcome = Outcome(interrupted=interrupted)
+    outcome = Outcome(stop=stop)
     cells = {c.canonical(): c for c in prepared.cells}
     pipelines = {p.canonical(): p for p in prepared.pipelines}
     measure_ro = any(prepared.pipelines)
@@ -280,7 +109,8 @@ def _execute(
                     pair = subsample(pair, spec.points, rng=rng)
                 pair = cells[cell].apply(pair, rng)
                 _warn_if_fewer_points(pair, outcome)
-            except RegbenchError as exc:  # e.g. overlap cropping on a pair without GT
+                _check_not_degenerate(pair)
+            except RegbenchError as exc:  # e.g. overlap cropping on a pair without GT, a degenerate cloud
                 log.warning("pair %s, cell %r skipped: %s", pair_id, cell, exc)
                 outcome.skipped_pairs.append(pair_id)
                 for job in (j for jobs in pres.values() for j in jobs):
@@ -294,6 +124,27 @@ def _execute(
                     record = _run_job(prepared, job, ready, taus, setup_times[job.label], extra)
                     _write(store, outcome, record, job, on_record)
     return outcome
+
+
+#: Fewer points than this cannot fix a rigid transform (three non-collinear points are needed).
+MIN_POINTS = 3
+
+
+def _check_not_degenerate(pair: Pair) -> None:
+    """InvalidInputError when a cloud of the pair (as the registrars would get it, before preprocessing)
+    has fewer than ``MIN_POINTS`` points or all its points equal: no registrar can be scored on it, so the
+    pair is skipped rather than counted as every registrar's miss."""
+    for side in ("source", "target"):
+        points = getattr(pair, side).points
+        if len(points) < MIN_POINTS:
+            raise InvalidInputError(
+                f"pair {pair.pair_id}: the {side} cloud is degenerate ({len(points)} point(s), "
+                f"at least {MIN_POINTS} are needed)"
+            )
+        if not np.ptp(points, axis=0).any():
+            raise InvalidInputError(
+                f"pair {pair.pair_id}: the {side} cloud is degenerate (all {len(points)} points are equal)"
+            )
 
 
 def _warn_if_fewer_points(pair: Pair, outcome: Outcome) -> None:
@@ -322,7 +173,7 @@ def _write(
     outcome.failed += record.status == "failed"
     if on_record:
         on_record(job, record)
-    if outcome.interrupted is not None and outcome.interrupted.is_set():
+    if outcome.stop is not None and outcome.stop.is_set():
         raise KeyboardInterrupt
 
 
@@ -395,9 +246,6 @@ def _preprocess(
     return ready, extra
 
 
-NORMALIZERS = {"unit-cube": Normalizer.unit_cube, "unit-sphere": Normalizer.unit_sphere}
-
-
 def _normalized(pair: Pair, name: str) -> tuple[Pair, Normalizer]:
     """The pair in normalised coordinates (one (c, s) from the target for both clouds, GT and init)."""
     norm = NORMALIZERS[name](pair.target.points)
@@ -445,10 +293,7 @@ def _run_job(
     try:
         result = registrar.register(seen.source, seen.target, init=seen.T_init.copy(), rng=rng)
         elapsed = time.perf_counter() - t0
-        T = np.asarray(result.T, dtype=np.float64)
-        defect = rigid_defect(T)
-        if defect is not None:
-            raise InvalidOutputError(f"the estimated transform {defect}")
+        T, fields = _checked_result(result)
         if norm is not None:
             T = norm.denormalize_transform(T)
     except Exception as exc:  # a registrar's bug must not stop the run
@@ -464,19 +309,47 @@ def _run_job(
             time_register_s=elapsed,
             **common,
         )
+    fields["stage_times"] = {
+        **{f"preprocess.{k}": v for k, v in extra.stage_times.items()},
+        **fields["stage_times"],
+    }
     return _base_record(
         prepared,
         job,
         status="ok",
         T_est=T,
-        converged=bool(result.converged),
-        iterations=result.iterations,
         time_register_s=elapsed,
-        stage_times={**{f"preprocess.{k}": v for k, v in extra.stage_times.items()}, **result.stage_times},
-        diagnostics=dict(result.diagnostics),
         metrics=[*compute_metrics(pair, T, taus=taus), *extra.metrics],
+        **fields,
         **common,
     )
+
+
+def _checked_result(result: object) -> tuple[np.ndarray, dict[str, Any]]:
+    """The transform and record fields of a registrar's output; InvalidOutputError (a ``failed``
+    record) when it is not a :class:`Result` with a rigid 4×4 transform and well-typed fields."""
+    if not isinstance(result, Result):
+        raise InvalidOutputError(f"register returned a {type(result).__name__}, not a regbench Result")
+    T = np.asarray(result.T, dtype=np.float64)
+    defect = rigid_defect(T)
+    if defect is not None:
+        raise InvalidOutputError(f"the estimated transform {defect}")
+    iterations = result.iterations
+    if iterations is not None:
+        if isinstance(iterations, bool) or not isinstance(iterations, int | np.integer):
+            raise InvalidOutputError(f"Result.iterations must be a whole number, got {iterations!r}")
+        iterations = int(iterations)
+    for name in ("diagnostics", "stage_times"):
+        if not isinstance(getattr(result, name), dict):
+            raise InvalidOutputError(
+                f"Result.{name} must be a dict, got {type(getattr(result, name)).__name__}"
+            )
+    return T, {
+        "converged": bool(result.converged),
+        "iterations": iterations,
+        "diagnostics": dict(result.diagnostics),
+        "stage_times": dict(result.stage_times),
+    }
 
 
 class InvalidOutputError(RegbenchError):

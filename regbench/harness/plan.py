@@ -1,0 +1,157 @@
+"""Job planning: a run spec becomes a :class:`PreparedRun` (every name resolved, every registrar built,
+the dataset opened) and its list of :class:`Job` with stable keys. Nothing runs here; see
+:mod:`regbench.harness.execute` for that.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from regbench.dataset import Dataset
+from regbench.errors import ConfigError, RegbenchError
+from regbench.geometry import Normalizer
+from regbench.harness.preprocess import Pipeline
+from regbench.harness.registry import dataset_class
+from regbench.harness.runspec import RunSpec
+from regbench.harness.specs import RegistrarSpec, apply_param_overrides, resolve
+from regbench.harness.threads import apply_threads
+from regbench.perturb import PerturbationSpec
+from regbench.registrar import Registrar
+from regbench.success import SuccessCriterion, parse_success
+
+
+@dataclass(frozen=True)
+class Job:
+    """One registrar on one pair, cell and repeat. ``key`` is stable across runs of the same spec."""
+
+    key: str
+    label: str
+    pair_id: str
+    cell: str
+    repeat: int
+    preprocess: str = ""
+
+
+@dataclass
+class PreparedRun:
+    """A run spec with every name resolved and every registrar built and checked."""
+
+    spec: RunSpec
+    dataset: Dataset
+    registrars: dict[str, RegistrarSpec]
+    built: dict[str, Registrar]
+    cells: list[PerturbationSpec]
+    pipelines: list[Pipeline]
+    criterion: SuccessCriterion
+    jobs: list[Job]
+    threads: int
+    devices: dict[str, str]
+    input_hash: str
+
+    def registrar_params(self) -> dict[str, Any]:
+        """Label → recorded params, name and kind (for run.json)."""
+        return {
+            label: {"name": spec.name, "kind": spec.kind, "params": spec.params()}
+            for label, spec in self.registrars.items()
+        }
+
+
+def job_key(label: str, dataset: str, pair_id: str, cell: str, repeat: int, preprocess: str = "") -> str:
+    """A stable, readable job key: ``label|dataset|pair|cell|preprocess|r<repeat>``."""
+    return f"{label}|{dataset}|{pair_id}|{cell}|{preprocess}|r{repeat}"
+
+
+def _check_device(device: str) -> None:
+    if device == "cpu":
+        return
+    try:
+        import torch
+    except ImportError:
+        raise ConfigError(f"--device {device}: torch is not installed", hint="use --device cpu") from None
+    if not torch.cuda.is_available():
+        raise ConfigError(f"--device {device}: no CUDA device is available here", hint="use --device cpu")
+
+
+def open_dataset(spec: RunSpec) -> Dataset:
+    """Build the dataset of a spec (DatasetError / ConfigError when it cannot be opened)."""
+    cls = dataset_class(spec.dataset)
+    kwargs: dict[str, Any] = {"pairs": spec.pairs, "points": spec.points, "seed": spec.seed}
+    kwargs.update(spec.dataset_options)
+    if spec.dataset_root is not None:
+        kwargs["root"] = spec.dataset_root
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"dataset {spec.dataset!r}: {exc}") from exc
+
+
+def prepare(spec: RunSpec) -> PreparedRun:
+    """Resolve and validate everything; any problem raises before a single job runs."""
+    spec.validate()
+    if spec.normalize is not None and spec.normalize not in NORMALIZERS:
+        raise ConfigError(f"--normalize {spec.normalize!r}: unknown", hint=f"one of {', '.join(NORMALIZERS)}")
+    threads = spec.resolved_threads()
+    apply_threads(threads)
+    _check_device(spec.device)
+    labels = list(dict.fromkeys(spec.methods))
+    registrars = {label: resolve(label, spec.variants) for label in labels}
+    apply_param_overrides(registrars, spec.params)
+    built = {label: rs.build() for label, rs in registrars.items()}
+    dataset = open_dataset(spec)
+    perturb = spec.perturb if spec.perturb is not None else [dataset.default_perturbation]
+    cells = [PerturbationSpec.parse(p) for p in (perturb or [""])]
+    criterion = parse_success(spec.success or dataset.default_success)
+    cell_ids = list(dict.fromkeys(c.canonical() for c in cells))
+    if len(cell_ids) != len(cells):
+        raise ConfigError("two --perturb cells are the same after normalisation", hint=", ".join(cell_ids))
+    pipelines = [Pipeline.parse(p) for p in (spec.preprocess or [""])]
+    pre_ids = list(dict.fromkeys(p.canonical() for p in pipelines))
+    if len(pre_ids) != len(pipelines):
+        raise ConfigError(
+            "two --preprocess pipelines are the same after normalisation", hint=", ".join(pre_ids)
+        )
+    jobs = [
+        Job(job_key(label, dataset.name, pid, cell, r, pre), label, pid, cell, r, pre)
+        for pid in dataset.pair_ids()
+        for cell in cell_ids
+        for r in range(spec.repeats)
+        for pre in pre_ids
+        for label in labels
+    ]
+    devices = {
+        label: (spec.device if spec.device.split(":")[0] in reg.info.devices else "cpu")
+        for label, reg in built.items()
+    }
+    return PreparedRun(
+        spec,
+        dataset,
+        registrars,
+        built,
+        cells,
+        pipelines,
+        criterion,
+        jobs,
+        threads,
+        devices,
+        dataset.input_hash(),
+    )
+
+
+def setup_registrars(prepared: PreparedRun) -> dict[str, float]:
+    """Call each registrar's ``setup`` once, timed apart from registration (seconds per label)."""
+    times = {}
+    for label, registrar in prepared.built.items():
+        t0 = time.perf_counter()
+        try:
+            registrar.setup(prepared.devices[label])
+        except RegbenchError:
+            raise
+        except Exception as exc:
+            raise ConfigError(f"{label}: setup failed: {type(exc).__name__}: {exc}") from exc
+        times[label] = time.perf_counter() - t0
+    return times
+
+
+NORMALIZERS = {"unit-cube": Normalizer.unit_cube, "unit-sphere": Normalizer.unit_sphere}
