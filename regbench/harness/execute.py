@@ -26,6 +26,7 @@ from regbench.harness.preprocess import Pipeline, object_inliers, relative_outli
 from regbench.harness.store import RecordStore
 from regbench.metrics import compute_metrics
 from regbench.perturb import job_rng, subsample
+from regbench.registrar import require_registrable
 from regbench.types import MetricValue, Pair, PointCloud, Record, Result
 
 log = logging.getLogger("regbench")
@@ -126,25 +127,17 @@ def _execute(
     return outcome
 
 
-#: Fewer points than this cannot fix a rigid transform (three non-collinear points are needed).
-MIN_POINTS = 3
-
-
 def _check_not_degenerate(pair: Pair) -> None:
-    """InvalidInputError when a cloud of the pair (as the registrars would get it, before preprocessing)
-    has fewer than ``MIN_POINTS`` points or all its points equal: no registrar can be scored on it, so the
-    pair is skipped rather than counted as every registrar's miss."""
+    """InvalidInputError when a cloud of the pair, as the registrars would get it (before preprocessing),
+    is one no rigid registration can use: fewer than 3 points, all points equal, or collinear. No
+    registrar can be scored on it, so the pair is skipped rather than counted as every registrar's miss."""
     for side in ("source", "target"):
-        points = getattr(pair, side).points
-        if len(points) < MIN_POINTS:
+        cloud = getattr(pair, side)
+        if len(cloud) > 1 and not np.ptp(cloud.points, axis=0).any():
             raise InvalidInputError(
-                f"pair {pair.pair_id}: the {side} cloud is degenerate ({len(points)} point(s), "
-                f"at least {MIN_POINTS} are needed)"
+                f"pair {pair.pair_id}: {side}: the cloud is degenerate (all {len(cloud)} points are equal)"
             )
-        if not np.ptp(points, axis=0).any():
-            raise InvalidInputError(
-                f"pair {pair.pair_id}: the {side} cloud is degenerate (all {len(points)} points are equal)"
-            )
+        require_registrable(cloud, f"pair {pair.pair_id}: {side}")
 
 
 def _warn_if_fewer_points(pair: Pair, outcome: Outcome) -> None:

@@ -80,3 +80,36 @@ def test_failed_record_without_transform(tmp_path) -> None:
         )
         row = store.records_frame().iloc[0]
     assert row["status"] == "failed" and row["T_est"] is None and row["error_message"] == "boom"
+
+
+def test_numpy_scalars_are_stored_as_numbers(tmp_path) -> None:
+    """sqlite3 would store np.int64(7) as an 8-byte BLOB (records.csv then showed b'\\x07…')."""
+    rec = make_record(
+        "n",
+        iterations=np.int64(7),
+        converged=np.bool_(True),
+        n_source=np.int32(400),
+        scale=np.float32(0.5),
+        time_register_s=np.float64(0.25),
+        diagnostics={"fitness": np.float32(0.75), "inliers": np.int64(12)},
+        metrics=[
+            MetricValue("rre_deg", np.float32(0.5), "deg"),
+            MetricValue("hit_rate", 1.0, "1", np.float64(0.05)),
+        ],
+    )
+    path = tmp_path / "r.sqlite"
+    with RecordStore(path) as store:
+        store.add(rec)
+        row = store.records_frame().iloc[0]
+    db = sqlite3.connect(path)
+    types = db.execute(
+        "SELECT typeof(iterations), typeof(converged), typeof(n_source), typeof(scale), "
+        "typeof(time_register_s) FROM records"
+    ).fetchone()
+    assert types == ("integer", "integer", "integer", "real", "real")
+    assert set(db.execute("SELECT typeof(value) || typeof(param) FROM metrics")) == {
+        ("realnull",),
+        ("realreal",),
+    }
+    assert row["iterations"] == 7 and row["n_source"] == 400 and row["scale"] == 0.5
+    assert row["diagnostics"] == {"fitness": 0.75, "inliers": 12}
