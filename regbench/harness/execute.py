@@ -9,7 +9,10 @@ equal), becomes a ``skipped`` record; the run goes on either way. Jobs run one a
 
 from __future__ import annotations
 
+import itertools
 import logging
+import os
+import signal
 import threading
 import time
 import traceback
@@ -158,10 +161,18 @@ def _warn_if_fewer_points(pair: Pair, outcome: Outcome) -> None:
             )
 
 
+#: Test-only hook of the kill tests (tests/cli/test_kill_resume.py): when set to N, the process SIGKILLs
+#: itself right after writing its N-th record, so that a kill lands at a chosen moment inside a round.
+KILL_AFTER_ENV = "REGBENCH_TEST_SIGKILL_AFTER_RECORDS"
+_written_here = itertools.count(1)
+
+
 def _write(
     store: RecordStore, outcome: Outcome, record: Record, job: Job, on_record: ProgressCallback | None
 ) -> None:
     store.add(record)
+    if (kill_after := os.environ.get(KILL_AFTER_ENV)) and next(_written_here) >= int(kill_after):
+        os.kill(os.getpid(), signal.SIGKILL)
     outcome.written += 1
     outcome.failed += record.status == "failed"
     if on_record:

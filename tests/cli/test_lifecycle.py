@@ -1,0 +1,97 @@
+"""The run lifecycle through the CLI entry point (in-process: these are about statuses and messages).
+
+A crash is a harness bug, so it is staged by making the record store's ``add`` raise after two records
+(monkeypatched): the run then ends ``crashed`` with the traceback in its own run.log, and resumes.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import pytest
+
+from regbench.cli.main import main
+from regbench.harness.store import RecordStore
+from regbench.harness.summaries import load_run
+
+from .conftest import run_dirs
+
+RUN = ("run", "--methods", "identity", "--pairs", "4", "--points", "300", "--quiet")
+SWEEP = ("sweep", "--methods", "identity", "--vary", "rotation", "--pairs", "2", "--points", "300", "--quiet")
+
+
+def _crash_after_two_records(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls, add = itertools.count(), RecordStore.add
+
+    def failing_add(self: RecordStore, record) -> None:
+        if next(calls) == 2:
+            raise RuntimeError("a stand-in for a harness bug on the store path")
+        add(self, record)
+
+    monkeypatch.setattr(RecordStore, "add", failing_add)
+
+
+def _info(run_dir: Path) -> dict:
+    return json.loads((run_dir / "run.json").read_text())
+
+
+@pytest.mark.parametrize("command", [RUN, SWEEP], ids=["run", "sweep"])
+def test_a_crash_is_crashed_with_its_traceback_in_the_run_log_and_resumes(
+    command: tuple[str, ...], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    _crash_after_two_records(monkeypatch)
+    assert main([*command, "--out", "results"]) == 2
+    (run_dir,) = run_dirs(tmp_path / "results")
+    info = _info(run_dir)
+    assert info["status"] == "crashed" and info["n_records"] == 2 and info["ended"]
+    log = (run_dir / "run.log").read_text()
+    assert "Traceback" in log and "RuntimeError: a stand-in for a harness bug" in log
+    assert f"the traceback is in results/{run_dir.name}/run.log" in capsys.readouterr().err
+    assert not (tmp_path / "regbench-crash.log").exists()  # the traceback is in the run folder
+
+    monkeypatch.undo()
+    assert main(["report", str(run_dir)]) == 0
+    err = capsys.readouterr().err
+    assert "incomplete run, crashed" in err and f"regbench {command[0]} --resume {run_dir}" in err
+    if command is RUN:
+        assert "2 of 4 planned jobs recorded" in err
+    assert main([command[0], "--resume", str(run_dir), "--quiet"]) == 0
+    assert _info(run_dir)["status"] == "complete"
+    keys = load_run(run_dir).records["job_key"]
+    assert (
+        keys.is_unique and len(keys) == _info(run_dir)["n_records"] and (command is SWEEP or len(keys) == 4)
+    )
+
+
+def test_sweep_resume_applies_max_jobs_and_refuses_what_would_change_records(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main([*SWEEP, "--out", "results", "--max-jobs", "6"]) == 0
+    (run_dir,) = run_dirs(tmp_path / "results")
+    assert _info(run_dir)["status"] == "capped" and _info(run_dir)["n_records"] == 6
+    capsys.readouterr()
+    for flags in (["--seed", "9"], ["--param", "identity.x=1"], ["--seed", "9", "--param", "identity.x=1"]):
+        assert main(["sweep", "--resume", str(run_dir), *flags]) == 1
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert "would change the records of the jobs already run" in line and flags[0] in line
+    assert main(["report", str(run_dir)]) == 0
+    assert "capped: --max-jobs 6 reached; 6 jobs recorded" in capsys.readouterr().err
+    assert main(["sweep", "--resume", str(run_dir), "--max-jobs", "10", "--quiet"]) == 0
+    info = _info(run_dir)
+    assert info["n_records"] == 10 and info["sweep"]["max_jobs"] == 10 and info["status"] == "capped"
+
+
+def test_report_without_run_json_needs_success(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main([*RUN, "--out", str(tmp_path / "results")]) == 0
+    (run_dir,) = run_dirs(tmp_path / "results")
+    (run_dir / "run.json").unlink()
+    capsys.readouterr()
+    assert main(["report", str(run_dir)]) == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "run.json is missing" in line and "--success" in line
+    assert main(["report", str(run_dir), "--success", "synthetic", "--format", "csv"]) == 0
+    assert "identity" in capsys.readouterr().out
