@@ -43,7 +43,7 @@ from regbench.errors import ConfigError
 from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now, write_run_json
 from regbench.harness.runspec import RunSpec, config_fields, read_toml
 from regbench.harness.session import RunLock, RunSession
-from regbench.harness.summaries import load_run, wide_table
+from regbench.harness.summaries import SUMMARY_METRICS, load_run, wide_table
 from regbench.harness.sweep_run import SweepSpec
 from regbench.metrics import METRICS
 
@@ -150,6 +150,10 @@ _RECORD_VALUES = {
 }
 
 
+#: Every metric a record can hold: the registration metrics and the preprocessing ones (ro_in, …).
+_METRIC_NAMES = tuple(dict.fromkeys([*METRICS, *SUMMARY_METRICS]))
+
+
 def _check_table(spec: TableSpec, path: Path) -> None:
     """What a table names that can be checked before any run: its values (metrics, ``name@param``, or
     numeric record columns) and, for a sweep table, every column (breakdown.csv's are fixed). A run
@@ -173,12 +177,12 @@ def _check_table(spec: TableSpec, path: Path) -> None:
         return
     for value in spec.values:
         name, at, param = value.partition("@")
-        ok = value in _RECORD_VALUES or (name in METRICS and (not at or _is_number(param)))
+        ok = value in _RECORD_VALUES or (name in _METRIC_NAMES and (not at or _is_number(param)))
         if not ok:
             raise ConfigError(
                 f"{where}: value {value!r} is neither a metric (NAME or NAME@PARAM) nor a numeric record "
                 "column",
-                hint=f"metrics: {', '.join(METRICS)}; columns: {', '.join(sorted(_RECORD_VALUES))}",
+                hint=f"metrics: {', '.join(_METRIC_NAMES)}; columns: {', '.join(sorted(_RECORD_VALUES))}",
             )
 
 

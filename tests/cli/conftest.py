@@ -26,10 +26,13 @@ RunCli = Callable[..., subprocess.CompletedProcess]
 
 @pytest.fixture
 def cli(tmp_path: Path) -> RunCli:
-    """Run ``regbench ARGS`` in ``tmp_path`` (outside the repository); returns the completed process."""
+    """Run ``regbench ARGS`` in ``tmp_path`` (outside the repository); returns the completed process.
+
+    No time limit by default: a busy machine is slow, not wrong (pytest's own timeout, if any, applies).
+    """
 
     def run(
-        *args: str, env: dict[str, str] | None = None, timeout: float = 300
+        *args: str, env: dict[str, str] | None = None, timeout: float | None = None
     ) -> subprocess.CompletedProcess:
         full_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
         full_env["COLUMNS"] = "200"

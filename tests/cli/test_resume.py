@@ -1,7 +1,12 @@
-"""Interrupt a run with SIGINT half way, resume it, and get what an uninterrupted run gets."""
+"""Interrupt a real ``regbench run`` with SIGINT part way, and resume it to what an uninterrupted run gets.
+
+While it runs, its folder is locked: a second writer is refused with one line naming its pid. After the
+interrupt, run.json says ``interrupted`` and ``regbench report`` says what is missing and how to resume.
+"""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sqlite3
@@ -10,25 +15,30 @@ import time
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
+from regbench.cli.main import main
+from regbench.harness.api import run as api_run
+from regbench.harness.runspec import RunSpec
 from regbench.harness.summaries import load_run
 
 from .conftest import regbench_argv, run_dirs
 
+SPEC = RunSpec(methods=["identity", "icp"], pairs=20, points=4000, seed=3, threads=1)
 ARGS = (
     "run",
     "--methods",
     "identity,icp",
     "--pairs",
-    "30",
+    "20",
     "--points",
-    "12000",
+    "4000",
     "--seed",
     "3",
     "--threads",
-    "2",
+    "1",
 )
-N_JOBS = 60
+N_JOBS = 40
 
 
 def count_records(store: Path) -> int:
@@ -47,79 +57,72 @@ def without_times(summary: pd.DataFrame) -> pd.DataFrame:
     return summary.drop(columns=[c for c in summary.columns if c.startswith("time")])
 
 
-def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
-    out_a, out_b = tmp_path / "a", tmp_path / "b"
+def _wait_for_records(out: Path, proc: subprocess.Popen, n: int) -> Path:
+    """The store of the run writing under ``out`` once it holds ``n`` records (the run still going)."""
+    while proc.poll() is None:
+        dirs = run_dirs(out) if out.exists() else []
+        store = dirs[0] / "records.sqlite" if dirs else None
+        if store is not None and store.exists() and count_records(store) >= n:
+            return store
+        time.sleep(0.02)
+    raise AssertionError(f"the run ended before it held {n} records: {proc.stderr.read()}")
+
+
+def test_sigint_then_resume_equals_an_uninterrupted_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "a"
     proc = subprocess.Popen(
-        regbench_argv(*ARGS, "--out", str(out_a)),
+        regbench_argv(*ARGS, "--out", str(out)),
         cwd=tmp_path,
         env=env(),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.monotonic() + 120
-    store = None
-    while time.monotonic() < deadline:
-        dirs = run_dirs(out_a) if out_a.exists() else []
-        store = dirs[0] / "records.sqlite" if dirs else None
-        if store is not None and store.exists() and count_records(store) >= N_JOBS // 3:
-            break
-        time.sleep(0.05)
+    store = _wait_for_records(out, proc, 4)
+    run_dir = store.parent
+    # A second writer of the folder, while the first runs: refused at once, with one line.
+    assert main(["run", "--resume", str(run_dir)]) == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert f"is being written by another regbench process (pid {proc.pid})" in line
+
     assert proc.poll() is None, "the run finished before it could be interrupted"
     proc.send_signal(signal.SIGINT)
-    _, stderr = proc.communicate(timeout=60)
+    _, stderr = proc.communicate()
     assert proc.returncode == 130, stderr
-    run_dir = store.parent
     assert f"regbench run --resume {run_dir}" in stderr
     done = count_records(store)
-    assert N_JOBS // 3 <= done < N_JOBS
+    assert 4 <= done < N_JOBS
+    info = json.loads((run_dir / "run.json").read_text())
+    assert info["status"] == "interrupted" and info["n_records"] == done
+    assert (run_dir / "records.csv").is_file()  # the exports of what was recorded
 
-    res = subprocess.run(
-        regbench_argv("run", "--resume", str(run_dir)),
-        cwd=tmp_path,
-        env=env(),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert res.returncode == 0, res.stderr
-    assert f"{N_JOBS - done} jobs to run" in res.stderr
+    assert main(["report", str(run_dir)]) == 0
+    err = capsys.readouterr().err
+    assert f"incomplete run, interrupted: {done} of {N_JOBS} planned jobs recorded" in err
+    assert f"continue with: regbench run --resume {run_dir}" in err
 
-    full = subprocess.run(
-        regbench_argv(*ARGS, "--out", str(out_b)),
-        cwd=tmp_path,
-        env=env(),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert full.returncode == 0, full.stderr
+    assert main(["run", "--resume", str(run_dir)]) == 0
+    assert f"{N_JOBS - done} jobs to run" in capsys.readouterr().err
+    reference = api_run(SPEC, out_root=tmp_path / "b")
 
-    resumed, reference = load_run(run_dir), load_run(run_dirs(out_b)[0])
+    resumed = load_run(run_dir)
     keys = resumed.records["job_key"]
     assert len(keys) == N_JOBS and keys.is_unique
-    assert set(keys) == set(reference.records["job_key"])
+    assert set(keys) == set(load_run(reference.run_dir).records["job_key"])
     a = without_times(pd.read_csv(run_dir / "summary.csv"))
-    b = without_times(pd.read_csv(run_dirs(out_b)[0] / "summary.csv"))
+    b = without_times(pd.read_csv(reference.run_dir / "summary.csv"))
     pd.testing.assert_frame_equal(a, b, rtol=1e-6, atol=1e-9)
     info = resumed.info
     assert info["status"] == "complete" and len(info["resumes"]) == 1
+    assert main(["report", str(run_dir)]) == 0
+    assert "incomplete" not in capsys.readouterr().err
 
 
-def test_resume_refuses_flags_and_bad_folders(tmp_path: Path) -> None:
-    res = subprocess.run(
-        regbench_argv("run", "--resume", str(tmp_path), "--pairs", "3"),
-        cwd=tmp_path,
-        env=env(),
-        capture_output=True,
-        text=True,
-    )
-    assert res.returncode == 1 and "--pairs" in res.stderr
-    res = subprocess.run(
-        regbench_argv("run", "--resume", str(tmp_path)),
-        cwd=tmp_path,
-        env=env(),
-        capture_output=True,
-        text=True,
-    )
-    assert res.returncode == 1 and "run.json" in res.stderr
+def test_resume_refuses_flags_and_bad_folders(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["run", "--resume", str(tmp_path), "--pairs", "3"]) == 1
+    assert "--pairs" in capsys.readouterr().err
+    assert main(["run", "--resume", str(tmp_path)]) == 1
+    assert "run.json" in capsys.readouterr().err
+    assert not (tmp_path / "run.lock").exists()  # a folder that is no run folder is left as it was

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness.study import load_study
+from regbench.harness.study import load_study, run_study
 
 from .conftest import RunCli, run_dirs
 
@@ -18,7 +18,7 @@ STUDIES = Path(__file__).resolve().parents[2] / "studies"
 
 @pytest.mark.slow
 def test_tof_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
-    res = cli("study", str(STUDIES / "tof.toml"), "--quick", timeout=600)
+    res = cli("study", str(STUDIES / "tof.toml"), "--quick")
     assert res.returncode == 0, res.stderr
     (study_dir,) = run_dirs(tmp_path / "results")
     info = json.loads((study_dir / "run.json").read_text())
@@ -56,6 +56,27 @@ def test_study_file_errors_are_clear(tmp_path: Path) -> None:
         load_study(bad)
 
 
+@pytest.mark.parametrize(
+    "table,message",
+    [
+        ('run = "a"\nrows = ["registrar"]\nvalues = ["rre_degs"]', "value 'rre_degs' is neither a metric"),
+        ('run = "a"\nrows = ["registrar"]\nvalues = ["hit_rate@tight"]', "'hit_rate@tight' is neither"),
+        ('run = "a"\nrows = ["registrar"]', "values is empty"),
+        ('sweep = "s"\nrows = ["registrar"]\nvalues = ["rre_deg"]', "no breakdown column 'rre_deg'"),
+        ('sweep = "s"\nrows = ["method"]\nvalues = ["breakdown"]', "no breakdown column 'method'"),
+    ],
+)
+def test_table_definitions_are_checked_before_any_run(tmp_path: Path, table: str, message: str) -> None:
+    study = tmp_path / "s.toml"
+    study.write_text(
+        '[[runs]]\nname = "a"\nmethods = ["icp"]\n[[sweeps]]\nname = "s"\nmethods = ["icp"]\n'
+        f'vary = ["rotation"]\n[[tables]]\nname = "t"\n{table}\n'
+    )
+    with pytest.raises(ConfigError, match=message):
+        run_study(study, out_root=tmp_path / "results")
+    assert not (tmp_path / "results").exists()  # refused before any folder was made
+
+
 def test_quick_profile_merges_over_the_full_one() -> None:
     full, quick = load_study(STUDIES / "tof.toml"), load_study(STUDIES / "tof.toml", quick=True)
     assert full.runs["registration"].dataset_options["frames_per_setting"] == 5
@@ -66,7 +87,7 @@ def test_quick_profile_merges_over_the_full_one() -> None:
 
 @pytest.mark.slow
 def test_surfside_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
-    res = cli("study", str(STUDIES / "surfside.toml"), "--quick", timeout=600)
+    res = cli("study", str(STUDIES / "surfside.toml"), "--quick")
     assert res.returncode == 0, res.stderr
     (study_dir,) = run_dirs(tmp_path / "results")
     tables = study_dir / "tables"
@@ -138,7 +159,7 @@ def test_user_epochs_through_the_surfside_pipeline(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_learned_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
     """The learned study with the shipped checkpoints, the random control, FMR and ICP (no shared data)."""
-    res = cli("study", str(STUDIES / "learned.toml"), "--quick", timeout=900)
+    res = cli("study", str(STUDIES / "learned.toml"), "--quick")
     assert res.returncode == 0, res.stderr
     (study_dir,) = run_dirs(tmp_path / "results")
     expected = {"icp", "pointnetlk", "pointnetlk@random", "fmr"}
