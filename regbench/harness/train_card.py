@@ -102,7 +102,10 @@ class CardWriter:
         }
         sessions = [*self.sessions, this]
         card = self._card(history, best, self.wall_before + seconds, sessions)
-        card_path(self.out).write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
+        # Atomically: a process killed while writing leaves the previous epoch's card, never half of one.
+        tmp = card_path(self.out).with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
+        tmp.replace(card_path(self.out))
         title = f"regbench train {self.registrar.name}"
         rows = [asdict(h) for h in history]
         plot_training_curves(

@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import shlex
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import pandas as pd
 
-from .conftest import RunCli, run_dirs
+from .conftest import RunCli, regbench_argv, run_dirs
 
 TINY = (
     "--train-pairs", "4", "--val-pairs", "2", "--batch-size", "2",
@@ -88,3 +93,35 @@ def test_train_refuses_what_it_cannot_train(cli: RunCli, tmp_path: Path) -> None
     res = cli("train", "pointnetlk", "--out", "x.pt", "--option", "pointz=3", *TINY[:2])
     assert res.returncode == 1 and "pointz" in res.stderr
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_ctrl_c_mid_epoch_keeps_the_last_finished_epoch_and_its_resume_command_works(tmp_path: Path) -> None:
+    """SIGINT lands inside an epoch (the training stops at its next batch): exit 130, the checkpoint and
+    card on disk are those of the last finished epoch, and the printed --resume command finishes it."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    args = ("train", "pointnetlk", "--out", "net.pt", "--epochs", "6", *TINY)
+    proc = subprocess.Popen(
+        regbench_argv(*args), cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    card_file = tmp_path / "net.card.json"
+    while proc.poll() is None and not card_file.is_file():  # written after epoch 0 (the untrained net)
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate()
+    assert proc.returncode == 130, stderr
+    card = json.loads(card_file.read_text())
+    finished = card["epochs"]
+    assert finished < 6 and [h["epoch"] for h in card["history"]] == list(range(finished + 1))
+    assert card["sha256"] == hashlib.sha256((tmp_path / "net.pt").read_bytes()).hexdigest()
+    assert f"the checkpoint and card of epoch {finished}" in stderr
+    (command,) = [
+        line.split("continue with: ", 1)[1] for line in stderr.splitlines() if "continue with: " in line
+    ]
+    argv = shlex.split(command)
+    assert argv[:2] == ["regbench", "train"] and "--resume" in argv
+
+    res = subprocess.run(regbench_argv(*argv[1:]), cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    resumed = json.loads(card_file.read_text())
+    assert [h["epoch"] for h in resumed["history"]] == list(range(7))
+    assert resumed["history"][: finished + 1] == card["history"]  # the kept epochs, as they were measured
