@@ -301,7 +301,7 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
     if len(history) == 1 and previous is None:
         # Epoch 0 (the untrained network) is a finished epoch too: an interrupted first epoch resumes here.
         registrar.save_weights(out, card={"epoch": 0, "registrar": registrar.name})
-        card = writer.write(history, best)
+        card = writer.write(history, best, plot=False)  # a curve of one point: drawn with the next epoch
     for epoch in range(start_epoch, epochs + 1):
         t0 = time.perf_counter()
         order = job_rng(spec.seed, "order", epoch).permutation(len(train_set))

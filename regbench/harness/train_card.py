@@ -90,7 +90,8 @@ class CardWriter:
     split: dict[str, Any]
     remeasured: dict[str, Any]
 
-    def write(self, history: list[EpochStats], best: dict[str, Any]) -> dict[str, Any]:
+    def write(self, history: list[EpochStats], best: dict[str, Any], *, plot: bool = True) -> dict[str, Any]:
+        """Write the card (and, with ``plot``, the loss curve) of ``history``; returns the card."""
         from regbench.harness.plots import plot_training_curves
 
         seconds = time.perf_counter() - self.started
@@ -106,6 +107,8 @@ class CardWriter:
         tmp = card_path(self.out).with_suffix(".json.tmp")
         tmp.write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
         tmp.replace(card_path(self.out))
+        if not plot:
+            return card
         title = f"regbench train {self.registrar.name}"
         rows = [asdict(h) for h in history]
         plot_training_curves(

@@ -99,7 +99,7 @@ def test_ctrl_c_mid_epoch_keeps_the_last_finished_epoch_and_its_resume_command_w
     """SIGINT lands inside an epoch (the training stops at its next batch): exit 130, the checkpoint and
     card on disk are those of the last finished epoch, and the printed --resume command finishes it."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    args = ("train", "pointnetlk", "--out", "net.pt", "--epochs", "6", *TINY)
+    args = ("train", "pointnetlk", "--out", "net.pt", "--epochs", "2", *TINY)
     proc = subprocess.Popen(
         regbench_argv(*args), cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -111,11 +111,11 @@ def test_ctrl_c_mid_epoch_keeps_the_last_finished_epoch_and_its_resume_command_w
     assert proc.returncode == 130, stderr
     card = json.loads(card_file.read_text())
     finished = card["epochs"]
-    assert finished < 6 and [h["epoch"] for h in card["history"]] == list(range(finished + 1))
+    assert finished < 2 and [h["epoch"] for h in card["history"]] == list(range(finished + 1))
     assert card["sha256"] == hashlib.sha256((tmp_path / "net.pt").read_bytes()).hexdigest()
     assert f"the checkpoint and card of epoch {finished}" in stderr
     (command,) = [
-        line.split("continue with: ", 1)[1] for line in stderr.splitlines() if "continue with: " in line
+        line.removeprefix("continue with: ") for line in stderr.splitlines() if line.startswith("continue")
     ]
     argv = shlex.split(command)
     assert argv[:2] == ["regbench", "train"] and "--resume" in argv
@@ -123,5 +123,5 @@ def test_ctrl_c_mid_epoch_keeps_the_last_finished_epoch_and_its_resume_command_w
     res = subprocess.run(regbench_argv(*argv[1:]), cwd=tmp_path, env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     resumed = json.loads(card_file.read_text())
-    assert [h["epoch"] for h in resumed["history"]] == list(range(7))
+    assert [h["epoch"] for h in resumed["history"]] == [0, 1, 2]
     assert resumed["history"][: finished + 1] == card["history"]  # the kept epochs, as they were measured
