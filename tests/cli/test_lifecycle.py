@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -95,3 +97,28 @@ def test_report_without_run_json_needs_success(tmp_path: Path, capsys: pytest.Ca
     assert "run.json is missing" in line and "--success" in line
     assert main(["report", str(run_dir), "--success", "synthetic", "--format", "csv"]) == 0
     assert "identity" in capsys.readouterr().out
+
+
+def test_ctrl_c_in_a_sweep_round_is_interrupted_with_the_sweep_resume_command(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    """A real SIGINT to this process after the third record (sent from the store path)."""
+    monkeypatch.chdir(tmp_path)
+    calls, add = itertools.count(1), RecordStore.add
+
+    def add_then_ctrl_c(self: RecordStore, record) -> None:
+        add(self, record)
+        if next(calls) == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(RecordStore, "add", add_then_ctrl_c)
+    assert main([*SWEEP, "--out", "results"]) == 130
+    (run_dir,) = run_dirs(tmp_path / "results")
+    err = capsys.readouterr().err
+    assert f"continue with: regbench sweep --resume results/{run_dir.name}" in err
+    assert "regbench run --resume" not in err
+    info = _info(run_dir)
+    assert info["status"] == "interrupted" and info["n_records"] == 3  # the job in progress was recorded
+    monkeypatch.undo()
+    assert main(["sweep", "--resume", str(run_dir), "--quiet"]) == 0
+    assert _info(run_dir)["status"] == "complete"
