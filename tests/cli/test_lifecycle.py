@@ -122,3 +122,35 @@ def test_ctrl_c_in_a_sweep_round_is_interrupted_with_the_sweep_resume_command(
     monkeypatch.undo()
     assert main(["sweep", "--resume", str(run_dir), "--quiet"]) == 0
     assert _info(run_dir)["status"] == "complete"
+
+
+def test_ctrl_c_in_a_study_is_interrupted_in_its_run_json_with_the_study_resume_command(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "s.toml").write_text(
+        'name = "s"\n[[runs]]\nname = "a"\nmethods = ["identity"]\n'
+        '[runs.dataset]\nname = "synthetic"\npairs = 3\npoints = 300\n'
+        '[[tables]]\nname = "t"\nrun = "a"\nrows = ["registrar"]\nvalues = ["rre_deg"]\n'
+    )
+    calls, add = itertools.count(1), RecordStore.add
+
+    def add_then_ctrl_c(self: RecordStore, record) -> None:
+        add(self, record)
+        if next(calls) == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(RecordStore, "add", add_then_ctrl_c)
+    assert main(["study", "s.toml", "--out", "results", "--quiet"]) == 130
+    (study_dir,) = run_dirs(tmp_path / "results")
+    assert (
+        f"continue with: regbench study s.toml --resume results/{study_dir.name}" in capsys.readouterr().err
+    )
+    info = _info(study_dir)
+    assert info["status"] == "interrupted"
+    assert _info(study_dir / info["runs"]["a"])["status"] == "interrupted"
+    monkeypatch.undo()
+    assert main(["study", "s.toml", "--resume", str(study_dir), "--quiet"]) == 0
+    info = _info(study_dir)
+    assert info["status"] == "complete" and (study_dir / "tables" / "t.csv").is_file()
+    assert _info(study_dir / info["runs"]["a"])["n_records"] == 3
