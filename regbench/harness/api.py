@@ -91,6 +91,12 @@ def resume(
     """
     run_dir = Path(run_dir)
     info = read_run_json(run_dir)
+    for kind in ("sweep", "study"):
+        if kind in info:
+            raise ConfigError(
+                f"{run_dir} is a {kind} folder",
+                hint=f"continue it with `regbench {kind} … --resume {run_dir}`",
+            )
     lock = RunLock(run_dir)
     try:
         info = read_run_json(run_dir)  # as the last writer left it

@@ -82,6 +82,8 @@ def test_sweep_resume_applies_max_jobs_and_refuses_what_would_change_records(
         assert "would change the records of the jobs already run" in line and flags[0] in line
     assert main(["report", str(run_dir)]) == 0
     assert "capped: --max-jobs 6 reached; 6 jobs recorded" in capsys.readouterr().err
+    assert main(["run", "--resume", str(run_dir)]) == 1  # the wrong command says which is right
+    assert "is a sweep folder (hint: continue it with `regbench sweep" in capsys.readouterr().err
     assert main(["sweep", "--resume", str(run_dir), "--max-jobs", "10", "--quiet"]) == 0
     info = _info(run_dir)
     assert info["n_records"] == 10 and info["sweep"]["max_jobs"] == 10 and info["status"] == "capped"
@@ -149,7 +151,7 @@ def test_ctrl_c_in_a_study_is_interrupted_in_its_run_json_with_the_study_resume_
     info = _info(study_dir)
     assert info["status"] == "interrupted"
     assert _info(study_dir / info["runs"]["a"])["status"] == "interrupted"
-    monkeypatch.undo()
+    monkeypatch.setattr(RecordStore, "add", add)  # (undo() would also undo the chdir)
     assert main(["study", "s.toml", "--resume", str(study_dir), "--quiet"]) == 0
     info = _info(study_dir)
     assert info["status"] == "complete" and (study_dir / "tables" / "t.csv").is_file()
