@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from regbench.cli.main import main
+from regbench.harness.session import RunLock
 from regbench.harness.store import RecordStore
 from regbench.harness.summaries import load_run
 
@@ -156,3 +157,21 @@ def test_ctrl_c_in_a_study_is_interrupted_in_its_run_json_with_the_study_resume_
     info = _info(study_dir)
     assert info["status"] == "complete" and (study_dir / "tables" / "t.csv").is_file()
     assert _info(study_dir / info["runs"]["a"])["n_records"] == 3
+
+
+def test_report_tells_a_folder_being_written_from_one_left_by_a_killed_process(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    assert main([*RUN, "--out", str(tmp_path / "results")]) == 0
+    (run_dir,) = run_dirs(tmp_path / "results")
+    info = _info(run_dir)
+    (run_dir / "run.json").write_text(json.dumps({**info, "status": "running", "ended": None}))
+    capsys.readouterr()
+    lock = RunLock(run_dir)  # what a live writer holds
+    try:
+        assert main(["report", str(run_dir)]) == 0
+        assert f"running: being written by regbench process {os.getpid()} now" in capsys.readouterr().err
+    finally:
+        lock.release()
+    assert main(["report", str(run_dir)]) == 0
+    assert "stopped (its process ended without closing it, e.g. killed): 4 of 4" in capsys.readouterr().err
