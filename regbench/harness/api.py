@@ -128,6 +128,11 @@ def run_info(prepared: PreparedRun, argv: Sequence[str] | None) -> dict[str, Any
         "repeats": spec.repeats,
         "n_jobs": len(prepared.jobs),
         "threads": prepared.threads,
+        "pinned_cores": (
+            None
+            if prepared.thread_setting is None or prepared.thread_setting.pinned_cores is None
+            else list(prepared.thread_setting.pinned_cores)
+        ),
         "device": spec.device,
         "devices": prepared.devices,
         "packages": package_versions(),

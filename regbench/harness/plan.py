@@ -16,7 +16,7 @@ from regbench.harness.preprocess import Pipeline
 from regbench.harness.registry import dataset_class
 from regbench.harness.runspec import RunSpec
 from regbench.harness.specs import RegistrarSpec, apply_param_overrides, resolve
-from regbench.harness.threads import apply_threads
+from regbench.harness.threads import ThreadSetting, apply_threads
 from regbench.perturb import PerturbationSpec
 from regbench.registrar import Registrar
 from regbench.success import SuccessCriterion, parse_success
@@ -49,6 +49,8 @@ class PreparedRun:
     threads: int
     devices: dict[str, str]
     input_hash: str
+    #: What was put in force for the run's threads (count and pinned cores), recorded in run.json.
+    thread_setting: ThreadSetting | None = None
 
     def registrar_params(self) -> dict[str, Any]:
         """Label → recorded params, name and kind (for run.json)."""
@@ -93,12 +95,15 @@ def prepare(spec: RunSpec) -> PreparedRun:
     if spec.normalize is not None and spec.normalize not in NORMALIZERS:
         raise ConfigError(f"--normalize {spec.normalize!r}: unknown", hint=f"one of {', '.join(NORMALIZERS)}")
     threads = spec.resolved_threads()
-    apply_threads(threads)
+    pin = bool(getattr(spec, "pin_cores", False))
+    apply_threads(threads, pin_cores=pin)  # before the registrars' libraries start their pools
     _check_device(spec.device)
     labels = list(dict.fromkeys(spec.methods))
     registrars = {label: resolve(label, spec.variants) for label in labels}
     apply_param_overrides(registrars, spec.params)
     built = {label: rs.build() for label, rs in registrars.items()}
+    # Building imported Open3D / torch: size the pools they loaded (the pinning is kept as chosen above).
+    thread_setting = apply_threads(threads, pin_cores=pin)
     dataset = open_dataset(spec)
     perturb = spec.perturb if spec.perturb is not None else [dataset.default_perturbation]
     cells = [PerturbationSpec.parse(p) for p in (perturb or [""])]
@@ -136,6 +141,7 @@ def prepare(spec: RunSpec) -> PreparedRun:
         threads,
         devices,
         dataset.input_hash(),
+        thread_setting,
     )
 
 

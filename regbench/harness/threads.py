@@ -37,13 +37,6 @@ class ThreadSetting:
     threads: int
     pinned_cores: tuple[int, ...] | None = None
 
-    def describe(self) -> dict[str, Any]:
-        """The run.json view."""
-        return {
-            "threads": self.threads,
-            "pinned_cores": None if self.pinned_cores is None else list(self.pinned_cores),
-        }
-
 
 def usable_cores() -> list[int]:
     """The cores this process may run on (its affinity set before any pinning), sorted."""
@@ -121,6 +114,8 @@ def _pin(threads: int) -> tuple[int, ...] | None:
         return None
     if _original_affinity is None:
         _original_affinity = set(os.sched_getaffinity(0))
+    if len(_held) == threads:  # already pinned to as many cores as asked: keep them
+        return tuple(sorted(_held))
     _release()
     folder = lock_folder()
     cores = usable_cores()
