@@ -1,0 +1,274 @@
+"""Windowed-pair rasteriser for isotropic 3-D Gaussians, in plain torch (docs/algorithms.md §6.5).
+
+The design is §6.5 "CPU rasteriser design": every Gaussian enumerates the integer pixels of a (2R+1)² window
+around its rounded centre, pairs with α < 1/255 are dropped, the surviving (pixel, Gaussian) pairs are sorted
+by one combined key (pixel, then depth rank), the transmittance comes from a segmented exclusive cumulative sum
+of log(1 − α), and w = α T is scatter-added into colour, depth and silhouette. Everything runs on the device of
+the input tensors (CPU by default; CUDA tensors stay on CUDA).
+
+Differentiability: colour, depth and silhouette are differentiable w.r.t. the means (hence w.r.t. a pose applied
+to them), colours, opacities and radii. The discrete choices (window centre and radius, the α < 1/255 cut, the
+depth order, the T < 1e-4 stop, the z ≤ near cull) are taken on detached values and are constant within a
+call, like the reference CUDA rasteriser; α's clamp at 0.99 has zero gradient where it binds.
+
+Pixel convention: as in :mod:`.gaussians`, pixel (v, u) has its centre at image coordinates (u, v) for integer
+u (column) and v (row); K has zero skew.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from regbench.methods._gs.gaussians import Gaussians
+
+
+@dataclass(frozen=True)
+class RasterSettings:
+    """Rasteriser constants; the defaults are those of the 3DGS rasteriser (docs/algorithms.md §6.5).
+
+    Attributes:
+        near: Gaussians with camera depth z ≤ near (metres) are culled.
+        dilation: px² added to the 2-D covariance (3DGS anti-alias dilation); 0 disables it.
+        exact_ewa: use the exact EWA covariance r₃D² J Jᵀ instead of the isotropic (f̄ r₃D / z)².
+        support: the window radius is R = ⌈support · σ_max⌉ px ...
+        max_radius: ... capped at this many px (bounds the pair count; larger footprints are truncated).
+        alpha_min: pairs with α below this are skipped (they do not attenuate either).
+        alpha_max: α is clamped to at most this.
+        t_min: a pixel stops accumulating before the contribution that would bring T below this.
+    """
+
+    near: float = 0.2
+    dilation: float = 0.3
+    exact_ewa: bool = False
+    support: float = 3.0
+    max_radius: int = 6
+    alpha_min: float = 1.0 / 255.0
+    alpha_max: float = 0.99
+    t_min: float = 1e-4
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Gaussians projected into a pinhole camera.
+
+    Attributes:
+        uv: (N, 2) centres in pixels (u = column, v = row).
+        z: (N,) camera depths in metres.
+        conic: (N, 3) the inverse 2-D covariance (A, B, C) in px⁻²: power = −½ (A dx² + 2B dx dy + C dy²).
+        radius: (N,) int64 window radii in px (detached), 0 for culled Gaussians.
+        valid: (N,) bool, False for culled Gaussians (z ≤ near).
+    """
+
+    uv: torch.Tensor
+    z: torch.Tensor
+    conic: torch.Tensor
+    radius: torch.Tensor
+    valid: torch.Tensor
+
+
+@dataclass(frozen=True)
+class Render:
+    """One rendered view.
+
+    Attributes:
+        color: (H, W, C) Σ c α T (black background).
+        depth: (H, W) Σ z α T in metres, not divided by the silhouette (SplaTAM).
+        silhouette: (H, W) Σ α T in [0, 1].
+        n_pairs: (pixel, Gaussian) pairs that survived the window and α ≥ alpha_min cuts.
+    """
+
+    color: torch.Tensor
+    depth: torch.Tensor
+    silhouette: torch.Tensor
+    n_pairs: int
+
+
+def project(means: torch.Tensor, radii: torch.Tensor, K: torch.Tensor, settings: RasterSettings) -> Projection:
+    """Project (N, 3) camera-frame means with (N,) 3-D stds (metres) through the (3, 3) intrinsics ``K``.
+
+    u = f_x x/z + c_x, v = f_y y/z + c_y. Isotropic: σ² = (f̄ r₃D / z)² + dilation with f̄ = (f_x + f_y)/2.
+    Exact EWA: Σ = r₃D² J Jᵀ + dilation·I with J = [[f_x/z, 0, −f_x x/z²], [0, f_y/z, −f_y y/z²]].
+    """
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    x, y, z = means.unbind(-1)
+    valid = z > settings.near
+    # Culled Gaussians get a harmless depth so that nothing below divides by ~0; they are masked anyway.
+    zs = torch.where(valid, z, torch.ones_like(z))
+    uv = torch.stack((fx * x / zs + cx, fy * y / zs + cy), -1)
+    if settings.exact_ewa:
+        r2 = radii * radii
+        a = r2 * fx * fx * (1 + (x / zs) ** 2) / zs**2 + settings.dilation
+        b = r2 * fx * fy * x * y / zs**4
+        c = r2 * fy * fy * (1 + (y / zs) ** 2) / zs**2 + settings.dilation
+        det = a * c - b * b
+        conic = torch.stack((c / det, -b / det, a / det), -1)
+        mid = 0.5 * (a + c)
+        var_max = mid + torch.sqrt(torch.clamp(mid * mid - det, min=0))
+    else:
+        f_mean = 0.5 * (fx + fy)
+        var = (f_mean * radii / zs) ** 2 + settings.dilation
+        inv = 1 / var
+        conic = torch.stack((inv, torch.zeros_like(inv), inv), -1)
+        var_max = var
+    radius = torch.ceil(settings.support * torch.sqrt(var_max.detach()))
+    radius = torch.clamp(radius, max=settings.max_radius).to(torch.int64)
+    radius = torch.where(valid, radius, torch.zeros_like(radius))
+    return Projection(uv, zs, conic, radius, valid)
+
+
+def window_pairs(
+    uv: torch.Tensor, radius: torch.Tensor, valid: torch.Tensor, H: int, W: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Enumerate the in-image pixels of each valid point's (2R+1)² window around its rounded centre.
+
+    Args:
+        uv: (N, 2) centres in pixels (only their detached values are used).
+        radius: (N,) int64 window radii in px.
+        valid: (N,) bool; invalid points get no pairs.
+        H, W: image size in pixels.
+
+    Returns:
+        (point index, flat pixel index v·W + u), both (M,) int64, grouped by point.
+    """
+    device = uv.device
+    r_max = int(radius[valid].max()) if bool(valid.any()) else 0
+    offsets = torch.arange(-r_max, r_max + 1, device=device)
+    dv, du = torch.meshgrid(offsets, offsets, indexing="ij")
+    du, dv = du.reshape(-1), dv.reshape(-1)
+    # floor(x + ½) rather than torch.round: no half-to-even surprises, the same rule everywhere.
+    centre = torch.floor(uv.detach() + 0.5).to(torch.int64)
+    pu = centre[:, 0:1] + du
+    pv = centre[:, 1:2] + dv
+    r = radius[:, None]
+    keep = (du.abs() <= r) & (dv.abs() <= r) & valid[:, None]
+    keep &= (pu >= 0) & (pu < W) & (pv >= 0) & (pv < H)
+    point, slot = keep.nonzero(as_tuple=True)
+    return point, pv[point, slot] * W + pu[point, slot]
+
+
+def sort_pairs(
+    point: torch.Tensor, pixel: torch.Tensor, z: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Order pairs by (pixel, depth) with one int64 key, pixel · N + depth rank of the point.
+
+    Args:
+        point: (M,) point indices into ``z``.
+        pixel: (M,) flat pixel indices.
+        z: (N,) depths (detached for the ordering; ties are broken by point index).
+
+    Returns:
+        order (M,) (a permutation of the pairs), first (M,) bool marking the first pair of each pixel segment
+        in sorted order, and rank (M,) the position of each sorted pair inside its segment (0 = nearest).
+    """
+    n = z.shape[0]
+    depth_rank = torch.empty(n, dtype=torch.int64, device=z.device)
+    depth_rank[torch.argsort(z.detach(), stable=True)] = torch.arange(n, device=z.device)
+    key = pixel * n + depth_rank[point]
+    order = torch.argsort(key)
+    pixel_sorted = pixel[order]
+    first = torch.ones_like(pixel_sorted, dtype=torch.bool)
+    first[1:] = pixel_sorted[1:] != pixel_sorted[:-1]
+    idx = torch.arange(pixel_sorted.shape[0], device=z.device)
+    seg_start = torch.cummax(torch.where(first, idx, torch.zeros_like(idx)), 0).values
+    return order, first, idx - seg_start
+
+
+@dataclass(frozen=True)
+class Pairs:
+    """The contributing (pixel, Gaussian) pairs of one render, sorted by (pixel, depth).
+
+    Attributes:
+        point: (M,) int64 Gaussian indices.
+        pixel: (M,) int64 flat pixel indices v·W + u.
+        weight: (M,) α T of each pair (differentiable).
+        z: (N,) camera depths of all Gaussians (metres, differentiable).
+        n_pairs: pairs that survived the window and α ≥ alpha_min cuts (before the T < t_min stop).
+    """
+
+    point: torch.Tensor
+    pixel: torch.Tensor
+    weight: torch.Tensor
+    z: torch.Tensor
+    n_pairs: int
+
+
+def splat_pairs(
+    g: Gaussians,
+    K: torch.Tensor,
+    H: int,
+    W: int,
+    T: torch.Tensor | None = None,
+    settings: RasterSettings | None = None,
+) -> Pairs:
+    """The compositing weights α T of every contributing pair; :func:`rasterize` sums them up.
+
+    Arguments as for :func:`rasterize`. Exposed so that tests can check that the discrete pair set does not
+    change under a finite-difference step.
+    """
+    s = settings or RasterSettings()
+    means = g.means if T is None else g.means @ T[:3, :3].transpose(0, 1) + T[:3, 3]
+    proj = project(means, g.radii, K, s)
+    point, pixel = window_pairs(proj.uv, proj.radius, proj.valid, H, W)
+
+    # α of every window pair; offsets from the pixel centre carry the gradient to the projected centre.
+    pu = (pixel % W).to(means.dtype)
+    pv = torch.div(pixel, W, rounding_mode="floor").to(means.dtype)
+    du = pu - proj.uv[point, 0]
+    dv = pv - proj.uv[point, 1]
+    A, B, C = proj.conic[point].unbind(-1)
+    power = -0.5 * (A * du * du + 2 * B * du * dv + C * dv * dv)
+    alpha = torch.clamp(g.opacities[point] * torch.exp(power), max=s.alpha_max)
+    keep = alpha.detach() >= s.alpha_min
+    point, pixel, alpha = point[keep], pixel[keep], alpha[keep]
+    n_pairs = int(point.shape[0])
+
+    order, first, _ = sort_pairs(point, pixel, proj.z)
+    point, pixel, alpha = point[order], pixel[order], alpha[order]
+
+    # Segmented exclusive cumsum of log(1 − α). Done in float64: the running sum over ~10⁶ pairs reaches
+    # ~10⁶ in magnitude, where float32 would lose the per-pixel differences.
+    log_keep = torch.log1p(-alpha.to(torch.float64))
+    inclusive = torch.cumsum(log_keep, 0)
+    exclusive = inclusive - log_keep
+    seg_id = torch.cumsum(first.to(torch.int64), 0) - 1
+    seg_offset = exclusive[first][seg_id]
+    # 3DGS stops before the contribution whose T·(1 − α) would fall below t_min; T decreases, so a prefix.
+    alive = (inclusive - seg_offset).detach() >= math.log(s.t_min)
+    weight = (torch.exp(exclusive - seg_offset).to(alpha.dtype) * alpha)[alive]
+    return Pairs(point[alive], pixel[alive], weight, proj.z, n_pairs)
+
+
+def rasterize(
+    g: Gaussians,
+    K: torch.Tensor,
+    H: int,
+    W: int,
+    T: torch.Tensor | None = None,
+    settings: RasterSettings | None = None,
+) -> Render:
+    """Render Gaussians into an H × W pinhole camera, front to back.
+
+    Args:
+        g: N Gaussians; their means are in the frame that ``T`` maps from (the camera frame if T is None).
+        K: (3, 3) intrinsics of the rendering camera (pixels).
+        H, W: image size in pixels.
+        T: optional (4, 4) rigid transform camera ← Gaussian frame applied to the means first (x_cam = R μ + t);
+            gradients flow into it.
+        settings: rasteriser constants (defaults: :class:`RasterSettings`).
+
+    Returns:
+        :class:`Render` with α_i = min(α_max, o_i exp(power_i)), T_i = Π_{j<i} (1 − α_j) over the pairs of a
+        pixel in depth order, and colour/depth/silhouette = Σ (c_i | z_i | 1) α_i T_i.
+    """
+    p = splat_pairs(g, K, H, W, T, settings)
+    dtype, device = p.weight.dtype, p.weight.device
+    n_pix = H * W
+    n_ch = g.colors.shape[1]
+    color = torch.zeros(n_pix, n_ch, dtype=dtype, device=device)
+    color = color.index_add(0, p.pixel, p.weight[:, None] * g.colors[p.point])
+    depth = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, p.pixel, p.weight * p.z[p.point])
+    sil = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, p.pixel, p.weight)
+    return Render(color.reshape(H, W, n_ch), depth.reshape(H, W), sil.reshape(H, W), p.n_pairs)

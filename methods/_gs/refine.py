@@ -1,0 +1,186 @@
+"""GRPA: photometric adaptation, the symmetric cross-rendering loss and pose refinement (docs/algorithms.md §6.5).
+
+Convention: T is a (4, 4) rigid transform mapping P-frame → Q-frame (target ← source), x_Q = R x_P + t.
+Cross rendering places Q's Gaussians in camera P with T⁻¹ and P's Gaussians in camera Q with T. Refinement
+parameterises T(ξ) = exp(ξ^) · T⁰ with the twist ξ = (ω, v), rotation first (docs/algorithms.md §0), so the
+update composes on the left, in the Q frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import torch
+
+from regbench.methods._gs.gaussians import Gaussians, from_rgbd
+from regbench.methods._gs.raster import RasterSettings, Render, rasterize
+from regbench.methods._lk.se3 import se3_exp
+
+
+def adapt(image: torch.Tensor, alpha: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """Photometric adaptation R′ = exp(α) · R + β of an (H, W, C) image; α, β are () or (C,) tensors."""
+    return torch.exp(alpha) * image + beta
+
+
+def inverse_rigid(T: torch.Tensor) -> torch.Tensor:
+    """Inverse of a (4, 4) rigid transform, [Rᵀ, −Rᵀ t] (differentiable, no general matrix inverse)."""
+    Rt = T[:3, :3].transpose(0, 1)
+    top = torch.cat((Rt, -(Rt @ T[:3, 3:4])), 1)
+    return torch.cat((top, T[3:4]), 0)
+
+
+def cross_render(
+    gp: Gaussians,
+    gq: Gaussians,
+    T: torch.Tensor,
+    K_p: torch.Tensor,
+    K_q: torch.Tensor,
+    size_p: tuple[int, int],
+    size_q: tuple[int, int],
+    settings: RasterSettings | None = None,
+) -> tuple[Render, Render]:
+    """Render G^Q into camera P (means moved by T⁻¹) and G^P into camera Q (means moved by T).
+
+    Args:
+        gp, gq: Gaussians in their own camera frames.
+        T: (4, 4) P-frame → Q-frame, x_Q = R x_P + t.
+        K_p, K_q: (3, 3) intrinsics; size_p, size_q: (H, W) image sizes.
+
+    Returns:
+        (render of G^Q in P, render of G^P in Q).
+    """
+    in_p = rasterize(gq, K_p, *size_p, T=inverse_rigid(T), settings=settings)
+    in_q = rasterize(gp, K_q, *size_q, T=T, settings=settings)
+    return in_p, in_q
+
+
+def view_loss(
+    render: Render,
+    rgb: torch.Tensor,
+    depth: torch.Tensor,
+    alpha: torch.Tensor,
+    beta: torch.Tensor,
+    use_sil_mask: bool = False,
+    sil_threshold: float = 0.99,
+) -> torch.Tensor:
+    """L = mean |R′_rgb − I| + mean |R_D − D| over the pixels with D > 0 (and S > sil_threshold if asked).
+
+    The colour mean runs over the masked pixels and the channels, the depth mean (metres) over the masked
+    pixels; an empty mask gives 0. ``rgb`` is (H, W, C), ``depth`` (H, W), both observed in this view.
+    """
+    mask = depth > 0
+    if use_sil_mask:
+        mask = mask & (render.silhouette.detach() > sil_threshold)
+    if not bool(mask.any()):
+        return torch.zeros((), dtype=render.color.dtype, device=render.color.device)
+    color = (adapt(render.color, alpha, beta) - rgb).abs()[mask].mean()
+    return color + (render.depth - depth).abs()[mask].mean()
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """Outcome of :func:`refine_pose`.
+
+    Attributes:
+        T: (4, 4) float64 refined pose, P-frame → Q-frame; exactly T⁰ when the guard rejected the result.
+        losses: L_gs at ξ = 0 first, then after every Adam step (the last entry is the final loss).
+        seconds: wall time of the whole stage (Gaussian construction included).
+        iterations: Adam steps taken.
+        accepted: False when the final loss was not lower than the initial one (T is then T⁰).
+        photometric: (α_P, β_P, α_Q, β_Q) at the end, detached (each () or (C,)).
+    """
+
+    T: torch.Tensor
+    losses: list[float]
+    seconds: float
+    iterations: int
+    accepted: bool
+    photometric: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+def refine_pose(
+    rgb_p: torch.Tensor,
+    depth_p: torch.Tensor,
+    rgb_q: torch.Tensor,
+    depth_q: torch.Tensor,
+    K: torch.Tensor,
+    T0: torch.Tensor,
+    K_q: torch.Tensor | None = None,
+    iterations: int = 25,
+    lr_rot: float = 1e-3,
+    lr_trans: float = 2e-3,
+    lr_photo: float = 1e-2,
+    per_channel: bool = False,
+    use_sil_mask: bool = False,
+    tol: float = 1e-5,
+    opacity: float = 0.5,
+    settings: RasterSettings | None = None,
+) -> RefineResult:
+    """Refine T⁰ (P-frame → Q-frame, x_Q = R x_P + t) by Adam on L_gs = L^P + L^Q.
+
+    Args:
+        rgb_p, rgb_q: (H, W, C) images in [0, 1]; depth_p, depth_q: (H, W) depths in metres (0 = missing).
+            Rendering runs in their dtype and on their device.
+        K: (3, 3) intrinsics of P (and of Q unless ``K_q`` is given), pixels.
+        T0: (4, 4) initial pose (any float dtype; the result is float64 on the images' device).
+        iterations: at most this many Adam steps (0 returns T⁰ through the guard).
+        lr_rot, lr_trans: Adam learning rates of ω (rad) and v (m); lr_photo: of every α and β.
+        per_channel: one (α, β) per channel and view instead of one scalar pair per view.
+        use_sil_mask: also mask pixels with rendered silhouette ≤ 0.99 (SplaTAM tracking). Off by default: a
+            pose that pushes the views apart empties that mask and lowers its mean, which the guard cannot see.
+        tol: stop once ‖Δξ‖ of a step is below this.
+        opacity: initial opacity of every Gaussian (0.5 = sigmoid(0)).
+        settings: rasteriser constants.
+    """
+    start = time.perf_counter()
+    dtype, device = rgb_p.dtype, rgb_p.device
+    K_p = K.to(dtype=dtype, device=device)
+    K_q = K_p if K_q is None else K_q.to(dtype=dtype, device=device)
+    T0_64 = T0.to(dtype=torch.float64, device=device)
+    gp = from_rgbd(rgb_p, depth_p, K_p, opacity=opacity)
+    gq = from_rgbd(rgb_q, depth_q, K_q, opacity=opacity)
+    size_p, size_q = tuple(depth_p.shape), tuple(depth_q.shape)
+
+    omega = torch.zeros(3, dtype=torch.float64, device=device, requires_grad=True)
+    v = torch.zeros(3, dtype=torch.float64, device=device, requires_grad=True)
+    n_photo = rgb_p.shape[-1] if per_channel else 1
+    photo = [torch.zeros(n_photo, dtype=dtype, device=device, requires_grad=True) for _ in range(4)]
+    optimiser = torch.optim.Adam(
+        [{"params": [omega], "lr": lr_rot}, {"params": [v], "lr": lr_trans}, {"params": photo, "lr": lr_photo}]
+    )
+
+    def loss_at() -> torch.Tensor:
+        # The pose is composed in float64 and only then cast to the rendering dtype.
+        T = (se3_exp(torch.cat((omega, v))) @ T0_64).to(dtype)
+        in_p, in_q = cross_render(gp, gq, T, K_p, K_q, size_p, size_q, settings)
+        a_p, b_p, a_q, b_q = (x if per_channel else x[0] for x in photo)
+        return view_loss(in_p, rgb_p, depth_p, a_p, b_p, use_sil_mask) + view_loss(
+            in_q, rgb_q, depth_q, a_q, b_q, use_sil_mask
+        )
+
+    losses: list[float] = []
+    steps = 0
+    for _ in range(iterations):
+        optimiser.zero_grad()
+        loss = loss_at()
+        losses.append(float(loss))
+        loss.backward()
+        before = torch.cat((omega, v)).detach().clone()
+        optimiser.step()
+        steps += 1
+        if float(torch.linalg.vector_norm(torch.cat((omega, v)).detach() - before)) < tol:
+            break
+    with torch.no_grad():
+        losses.append(float(loss_at()))
+        T_final = se3_exp(torch.cat((omega, v))) @ T0_64
+    accepted = losses[-1] < losses[0]
+    photometric = tuple(x.detach().clone() if per_channel else x.detach()[0].clone() for x in photo)
+    return RefineResult(
+        T=T_final.detach() if accepted else T0_64.clone(),
+        losses=losses,
+        seconds=time.perf_counter() - start,
+        iterations=steps,
+        accepted=accepted,
+        photometric=photometric,  # type: ignore[arg-type]
+    )

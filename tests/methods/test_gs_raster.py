@@ -1,0 +1,382 @@
+"""The Gaussian rasteriser, the point renderer and GRPA pose refinement of methods/_gs (docs/algorithms.md §6.5).
+
+References here are written independently of the package: per-pixel loops in numpy over all Gaussians (or
+points), each sorting its own contributions by depth and compositing them one by one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from regbench.methods._gs.gaussians import Gaussians, backproject, from_rgbd
+from regbench.methods._gs.points import render_points
+from regbench.methods._gs.raster import RasterSettings, rasterize, splat_pairs
+from regbench.methods._gs.refine import adapt, cross_render, inverse_rigid, refine_pose
+from regbench.methods._lk.se3 import se3_exp
+
+H, W = 24, 32
+K_NP = np.array([[30.0, 0.0, 15.5], [0.0, 28.0, 11.5], [0.0, 0.0, 1.0]])
+
+
+def _k(dtype: torch.dtype = torch.float64, device: str = "cpu") -> torch.Tensor:
+    return torch.tensor(K_NP, dtype=dtype, device=device)
+
+
+def random_gaussians(seed: int, n: int = 300, max_opacity: float = 1.0, near_few: bool = True) -> Gaussians:
+    """Gaussians inside the 24×32 frustum at 1–3 m, 2-D stds of ~0.4–3.5 px (some windows hit the cap)."""
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(1.0, 3.0, n)
+    if near_few:
+        z[:5] = rng.uniform(0.05, 0.19, 5)  # culled by near = 0.2 m
+    u = rng.uniform(-2, W + 2, n)
+    v = rng.uniform(-2, H + 2, n)
+    x = (u - K_NP[0, 2]) / K_NP[0, 0] * z
+    y = (v - K_NP[1, 2]) / K_NP[1, 1] * z
+    r2d = rng.uniform(0.4, 3.5, n)
+    radii = r2d * z / K_NP[0, 0]
+    return Gaussians(
+        means=torch.tensor(np.stack((x, y, z), 1)),
+        colors=torch.tensor(rng.uniform(0, 1, (n, 3))),
+        opacities=torch.tensor(rng.uniform(0.3, max_opacity, n)),
+        radii=torch.tensor(radii),
+    )
+
+
+def reference_render(g: Gaussians, K: np.ndarray, s: RasterSettings) -> tuple[np.ndarray, ...]:
+    """Per-pixel brute force: every Gaussian's α at the pixel, its window rule, depth sort, serial compositing."""
+    mu, col = g.means.numpy(), g.colors.numpy()
+    op, r3 = g.opacities.numpy(), g.radii.numpy()
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    x, y, z = mu.T
+    valid = z > s.near
+    u, v = fx * x / z + cx, fy * y / z + cy
+    n = len(z)
+    conics = np.zeros((n, 2, 2))
+    var_max = np.zeros(n)
+    for i in range(n):
+        if s.exact_ewa:
+            J = np.array([[fx / z[i], 0, -fx * x[i] / z[i] ** 2], [0, fy / z[i], -fy * y[i] / z[i] ** 2]])
+            cov = r3[i] ** 2 * J @ J.T + s.dilation * np.eye(2)
+        else:
+            cov = ((0.5 * (fx + fy) * r3[i] / z[i]) ** 2 + s.dilation) * np.eye(2)
+        conics[i] = np.linalg.inv(cov)
+        var_max[i] = np.linalg.eigvalsh(cov)[-1]
+    R = np.minimum(np.ceil(s.support * np.sqrt(var_max)), s.max_radius)
+    cu, cv = np.floor(u + 0.5), np.floor(v + 0.5)
+    color, depth, sil = np.zeros((H, W, col.shape[1])), np.zeros((H, W)), np.zeros((H, W))
+    for py in range(H):
+        for px in range(W):
+            d = np.stack((px - u, py - v), 1)
+            power = -0.5 * np.einsum("ni,nij,nj->n", d, conics, d)
+            alpha = np.minimum(s.alpha_max, op * np.exp(power))
+            cand = valid & (np.abs(px - cu) <= R) & (np.abs(py - cv) <= R) & (alpha >= s.alpha_min)
+            idx = np.nonzero(cand)[0]
+            T = 1.0
+            for i in idx[np.argsort(z[idx], kind="stable")]:
+                test = T * (1 - alpha[i])
+                if test < s.t_min:
+                    break
+                color[py, px] += col[i] * alpha[i] * T
+                depth[py, px] += z[i] * alpha[i] * T
+                sil[py, px] += alpha[i] * T
+                T = test
+    return color, depth, sil
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [RasterSettings(), RasterSettings(exact_ewa=True), RasterSettings(dilation=0.0, max_radius=4)],
+    ids=["isotropic", "exact-ewa", "no-dilation-cap4"],
+)
+def test_forward_matches_per_pixel_reference(settings: RasterSettings) -> None:
+    g = random_gaussians(0)
+    out = rasterize(g, _k(), H, W, settings=settings)
+    color, depth, sil = reference_render(g, K_NP, settings)
+    np.testing.assert_allclose(out.color.numpy(), color, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out.depth.numpy(), depth, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out.silhouette.numpy(), sil, rtol=0, atol=1e-9)
+    # The scene exercises the cut-offs: saturated pixels (T stop), clamped α, and some empty pixels.
+    assert sil.max() > 0.999 and (sil == 0).any()
+    assert out.n_pairs > 1000
+
+
+def test_transform_argument_equals_moved_means() -> None:
+    g = random_gaussians(1)
+    T = se3_exp(torch.tensor([0.02, -0.03, 0.01, 0.05, -0.02, 0.1], dtype=torch.float64))
+    a = rasterize(g, _k(), H, W, T=T)
+    b = rasterize(g.transformed(T), _k(), H, W)
+    assert torch.allclose(a.color, b.color, atol=1e-12) and torch.allclose(a.depth, b.depth, atol=1e-12)
+
+
+def test_single_gaussian_closed_form_footprint() -> None:
+    z, r2d, o = 2.0, 1.5, 0.8
+    mu = np.array([0.1, -0.05, z])
+    g = Gaussians(
+        means=torch.tensor(mu[None]),
+        colors=torch.tensor([[0.2, 0.5, 0.9]], dtype=torch.float64),
+        opacities=torch.tensor([o], dtype=torch.float64),
+        radii=torch.tensor([r2d * z / 29.0], dtype=torch.float64),  # f̄ = (30 + 28) / 2 = 29
+    )
+    out = rasterize(g, _k(), H, W, settings=RasterSettings(dilation=0.0))
+    u = K_NP[0, 0] * mu[0] / z + K_NP[0, 2]
+    v = K_NP[1, 1] * mu[1] / z + K_NP[1, 2]
+    py, px = np.mgrid[0:H, 0:W]
+    alpha = o * np.exp(-((px - u) ** 2 + (py - v) ** 2) / (2 * r2d**2))
+    window = (np.abs(px - np.floor(u + 0.5)) <= 5) & (np.abs(py - np.floor(v + 0.5)) <= 5)  # ⌈3 · 1.5⌉
+    alpha = np.where(window & (alpha >= 1 / 255), alpha, 0.0)
+    np.testing.assert_allclose(out.silhouette.numpy(), alpha, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.depth.numpy(), z * alpha, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.color.numpy(), alpha[..., None] * np.array([0.2, 0.5, 0.9]), atol=1e-12)
+    assert out.silhouette.max() == pytest.approx(o * math.exp(-((u - 17) ** 2 + (v - 10) ** 2) / 4.5))
+
+
+def test_window_radius_cap_truncates_footprint() -> None:
+    # σ = 4 px would need R = 12; capped at 6, pixels 7 px from the centre stay black though α ≈ 0.17 there.
+    g = Gaussians(
+        means=torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64),
+        colors=torch.ones(1, 3, dtype=torch.float64),
+        opacities=torch.tensor([0.5], dtype=torch.float64),
+        radii=torch.tensor([4.0 * 2.0 / 29.0], dtype=torch.float64),
+    )
+    sil = rasterize(g, _k(), H, W, settings=RasterSettings(dilation=0.0)).silhouette.numpy()
+    cu, cv = 16, 12  # round(15.5) by floor(x + ½), round(11.5)
+    assert sil[cv, cu + 6] > 0.2 and sil[cv, cu + 7] == 0 and sil[cv - 7, cu] == 0
+    assert np.count_nonzero(sil) == 13 * 12  # rows 6..23 clipped by the image bottom: 12 of the 13 rows
+
+
+def test_near_plane_culls() -> None:
+    g = Gaussians(
+        means=torch.tensor([[0.0, 0.0, 0.2], [0.0, 0.0, 0.2001]], dtype=torch.float64),
+        colors=torch.ones(2, 3, dtype=torch.float64),
+        opacities=torch.full((2,), 0.5, dtype=torch.float64),
+        radii=torch.full((2,), 0.01, dtype=torch.float64),
+    )
+    out = rasterize(g, _k(), H, W)
+    assert float(out.depth.max()) == pytest.approx(0.2001 * 0.5)  # only the second one, at its centre
+
+
+def _fd_scene() -> tuple[Gaussians, torch.Tensor, torch.Tensor]:
+    g = random_gaussians(3, n=200, max_opacity=0.9, near_few=False)
+    rng = np.random.default_rng(33)
+    w = torch.tensor(rng.normal(size=(H, W, 5)))
+    T0 = se3_exp(torch.tensor([0.01, 0.02, -0.01, 0.03, 0.01, -0.05], dtype=torch.float64))
+    return g, w, T0
+
+
+@pytest.mark.parametrize("exact_ewa", [False, True], ids=["isotropic", "exact-ewa"])
+def test_gradients_match_central_differences(exact_ewa: bool) -> None:
+    """d/d(ξ, α, β) of a random linear functional of colour (adapted), depth and silhouette.
+
+    The scene keeps the discrete choices fixed under the step: opacities ≤ 0.9 (the 0.99 clamp never binds),
+    no Gaussian near the cull plane, and the test asserts that the contributing (pixel, Gaussian) pair set —
+    window membership, the α ≥ 1/255 cut and the T ≥ 1e-4 stop — is identical at every ±h.
+    """
+    g, w, T0 = _fd_scene()
+    s = RasterSettings(exact_ewa=exact_ewa)
+    K = _k()
+
+    def f(params: torch.Tensor) -> torch.Tensor:
+        T = se3_exp(params[:6]) @ T0
+        out = rasterize(g, K, H, W, T=T, settings=s)
+        rgb = adapt(out.color, params[6], params[7])
+        return (rgb * w[..., :3]).sum() + (out.depth * w[..., 3]).sum() + (out.silhouette * w[..., 4]).sum()
+
+    x0 = torch.tensor([0.003, -0.002, 0.001, 0.004, 0.002, -0.003, 0.1, 0.05], dtype=torch.float64)
+    x = x0.clone().requires_grad_(True)
+    f(x).backward()
+    grad = x.grad.numpy()
+    pairs0 = splat_pairs(g, K, H, W, T=se3_exp(x0[:6]) @ T0, settings=s)
+    h = 1e-6
+    fd = np.zeros(8)
+    for i in range(8):
+        e = torch.zeros(8, dtype=torch.float64)
+        e[i] = h
+        for sign in (1, -1):
+            p = splat_pairs(g, K, H, W, T=se3_exp((x0 + sign * e)[:6]) @ T0, settings=s)
+            assert torch.equal(p.point, pairs0.point) and torch.equal(p.pixel, pairs0.pixel)
+        with torch.no_grad():
+            fd[i] = (float(f(x0 + e)) - float(f(x0 - e))) / (2 * h)
+    assert np.all(np.abs(fd) > 1e-2)  # every derivative is far from 0, so the relative test means something
+    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=0)
+
+
+def test_gradients_reach_colours_and_means() -> None:
+    g = random_gaussians(4, n=50, max_opacity=0.9, near_few=False)
+    means = g.means.clone().requires_grad_(True)
+    colors = g.colors.clone().requires_grad_(True)
+    out = rasterize(Gaussians(means, colors, g.opacities, g.radii), _k(), H, W)
+    (out.color.sum() + out.depth.sum()).backward()
+    assert means.grad.abs().sum() > 0 and colors.grad.abs().sum() > 0
+    assert torch.isfinite(means.grad).all()
+
+
+def reference_points(
+    pts: np.ndarray, col: np.ndarray, K: np.ndarray, radius: float, k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    u = K[0, 0] * pts[:, 0] / pts[:, 2] + K[0, 2]
+    v = K[1, 1] * pts[:, 1] / pts[:, 2] + K[1, 2]
+    valid = pts[:, 2] > 0.2
+    color, depth = np.zeros((H, W, col.shape[1])), np.zeros((H, W))
+    cover = np.zeros((H, W), bool)
+    most = 0
+    for py in range(H):
+        for px in range(W):
+            d2 = (px - u) ** 2 + (py - v) ** 2
+            idx = np.nonzero(valid & (d2 < radius**2))[0]
+            most = max(most, len(idx))
+            if len(idx) == 0:
+                continue
+            idx = idx[np.argsort(pts[idx, 2], kind="stable")][:k]
+            wgt = np.clip(np.exp(-d2[idx] / radius**2), 0, 0.99)
+            color[py, px] = (wgt[:, None] * col[idx]).sum(0) / wgt.sum()
+            depth[py, px] = (wgt * pts[idx, 2]).sum() / wgt.sum()
+            cover[py, px] = True
+    return color, depth, cover, most
+
+
+def test_point_renderer_matches_reference() -> None:
+    rng = np.random.default_rng(5)
+    n = 500
+    z = rng.uniform(1.0, 3.0, n)
+    # Half the points crowd a 6×6 px patch so that some pixels see more than k = 16 of them.
+    u = np.where(np.arange(n) < 250, rng.uniform(10, 16, n), rng.uniform(-3, W + 3, n))
+    v = np.where(np.arange(n) < 250, rng.uniform(8, 14, n), rng.uniform(-3, H + 3, n))
+    z[:4] = 0.1
+    pts = np.stack(((u - K_NP[0, 2]) / K_NP[0, 0] * z, (v - K_NP[1, 2]) / K_NP[1, 1] * z, z), 1)
+    col = rng.uniform(0, 1, (n, 3))
+    out = render_points(torch.tensor(pts), torch.tensor(col), _k(), H, W)
+    color, depth, cover, most = reference_points(pts, col, K_NP, 2.0, 16)
+    assert most > 30  # the k-nearest truncation is exercised
+    assert cover.any() and not cover.all()
+    np.testing.assert_array_equal(out.coverage.numpy(), cover)
+    np.testing.assert_allclose(out.color.numpy(), color, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out.depth.numpy(), depth, rtol=0, atol=1e-9)
+
+
+# --- refinement on a synthetic textured scene ------------------------------------------------------------
+
+RH, RW = 32, 40
+RK = torch.tensor([[36.0, 0.0, 19.5], [0.0, 36.0, 15.5], [0.0, 0.0, 1.0]], dtype=torch.float64)
+PLANE_N = np.array([0.15, -0.1, 1.0]) / np.linalg.norm([0.15, -0.1, 1.0])
+PLANE_D = 2.2
+
+
+def texture(X: np.ndarray) -> np.ndarray:
+    """Smooth colour texture on the plane: three channels of sinusoids with ~20–40 cm wavelengths."""
+    x, y = X[..., 0], X[..., 1]
+    r = 0.5 + 0.25 * np.sin(22 * x + 1.0) + 0.2 * np.cos(17 * y)
+    g = 0.5 + 0.3 * np.sin(15 * x - 13 * y)
+    b = 0.5 + 0.2 * np.cos(19 * x + 0.5) * np.sin(21 * y + 0.3)
+    return np.clip(np.stack((r, g, b), -1), 0, 1)
+
+
+def view_of_plane(T_cam_world: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ray-cast the textured plane n·X = d (world = camera P) into a camera with x_cam = T_cam_world x_world."""
+    Kn = RK.numpy()
+    v, u = np.mgrid[0:RH, 0:RW].astype(float)
+    rays = np.stack(((u - Kn[0, 2]) / Kn[0, 0], (v - Kn[1, 2]) / Kn[1, 1], np.ones_like(u)), -1)
+    R_wc = T_cam_world[:3, :3].T
+    t_wc = -R_wc @ T_cam_world[:3, 3]
+    s = (PLANE_D - PLANE_N @ t_wc) / (rays @ R_wc.T @ PLANE_N)  # camera depth along each ray
+    X_world = s[..., None] * rays @ R_wc.T + t_wc
+    return torch.tensor(texture(X_world)), torch.tensor(s)
+
+
+def _rigid(rotvec: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return se3_exp(torch.tensor(np.concatenate((rotvec, np.zeros(3))))).numpy() @ np.block(
+        [[np.eye(3), t[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]
+    )
+
+
+def pose_error(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """(rotation error in degrees, translation error in metres) of T against T_true."""
+    D = T @ np.linalg.inv(T_true)
+    angle = math.degrees(math.acos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)))
+    return angle, float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]))
+
+
+T_TRUE = _rigid(np.array([0.02, 0.08, -0.01]), np.array([-0.15, 0.03, 0.05]))  # P-frame → Q-frame
+
+
+def _scene() -> tuple[torch.Tensor, ...]:
+    rgb_p, depth_p = view_of_plane(np.eye(4))
+    rgb_q, depth_q = view_of_plane(T_TRUE)
+    return rgb_p, depth_p, rgb_q, depth_q
+
+
+def test_cross_render_at_true_pose_reproduces_views() -> None:
+    rgb_p, depth_p, rgb_q, depth_q = _scene()
+    gp, gq = from_rgbd(rgb_p, depth_p, RK), from_rgbd(rgb_q, depth_q, RK)
+    in_p, in_q = cross_render(gp, gq, torch.tensor(T_TRUE), RK, RK, (RH, RW), (RH, RW))
+    # Where P is well covered, the silhouette-normalised render of Q's Gaussians matches P's own depth.
+    covered = in_p.silhouette > 0.99
+    assert covered.float().mean() > 0.5
+    assert torch.allclose(in_p.depth[covered] / in_p.silhouette[covered], depth_p[covered], rtol=2e-2)
+    assert (in_q.silhouette > 0.99).float().mean() > 0.5
+    # backproject is the inverse of the projection convention: pixel centres at integer (u, v).
+    X = backproject(depth_p, RK)
+    assert torch.allclose(X[5, 7, 0] / X[5, 7, 2] * 36 + 19.5, torch.tensor(7.0, dtype=torch.float64))
+    assert torch.allclose(inverse_rigid(torch.tensor(T_TRUE)), torch.tensor(np.linalg.inv(T_TRUE)))
+
+
+def test_refinement_moves_towards_truth() -> None:
+    rgb_p, depth_p, rgb_q, depth_q = _scene()
+    rng = np.random.default_rng(2024)
+    improved = 0
+    for _ in range(5):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        T0 = _rigid(math.radians(2.0) * axis, 0.02 * direction) @ T_TRUE
+        res = refine_pose(rgb_p, depth_p, rgb_q, depth_q, RK, torch.tensor(T0))
+        rot0, tr0 = pose_error(T0, T_TRUE)
+        rot1, tr1 = pose_error(res.T.numpy(), T_TRUE)
+        before, after = rot0 + 100 * tr0, rot1 + 100 * tr1  # degrees + centimetres
+        assert res.accepted and res.losses[-1] < res.losses[0]
+        assert len(res.losses) == res.iterations + 1 and res.seconds > 0
+        if after < 0.7 * before:
+            improved += 1
+    assert improved >= 4
+
+
+def test_refinement_guard_returns_initial_pose() -> None:
+    rgb_p, depth_p, rgb_q, depth_q = _scene()
+    T0 = torch.tensor(_rigid(np.array([0.0, 0.03, 0.0]), np.array([0.01, 0.0, 0.0])) @ T_TRUE)
+    res = refine_pose(rgb_p, depth_p, rgb_q, depth_q, RK, T0, iterations=0)
+    assert not res.accepted and torch.equal(res.T, T0) and res.iterations == 0
+    # Absurd learning rates throw the pose far off in one step: the loss rises and the guard keeps T⁰.
+    res = refine_pose(rgb_p, depth_p, rgb_q, depth_q, RK, T0, iterations=1, lr_rot=0.5, lr_trans=1.0)
+    assert res.losses[-1] >= res.losses[0]
+    assert not res.accepted and torch.equal(res.T, T0)
+
+
+def test_photometric_adaptation_absorbs_exposure_change() -> None:
+    rgb_p, depth_p, rgb_q, depth_q = _scene()
+    dim_q = 0.7 * rgb_q + 0.05  # Q was exposed differently
+    res = refine_pose(rgb_p, depth_p, dim_q, depth_q, RK, torch.tensor(T_TRUE), iterations=25, per_channel=True)
+    a_p, b_p, a_q, b_q = res.photometric
+    assert a_p.shape == (3,)
+    # Q's Gaussians (dim) render into P (bright): exp(α_P) > 1; P's into Q: exp(α_Q) < 1.
+    assert bool((a_p > 0).all()) and bool((a_q < 0).all())
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_matches_cpu() -> None:
+    g = random_gaussians(0)
+    cpu = rasterize(g, _k(), H, W)
+    gc = Gaussians(g.means.cuda(), g.colors.cuda(), g.opacities.cuda(), g.radii.cuda())
+    gpu = rasterize(gc, _k(device="cuda"), H, W)
+    assert gpu.color.is_cuda
+    assert torch.allclose(gpu.color.cpu(), cpu.color, atol=1e-9)
+    assert torch.allclose(gpu.depth.cpu(), cpu.depth, atol=1e-9)
+    pts = render_points(g.means.cuda(), g.colors.cuda(), _k(device="cuda"), H, W)
+    ref = render_points(g.means, g.colors, _k(), H, W)
+    assert torch.allclose(pts.color.cpu(), ref.color, atol=1e-9)
+    rgb_p, depth_p, rgb_q, depth_q = (x.cuda().float() for x in _scene())
+    res = refine_pose(rgb_p, depth_p, rgb_q, depth_q, RK, torch.tensor(T_TRUE), iterations=3)
+    assert res.T.is_cuda and res.T.dtype == torch.float64
