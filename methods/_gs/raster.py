@@ -119,6 +119,29 @@ def project(means: torch.Tensor, radii: torch.Tensor, K: torch.Tensor, settings:
     return Projection(uv, zs, conic, radius, valid)
 
 
+def window_grid(
+    uv: torch.Tensor, radius: torch.Tensor, valid: torch.Tensor, H: int, W: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each point's (2R_max+1)² window around its rounded centre, densely: (N, S) pixel columns, rows, mask.
+
+    The mask keeps the offsets within the point's own radius, inside the image, for valid points only.
+    Only the detached values of ``uv`` are used.
+    """
+    device = uv.device
+    r_max = int(radius[valid].max()) if bool(valid.any()) else 0
+    offsets = torch.arange(-r_max, r_max + 1, device=device)
+    dv, du = torch.meshgrid(offsets, offsets, indexing="ij")
+    du, dv = du.reshape(-1), dv.reshape(-1)
+    # floor(x + ½) rather than torch.round: no half-to-even surprises, the same rule everywhere.
+    centre = torch.floor(uv.detach() + 0.5).to(torch.int64)
+    pu = centre[:, 0:1] + du
+    pv = centre[:, 1:2] + dv
+    r = radius[:, None]
+    keep = (du.abs() <= r) & (dv.abs() <= r) & valid[:, None]
+    keep &= (pu >= 0) & (pu < W) & (pv >= 0) & (pv < H)
+    return pu, pv, keep
+
+
 def window_pairs(
     uv: torch.Tensor, radius: torch.Tensor, valid: torch.Tensor, H: int, W: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -133,20 +156,16 @@ def window_pairs(
     Returns:
         (point index, flat pixel index v·W + u), both (M,) int64, grouped by point.
     """
-    device = uv.device
-    r_max = int(radius[valid].max()) if bool(valid.any()) else 0
-    offsets = torch.arange(-r_max, r_max + 1, device=device)
-    dv, du = torch.meshgrid(offsets, offsets, indexing="ij")
-    du, dv = du.reshape(-1), dv.reshape(-1)
-    # floor(x + ½) rather than torch.round: no half-to-even surprises, the same rule everywhere.
-    centre = torch.floor(uv.detach() + 0.5).to(torch.int64)
-    pu = centre[:, 0:1] + du
-    pv = centre[:, 1:2] + dv
-    r = radius[:, None]
-    keep = (du.abs() <= r) & (dv.abs() <= r) & valid[:, None]
-    keep &= (pu >= 0) & (pu < W) & (pv >= 0) & (pv < H)
-    point, slot = keep.nonzero(as_tuple=True)
-    return point, pv[point, slot] * W + pu[point, slot]
+    pu, pv, keep = window_grid(uv, radius, valid, H, W)
+    return _select(pu, pv, keep, W)
+
+
+def _select(
+    pu: torch.Tensor, pv: torch.Tensor, keep: torch.Tensor, W: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(point, flat pixel) of the True entries of an (N, S) window mask."""
+    flat = keep.reshape(-1).nonzero()[:, 0]
+    return torch.div(flat, keep.shape[1], rounding_mode="floor"), (pv * W + pu).reshape(-1)[flat]
 
 
 def sort_pairs(
@@ -178,12 +197,13 @@ def sort_pairs(
 
 @dataclass(frozen=True)
 class Pairs:
-    """The contributing (pixel, Gaussian) pairs of one render, sorted by (pixel, depth).
+    """The (pixel, Gaussian) pairs of one render with α ≥ alpha_min, sorted by (pixel, depth).
 
     Attributes:
         point: (M,) int64 Gaussian indices.
         pixel: (M,) int64 flat pixel indices v·W + u.
-        weight: (M,) α T of each pair (differentiable).
+        weight: (M,) α T of each pair (differentiable); 0 for the pairs past a pixel's T < t_min stop.
+        alive: (M,) bool, False for the pairs past the stop.
         z: (N,) camera depths of all Gaussians (metres, differentiable).
         n_pairs: pairs that survived the window and α ≥ alpha_min cuts (before the T < t_min stop).
     """
@@ -191,6 +211,7 @@ class Pairs:
     point: torch.Tensor
     pixel: torch.Tensor
     weight: torch.Tensor
+    alive: torch.Tensor
     z: torch.Tensor
     n_pairs: int
 
@@ -211,22 +232,25 @@ def splat_pairs(
     s = settings or RasterSettings()
     means = g.means if T is None else g.means @ T[:3, :3].transpose(0, 1) + T[:3, 3]
     proj = project(means, g.radii, K, s)
-    point, pixel = window_pairs(proj.uv, proj.radius, proj.valid, H, W)
-
-    # α of every window pair; offsets from the pixel centre carry the gradient to the projected centre.
-    pu = (pixel % W).to(means.dtype)
-    pv = torch.div(pixel, W, rounding_mode="floor").to(means.dtype)
-    du = pu - proj.uv[point, 0]
-    dv = pv - proj.uv[point, 1]
-    A, B, C = proj.conic[point].unbind(-1)
-    power = -0.5 * (A * du * du + 2 * B * du * dv + C * dv * dv)
-    alpha = torch.clamp(g.opacities[point] * torch.exp(power), max=s.alpha_max)
-    keep = alpha.detach() >= s.alpha_min
-    point, pixel, alpha = point[keep], pixel[keep], alpha[keep]
+    pu, pv, in_window = window_grid(proj.uv, proj.radius, proj.valid, H, W)
+    # Per-Gaussian terms of α in one (N, 6) table, so that each pair needs a single gather.
+    table = torch.cat((proj.uv, proj.conic, g.opacities[:, None]), 1)
+    with torch.no_grad():
+        # The α ≥ alpha_min cut is a discrete choice: decide it on the dense (N, S) window grid (broadcasts,
+        # no gathers) and without an autograd graph.
+        alpha_grid = _alpha(table.detach()[:, None, :], pu.to(means.dtype), pv.to(means.dtype), s.alpha_max)
+        point, pixel = _select(pu, pv, in_window & (alpha_grid >= s.alpha_min), W)
+        del alpha_grid
+        order, first, _ = sort_pairs(point, pixel, proj.z)
+    point, pixel = point[order], pixel[order]
     n_pairs = int(point.shape[0])
-
-    order, first, _ = sort_pairs(point, pixel, proj.z)
-    point, pixel, alpha = point[order], pixel[order], alpha[order]
+    # Differentiable α only for the kept pairs, already in (pixel, depth) order.
+    alpha = _alpha(
+        table[point],
+        (pixel % W).to(means.dtype),
+        torch.div(pixel, W, rounding_mode="floor").to(means.dtype),
+        s.alpha_max,
+    )
 
     # Segmented exclusive cumsum of log(1 − α). Done in float64: the running sum over ~10⁶ pairs reaches
     # ~10⁶ in magnitude, where float32 would lose the per-pixel differences.
@@ -236,9 +260,17 @@ def splat_pairs(
     seg_id = torch.cumsum(first.to(torch.int64), 0) - 1
     seg_offset = exclusive[first][seg_id]
     # 3DGS stops before the contribution whose T·(1 − α) would fall below t_min; T decreases, so a prefix.
-    alive = (inclusive - seg_offset).detach() >= math.log(s.t_min)
-    weight = (torch.exp(exclusive - seg_offset).to(alpha.dtype) * alpha)[alive]
-    return Pairs(point[alive], pixel[alive], weight, proj.z, n_pairs)
+    # A 0/1 factor instead of a selection: the pairs past the stop are few, a gather would cost more.
+    alive = ((inclusive - seg_offset).detach() >= math.log(s.t_min)).to(alpha.dtype)
+    weight = torch.exp(exclusive - seg_offset).to(alpha.dtype) * alpha * alive
+    return Pairs(point, pixel, weight, alive.bool(), proj.z, n_pairs)
+
+
+def _alpha(terms: torch.Tensor, pu: torch.Tensor, pv: torch.Tensor, alpha_max: float) -> torch.Tensor:
+    """α = min(alpha_max, o exp(−½ dᵀ conic d)) of (..., 6) rows (u, v, A, B, C, o) at pixel centres (pu, pv)."""
+    u, v, A, B, C, o = terms.unbind(-1)
+    du, dv = pu - u, pv - v
+    return torch.clamp(o * torch.exp(-0.5 * (A * du * du + 2 * B * du * dv + C * dv * dv)), max=alpha_max)
 
 
 def rasterize(

@@ -61,21 +61,23 @@ def view_loss(
     depth: torch.Tensor,
     alpha: torch.Tensor,
     beta: torch.Tensor,
-    use_sil_mask: bool = False,
-    sil_threshold: float = 0.99,
+    mask: torch.Tensor | None = None,
+    normalize_depth: bool = False,
 ) -> torch.Tensor:
-    """L = mean |R′_rgb − I| + mean |R_D − D| over the pixels with D > 0 (and S > sil_threshold if asked).
+    """L = mean |R′_rgb − I| + mean |R_D − D| over the pixels with D > 0 (and ``mask``, if given).
 
     The colour mean runs over the masked pixels and the channels, the depth mean (metres) over the masked
-    pixels; an empty mask gives 0. ``rgb`` is (H, W, C), ``depth`` (H, W), both observed in this view.
+    pixels; an empty mask gives 0. ``rgb`` is (H, W, C) and ``depth`` (H, W), both observed in this view;
+    ``mask`` is an (H, W) bool. ``normalize_depth`` compares R_D / S instead of R_D (S clamped to ≥ 1e-6).
     """
-    mask = depth > 0
-    if use_sil_mask:
-        mask = mask & (render.silhouette.detach() > sil_threshold)
-    if not bool(mask.any()):
+    valid = depth > 0
+    if mask is not None:
+        valid = valid & mask
+    if not bool(valid.any()):
         return torch.zeros((), dtype=render.color.dtype, device=render.color.device)
-    color = (adapt(render.color, alpha, beta) - rgb).abs()[mask].mean()
-    return color + (render.depth - depth).abs()[mask].mean()
+    color = (adapt(render.color, alpha, beta) - rgb).abs()[valid].mean()
+    rendered = render.depth / render.silhouette.clamp(min=1e-6) if normalize_depth else render.depth
+    return color + (rendered - depth).abs()[valid].mean()
 
 
 @dataclass(frozen=True)
@@ -112,7 +114,9 @@ def refine_pose(
     lr_trans: float = 2e-3,
     lr_photo: float = 1e-2,
     per_channel: bool = False,
-    use_sil_mask: bool = False,
+    use_sil_mask: bool = True,
+    sil_threshold: float = 0.95,
+    normalize_depth: bool = True,
     tol: float = 1e-5,
     opacity: float = 0.5,
     settings: RasterSettings | None = None,
@@ -127,8 +131,13 @@ def refine_pose(
         iterations: at most this many Adam steps (0 returns T⁰ through the guard).
         lr_rot, lr_trans: Adam learning rates of ω (rad) and v (m); lr_photo: of every α and β.
         per_channel: one (α, β) per channel and view instead of one scalar pair per view.
-        use_sil_mask: also mask pixels with rendered silhouette ≤ 0.99 (SplaTAM tracking). Off by default: a
-            pose that pushes the views apart empties that mask and lowers its mean, which the guard cannot see.
+        use_sil_mask: also mask the pixels whose rendered silhouette at T⁰ is ≤ ``sil_threshold`` (SplaTAM
+            tracking masks S > 0.99 per iteration). The mask is frozen at T⁰; without it, pixels that the
+            other view does not cover carry a residual of the whole depth and the pose drifts to cover more.
+        sil_threshold: 0.95 by default, not SplaTAM's 0.99: with opacities fixed at 0.5 and ~1 px footprints
+            the silhouette of a dense surface saturates near 0.98, so S > 0.99 keeps too few pixels.
+        normalize_depth: compare R_D / S with D. SplaTAM's R_D alone suits its optimised opacities (S ≈ 1);
+            at S ≈ 0.98 it would bias the depth by ~2 %, i.e. pull the pose along the viewing axis.
         tol: stop once ‖Δξ‖ of a step is below this.
         opacity: initial opacity of every Gaussian (0.5 = sigmoid(0)).
         settings: rasteriser constants.
@@ -150,13 +159,20 @@ def refine_pose(
         [{"params": [omega], "lr": lr_rot}, {"params": [v], "lr": lr_trans}, {"params": photo, "lr": lr_photo}]
     )
 
+    masks: list[torch.Tensor | None] = [None, None]
+
     def loss_at() -> torch.Tensor:
         # The pose is composed in float64 and only then cast to the rendering dtype.
         T = (se3_exp(torch.cat((omega, v))) @ T0_64).to(dtype)
         in_p, in_q = cross_render(gp, gq, T, K_p, K_q, size_p, size_q, settings)
+        if use_sil_mask and masks[0] is None:
+            # Frozen at T⁰: every iterate is scored on the same pixels, so the losses (and the guard) compare
+            # like with like, and moving the views apart cannot shrink the mask to lower its mean.
+            masks[0] = in_p.silhouette.detach() > sil_threshold
+            masks[1] = in_q.silhouette.detach() > sil_threshold
         a_p, b_p, a_q, b_q = (x if per_channel else x[0] for x in photo)
-        return view_loss(in_p, rgb_p, depth_p, a_p, b_p, use_sil_mask) + view_loss(
-            in_q, rgb_q, depth_q, a_q, b_q, use_sil_mask
+        return view_loss(in_p, rgb_p, depth_p, a_p, b_p, masks[0], normalize_depth) + view_loss(
+            in_q, rgb_q, depth_q, a_q, b_q, masks[1], normalize_depth
         )
 
     losses: list[float] = []
@@ -164,7 +180,7 @@ def refine_pose(
     for _ in range(iterations):
         optimiser.zero_grad()
         loss = loss_at()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         loss.backward()
         before = torch.cat((omega, v)).detach().clone()
         optimiser.step()

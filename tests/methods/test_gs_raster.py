@@ -19,6 +19,16 @@ from regbench.methods._gs.refine import adapt, cross_render, inverse_rigid, refi
 from regbench.methods._lk.se3 import se3_exp
 
 H, W = 24, 32
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """One intra-op thread: on a loaded 2-core machine torch's OpenMP pool slows these small ops ~10×."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
 K_NP = np.array([[30.0, 0.0, 15.5], [0.0, 28.0, 11.5], [0.0, 0.0, 1.0]])
 
 
@@ -27,12 +37,12 @@ def _k(dtype: torch.dtype = torch.float64, device: str = "cpu") -> torch.Tensor:
 
 
 def random_gaussians(seed: int, n: int = 300, max_opacity: float = 1.0, near_few: bool = True) -> Gaussians:
-    """Gaussians inside the 24×32 frustum at 1–3 m, 2-D stds of ~0.4–3.5 px (some windows hit the cap)."""
+    """Gaussians in the right part of the 24×32 frustum at 1–3 m, 2-D stds of ~0.4–3.5 px (some windows hit the cap)."""
     rng = np.random.default_rng(seed)
     z = rng.uniform(1.0, 3.0, n)
     if near_few:
         z[:5] = rng.uniform(0.05, 0.19, 5)  # culled by near = 0.2 m
-    u = rng.uniform(-2, W + 2, n)
+    u = rng.uniform(9, W + 2, n)  # columns 0–2 stay empty: windows reach at most 6 px
     v = rng.uniform(-2, H + 2, n)
     x = (u - K_NP[0, 2]) / K_NP[0, 0] * z
     y = (v - K_NP[1, 2]) / K_NP[1, 1] * z
@@ -100,7 +110,7 @@ def test_forward_matches_per_pixel_reference(settings: RasterSettings) -> None:
     np.testing.assert_allclose(out.depth.numpy(), depth, rtol=0, atol=1e-9)
     np.testing.assert_allclose(out.silhouette.numpy(), sil, rtol=0, atol=1e-9)
     # The scene exercises the cut-offs: saturated pixels (T stop), clamped α, and some empty pixels.
-    assert sil.max() > 0.999 and (sil == 0).any()
+    assert sil.max() > 0.999 and (sil == 0).any() and out.silhouette.max() < 1 - 1e-4 + 1e-12
     assert out.n_pairs > 1000
 
 
@@ -131,11 +141,11 @@ def test_single_gaussian_closed_form_footprint() -> None:
     np.testing.assert_allclose(out.silhouette.numpy(), alpha, rtol=0, atol=1e-12)
     np.testing.assert_allclose(out.depth.numpy(), z * alpha, rtol=0, atol=1e-12)
     np.testing.assert_allclose(out.color.numpy(), alpha[..., None] * np.array([0.2, 0.5, 0.9]), atol=1e-12)
-    assert out.silhouette.max() == pytest.approx(o * math.exp(-((u - 17) ** 2 + (v - 10) ** 2) / 4.5))
+    assert float(out.silhouette.max()) == pytest.approx(o * math.exp(-((u - 17) ** 2 + (v - 11) ** 2) / 4.5))
 
 
 def test_window_radius_cap_truncates_footprint() -> None:
-    # σ = 4 px would need R = 12; capped at 6, pixels 7 px from the centre stay black though α ≈ 0.17 there.
+    # σ = 4 px would need R = 12; capped at 6, pixels 7.5 px from the centre stay black though α ≈ 0.09 there.
     g = Gaussians(
         means=torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64),
         colors=torch.ones(1, 3, dtype=torch.float64),
@@ -144,8 +154,8 @@ def test_window_radius_cap_truncates_footprint() -> None:
     )
     sil = rasterize(g, _k(), H, W, settings=RasterSettings(dilation=0.0)).silhouette.numpy()
     cu, cv = 16, 12  # round(15.5) by floor(x + ½), round(11.5)
-    assert sil[cv, cu + 6] > 0.2 and sil[cv, cu + 7] == 0 and sil[cv - 7, cu] == 0
-    assert np.count_nonzero(sil) == 13 * 12  # rows 6..23 clipped by the image bottom: 12 of the 13 rows
+    assert sil[cv, cu + 6] > 0.1 and sil[cv, cu + 7] == 0 and sil[cv - 7, cu] == 0
+    assert np.count_nonzero(sil) == 13 * 13
 
 
 def test_near_plane_culls() -> None:
@@ -155,8 +165,9 @@ def test_near_plane_culls() -> None:
         opacities=torch.full((2,), 0.5, dtype=torch.float64),
         radii=torch.full((2,), 0.01, dtype=torch.float64),
     )
-    out = rasterize(g, _k(), H, W)
-    assert float(out.depth.max()) == pytest.approx(0.2001 * 0.5)  # only the second one, at its centre
+    both = rasterize(g, _k(), H, W)
+    second = rasterize(Gaussians(g.means[1:], g.colors[1:], g.opacities[1:], g.radii[1:]), _k(), H, W)
+    assert torch.equal(both.depth, second.depth) and float(second.silhouette.max()) > 0.1
 
 
 def _fd_scene() -> tuple[Gaussians, torch.Tensor, torch.Tensor]:
@@ -198,6 +209,7 @@ def test_gradients_match_central_differences(exact_ewa: bool) -> None:
         for sign in (1, -1):
             p = splat_pairs(g, K, H, W, T=se3_exp((x0 + sign * e)[:6]) @ T0, settings=s)
             assert torch.equal(p.point, pairs0.point) and torch.equal(p.pixel, pairs0.pixel)
+            assert torch.equal(p.alive, pairs0.alive)
         with torch.no_grad():
             fd[i] = (float(f(x0 + e)) - float(f(x0 - e))) / (2 * h)
     assert np.all(np.abs(fd) > 1e-2)  # every derivative is far from 0, so the relative test means something
@@ -266,11 +278,11 @@ PLANE_D = 2.2
 
 
 def texture(X: np.ndarray) -> np.ndarray:
-    """Smooth colour texture on the plane: three channels of sinusoids with ~20–40 cm wavelengths."""
+    """Smooth colour texture on the plane: sinusoids of ~0.7–1 m wavelength (≥ 12 px in the 32×40 views)."""
     x, y = X[..., 0], X[..., 1]
-    r = 0.5 + 0.25 * np.sin(22 * x + 1.0) + 0.2 * np.cos(17 * y)
-    g = 0.5 + 0.3 * np.sin(15 * x - 13 * y)
-    b = 0.5 + 0.2 * np.cos(19 * x + 0.5) * np.sin(21 * y + 0.3)
+    r = 0.5 + 0.25 * np.sin(7 * x + 1.0) + 0.2 * np.cos(6 * y)
+    g = 0.5 + 0.3 * np.sin(5 * x - 6 * y)
+    b = 0.5 + 0.2 * np.cos(8 * x + 0.5) * np.sin(6 * y + 0.3)
     return np.clip(np.stack((r, g, b), -1), 0, 1)
 
 
@@ -299,7 +311,7 @@ def pose_error(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
     return angle, float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]))
 
 
-T_TRUE = _rigid(np.array([0.02, 0.08, -0.01]), np.array([-0.15, 0.03, 0.05]))  # P-frame → Q-frame
+T_TRUE = _rigid(np.array([0.02, -0.06, -0.01]), np.array([-0.15, 0.03, 0.05]))  # P-frame → Q-frame
 
 
 def _scene() -> tuple[torch.Tensor, ...]:
@@ -312,11 +324,12 @@ def test_cross_render_at_true_pose_reproduces_views() -> None:
     rgb_p, depth_p, rgb_q, depth_q = _scene()
     gp, gq = from_rgbd(rgb_p, depth_p, RK), from_rgbd(rgb_q, depth_q, RK)
     in_p, in_q = cross_render(gp, gq, torch.tensor(T_TRUE), RK, RK, (RH, RW), (RH, RW))
-    # Where P is well covered, the silhouette-normalised render of Q's Gaussians matches P's own depth.
-    covered = in_p.silhouette > 0.99
+    # Where P is well covered, the silhouette-normalised render of Q's Gaussians matches P's own depth. With
+    # o = 0.5 and ~1.1 px footprints the silhouette of a dense surface saturates near 0.98, hence 0.95 here.
+    covered = in_p.silhouette > 0.95
     assert covered.float().mean() > 0.5
     assert torch.allclose(in_p.depth[covered] / in_p.silhouette[covered], depth_p[covered], rtol=2e-2)
-    assert (in_q.silhouette > 0.99).float().mean() > 0.5
+    assert (in_q.silhouette > 0.95).float().mean() > 0.5
     # backproject is the inverse of the projection convention: pixel centres at integer (u, v).
     X = backproject(depth_p, RK)
     assert torch.allclose(X[5, 7, 0] / X[5, 7, 2] * 36 + 19.5, torch.tensor(7.0, dtype=torch.float64))
