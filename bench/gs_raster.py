@@ -33,7 +33,9 @@ def plane_view(size: int, dtype: torch.dtype, device: str) -> tuple[torch.Tensor
     rx, ry = (u - (size - 1) / 2) / f, (v - (size - 1) / 2) / f
     depth = 2.0 / (1 - 0.3 * rx + 0.2 * ry)
     x, y = rx * depth, ry * depth
-    rgb = np.stack((0.5 + 0.4 * np.sin(20 * x), 0.5 + 0.4 * np.cos(17 * y), 0.5 + 0.3 * np.sin(9 * (x + y))), -1)
+    rgb = np.stack(
+        (0.5 + 0.4 * np.sin(20 * x), 0.5 + 0.4 * np.cos(17 * y), 0.5 + 0.3 * np.sin(9 * (x + y))), -1
+    )
     as_t = lambda a: torch.tensor(a, dtype=dtype, device=device)  # noqa: E731
     return as_t(rgb), as_t(depth), K
 

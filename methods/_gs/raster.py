@@ -1,15 +1,16 @@
 """Windowed-pair rasteriser for isotropic 3-D Gaussians, in plain torch (docs/algorithms.md §6.5).
 
-The design is §6.5 "CPU rasteriser design": every Gaussian enumerates the integer pixels of a (2R+1)² window
-around its rounded centre, pairs with α < 1/255 are dropped, the surviving (pixel, Gaussian) pairs are sorted
-by one combined key (pixel, then depth rank), the transmittance comes from a segmented exclusive cumulative sum
-of log(1 − α), and w = α T is scatter-added into colour, depth and silhouette. Everything runs on the device of
-the input tensors (CPU by default; CUDA tensors stay on CUDA).
+The design is §6.5 "CPU rasteriser design": every Gaussian enumerates the integer pixels of a (2R+1)²
+window around its rounded centre, pairs with α < 1/255 are dropped, the surviving (pixel, Gaussian) pairs
+are sorted by one combined key (pixel, then depth rank), the transmittance comes from a segmented exclusive
+cumulative sum of log(1 − α), and w = α T is scatter-added into colour, depth and silhouette. Everything
+runs on the device of the input tensors (CPU by default; CUDA tensors stay on CUDA).
 
-Differentiability: colour, depth and silhouette are differentiable w.r.t. the means (hence w.r.t. a pose applied
-to them), colours, opacities and radii. The discrete choices (window centre and radius, the α < 1/255 cut, the
-depth order, the T < 1e-4 stop, the z ≤ near cull) are taken on detached values and are constant within a
-call, like the reference CUDA rasteriser; α's clamp at 0.99 has zero gradient where it binds.
+Differentiability: colour, depth and silhouette are differentiable w.r.t. the means (hence w.r.t. a pose
+applied to them), colours, opacities and radii. The discrete choices (window centre and radius, the
+α < 1/255 cut, the depth order, the T < 1e-4 stop, the z ≤ near cull) are taken on detached values and are
+constant within a call, like the reference CUDA rasteriser; α's clamp at 0.99 has zero gradient where it
+binds.
 
 Pixel convention: as in :mod:`.gaussians`, pixel (v, u) has its centre at image coordinates (u, v) for integer
 u (column) and v (row); K has zero skew.
@@ -86,7 +87,9 @@ class Render:
     n_pairs: int
 
 
-def project(means: torch.Tensor, radii: torch.Tensor, K: torch.Tensor, settings: RasterSettings) -> Projection:
+def project(
+    means: torch.Tensor, radii: torch.Tensor, K: torch.Tensor, settings: RasterSettings
+) -> Projection:
     """Project (N, 3) camera-frame means with (N,) 3-D stds (metres) through the (3, 3) intrinsics ``K``.
 
     u = f_x x/z + c_x, v = f_y y/z + c_y. Isotropic: σ² = (f̄ r₃D / z)² + dilation with f̄ = (f_x + f_y)/2.
@@ -267,7 +270,7 @@ def splat_pairs(
 
 
 def _alpha(terms: torch.Tensor, pu: torch.Tensor, pv: torch.Tensor, alpha_max: float) -> torch.Tensor:
-    """α = min(alpha_max, o exp(−½ dᵀ conic d)) of (..., 6) rows (u, v, A, B, C, o) at pixel centres (pu, pv)."""
+    """α = min(alpha_max, o exp(−½ dᵀ conic d)) of (..., 6) rows (u, v, A, B, C, o) at pixels (pu, pv)."""
     u, v, A, B, C, o = terms.unbind(-1)
     du, dv = pu - u, pv - v
     return torch.clamp(o * torch.exp(-0.5 * (A * du * du + 2 * B * du * dv + C * dv * dv)), max=alpha_max)
@@ -287,8 +290,8 @@ def rasterize(
         g: N Gaussians; their means are in the frame that ``T`` maps from (the camera frame if T is None).
         K: (3, 3) intrinsics of the rendering camera (pixels).
         H, W: image size in pixels.
-        T: optional (4, 4) rigid transform camera ← Gaussian frame applied to the means first (x_cam = R μ + t);
-            gradients flow into it.
+        T: optional (4, 4) rigid transform camera ← Gaussian frame, applied to the means first
+            (x_cam = R μ + t); gradients flow into it.
         settings: rasteriser constants (defaults: :class:`RasterSettings`).
 
     Returns:

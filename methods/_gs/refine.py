@@ -1,4 +1,4 @@
-"""GRPA: photometric adaptation, the symmetric cross-rendering loss and pose refinement (docs/algorithms.md §6.5).
+"""GRPA: photometric adaptation, symmetric cross-rendering loss, pose refinement (docs/algorithms.md §6.5).
 
 Convention: T is a (4, 4) rigid transform mapping P-frame → Q-frame (target ← source), x_Q = R x_P + t.
 Cross rendering places Q's Gaussians in camera P with T⁻¹ and P's Gaussians in camera Q with T. Refinement
@@ -156,7 +156,11 @@ def refine_pose(
     n_photo = rgb_p.shape[-1] if per_channel else 1
     photo = [torch.zeros(n_photo, dtype=dtype, device=device, requires_grad=True) for _ in range(4)]
     optimiser = torch.optim.Adam(
-        [{"params": [omega], "lr": lr_rot}, {"params": [v], "lr": lr_trans}, {"params": photo, "lr": lr_photo}]
+        [
+            {"params": [omega], "lr": lr_rot},
+            {"params": [v], "lr": lr_trans},
+            {"params": photo, "lr": lr_photo},
+        ]
     )
 
     masks: list[torch.Tensor | None] = [None, None]
