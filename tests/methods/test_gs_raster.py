@@ -123,6 +123,17 @@ def test_transform_argument_equals_moved_means() -> None:
     assert torch.allclose(a.color, b.color, atol=1e-12) and torch.allclose(a.depth, b.depth, atol=1e-12)
 
 
+def test_float32_agrees_with_float64() -> None:
+    g = random_gaussians(2)
+    g32 = Gaussians(g.means.float(), g.colors.float(), g.opacities.float(), g.radii.float())
+    a = rasterize(g, _k(), H, W)
+    b = rasterize(g32, _k(torch.float32), H, W)
+    assert b.color.dtype == torch.float32
+    # Pixels whose pair set flips on float32 rounding would differ by far more; none do here.
+    assert torch.allclose(b.color.double(), a.color, atol=1e-5)
+    assert torch.allclose(b.depth.double(), a.depth, atol=1e-5)
+
+
 def test_single_gaussian_closed_form_footprint() -> None:
     z, r2d, o = 2.0, 1.5, 0.8
     mu = np.array([0.1, -0.05, z])
