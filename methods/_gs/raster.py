@@ -207,7 +207,8 @@ class Pairs:
         pixel: (M,) int64 flat pixel indices v·W + u.
         weight: (M,) α T of each pair (differentiable); 0 for the pairs past a pixel's T < t_min stop.
         alive: (M,) bool, False for the pairs past the stop.
-        z: (N,) camera depths of all Gaussians (metres, differentiable).
+        z: (M,) camera depth of each pair's Gaussian (metres, differentiable).
+        color: (M, C) colour of each pair's Gaussian.
         n_pairs: pairs that survived the window and α ≥ alpha_min cuts (before the T < t_min stop).
     """
 
@@ -216,6 +217,7 @@ class Pairs:
     weight: torch.Tensor
     alive: torch.Tensor
     z: torch.Tensor
+    color: torch.Tensor
     n_pairs: int
 
 
@@ -236,20 +238,21 @@ def splat_pairs(
     means = g.means if T is None else g.means @ T[:3, :3].transpose(0, 1) + T[:3, 3]
     proj = project(means, g.radii, K, s)
     pu, pv, in_window = window_grid(proj.uv, proj.radius, proj.valid, H, W)
-    # Per-Gaussian terms of α in one (N, 6) table, so that each pair needs a single gather.
-    table = torch.cat((proj.uv, proj.conic, g.opacities[:, None]), 1)
+    # Per-Gaussian terms of α, depth and colour in one (N, 7 + C) table: each pair needs a single gather.
+    table = torch.cat((proj.uv, proj.conic, g.opacities[:, None], proj.z[:, None], g.colors), 1)
     with torch.no_grad():
         # The α ≥ alpha_min cut is a discrete choice: decide it on the dense (N, S) window grid (broadcasts,
         # no gathers) and without an autograd graph.
-        alpha_grid = _alpha(table.detach()[:, None, :], pu.to(means.dtype), pv.to(means.dtype), s.alpha_max)
+        alpha_grid = _alpha(table.detach()[:, None, :6], pu.to(means.dtype), pv.to(means.dtype), s.alpha_max)
         point, pixel = _select(pu, pv, in_window & (alpha_grid >= s.alpha_min), W)
         del alpha_grid
         order, first, _ = sort_pairs(point, pixel, proj.z)
     point, pixel = point[order], pixel[order]
     n_pairs = int(point.shape[0])
     # Differentiable α only for the kept pairs, already in (pixel, depth) order.
+    rows = table[point]
     alpha = _alpha(
-        table[point],
+        rows[:, :6],
         (pixel % W).to(means.dtype),
         torch.div(pixel, W, rounding_mode="floor").to(means.dtype),
         s.alpha_max,
@@ -266,7 +269,7 @@ def splat_pairs(
     # A 0/1 factor instead of a selection: the pairs past the stop are few, a gather would cost more.
     alive = ((inclusive - seg_offset).detach() >= math.log(s.t_min)).to(alpha.dtype)
     weight = torch.exp(exclusive - seg_offset).to(alpha.dtype) * alpha * alive
-    return Pairs(point, pixel, weight, alive.bool(), proj.z, n_pairs)
+    return Pairs(point, pixel, weight, alive.bool(), rows[:, 6], rows[:, 7:], n_pairs)
 
 
 def _alpha(terms: torch.Tensor, pu: torch.Tensor, pv: torch.Tensor, alpha_max: float) -> torch.Tensor:
@@ -303,7 +306,7 @@ def rasterize(
     n_pix = H * W
     n_ch = g.colors.shape[1]
     color = torch.zeros(n_pix, n_ch, dtype=dtype, device=device)
-    color = color.index_add(0, p.pixel, p.weight[:, None] * g.colors[p.point])
-    depth = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, p.pixel, p.weight * p.z[p.point])
+    color = color.index_add(0, p.pixel, p.weight[:, None] * p.color)
+    depth = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, p.pixel, p.weight * p.z)
     sil = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, p.pixel, p.weight)
     return Render(color.reshape(H, W, n_ch), depth.reshape(H, W), sil.reshape(H, W), p.n_pairs)
