@@ -13,7 +13,6 @@ perturbation adds misalignment on top of whatever initial pose the dataset provi
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import math
 from collections.abc import Callable, Sequence
@@ -32,6 +31,7 @@ from regbench.geometry import (
     rotation_about_point,
     transform_points,
 )
+from regbench.suggest import did_you_mean
 from regbench.types import Pair, PointCloud, Scalar
 
 Which = Literal["source", "target", "both"]
@@ -48,17 +48,10 @@ _UNITS = ("scale", "m")
 # Small helpers
 
 
-def _did_you_mean(value: str, options: Sequence[str]) -> str:
-    """A "did you mean" hint for an unknown ``value``, else the list of options."""
-    close = difflib.get_close_matches(value, options, n=1)
-    listed = ", ".join(options)
-    return f"did you mean {close[0]!r}? (one of {listed})" if close else f"one of {listed}"
-
-
 def _choice(what: str, value: str, options: Sequence[str]) -> str:
     """Return ``value`` when it is one of ``options``; otherwise a ConfigError naming ``what``."""
     if value not in options:
-        raise ConfigError(f"{what}: unknown value {value!r}", hint=_did_you_mean(str(value), options))
+        raise ConfigError(f"{what}: unknown value {value!r}", hint=did_you_mean(str(value), options))
     return value
 
 
@@ -555,7 +548,7 @@ class PerturbationSpec:
             key, sep, value = (s.strip() for s in item.partition("="))
             if key not in SPEC_KEYS:
                 raise ConfigError(
-                    f"perturbation spec: unknown key {key!r}", hint=_did_you_mean(key, list(SPEC_KEYS))
+                    f"perturbation spec: unknown key {key!r}", hint=did_you_mean(key, list(SPEC_KEYS))
                 )
             if not sep or not value:
                 raise ConfigError(f"perturbation spec: {key!r} has no value", hint=f"write {key}=VALUE")

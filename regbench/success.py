@@ -7,7 +7,6 @@ parameter names it after ``@``, e.g. ``"hit_rate@0.05>0.6"``.
 
 from __future__ import annotations
 
-import difflib
 import math
 import operator
 import re
@@ -16,6 +15,7 @@ from dataclasses import dataclass
 
 from regbench.errors import ConfigError, UnknownNameError
 from regbench.metrics import METRICS, metric_key
+from regbench.suggest import did_you_mean
 
 _OPS: dict[str, Callable[[float, float], bool]] = {
     "<=": operator.le,
@@ -84,10 +84,8 @@ def parse_rules(spec: str) -> tuple[Rule, ...]:
             )
         metric, param, op, threshold = m.groups()
         if metric not in METRICS:
-            close = difflib.get_close_matches(metric, METRICS, n=1)
             raise UnknownNameError(
-                f"success rule {item!r}: unknown metric {metric!r}",
-                hint=f"did you mean {close[0]!r}?" if close else f"known: {', '.join(METRICS)}",
+                f"success rule {item!r}: unknown metric {metric!r}", hint=did_you_mean(metric, METRICS)
             )
         rules.append(Rule(metric, op, float(threshold), None if param is None else float(param)))
     if not rules:
@@ -117,11 +115,8 @@ def parse_success(spec: str) -> SuccessCriterion:
     if spec in PRESETS:
         return PRESETS[spec]
     if not any(op in spec for op in _OPS):
-        close = difflib.get_close_matches(spec, PRESETS, n=1)
         raise UnknownNameError(
             f"unknown success preset {spec!r}",
-            hint=f"did you mean {close[0]!r}?"
-            if close
-            else f"presets: {', '.join(PRESETS)}, or rules like rre_deg<5",
+            hint=f"{did_you_mean(spec, PRESETS)}; or rules like rre_deg<5",
         )
     return SuccessCriterion(spec, parse_rules(spec))

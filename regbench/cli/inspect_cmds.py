@@ -21,9 +21,10 @@ INFO_HELP = """Describe one registrar or dataset: its parameters with defaults, 
 
 
 def list_command() -> None:
-    from regbench.cli.main import out
+    from regbench.cli.console import escape, out
+    from regbench.errors import ConfigError
     from regbench.harness.preprocess import STAGES
-    from regbench.harness.registry import dataset_entries, registrar_entries
+    from regbench.harness.registry import dataset_class, dataset_entries, registrar_entries
     from regbench.metrics import METRICS
     from regbench.perturb import SPEC_KEYS
     from regbench.success import PRESETS
@@ -32,7 +33,7 @@ def list_command() -> None:
     for col in ("name", "kind", "presets", "from"):
         reg.add_column(col)
     for name, entry in registrar_entries().items():
-        kind, presets = _registrar_summary(entry)
+        kind, presets = _registrar_summary(name)
         reg.add_row(name, kind, presets, entry.distribution)
     out.print(reg)
 
@@ -41,10 +42,10 @@ def list_command() -> None:
         ds.add_column(col)
     for name, entry in dataset_entries().items():
         try:
-            cls = entry.load()
-            ds.add_row(name, cls.modality, cls.default_success, entry.distribution)
-        except Exception as exc:  # a broken plug-in must not hide the others
-            ds.add_row(name, "[red]broken[/red]", str(exc)[:60], entry.distribution)
+            cls = dataset_class(name)
+            ds.add_row(name, str(cls.modality), str(cls.default_success), entry.distribution)
+        except ConfigError as exc:  # a broken plug-in must not hide the others
+            ds.add_row(name, "[red]broken[/red]", escape(exc.message[:60]), entry.distribution)
     out.print(ds)
 
     mt = Table(title="metrics", title_justify="left")
@@ -77,18 +78,24 @@ def list_command() -> None:
     out.print(pre)
 
 
-def _registrar_summary(entry: Any) -> tuple[str, str]:
+def _registrar_summary(name: str) -> tuple[str, str]:
+    """(kind, presets) of a registrar for the list; a broken plug-in says why instead."""
+    from regbench.cli.console import escape
+    from regbench.errors import ConfigError
+    from regbench.harness.registry import registrar_class
+
     try:
-        cls = entry.load()
-    except Exception as exc:
-        return "[red]broken[/red]", str(exc)[:60]
-    return cls.info.kind, ", ".join(cls.presets) or "–"
+        cls = registrar_class(name)
+    except ConfigError as exc:
+        return "[red]broken[/red]", escape(exc.message[:60])
+    return str(cls.info.kind), ", ".join(cls.presets) or "–"
 
 
 def info_command(name: Annotated[str, typer.Argument(help="A registrar or dataset name.")]) -> None:
-    from regbench.cli.main import out
+    from regbench.cli.console import out
     from regbench.errors import UnknownNameError
-    from regbench.harness.registry import dataset_entries, did_you_mean, registrar_class, registrar_entries
+    from regbench.harness.registry import dataset_class, dataset_entries, registrar_class, registrar_entries
+    from regbench.suggest import did_you_mean
 
     if name in registrar_entries():
         cls = registrar_class(name)
@@ -104,7 +111,7 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
             out.print(f"preset [bold]{name}@{preset_name}[/bold]: {preset.doc} {dict(preset.params)}")
         return
     if name in dataset_entries():
-        cls = dataset_entries()[name].load()
+        cls = dataset_class(name)
         entry = dataset_entries()[name]
         out.print(
             f"[bold]{name}[/bold]  dataset ({cls.modality}, version {cls.version}) from "
@@ -129,7 +136,7 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
 
 
 def _print_params(defaults: dict[str, Any]) -> None:
-    from regbench.cli.main import out
+    from regbench.cli.console import out
 
     table = Table(title="parameters", title_justify="left")
     table.add_column("name")

@@ -1,8 +1,10 @@
 """``regbench`` command line: parse, call one library function, print.
 
-One error boundary (:func:`main`): a known error prints one red line with a hint and exits 1; an
-unexpected one writes its traceback to the run's ``run.log`` (or ``regbench-crash.log``) and exits 2;
-Ctrl-C says how to resume and exits 130. Data goes to stdout, progress and chatter to stderr.
+One error boundary (:func:`main`): a user error (a known :class:`RegbenchError`, or a usage error of the
+command line itself: an unknown flag or command, a value of the wrong type, a missing argument) prints one
+``error:`` line with a hint and exits 1; an unexpected one writes its traceback to the run's ``run.log``
+(or ``regbench-crash.log``) and exits 2; Ctrl-C says how to resume and exits 130. Data goes to stdout,
+progress and chatter to stderr.
 """
 
 from __future__ import annotations
@@ -14,9 +16,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
 from regbench import __version__
+from regbench.cli.console import err, escape, out
 from regbench.errors import RegbenchError
 
 app = typer.Typer(
@@ -29,8 +31,10 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     rich_markup_mode="rich",
 )
-out = Console()
-err = Console(stderr=True, soft_wrap=True)  # one message, one line, however long
+
+#: Recent typer releases bundle their own copy of click, so ``click.ClickException`` is not what they raise;
+#: the base class of its public ``BadParameter`` is, whichever click typer uses.
+_USAGE_ERROR: type[Exception] = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
 
 
 def _version(value: bool) -> None:
@@ -68,7 +72,10 @@ def _setup_console_logging(quiet: bool) -> None:
     """Warnings (skipped pairs, failed jobs) go to stderr as one line each."""
     logger = logging.getLogger("regbench")
     logger.setLevel(logging.DEBUG)
+    for old in [h for h in logger.handlers if getattr(h, "regbench_console", False)]:
+        logger.removeHandler(old)  # main() called again in one process (tests, notebooks): one handler
     handler = logging.StreamHandler(sys.stderr)
+    handler.regbench_console = True  # type: ignore[attr-defined]
     handler.setLevel(logging.ERROR if quiet else logging.WARNING)
     handler.setFormatter(logging.Formatter("%(levelname_lower)s: %(message)s"))
     handler.addFilter(_console_filter)
@@ -85,56 +92,71 @@ def _console_filter(record: logging.LogRecord) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``regbench`` console script; returns the exit code."""
-    from regbench.harness.api import RunInterrupted, UnexpectedError
-
     args = sys.argv[1:] if argv is None else argv
     _setup_console_logging(quiet="--quiet" in args or "-q" in args)
     try:
-        app(args=args, prog_name="regbench", standalone_mode=False)
-    except RunInterrupted as exc:
-        err.print(f"[yellow]{exc.message}[/yellow]", highlight=False)
+        code = app(args=args, prog_name="regbench", standalone_mode=False)
+    except (Exception, KeyboardInterrupt) as exc:
+        return _exit_code(exc)
+    return int(code or 0)  # click returns the code of a `typer.Exit` (e.g. after --help) in this mode
+
+
+def _exit_code(exc: BaseException) -> int:
+    """Say what went wrong in one line and return the exit code (see the module doc)."""
+    # The run lifecycle's errors live in the harness, which imports pandas; `--help` must not import it,
+    # and when it was never imported none of its errors can have been raised.
+    api = sys.modules.get("regbench.harness.api")
+    if api is not None and isinstance(exc, api.RunInterrupted):
+        err.print(f"[yellow]{escape(exc.message)}[/yellow]", highlight=False)
         err.print(f"continue with: [bold]regbench run --resume {exc.run_dir}[/bold]", highlight=False)
         return 130
-    except RegbenchError as exc:
-        hint = f" [dim](hint: {exc.hint})[/dim]" if exc.hint else ""
-        err.print(f"[red]error:[/red] {_escape(exc.message)}{hint}", highlight=False)
+    if isinstance(exc, RegbenchError):
+        _print_error(exc.message, exc.hint)
         return 1
-    except UnexpectedError as exc:
+    if api is not None and isinstance(exc, api.UnexpectedError):
         err.print(
-            f"[red]unexpected error:[/red] {_escape(str(exc))}; the traceback is in "
-            f"{exc.run_dir / 'run.log'}",
+            f"[red]unexpected error:[/red] {escape(str(exc))}; the traceback is in {exc.run_dir / 'run.log'}",
             highlight=False,
         )
         return 2
-    except typer.Exit as exc:
+    if isinstance(exc, typer.Exit):
         return int(exc.exit_code or 0)
-    except typer.Abort:
+    if isinstance(exc, typer.Abort):
         err.print("aborted")
         return 130
-    except KeyboardInterrupt:
+    if isinstance(exc, KeyboardInterrupt):
         err.print("interrupted")
         return 130
-    except Exception as exc:  # click's usage errors are handled below; anything else is a bug
-        import click
-
-        if isinstance(exc, click.ClickException):
-            exc.show(file=sys.stderr)
-            return 1
-        crash = Path("regbench-crash.log")
-        crash.write_text(traceback.format_exc())
-        err.print(
-            f"[red]unexpected error:[/red] {_escape(f'{type(exc).__name__}: {exc}')}; "
-            f"the traceback is in {crash}",
-            highlight=False,
-        )
-        return 2
-    return 0
+    if isinstance(exc, _USAGE_ERROR):
+        return _usage_error(exc)
+    crash = Path("regbench-crash.log")  # anything else is a bug
+    crash.write_text("".join(traceback.format_exception(exc)))
+    err.print(
+        f"[red]unexpected error:[/red] {escape(f'{type(exc).__name__}: {exc}')}; the traceback is in {crash}",
+        highlight=False,
+    )
+    return 2
 
 
-def _escape(text: str) -> str:
-    from rich.markup import escape
+def _print_error(message: str, hint: str | None) -> None:
+    """The one ``error:`` line of a user error (newlines folded: one message, one line)."""
+    text = " ".join(message.split())
+    shown = f" [dim](hint: {escape(' '.join(hint.split()))})[/dim]" if hint else ""
+    err.print(f"[red]error:[/red] {escape(text)}{shown}", highlight=False)
 
-    return escape(text)
+
+def _usage_error(exc: Exception) -> int:
+    """A usage error of the command line itself (unknown flag or command, bad value, missing argument)."""
+    ctx = getattr(exc, "ctx", None)
+    if type(exc).__name__ == "NoArgsIsHelpError":  # bare `regbench`: its help, which is no error
+        text = exc.format_message()  # rich help is printed while the error is made, and this is empty
+        if text.strip():
+            out.print(text, highlight=False, markup=False)
+        return 0
+    command = getattr(ctx, "command_path", None) or "regbench"
+    message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+    _print_error(f"{command}: {message}", f"{command} --help")
+    return 1
 
 
 if __name__ == "__main__":

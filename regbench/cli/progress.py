@@ -22,7 +22,7 @@ class Progress:
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        from regbench.cli.main import err
+        from regbench.cli.console import err
 
         self.stop()
         err.print(f"[dim]{header}[/dim]", highlight=False)

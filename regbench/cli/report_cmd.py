@@ -40,13 +40,16 @@ def report_command(
         Path | None, typer.Option(help="Also write summary.{csv,md,tex} into this folder.")
     ] = None,
 ) -> None:
-    from regbench.cli.main import err
-    from regbench.cli.main import out as stdout
+    from regbench.cli.checks import check_out_folder
+    from regbench.cli.console import err
+    from regbench.cli.console import out as stdout
     from regbench.cli.tables import breakdown_text, print_summary
     from regbench.harness import api
     from regbench.harness.render import RENDERERS
     from regbench.harness.sweep_run import is_sweep_folder, rescore_sweep
 
+    if out is not None:
+        check_out_folder(out)
     text, summary = api.report(runs, success=success, fmt=fmt or "md")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from regbench.cli.progress import Progress
-from regbench.cli.tables import print_summary
 
 if TYPE_CHECKING:
     from regbench.harness.runspec import RunSpec
@@ -121,6 +120,8 @@ def run_command(
     strict: Annotated[bool, typer.Option(help="Exit 1 when any pair was skipped or any job failed.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or chatter.")] = False,
 ) -> None:
+    from regbench.cli.checks import check_out_folder, check_run_folder
+    from regbench.cli.tables import print_summary  # pandas: only when a command runs, not for --help
     from regbench.errors import ConfigError
     from regbench.harness import api
 
@@ -150,9 +151,11 @@ def run_command(
                 f"--resume takes the run's saved settings; drop {', '.join(given)}",
                 hint="use `regbench report RUN --success ...` to re-score a run",
             )
+        check_run_folder(resume)
         result = api.resume(resume, argv=sys.argv, on_start=progress.start, on_record=progress.advance)
     else:
         spec = build_spec(**flags)
+        check_out_folder(out)
         result = api.run(
             spec, out_root=out, argv=sys.argv, on_start=progress.start, on_record=progress.advance
         )
@@ -195,7 +198,7 @@ def _parse_taus(text: str) -> list[float]:
 
 
 def _report_outcome(result: Any, *, quiet: bool, strict: bool) -> None:
-    from regbench.cli.main import err
+    from regbench.cli.console import err
     from regbench.errors import RegbenchError
 
     outcome = result.outcome

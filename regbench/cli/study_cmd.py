@@ -26,8 +26,9 @@ def study_command(
     out: Annotated[Path, typer.Option(help="Root folder of the study folder.")] = Path("results"),
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or chatter.")] = False,
 ) -> None:
-    from regbench.cli.main import err
-    from regbench.cli.main import out as stdout
+    from regbench.cli.checks import check_out_folder
+    from regbench.cli.console import err
+    from regbench.cli.console import out as stdout
     from regbench.cli.progress import Progress
     from regbench.harness import api
     from regbench.harness.study import run_study
@@ -41,6 +42,7 @@ def study_command(
         finally:
             progress.stop()
 
+    check_out_folder(out)
     result = run_study(file, quick=quick, out_root=out, argv=sys.argv, run_one=run_one)
     for text in result.tables.values():
         stdout.file.write(text + "\n")

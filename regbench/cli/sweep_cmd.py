@@ -60,8 +60,9 @@ def sweep_command(
     resume: Annotated[Path | None, typer.Option(help="Continue a sweep folder.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress or chatter.")] = False,
 ) -> None:
-    from regbench.cli.main import err
-    from regbench.cli.main import out as stdout
+    from regbench.cli.checks import check_out_folder, check_run_folder
+    from regbench.cli.console import err
+    from regbench.cli.console import out as stdout
     from regbench.cli.progress import Progress
     from regbench.cli.run_cmd import build_spec
     from regbench.cli.tables import breakdown_text
@@ -89,11 +90,13 @@ def sweep_command(
         ]
         if others:
             raise ConfigError(f"--resume takes the sweep's saved settings; drop {', '.join(others)}")
+        check_run_folder(resume)
         result = resume_sweep(
             resume, success=success, argv=sys.argv, on_round=on_round, on_record=progress.advance
         )
     else:
-        vary_list = split_list(vary)
+        vary_list = _no_repeats("--vary", split_list(vary))
+        axes_list = _no_repeats("--axes", split_list(axes))
         counts = parse_ints(points) if points else []
         point_counts = counts if "points" in vary_list else []
         spec = build_spec(
@@ -114,7 +117,10 @@ def sweep_command(
             label=label,
             normalize=normalize,
         )
-        sweep = SweepSpec(axes=split_list(axes), vary=vary_list, point_counts=point_counts, max_jobs=max_jobs)
+        if max_jobs is not None and max_jobs < 1:
+            raise ConfigError(f"--max-jobs must be ≥ 1, got {max_jobs}")
+        check_out_folder(out)
+        sweep = SweepSpec(axes=axes_list, vary=vary_list, point_counts=point_counts, max_jobs=max_jobs)
         result = run_sweep(
             spec, sweep, out_root=out, argv=sys.argv, on_round=on_round, on_record=progress.advance
         )
@@ -126,3 +132,13 @@ def sweep_command(
         )
     if not quiet:
         err.print(f"run folder: {result.run_dir}", highlight=False)
+
+
+def _no_repeats(flag: str, items: list[str]) -> list[str]:
+    """``items`` unchanged; ConfigError when one is given twice (its curve would be swept twice)."""
+    from regbench.errors import ConfigError
+
+    repeated = sorted({x for x in items if items.count(x) > 1})
+    if repeated:
+        raise ConfigError(f"{flag}: {', '.join(repeated)} given more than once")
+    return items

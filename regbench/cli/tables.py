@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
-from typing import Any
-
 import pandas as pd
 from rich.table import Table
+
+from regbench.harness.render import format_value
 
 #: Summary columns shown on the console, when present.
 CONSOLE_COLUMNS = (
@@ -26,16 +25,6 @@ CONSOLE_COLUMNS = (
 )
 
 
-def _cell(value: Any, column: str) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "–"
-    if column == "success":
-        return f"{100 * value:.1f}%"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
-
-
 def summary_table(summary: pd.DataFrame, *, title: str | None = None) -> Table:
     """The console table of a summary DataFrame."""
     cols = [c for c in CONSOLE_COLUMNS if c in summary.columns]
@@ -45,13 +34,13 @@ def summary_table(summary: pd.DataFrame, *, title: str | None = None) -> Table:
             c, justify="left" if c in ("run", "registrar", "dataset", "cell", "preprocess") else "right"
         )
     for row in summary[cols].itertuples(index=False):
-        table.add_row(*(_cell(v, c) for c, v in zip(cols, row, strict=True)))
+        table.add_row(*(format_value(v, c) for c, v in zip(cols, row, strict=True)))
     return table
 
 
 def print_summary(summary: pd.DataFrame, *, title: str | None = None) -> None:
     """Print the summary to stdout (or say there is nothing to summarise)."""
-    from regbench.cli.main import err, out
+    from regbench.cli.console import err, out
 
     if summary.empty:
         err.print("no records to summarise")

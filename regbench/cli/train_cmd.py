@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shlex
 import sys
 from pathlib import Path
@@ -42,6 +43,45 @@ def _key_values(items: list[str] | None, flag: str) -> dict[str, object]:
     return out
 
 
+def _check_options(
+    *,
+    out: Path,
+    train_pairs: int,
+    val_pairs: int,
+    epochs: int | None,
+    batch_size: int | None,
+    lr: float | None,
+    weight_decay: float | None,
+    max_minutes: float | None,
+    threads: int | None,
+    seed: int,
+) -> None:
+    """One-line ConfigErrors for option values training cannot use, before torch or any data is loaded."""
+    from regbench.cli.checks import check_out_file
+    from regbench.errors import ConfigError
+    from regbench.harness.runspec import MAX_SEED, check_threads
+
+    for flag, value in (
+        ("--train-pairs", train_pairs),
+        ("--val-pairs", val_pairs),
+        ("--epochs", epochs),
+        ("--batch-size", batch_size),
+    ):
+        if value is not None and value < 1:
+            raise ConfigError(f"{flag} must be ≥ 1, got {value}")
+    if lr is not None and not (math.isfinite(lr) and lr > 0):
+        raise ConfigError(f"--lr must be a positive finite learning rate, got {lr}")
+    if weight_decay is not None and not (math.isfinite(weight_decay) and weight_decay >= 0):
+        raise ConfigError(f"--weight-decay must be finite and ≥ 0, got {weight_decay}")
+    if max_minutes is not None and not max_minutes > 0:  # NaN fails this too
+        raise ConfigError(f"--max-minutes must be > 0, got {max_minutes}")
+    if not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"--seed must be between 0 and 2**63 - 1, got {seed}")
+    if threads is not None:
+        check_threads(threads)
+    check_out_file(out)
+
+
 def train_command(
     name: Annotated[str, typer.Argument(help="The registrar to train (NAME or NAME@PRESET).")],
     out: Annotated[Path, typer.Option(help="Checkpoint to write (and to resume from).")],
@@ -74,11 +114,23 @@ def train_command(
     ] = "pose_error",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
-    from regbench.cli.main import err
-    from regbench.cli.main import out as stdout
+    from regbench.cli.console import err
+    from regbench.cli.console import out as stdout
     from regbench.cli.progress import Progress
     from regbench.harness.train import TrainSpec, card_path, curve_path, train
 
+    _check_options(
+        out=out,
+        train_pairs=train_pairs,
+        val_pairs=val_pairs,
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        weight_decay=weight_decay,
+        max_minutes=max_minutes,
+        threads=threads,
+        seed=seed,
+    )
     if threads is not None:
         import torch
 

@@ -15,7 +15,6 @@ free of Open3D.
 
 from __future__ import annotations
 
-import difflib
 import inspect
 import math
 import time
@@ -28,6 +27,7 @@ from scipy.spatial import cKDTree
 
 from regbench.errors import ConfigError
 from regbench.geometry import transform_points
+from regbench.suggest import did_you_mean
 from regbench.types import Pair, PointCloud
 
 StageFn = Callable[..., PointCloud]
@@ -182,15 +182,6 @@ def _parse_value(stage: str, key: str, text: str, default: Any) -> Any:
     return value
 
 
-def _hint(word: str, options: list[str]) -> str:
-    close = difflib.get_close_matches(word, options, n=1)
-    return (
-        f"did you mean {close[0]!r}? (one of {', '.join(options)})"
-        if close
-        else f"one of {', '.join(options)}"
-    )
-
-
 @dataclass(frozen=True)
 class Pipeline:
     """An ordered list of stages; the empty pipeline changes nothing."""
@@ -207,7 +198,9 @@ class Pipeline:
         for item in filter(None, (s.strip() for s in text.split(","))):
             name, *pairs = item.split(":")
             if name not in STAGES:
-                raise ConfigError(f"unknown preprocessing stage {name!r}", hint=_hint(name, list(STAGES)))
+                raise ConfigError(
+                    f"unknown preprocessing stage {name!r}", hint=did_you_mean(name, list(STAGES))
+                )
             defaults = _stage_params(name)
             params: dict[str, Any] = {}
             on = "source"
@@ -223,7 +216,7 @@ class Pipeline:
                 if key not in defaults:
                     raise ConfigError(
                         f"preprocessing stage {name}: unknown parameter {key!r}",
-                        hint=_hint(key, list(defaults)),
+                        hint=did_you_mean(key, list(defaults)),
                     )
                 params[key] = _parse_value(name, key, value, defaults[key])
             stages.append(Stage(name, tuple(sorted(params.items())), on))

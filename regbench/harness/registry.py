@@ -7,7 +7,6 @@ strings loaded lazily, so ``regbench list`` never imports Open3D or torch. Unkno
 
 from __future__ import annotations
 
-import difflib
 import importlib
 import logging
 from dataclasses import dataclass
@@ -17,7 +16,8 @@ from typing import Any
 
 from regbench.dataset import Dataset
 from regbench.errors import ConfigError, UnknownNameError
-from regbench.registrar import PLUGIN_API, Registrar
+from regbench.registrar import PLUGIN_API, Registrar, RegistrarInfo
+from regbench.suggest import did_you_mean
 
 log = logging.getLogger("regbench")
 
@@ -91,12 +91,6 @@ def dataset_entries() -> dict[str, PluginEntry]:
     return _entries(DATASET_GROUP)
 
 
-def did_you_mean(name: str, known: list[str] | dict[str, Any]) -> str:
-    """A hint for an unknown name: the closest known one, else the list."""
-    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
-    return f"did you mean {close[0]!r}?" if close else f"known: {', '.join(known)}"
-
-
 def registrar_class(name: str) -> type[Registrar]:
     """The registrar class registered as ``name``."""
     entries = registrar_entries()
@@ -105,6 +99,11 @@ def registrar_class(name: str) -> type[Registrar]:
     cls = entries[name].load()
     if not (isinstance(cls, type) and issubclass(cls, Registrar)):
         raise ConfigError(f"registrar entry {name!r} ({entries[name].target}) is not a Registrar subclass")
+    if not isinstance(getattr(cls, "info", None), RegistrarInfo):  # `info = None` or a plain dict
+        raise ConfigError(
+            f"registrar {name!r} from {entries[name].distribution} has no valid `info` "
+            f"(a RegistrarInfo), got {getattr(cls, 'info', None)!r}"
+        )
     if getattr(cls, "plugin_api", PLUGIN_API) > PLUGIN_API:
         raise ConfigError(
             f"registrar {name!r} from {entries[name].distribution} needs plug-in API {cls.plugin_api}, "

@@ -21,7 +21,9 @@ def to_csv(summary: pd.DataFrame) -> str:
     return summary.to_csv(index=False, float_format="%.10g")
 
 
-def _format(value: Any, column: str) -> str:
+def format_value(value: Any, column: str) -> str:
+    """One summary cell as text, alike in every table (console, Markdown, LaTeX): a dash for a missing
+    value, ``success`` (a fraction) as a percentage, floats to 4 significant digits."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "–"
     if column == "success":
@@ -52,7 +54,7 @@ def _best_rows(summary: pd.DataFrame) -> dict[str, set[int]]:
 
 def _cells(summary: pd.DataFrame) -> list[list[str]]:
     return [
-        [_format(v, c) for c, v in zip(summary.columns, row, strict=True)]
+        [format_value(v, c) for c, v in zip(summary.columns, row, strict=True)]
         for row in summary.itertuples(index=False)
     ]
 

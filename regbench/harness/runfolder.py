@@ -29,14 +29,17 @@ def create_run_dir(out_root: Path, label: str) -> Path:
     """Make a fresh ``<out_root>/<YYYYmmddTHHMMSSZ>_<label>`` folder (suffixed if the name is taken)."""
     safe = re.sub(r"[^A-Za-z0-9._+@-]+", "-", label).strip("-") or "run"
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    out_root.mkdir(parents=True, exist_ok=True)
-    for k in range(1, 1000):
-        candidate = out_root / (f"{stamp}_{safe}" if k == 1 else f"{stamp}_{safe}-{k}")
-        try:
-            candidate.mkdir()
-            return candidate
-        except FileExistsError:
-            continue
+    try:
+        out_root.mkdir(parents=True, exist_ok=True)
+        for k in range(1, 1000):
+            candidate = out_root / (f"{stamp}_{safe}" if k == 1 else f"{stamp}_{safe}-{k}")
+            try:
+                candidate.mkdir()
+                return candidate
+            except FileExistsError:
+                continue
+    except OSError as exc:  # a file in the way, no permission, a read-only disk, a name too long
+        raise ConfigError(f"cannot create a run folder under {out_root}: {exc.strerror or exc}") from exc
     raise ConfigError(f"cannot create a run folder under {out_root}")
 
 
@@ -64,11 +67,16 @@ def read_run_json(run_dir: Path) -> dict[str, Any]:
     """Read a run folder's run.json (ConfigError when missing or unreadable)."""
     path = Path(run_dir) / RUN_JSON
     try:
-        return json.loads(path.read_text())
+        info = json.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{run_dir} is not a run folder: {RUN_JSON} is missing") from None
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{path}: not valid JSON ({exc})") from exc
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path} is corrupt: not valid JSON ({exc})") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path} cannot be read: {exc.strerror or exc}") from exc
+    if not isinstance(info, dict) or not isinstance(info.get("spec", {}), dict):
+        raise ConfigError(f"{path} is corrupt: not the settings of a run")
+    return info
 
 
 def attach_run_log(run_dir: Path) -> logging.Handler:

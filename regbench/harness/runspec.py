@@ -66,10 +66,7 @@ class RunSpec:
     def resolved_threads(self) -> int:
         """The thread count each job runs with: the flag, else every core this process may use (jobs run
         one at a time)."""
-        if self.threads:
-            return self.threads
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        return max(1, cores or 1)
+        return self.threads or usable_cores()
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -80,21 +77,98 @@ class RunSpec:
         unknown = set(data) - known
         if unknown:
             raise ConfigError(f"unknown run settings: {', '.join(sorted(unknown))}")
+        check_field_types(data, where="run settings")
         return cls(**data)
 
     def validate(self) -> None:
-        """Cheap checks of plain values (names are checked when they are resolved)."""
+        """Cheap checks of plain values (names are checked when they are resolved); ConfigError naming the
+        flag. A spec read from a file is checked by :func:`check_field_types` first, naming the file."""
+        check_field_types(self.to_dict(), where=None)
         if not self.methods:
             raise ConfigError("no registrars given", hint="e.g. --methods icp,icp-plane")
         if self.repeats < 1:
             raise ConfigError(f"--repeats must be ≥ 1, got {self.repeats}")
-        for name, value in (("--pairs", self.pairs), ("--points", self.points), ("--threads", self.threads)):
+        for name, value in (("--pairs", self.pairs), ("--points", self.points)):
             if value is not None and value < 1:
                 raise ConfigError(f"{name} must be ≥ 1, got {value}")
+        if not 0 <= self.seed <= MAX_SEED:  # it is stored in every record, as a 64-bit SQLite integer
+            raise ConfigError(f"--seed must be between 0 and 2**63 - 1, got {self.seed}")
+        if self.threads is not None:
+            check_threads(self.threads)
+        if self.label is not None and not 0 < len(self.label) <= MAX_LABEL:
+            raise ConfigError(
+                f"--label must be 1 to {MAX_LABEL} characters (it names the run folder), "
+                f"got {len(self.label)}"
+            )
         if self.taus is not None and any(not t > 0 for t in self.taus):
             raise ConfigError(f"--tau values must be positive lengths in metres, got {self.taus}")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ConfigError(f"--device must be cpu or cuda, got {self.device!r}")
+
+
+#: Largest seed: records store it as a signed 64-bit SQLite integer.
+MAX_SEED = 2**63 - 1
+#: Longest run label: the run folder's name is ``<UTC stamp>_<label>`` and must fit a file name (255 bytes).
+MAX_LABEL = 128
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask where the OS has one, else the CPU count)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, cores or 1)
+
+
+def check_threads(threads: int, flag: str = "--threads") -> None:
+    """Refuse a thread count below 1 or above the usable cores.
+
+    More threads than cores cannot be given to a job (the process is pinned to its cores), so the count
+    recorded would not be the count that ran; refusing keeps the two equal.
+    """
+    cores = usable_cores()
+    if not 1 <= threads <= cores:
+        raise ConfigError(
+            f"{flag} must be between 1 and {cores} (the cores this process may use), got {threads}"
+        )
+
+
+_FLAGS = {"taus": "--tau", "params": "--param", "perturb": "--perturb", "preprocess": "--preprocess"}
+_INTS = ("pairs", "points", "seed", "repeats", "threads")
+_STRINGS = ("dataset", "dataset_root", "normalize", "success", "device", "label")
+_STRING_LISTS = ("methods", "params", "perturb", "preprocess")
+_TABLES = ("variants", "dataset_options")
+
+
+def check_field_types(fields: dict[str, Any], *, where: str | None) -> None:
+    """ConfigError when a RunSpec field has the wrong type (``pairs = "many"``).
+
+    ``where`` names the source (``"config file study.toml"``; ``None``: flags, named ``--pairs``). ``None``
+    values mean "the default" and pass.
+    """
+
+    def fail(key: str, expected: str, value: Any) -> None:
+        name = f"{where}: {key}" if where else _FLAGS.get(key, f"--{key.replace('_', '-')}")
+        raise ConfigError(f"{name} must be {expected}, got {value!r}")
+
+    for key, value in fields.items():
+        if value is None:
+            continue
+        if key in _INTS and (isinstance(value, bool) or not isinstance(value, int)):
+            fail(key, "a whole number", value)
+        elif key in _STRINGS and not isinstance(value, str):
+            fail(key, "a string", value)
+        elif key in _STRING_LISTS and not (
+            isinstance(value, list) and all(isinstance(v, str) for v in value)
+        ):
+            fail(key, "a list of strings", value)
+        elif key in _TABLES and not (isinstance(value, dict) and all(isinstance(k, str) for k in value)):
+            fail(key, "a table", value)
+        elif key == "variants" and not all(isinstance(v, dict) for v in value.values()):
+            fail(key, "a table of tables (one per variant)", value)
+        elif key == "taus" and not (
+            isinstance(value, list)
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        ):
+            fail("tau" if where else key, "a length in metres or a list of them", value)
 
 
 def split_list(value: str | list[str] | None) -> list[str]:
@@ -129,6 +203,10 @@ def read_toml(path: Path) -> dict[str, Any]:
         return tomllib.loads(Path(path).read_text())
     except FileNotFoundError:
         raise ConfigError(f"config file {path} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {path} is a folder, not a TOML file") from None
+    except OSError as exc:
+        raise ConfigError(f"config file {path} cannot be read: {exc.strerror or exc}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config file {path}: {exc}") from exc
 
@@ -143,18 +221,23 @@ def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, 
             f"{where}: unknown tables or keys {', '.join(sorted(unknown))}",
             hint=f"known: {', '.join(sorted(top))}",
         )
+    for key in ("registrars", "dataset", "run"):
+        if key in data and not isinstance(data[key], dict):
+            raise ConfigError(f"{where}: [{key}] must be a table, got {data[key]!r}")
     if "methods" in data:
-        out["methods"] = split_list(data["methods"])
+        out["methods"] = _strings(data["methods"], f"{where}: methods", split=True)
     if "params" in data:
-        out["params"] = list(data["params"])
+        out["params"] = _strings(data["params"], f"{where}: params")
     if "registrars" in data:
-        out["variants"] = {k: dict(v) for k, v in data["registrars"].items()}
+        out["variants"] = data["registrars"]
     ds = dict(data.get("dataset", {}))
     if "name" in ds:
         out["dataset"] = ds.pop("name")
     if "root" in ds:
-        root = Path(ds.pop("root"))
-        out["dataset_root"] = str(root if root.is_absolute() else base / root)
+        root = ds.pop("root")
+        if not isinstance(root, str):
+            raise ConfigError(f"{where}: [dataset] root must be a path (a string), got {root!r}")
+        out["dataset_root"] = str(Path(root) if Path(root).is_absolute() else base / root)
     for key in ("pairs", "points", "seed"):
         if key in ds:
             out[key] = ds.pop(key)
@@ -163,14 +246,25 @@ def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, 
     run = dict(data.get("run", {}))
     for key in ("perturb", "preprocess"):
         if key in run:
-            p = run.pop(key)
-            out[key] = [p] if isinstance(p, str) else list(p)
+            out[key] = _strings(run.pop(key), f"{where}: [run] {key}")
     if "tau" in run:
         t = run.pop("tau")
-        out["taus"] = [float(x) for x in (t if isinstance(t, list) else [t])]
+        out["taus"] = t if isinstance(t, list) else [t]
     for key in ("repeats", "seed", "success", "threads", "device", "label", "normalize"):
         if key in run:
             out[key] = run.pop(key)
     if run:
         raise ConfigError(f"{where}: unknown [run] keys {', '.join(sorted(run))}")
+    check_field_types(out, where=where)
+    if "taus" in out:
+        out["taus"] = [float(t) for t in out["taus"]]
     return out
+
+
+def _strings(value: Any, name: str, *, split: bool = False) -> list[str]:
+    """A string or a list of strings → a list (``split``: comma-separated items too); ConfigError else."""
+    if isinstance(value, str) or (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+        if split:
+            return split_list(value)
+        return [value] if isinstance(value, str) else list(value)
+    raise ConfigError(f"{name} must be a string or a list of strings, got {value!r}")

@@ -16,10 +16,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from regbench.errors import ConfigError, UnknownNameError
+from regbench.errors import ConfigError, RegbenchError, UnknownNameError
 from regbench.harness.chain import Chain
-from regbench.harness.registry import did_you_mean, registrar_class
+from regbench.harness.registry import registrar_class
 from regbench.registrar import Registrar
+from regbench.suggest import did_you_mean
 
 
 @dataclass
@@ -51,6 +52,10 @@ class StepSpec:
             registrar = self.cls(**params)
         except TypeError as exc:
             raise ConfigError(f"{self.label}: {exc}") from exc
+        except RegbenchError:
+            raise
+        except Exception as exc:  # a plug-in's constructor failing is the plug-in's, said in one line
+            raise ConfigError(f"{self.label}: {self.name}(...) failed: {type(exc).__name__}: {exc}") from exc
         try:
             registrar.check_params()
         except ConfigError as exc:

@@ -90,6 +90,15 @@ class RecordStore:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._db = sqlite3.connect(self.path, isolation_level=None)  # explicit transactions below
+        try:
+            self._open()
+        except sqlite3.DatabaseError as exc:  # not SQLite, truncated, or not regbench's tables
+            self._db.close()
+            raise ConfigError(
+                f"{self.path} is corrupt: {exc}", hint="it is not a readable record store"
+            ) from exc
+
+    def _open(self) -> None:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         cols = ", ".join(f"{name} {decl}" for name, decl in _RECORD_COLUMNS.items())

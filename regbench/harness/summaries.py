@@ -8,7 +8,6 @@ cannot be evaluated (e.g. no ground truth).
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
+from regbench.harness.runfolder import read_run_json
 from regbench.harness.store import RecordStore
 from regbench.metrics import METRICS, metric_key
 from regbench.success import SuccessCriterion
@@ -62,7 +62,7 @@ def load_run(run_dir: Path) -> RunData:
             hint="pass a folder under results/, e.g. results/latest",
         )
     info_path = run_dir / "run.json"
-    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    info = read_run_json(run_dir) if info_path.is_file() else {}
     with RecordStore(store_path) as store:
         return RunData(run_dir, info, store.records_frame(), store.metrics_frame())
 

@@ -45,7 +45,13 @@ def previous_card(out: Path) -> dict[str, Any]:
     path = card_path(out)
     if not path.is_file():
         raise ConfigError(f"train --resume: {path} is missing, so the training cannot be continued")
-    return json.loads(path.read_text())
+    try:
+        card = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"train --resume: {path} is corrupt: not valid JSON ({exc})") from exc
+    if not isinstance(card, dict) or not isinstance(card.get("history"), list):
+        raise ConfigError(f"train --resume: {path} is corrupt: not a training card")
+    return card
 
 
 def card_path(checkpoint: Path) -> Path:

@@ -1,0 +1,52 @@
+"""Checks of the paths a command will write or resume, made before anything runs.
+
+Each failure is a one-line :class:`~regbench.errors.ConfigError` naming the flag and the path, so a bad
+``--out`` or a corrupt run folder stops the command before a job runs (and before anything is written).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from regbench.errors import ConfigError
+
+
+def _existing_ancestor(path: Path) -> Path:
+    """``path`` itself or its nearest existing parent (the folder a ``mkdir -p`` would write into)."""
+    path = path.absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def check_out_folder(folder: Path, flag: str = "--out") -> None:
+    """``folder`` is an existing writable folder, or can be made as one."""
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{flag} {folder}: is a file, not a folder")
+    base = _existing_ancestor(folder)
+    if not base.is_dir():
+        raise ConfigError(f"{flag} {folder}: {base} is a file, so no folder can be made under it")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise ConfigError(f"{flag} {folder}: {base} is not writable")
+
+
+def check_out_file(path: Path, flag: str = "--out") -> None:
+    """``path`` names a file (not a folder) that can be written in an existing or makeable folder."""
+    if path.is_dir():
+        raise ConfigError(f"{flag} {path}: is a folder; name the file to write, e.g. {path / 'model.pt'}")
+    check_out_folder(path.parent, flag)
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ConfigError(f"{flag} {path}: is not writable")
+
+
+def check_run_folder(run_dir: Path, flag: str = "--resume") -> None:
+    """A run folder to continue: its run.json and records.sqlite can be read (else which one is corrupt)."""
+    from regbench.harness.runfolder import STORE, read_run_json
+    from regbench.harness.store import RecordStore
+
+    if not run_dir.is_dir():
+        raise ConfigError(f"{flag} {run_dir}: not a folder", hint="e.g. --resume results/latest")
+    read_run_json(run_dir)
+    if (run_dir / STORE).is_file():
+        RecordStore(run_dir / STORE).close()
