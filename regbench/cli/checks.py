@@ -50,3 +50,18 @@ def check_run_folder(run_dir: Path, flag: str = "--resume") -> None:
     read_run_json(run_dir)
     if (run_dir / STORE).is_file():
         RecordStore(run_dir / STORE).close()
+
+
+def check_study_file(path: Path) -> None:
+    """The shape of a study file: ``[[runs]]``, ``[[sweeps]]`` and ``[[tables]]`` are arrays of tables
+    with string names (the harness checks each table's keys and values when it reads them)."""
+    from regbench.harness.runspec import read_toml
+
+    data = read_toml(path)
+    for key in ("runs", "sweeps", "tables"):
+        tables = data.get(key, [])
+        if not (isinstance(tables, list) and all(isinstance(t, dict) for t in tables)):
+            raise ConfigError(f"study {path}: {key} must be [[{key}]] tables, got {tables!r}")
+        for table in tables:
+            if not isinstance(table.get("name", ""), str):
+                raise ConfigError(f"study {path}: a [[{key}]] name must be a string, got {table['name']!r}")

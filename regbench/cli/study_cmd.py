@@ -26,7 +26,7 @@ def study_command(
     out: Annotated[Path, typer.Option(help="Root folder of the study folder.")] = Path("results"),
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or chatter.")] = False,
 ) -> None:
-    from regbench.cli.checks import check_out_folder
+    from regbench.cli.checks import check_out_folder, check_study_file
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
     from regbench.cli.progress import Progress
@@ -42,6 +42,7 @@ def study_command(
         finally:
             progress.stop()
 
+    check_study_file(file)
     check_out_folder(out)
     result = run_study(file, quick=quick, out_root=out, argv=sys.argv, run_one=run_one)
     for text in result.tables.values():

@@ -38,6 +38,9 @@ def make_inputs(root: Path) -> None:
     (root / "run-not-table.toml").write_text('run = "fast"\n')
     (root / "bad-syntax.toml").write_text("methods = [\n")
     (root / "bad-study.toml").write_text("[[runs\n")
+    (root / "runs-number.toml").write_text("runs = 5\n")
+    (root / "no-runs-study.toml").write_text('name = "nothing"\n')
+    (root / "run-name-number.toml").write_text("[[runs]]\nname = 5\n")
     # A run folder whose store is not SQLite, and one whose run.json was cut short.
     bad_store = root / "bad-store"
     bad_store.mkdir()
@@ -122,7 +125,7 @@ ROWS: list[tuple[str, list[str], str]] = [
     ("run-out-is-file", ["run", "--out", "a-file"], "a-file"),
     ("run-out-under-file", ["run", "--out", "a-file/results"], "a-file"),
     ("sweep-out-is-file", ["sweep", "--axes", "rx", "--out", "a-file"], "a-file"),
-    ("study-out-is-file", ["study", "bad-study.toml", "--out", "a-file"], "a-file"),
+    ("study-out-is-file", ["study", "no-runs-study.toml", "--out", "a-file"], "a-file"),
     ("report-out-is-file", ["report", "bad-json", "--out", "a-file"], "a-file"),
     ("train-out-is-folder", ["train", "pointnetlk", "--out", "a-folder"], "a-folder"),
     ("run-resume-not-a-folder", ["run", "--resume", "nowhere"], "nowhere"),
@@ -137,6 +140,9 @@ ROWS: list[tuple[str, list[str], str]] = [
     ("study-file-missing", ["study", "nope.toml"], "nope.toml"),
     ("study-file-is-folder", ["study", "a-folder"], "a-folder"),
     ("study-bad-syntax", ["study", "bad-study.toml"], "bad-study.toml"),
+    ("study-no-runs", ["study", "no-runs-study.toml"], "no-runs-study.toml"),
+    ("study-runs-not-tables", ["study", "runs-number.toml"], "runs-number.toml"),
+    ("study-run-name-number", ["study", "run-name-number.toml"], "run-name-number.toml"),
     ("train-resume-truncated-card", ["train", "pointnetlk", "--out", "net.pt", "--resume"], "net.card.json"),
 ]
 

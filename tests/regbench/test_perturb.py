@@ -645,4 +645,5 @@ def test_perturb_stays_on_the_core_floor() -> None:
         "regbench.types",
         "regbench.geometry",
         "regbench.errors",
+        "regbench.suggest",
     }
