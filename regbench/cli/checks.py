@@ -42,12 +42,17 @@ def check_out_file(path: Path, flag: str = "--out") -> None:
 
 def check_run_folder(run_dir: Path, flag: str = "--resume") -> None:
     """A run folder to continue: its run.json and records.sqlite can be read (else which one is corrupt)."""
-    from regbench.harness.runfolder import STORE, read_run_json
+    from regbench.harness.runfolder import RUN_JSON, STORE, read_run_json
+    from regbench.harness.runspec import RunSpec
     from regbench.harness.store import RecordStore
 
     if not run_dir.is_dir():
         raise ConfigError(f"{flag} {run_dir}: not a folder", hint="e.g. --resume results/latest")
-    read_run_json(run_dir)
+    info = read_run_json(run_dir)
+    try:
+        RunSpec.from_dict(info.get("spec", {}))
+    except ConfigError as exc:  # hand-edited or from another version: say which file
+        raise ConfigError(f"{run_dir / RUN_JSON} is corrupt: {exc.message}") from exc
     if (run_dir / STORE).is_file():
         RecordStore(run_dir / STORE).close()
 

@@ -54,6 +54,10 @@ def make_inputs(root: Path) -> None:
     not_dict.mkdir()
     RecordStore(not_dict / "records.sqlite").close()
     (not_dict / "run.json").write_text("[1, 2, 3]\n")
+    bad_spec = root / "bad-spec"
+    bad_spec.mkdir()
+    RecordStore(bad_spec / "records.sqlite").close()
+    (bad_spec / "run.json").write_text(json.dumps({"spec": {"pairs": "many"}}))
     (root / "net.card.json").write_text('{"history": [{"epoch": 0, "train_lo')
     (root / "net.pt").write_bytes(b"")
 
@@ -132,6 +136,7 @@ ROWS: list[tuple[str, list[str], str]] = [
     ("run-resume-corrupt-store", ["run", "--resume", "bad-store"], "records.sqlite"),
     ("run-resume-corrupt-run-json", ["run", "--resume", "bad-json"], "run.json"),
     ("run-resume-run-json-not-a-table", ["run", "--resume", "list-json"], "run.json"),
+    ("run-resume-run-json-wrong-type", ["run", "--resume", "bad-spec"], "run.json"),
     ("sweep-resume-corrupt-store", ["sweep", "--resume", "bad-store"], "records.sqlite"),
     ("sweep-resume-corrupt-run-json", ["sweep", "--resume", "bad-json"], "run.json"),
     ("report-corrupt-store", ["report", "bad-store"], "records.sqlite"),
