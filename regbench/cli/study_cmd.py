@@ -31,8 +31,9 @@ def study_command(
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or chatter.")] = False,
 ) -> None:
-    from regbench.cli.main import err
-    from regbench.cli.main import out as stdout
+    from regbench.cli.checks import check_out_folder, check_study_file
+    from regbench.cli.console import err
+    from regbench.cli.console import out as stdout
     from regbench.cli.progress import Progress
     from regbench.harness import api
     from regbench.harness.study import run_study
@@ -55,6 +56,8 @@ def study_command(
         finally:
             progress.stop()
 
+    check_study_file(file)
+    check_out_folder(out)
     result = run_study(
         file, quick=quick, out_root=out, argv=sys.argv, run_one=run_one, resume_one=resume_one, resume=resume
     )

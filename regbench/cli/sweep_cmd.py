@@ -61,8 +61,9 @@ def sweep_command(
     resume: Annotated[Path | None, typer.Option(help="Continue a sweep folder.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress or chatter.")] = False,
 ) -> None:
-    from regbench.cli.main import err
-    from regbench.cli.main import out as stdout
+    from regbench.cli.checks import check_out_folder, check_run_folder
+    from regbench.cli.console import err
+    from regbench.cli.console import out as stdout
     from regbench.cli.progress import Progress
     from regbench.cli.run_cmd import build_spec
     from regbench.cli.tables import breakdown_text
@@ -99,6 +100,7 @@ def sweep_command(
                 "so the resumed sweep would mix records; drop them",
                 hint="start a new sweep to change them (--max-jobs and --success may change on --resume)",
             )
+        check_run_folder(resume)
         result = resume_sweep(
             resume,
             success=success,
@@ -108,7 +110,8 @@ def sweep_command(
             on_record=progress.advance,
         )
     else:
-        vary_list = split_list(vary)
+        vary_list = _no_repeats("--vary", split_list(vary))
+        axes_list = _no_repeats("--axes", split_list(axes))
         counts = parse_ints(points) if points else []
         point_counts = counts if "points" in vary_list else []
         spec = build_spec(
@@ -129,7 +132,10 @@ def sweep_command(
             label=label,
             normalize=normalize,
         )
-        sweep = SweepSpec(axes=split_list(axes), vary=vary_list, point_counts=point_counts, max_jobs=max_jobs)
+        if max_jobs is not None and max_jobs < 1:
+            raise ConfigError(f"--max-jobs must be ≥ 1, got {max_jobs}")
+        check_out_folder(out)
+        sweep = SweepSpec(axes=axes_list, vary=vary_list, point_counts=point_counts, max_jobs=max_jobs)
         result = run_sweep(
             spec, sweep, out_root=out, argv=sys.argv, on_round=on_round, on_record=progress.advance
         )
@@ -141,3 +147,13 @@ def sweep_command(
         )
     if not quiet:
         err.print(f"run folder: {result.run_dir}", highlight=False)
+
+
+def _no_repeats(flag: str, items: list[str]) -> list[str]:
+    """``items`` unchanged; ConfigError when one is given twice (its curve would be swept twice)."""
+    from regbench.errors import ConfigError
+
+    repeated = sorted({x for x in items if items.count(x) > 1})
+    if repeated:
+        raise ConfigError(f"{flag}: {', '.join(repeated)} given more than once")
+    return items
