@@ -113,6 +113,14 @@ def run_command(
         typer.Option(help="cpu or cuda (registrars that cannot use it run on cpu; the record says which)."),
     ] = None,
     threads: Annotated[int | None, typer.Option(help="Threads per job (default: all cores).")] = None,
+    pin_cores: Annotated[
+        bool,
+        typer.Option(
+            "--pin-cores",
+            help="Pin the process to --threads cores that no other regbench process holds "
+            "(default: unpinned; the libraries' thread pools are sized either way).",
+        ),
+    ] = False,
     label: Annotated[str | None, typer.Option(help="Run-folder label (default: the dataset name).")] = None,
     resume: Annotated[
         Path | None, typer.Option(help="Continue an interrupted run folder; runs only the missing jobs.")
@@ -137,6 +145,7 @@ def run_command(
         "tau": tau,
         "success": success,
         "threads": threads,
+        "pin_cores": pin_cores or None,
         "device": device,
         "normalize": normalize,
         "label": label,
@@ -145,7 +154,7 @@ def run_command(
     }
     progress = Progress(quiet)
     if resume is not None:
-        given = [f"--{k}" for k, v in flags.items() if v is not None]
+        given = [f"--{k.replace('_', '-')}" for k, v in flags.items() if v is not None]
         if given:
             raise ConfigError(
                 f"--resume takes the run's saved settings; drop {', '.join(given)}",
@@ -174,8 +183,9 @@ def build_spec(*, config: Path | None, param: list[str] | None, **flags: Any) ->
     if flags["dataset"] is not None:
         name, _, root = flags["dataset"].partition(":")
         fields["dataset"], fields["dataset_root"] = name, (root or None)
-    for key in ("pairs", "points", "seed", "repeats", "success", "threads", "device", "label", "normalize"):
-        if flags[key] is not None:
+    keys = ("pairs", "points", "seed", "repeats", "success", "threads", "pin_cores", "device", "label")
+    for key in (*keys, "normalize"):
+        if flags.get(key) is not None:
             fields[key] = flags[key]
     if flags["perturb"] is not None:
         fields["perturb"] = ["" if p.strip().lower() == "none" else p for p in flags["perturb"]]

@@ -56,6 +56,9 @@ def sweep_command(
         int | None, typer.Option(help="Cap on the number of jobs; says what it left out.")
     ] = None,
     threads: Annotated[int | None, typer.Option(help="Threads per job.")] = None,
+    pin_cores: Annotated[
+        bool, typer.Option("--pin-cores", help="Pin to --threads cores no other regbench process holds.")
+    ] = False,
     label: Annotated[str | None, typer.Option(help="Run-folder label.")] = None,
     out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
     resume: Annotated[Path | None, typer.Option(help="Continue a sweep folder.")] = None,
@@ -88,6 +91,7 @@ def sweep_command(
             "--normalize": normalize,
             "--config": config,
             "--threads": threads,
+            "--pin-cores": pin_cores or None,
             "--label": label,
         }
         others = [flag for flag, value in saved.items() if value is not None]
@@ -128,6 +132,7 @@ def sweep_command(
             tau=None,
             success=success,
             threads=threads,
+            pin_cores=pin_cores or None,
             device=None,
             label=label,
             normalize=normalize,

@@ -6,13 +6,13 @@ A spec is plain data: it is resolved from flags and an optional TOML config (fla
 
 from __future__ import annotations
 
-import os
 import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from regbench.errors import ConfigError
+from regbench.harness.threads import usable_cores as core_list
 
 #: The built-in default suite of ``regbench run`` with no arguments.
 DEFAULT_METHODS = ("identity", "icp", "icp-plane")
@@ -39,7 +39,9 @@ class RunSpec:
             (``rte_norm``) in units of s. ``None``: metres throughout.
         taus: inlier distances τ in metres for hit rate / inlier RMSE; ``None`` = the dataset's default.
         success: success preset or rule string; ``None`` = the dataset's default.
-        threads: thread count per job (Open3D/OpenMP, torch); ``None`` = all cores.
+        threads: thread count per job (Open3D/OpenMP, BLAS, torch); ``None`` = all cores.
+        pin_cores: also pin the process to ``threads`` cores that no other regbench process holds
+            (:mod:`regbench.harness.threads`); off by default, so jobs never queue on shared cores.
         device: ``cpu`` or ``cuda``.
         label: run-folder label; ``None`` = the dataset name.
     """
@@ -60,6 +62,7 @@ class RunSpec:
     taus: list[float] | None = None
     success: str | None = None
     threads: int | None = None
+    pin_cores: bool = False
     device: str = "cpu"
     label: str | None = None
 
@@ -113,16 +116,15 @@ MAX_LABEL = 128
 
 
 def usable_cores() -> int:
-    """The cores this process may run on (its affinity mask where the OS has one, else the CPU count)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, cores or 1)
+    """How many cores this process may run on (its affinity set before any --pin-cores pinning)."""
+    return len(core_list())
 
 
 def check_threads(threads: int, flag: str = "--threads") -> None:
     """Refuse a thread count below 1 or above the usable cores.
 
-    More threads than cores cannot be given to a job (the process is pinned to its cores), so the count
-    recorded would not be the count that ran; refusing keeps the two equal.
+    More threads than cores only oversubscribe them (the pools would time-share the same cores), and the
+    count recorded would not be the parallelism that ran; refusing keeps the two equal.
     """
     cores = usable_cores()
     if not 1 <= threads <= cores:
@@ -164,6 +166,8 @@ def check_field_types(fields: dict[str, Any], *, where: str | None) -> None:
             fail(key, "a table", value)
         elif key == "variants" and not all(isinstance(v, dict) for v in value.values()):
             fail(key, "a table of tables (one per variant)", value)
+        elif key == "pin_cores" and not isinstance(value, bool):
+            fail(key, "true or false", value)
         elif key == "taus" and not (
             isinstance(value, list)
             and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
@@ -192,7 +196,7 @@ def load_config(path: Path) -> dict[str, Any]:
         [dataset]
         name = "files"          # root = "pairs.csv", pairs = 10, points = 5000, seed = 0, + options
         [run]
-        repeats = 2             # seed, perturb, preprocess, tau, success, threads, device, label
+        repeats = 2             # seed, perturb, preprocess, tau, success, threads, pin_cores, device, label
     """
     return config_fields(read_toml(path), base=Path(path).parent, where=f"config file {path}")
 
@@ -250,7 +254,7 @@ def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, 
     if "tau" in run:
         t = run.pop("tau")
         out["taus"] = t if isinstance(t, list) else [t]
-    for key in ("repeats", "seed", "success", "threads", "device", "label", "normalize"):
+    for key in ("repeats", "seed", "success", "threads", "pin_cores", "device", "label", "normalize"):
         if key in run:
             out[key] = run.pop(key)
     if run:

@@ -116,3 +116,16 @@ def test_too_few_free_cores_runs_unpinned() -> None:
 def test_a_non_positive_thread_count_is_refused() -> None:
     with pytest.raises(ValueError, match="threads"):
         apply_threads(0)
+
+
+@needs_affinity
+def test_a_run_with_pin_cores_records_the_cores_it_held(tmp_path: Path) -> None:
+    from regbench.harness import api
+    from regbench.harness.runfolder import read_run_json
+
+    pinned = api.run(methods=["identity"], pairs=1, points=200, threads=1, pin_cores=True, out_root=tmp_path)
+    info = read_run_json(pinned.run_dir)
+    assert info["spec"]["pin_cores"] is True and len(info["pinned_cores"]) == 1
+    plain = api.run(methods=["identity"], pairs=1, points=200, threads=1, out_root=tmp_path)
+    assert read_run_json(plain.run_dir)["pinned_cores"] is None
+    assert os.sched_getaffinity(0) == set(usable_cores())
