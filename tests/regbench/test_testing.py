@@ -421,7 +421,11 @@ def test_expected_failures_show_in_ids_and_marks() -> None:
 # Run as pytest itself runs a plug-in's suite: the planted miss shows as an xfail with its reason in the id.
 XFAIL_CASES = parametrize_checks(
     {"oracle-miss": lambda: TrialOracle(miss=(1, 4))},
-    expected_failures={"oracle-miss": {"known_transform": "misses trials 1 and 4 on purpose"}},
+    expected_failures={
+        "oracle-miss": {
+            check: "misses trials 1 and 4 on purpose" for check in ("identity_pair", "known_transform")
+        }
+    },
 )
 
 
