@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from regbench.errors import ConfigError, UnknownNameError
-from regbench.harness.chain import Chain
+from regbench.harness.chain import build_chain
 from regbench.harness.registry import did_you_mean, registrar_class
 from regbench.registrar import Registrar
 
@@ -79,7 +79,7 @@ class RegistrarSpec:
         step's length params (metres → normalised units under ``--normalize``)."""
         if len(self.steps) == 1:
             return self.steps[0].build(length_scale)
-        return Chain(steps=[(s.label, s.build(length_scale)) for s in self.steps])
+        return build_chain([(s.label, s.name, s.build(length_scale)) for s in self.steps])
 
     @property
     def has_lengths(self) -> bool:

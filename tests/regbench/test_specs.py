@@ -78,7 +78,8 @@ def test_repeated_steps_keep_their_own_params() -> None:
     apply_param_overrides(specs, ["icp+icp.1.max_iteration=3"])
     params = specs["icp+icp"].params()
     assert params["0:icp"]["max_iteration"] == 30 and params["1:icp"]["max_iteration"] == 3
-    assert specs["icp+icp"].build().get_params() == params
+    built = specs["icp+icp"].build().get_params()  # a chain's own params are flat: <step>__<param>
+    assert built["icp__max_iteration"] == 30 and built["icp_2__max_iteration"] == 3
 
 
 def test_parse_value_reads_toml_literals() -> None:
