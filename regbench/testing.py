@@ -2,27 +2,43 @@
 
 Every registrar, built in or from a plug-in package, should pass it in its own test suite::
 
-    from regbench.testing import check_registrar, parametrize_checks
+    from regbench.testing import check_registrar, parametrize_checks, pytest_params
 
     def test_my_registrar_conforms():
         check_registrar(MyRegistrar)           # raises ConformanceError listing every failed check
 
-    CHECKS = parametrize_checks({"mine": MyRegistrar, "mine-fast": lambda: MyRegistrar(fast=True)})
+    CHECKS = parametrize_checks(
+        {"mine": MyRegistrar, "mine-fast": lambda: MyRegistrar(fast=True)},
+        expected_failures={"mine-fast": {"known_transform": "fast mode is coarse: refine it with icp"}},
+    )
 
-    @pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[i for i, _ in CHECKS])
+    @pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
     def test_conformance(check_id, check):
         check()                                # one pytest item per check: readable failures
 
-A factory (``make``) is any zero-argument callable that returns a fresh registrar: the class itself when
-its defaults are what you want to test, or a lambda with params. Each check builds its own registrar (and
-calls ``check_params()`` and ``setup(device)`` on it) and its own clouds, so one failure cannot leak into
-another check.
+Use one or the other (they run the same checks). A factory (``make``) is any zero-argument callable that
+returns a fresh registrar: the class itself when its defaults are what you want to test, or a lambda with
+params. Each check builds its own registrar (and calls ``check_params()`` and ``setup(device)`` on it) and
+its own clouds, so one failure cannot leak into another check.
+
+Accuracy is a statistic, not one draw. The accuracy checks (``identity_pair``, ``known_transform``,
+``estimates_normals``) run K independent trials (``trials``, :data:`DEFAULT_TRIALS` = 5) spawned from
+the suite seed (``seed``, :data:`DEFAULT_SEED`) with ``SeedSequence.spawn``: each trial its own motion,
+samplings and registrar ``rng`` (:func:`trial_draws`). A check passes when at least K − 1 trials and the
+median trial are within tolerance; its failure lists every trial's rotation (°) and translation (% of the
+scale) errors. Baselines and controls, whose accuracy is not checked, get one identity-pair trial.
+
+Expected failures. A registrar may declare checks it is known to fail, with a reason
+(:meth:`~regbench.registrar.Registrar.expected_failed_checks`, like scikit-learn's
+``expected_failed_checks``), and a test may add its own (``expected_failures=``). They still run; the
+ids read ``label:check[xfail: reason]``, :func:`pytest_params` marks them ``xfail(strict=True)``, and
+:func:`check_registrar` ignores their failure but reports their pass (the declaration is out of date).
 
 The checks (see :func:`registrar_checks`):
 
 * ``params`` — ``name``/``info`` are declared, ``check_params()`` accepts the instance, and
   ``get_params()`` survives a round trip through the constructor (params stored verbatim).
-* ``identity_pair`` — source and target are the same cloud and init is the identity: T ≈ I.
+* ``identity_pair`` — source and target are the same cloud and init is the identity: T ≈ I (0.5°, 0.5%).
 * ``known_transform`` — source and target are independent samplings of :func:`asymmetric_fixture`, the
   target moved by a known T; init = I. The magnitude and tolerance depend on the registrar kind (table
   :data:`KNOWN_TRANSFORM`); baselines and controls skip it.
@@ -44,7 +60,7 @@ The checks (see :func:`registrar_checks`):
   such a cloud. It is in the suite so that a plug-in's tests fail loudly if that guarantee ever goes.
 
 This module imports only numpy, scipy and the regbench core (never ``regbench.methods`` or
-``regbench.datasets``); pytest is not needed to use it.
+``regbench.datasets``); pytest is not needed to use it (:func:`pytest_params` imports it when called).
 """
 
 from __future__ import annotations
@@ -743,7 +759,12 @@ def registrar_checks(
     accuracy = {"seed": seed, "trials": trials}
     funcs: list[tuple[str, Callable[..., None], dict[str, Any]]] = [
         ("params", check_params, {}),
-        ("identity_pair", check_identity_pair, accuracy),
+        # Baselines' and controls' accuracy is not checked, so their identity pair is one sanity trial.
+        (
+            "identity_pair",
+            check_identity_pair,
+            accuracy if kind in KNOWN_TRANSFORM else {"seed": seed, "trials": 1},
+        ),
     ]
     if kind in KNOWN_TRANSFORM:
         funcs.append(("known_transform", check_known_transform, {**accuracy, "kind": kind}))

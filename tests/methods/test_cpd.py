@@ -23,7 +23,7 @@ from regbench.methods.cpd import RigidCPD
 from regbench.methods.cpd.estep import DenseEStep, Posterior, TruncatedEStep, nll_offset
 from regbench.methods.cpd.mstep import initial_sigma2, m_step
 from regbench.methods.cpd.solver import coarse_index
-from regbench.testing import asymmetric_fixture, parametrize_checks
+from regbench.testing import asymmetric_fixture, parametrize_checks, pytest_params
 from regbench.types import PointCloud
 
 FACTORIES: dict[str, Callable[[], Any]] = {
@@ -38,7 +38,7 @@ CHECKS = [c for c in parametrize_checks(FACTORIES) if c[0] != "cpd-exact:known_t
 RNG = np.random.default_rng(0)
 
 
-@pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[i for i, _ in CHECKS])
+@pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
 def test_conformance(check_id: str, check: Callable[[], None]) -> None:
     check()
 

@@ -13,7 +13,7 @@ from regbench.errors import ConfigError, InvalidInputError
 from regbench.geometry import axis_angle_rotation, make_transform, rotation_error_deg, translation_error
 from regbench.methods._open3d import ensure_normals, from_o3d, to_o3d
 from regbench.methods.icp import PointToPlaneICP, PointToPointICP, unbounded_distance
-from regbench.testing import asymmetric_fixture, check_registrar, parametrize_checks
+from regbench.testing import asymmetric_fixture, parametrize_checks, pytest_params
 from regbench.types import PointCloud
 
 FACTORIES: dict[str, Callable[[], Any]] = {
@@ -25,14 +25,10 @@ CHECKS = parametrize_checks(FACTORIES)
 RNG = np.random.default_rng(0)
 
 
-@pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[i for i, _ in CHECKS])
+# check_registrar runs these same checks; running it here too would run the suite twice.
+@pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
 def test_conformance(check_id: str, check: Callable[[], None]) -> None:
     check()
-
-
-@pytest.mark.parametrize("cls", [PointToPointICP, PointToPlaneICP])
-def test_check_registrar_passes(cls: type) -> None:
-    check_registrar(cls)
 
 
 def _motion(deg: float = 8.0, shift: float = 0.03) -> np.ndarray:

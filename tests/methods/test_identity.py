@@ -10,18 +10,15 @@ import pytest
 from regbench.errors import InvalidInputError
 from regbench.geometry import axis_angle_rotation, make_transform
 from regbench.methods.identity import Identity
-from regbench.testing import asymmetric_fixture, check_registrar, parametrize_checks, registrar_checks
+from regbench.testing import asymmetric_fixture, parametrize_checks, pytest_params, registrar_checks
 
 CHECKS = parametrize_checks({"identity": Identity})
 
 
-@pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[i for i, _ in CHECKS])
+# check_registrar runs these same checks; running it here too would run the suite twice.
+@pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
 def test_conformance(check_id: str, check: Callable[[], None]) -> None:
     check()
-
-
-def test_check_registrar_passes() -> None:
-    check_registrar(Identity)
 
 
 def test_baseline_skips_known_transform() -> None:

@@ -26,7 +26,7 @@ from regbench.methods.fmr import FMR
 from regbench.methods.pointnetlk import PointNetLK, PointNetLKAnalytic
 from regbench.perturb import PerturbationSpec, job_rng
 from regbench.registrar import Registrar
-from regbench.testing import asymmetric_fixture, registrar_checks
+from regbench.testing import asymmetric_fixture, parametrize_checks, pytest_params
 from regbench.types import PointCloud
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -426,21 +426,17 @@ def test_shipped_checkpoint_has_its_card(name: str) -> None:
 # ------------------------------------------------------------------------------------------------ conformance
 
 
-def _conformance() -> list[tuple[str, Callable[[], None]]]:
-    out: list[tuple[str, Callable[[], None]]] = []
-    for name, cls in CLASSES.items():
-        out += [(f"{name}:{c}", check) for c, check in registrar_checks(cls)]
-        out += [
-            (f"{name}@random:{c}", check)
-            for c, check in registrar_checks(lambda cls=cls: cls(weights="random"), kind="control")
-        ]
-    return out
+# Each shipped network, and its @random control (kind control: no accuracy check).
+CHECKS = parametrize_checks(
+    {
+        **CLASSES,
+        **{f"{name}@random": (lambda cls=cls: cls(weights="random")) for name, cls in CLASSES.items()},
+    },
+    kinds={f"{name}@random": "control" for name in CLASSES},
+)
 
 
-CHECKS = _conformance()
-
-
-@pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[i for i, _ in CHECKS])
+@pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
 def test_conformance(check_id: str, check: Callable[[], None]) -> None:
     check()
 

@@ -372,6 +372,18 @@ def test_trial_draws_are_independent_and_reproducible() -> None:
     assert len(axes) == 5
 
 
+def test_baselines_and_controls_get_one_identity_trial() -> None:
+    """Their accuracy is not checked, so their identity pair is one sanity trial (trial 0 of the seed)."""
+    for miss, passes in (((1, 2, 3, 4), True), ((0,), False)):
+        checks = dict(registrar_checks(lambda miss=miss: TrialOracle(miss=miss), kind="control"))
+        assert "known_transform" not in checks
+        if passes:
+            checks["identity_pair"]()
+        else:
+            with pytest.raises(ConformanceError, match=r"0 of 1 trials"):
+                checks["identity_pair"]()
+
+
 class DeclaresMiss(TrialOracle):
     """Declares its own expected failure, as a plug-in would."""
 
