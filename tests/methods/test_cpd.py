@@ -31,10 +31,15 @@ FACTORIES: dict[str, Callable[[], Any]] = {
     "cpd-scale-f64": lambda: RigidCPD(with_scale=True, w=0.0, dtype="float64"),
     "cpd-exact": lambda: RigidCPD(mode="exact"),
 }
-# The exact mode's known-transform check (10 000 points, dense 10k × 10k E-steps) takes ~10 s on 2
-# cores; the fast mode's solves the same full-resolution problem (its last stage is exact up to the
-# truncation ε), and test_fast_agrees_with_exact compares the two directly, so that one check is left out.
-CHECKS = [c for c in parametrize_checks(FACTORIES) if c[0] != "cpd-exact:known_transform"]
+# The accuracy checks are K-trial statistics (5 × 10 000-point pairs for known_transform, ~6 s of CPU
+# per trial for the fast mode on 2 cores), so they run on the default factory only; the variants share its
+# code and get the contract checks. Their accuracy has direct tests: test_recovers_a_known_scale (scale on,
+# both modes), test_float32_and_float64_agree, test_fast_agrees_with_exact (the exact mode's dense
+# 10k × 10k E-steps would cost ~10 s a trial).
+ACCURACY = {"identity_pair", "known_transform"}
+CHECKS = [
+    c for c in parametrize_checks(FACTORIES) if c[0].startswith("cpd:") or c[0].split(":")[1] not in ACCURACY
+]
 RNG = np.random.default_rng(0)
 
 

@@ -31,13 +31,21 @@ def _chain(spec: str, **params: object) -> Registrar:
 
 
 # The conformance fixture is ~1 m across, so every FPFH method gets a 3 cm voxel (the 5 cm default suits
-# room-sized 3DMatch fragments) and its default budget. FGR and RANSAC alone are coarse: their estimate
-# comes from voxel-level correspondences, so on the suite's random 90° motions (5000 points) they miss the
-# 2° global tolerance in most trials (measured, 5 trials × 5 suite seeds each: fgr 1.5–9° with a ~180°
-# flip in about 1 trial in 10; frr 1–9°, at most 2 of 5 trials within). Their accuracy is not the point of
-# either: it is checked through their refinement chains, fgr+icp and frr+icp-plane (and frr-icp), which
-# land within 0.4° (0.07° typical) whenever the coarse step is not flipped. Their own known_transform
-# stays in the suite as a declared expected failure, run (strict), so the declaration cannot go stale.
+# room-sized 3DMatch fragments) and its default budget. Measured with the K-trial check (5000 points,
+# random 90° motions, 5 trials × suite seeds 0–4 = 25 trials each; errors rotation°):
+#
+#   fgr            9/25 within 2°: 0.85–9.3°, and a ~160° flip in 4 of 25 (FGR's robust kernel settles on
+#                  the flipped bracket); at most 3 of 5 per seed, so it never passes the K − 1 rule
+#   frr            6/25 within 2°: 0.6–8.9° (RANSAC's hypothesis is only voxel-accurate); ≤ 2 of 5 per seed
+#   fgr+icp        21/25: ≤ 0.35° unless FGR flipped (ICP cannot undo 160°): seeds 0 and 2 pass 5/5, 1 and 4
+#                  pass 4/5, seed 3 fails 3/5. The flip rate (≈ 16%) is FGR's, not this chain's tolerance.
+#   frr+icp-plane  25/25, ≤ 0.08°
+#   frr-icp        24/25, ≤ 0.03° but one 7.5° (seed 1)
+#
+# FGR's and RANSAC's own accuracy is not the point: they are coarse steps, checked through their
+# refinement chains. Their known_transform stays in the suite as a declared expected failure, run strict,
+# so the declaration cannot outlive its reason. (The old frr factory, 2e5 RANSAC iterations at confidence
+# 1.0, passed one fixed motion at ~6 s per call; with K trials it would cost half a minute for a coarse step.)
 FACTORIES: dict[str, Callable[[], Registrar]] = {
     "fgr": lambda: FastGlobalRegistration(voxel_size=0.03),
     "frr": lambda: FPFHRansac(voxel_size=0.03),
