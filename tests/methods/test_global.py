@@ -43,9 +43,10 @@ def _chain(spec: str, **params: object) -> Registrar:
 #   frr-icp        24/25, ≤ 0.03° but one 7.5° (seed 1)
 #
 # FGR's and RANSAC's own accuracy is not the point: they are coarse steps, checked through their
-# refinement chains. Their known_transform stays in the suite as a declared expected failure, run strict,
-# so the declaration cannot outlive its reason. (The old frr factory, 2e5 RANSAC iterations at confidence
-# 1.0, passed one fixed motion at ~6 s per call; with K trials it would cost half a minute for a coarse step.)
+# refinement chains. fgr's known_transform stays in the suite as a declared expected failure, run strict, so
+# the declaration cannot outlive its reason; frr's is left out instead (its RANSAC is what frr-icp and
+# frr+icp-plane run, K times each, and the strict run of a known miss would cost ~10 s of CPU). The old frr
+# factory, 2e5 RANSAC iterations at confidence 1.0, passed one fixed motion at several seconds a call.
 FACTORIES: dict[str, Callable[[], Registrar]] = {
     "fgr": lambda: FastGlobalRegistration(voxel_size=0.03),
     "frr": lambda: FPFHRansac(voxel_size=0.03),
@@ -53,10 +54,12 @@ FACTORIES: dict[str, Callable[[], Registrar]] = {
     "fgr+icp": lambda: _chain("fgr+icp", fgr__voxel_size=0.03),
     "frr+icp-plane": lambda: _chain("frr+icp-plane", frr__voxel_size=0.03),
 }
-COARSE = "coarse global step: voxel-level accuracy, checked through its refinement chain"
-CHECKS = parametrize_checks(
-    FACTORIES, expected_failures={"fgr": {"known_transform": COARSE}, "frr": {"known_transform": COARSE}}
-)
+COARSE = "coarse global step: voxel-level accuracy, checked through fgr+icp"
+CHECKS = [
+    case
+    for case in parametrize_checks(FACTORIES, expected_failures={"fgr": {"known_transform": COARSE}})
+    if case[0] != "frr:known_transform"  # checked through frr-icp and frr+icp-plane (above)
+]
 
 
 @pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
