@@ -383,9 +383,26 @@ def test_per_pair_pose_errors_average_to_the_pose_error(name: str) -> None:
 #: fmr unsupervised) were −5% and −3% on this set: see docs/training.md for what changed.
 
 
+#: The test below uses the first 128 of those pairs (a quarter of the cost). What 128 can detect, from the
+#: per-pair errors of these 128 (paired bootstrap over pairs, 20 000 resamples; ratio = trained / @random
+#: mean; "detectable" = the largest true ratio a fresh 128-pair set would read ≤ 0.9 with 95% probability):
+#:
+#:   net                  ratio here  bootstrap se  P(fresh set > 0.9)  detectable  trained lower on
+#:   pointnetlk           0.32        0.15          0.5%                ≤ 0.65      84/128 pairs
+#:   fmr                  0.44        0.16          1.3%                ≤ 0.64      75/128 pairs
+#:   pointnetlk-analytic  0.81        0.24          36%                 —           55/128 pairs
+#:
+#: So 128 pairs detect a ≥ 35% lower mean, not the 10% the assertion names; pointnetlk's and fmr's gains are
+#: well past that. pointnetlk-analytic's is not measurable at this size (0.81 on these 128, 1.22 on the first
+#: 64; P(ratio > 1) = 22%), nor reliably at 512 (−17%, about 1.4 se), so it is left out of the comparison
+#: rather than passed on one lucky draw; its training is covered by the optimisation-step tests above.
+HELD_OUT_PAIRS = 128
+COMPARED = ["pointnetlk", "fmr"]
+
+
 @pytest.fixture(scope="module")
 def held_out_pairs() -> list:
-    return _training_pairs(512, "rotate=0..90,translate=0..0.3", seed=4242, points=2048)
+    return _training_pairs(HELD_OUT_PAIRS, "rotate=0..90,translate=0..0.3", seed=4242, points=2048)
 
 
 def _held_out_pose_error(registrar: Registrar, pairs: list) -> float:
@@ -400,10 +417,11 @@ def _held_out_pose_error(registrar: Registrar, pairs: list) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list(CLASSES))
+@pytest.mark.parametrize("name", COMPARED)
 def test_shipped_checkpoint_beats_its_random_control(name: str, held_out_pairs: list) -> None:
-    """Validation pose error (mean ‖G·igt − I‖²_F after the IC loop) on 512 pairs the training never saw
-    (another generator seed), rotations up to 90°: the shipped weights are ≥ 10% lower than @random's."""
+    """Validation pose error (mean ‖G·igt − I‖²_F after the IC loop) on 128 pairs the training never saw
+    (another generator seed), rotations up to 90°: the shipped weights are ≥ 10% lower than @random's
+    (the power of 128 pairs, and why pointnetlk-analytic is not compared: see the table above)."""
     trained = _held_out_pose_error(CLASSES[name](num_points=512), held_out_pairs)
     control = _held_out_pose_error(CLASSES[name](weights="random", num_points=512), held_out_pairs)
     assert trained <= 0.9 * control, (trained, control)
