@@ -373,7 +373,7 @@ def test_per_pair_pose_errors_average_to_the_pose_error(name: str) -> None:
 #: brackets: the share of pairs with ‖G·igt − I‖²_F < 0.01, about 4°):
 #:
 #:   pairs, seed       pointnetlk                 pointnetlk-analytic        fmr
-#:   512, 4242 (here)  0.365/0.613 −40% (75/75%)  0.437/0.524 −17% (82/79%)  0.437/0.613 −29% (82/75%)
+#:   512, 4242        0.365/0.613 −40% (75/75%)  0.437/0.524 −17% (82/79%)  0.437/0.613 −29% (82/75%)
 #:   512, 777          0.342/0.860 −60% (74/72%)  0.440/0.603 −27% (81/77%)  0.475/0.860 −45% (81/72%)
 #:
 #: The mean of ‖G·igt − I‖²_F is carried by the few pairs where the IC loop diverges (the medians are
