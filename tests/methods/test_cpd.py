@@ -23,7 +23,7 @@ from regbench.methods.cpd import RigidCPD
 from regbench.methods.cpd.estep import DenseEStep, Posterior, TruncatedEStep, nll_offset
 from regbench.methods.cpd.mstep import initial_sigma2, m_step
 from regbench.methods.cpd.solver import coarse_index
-from regbench.testing import asymmetric_fixture, parametrize_checks
+from regbench.testing import asymmetric_fixture, parametrize_checks, pytest_params
 from regbench.types import PointCloud
 
 FACTORIES: dict[str, Callable[[], Any]] = {
@@ -31,14 +31,19 @@ FACTORIES: dict[str, Callable[[], Any]] = {
     "cpd-scale-f64": lambda: RigidCPD(with_scale=True, w=0.0, dtype="float64"),
     "cpd-exact": lambda: RigidCPD(mode="exact"),
 }
-# The exact mode's known-transform check (10 000 points, dense 10k × 10k E-steps) takes ~10 s on 2
-# cores; the fast mode's solves the same full-resolution problem (its last stage is exact up to the
-# truncation ε), and test_fast_agrees_with_exact compares the two directly, so that one check is left out.
-CHECKS = [c for c in parametrize_checks(FACTORIES) if c[0] != "cpd-exact:known_transform"]
+# The accuracy checks are K-trial statistics (5 × 10 000-point pairs for known_transform, ~6 s of CPU
+# per trial for the fast mode on 2 cores), so they run on the default factory only; the variants share its
+# code and get the contract checks. Their accuracy has direct tests: test_recovers_a_known_scale (scale on,
+# both modes), test_float32_and_float64_agree, test_fast_agrees_with_exact (the exact mode's dense
+# 10k × 10k E-steps would cost ~10 s a trial).
+ACCURACY = {"identity_pair", "known_transform"}
+CHECKS = [
+    c for c in parametrize_checks(FACTORIES) if c[0].startswith("cpd:") or c[0].split(":")[1] not in ACCURACY
+]
 RNG = np.random.default_rng(0)
 
 
-@pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[i for i, _ in CHECKS])
+@pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
 def test_conformance(check_id: str, check: Callable[[], None]) -> None:
     check()
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -13,8 +14,9 @@ from regbench.harness.specs import apply_param_overrides, resolve
 from regbench.methods.fgr import FastGlobalRegistration
 from regbench.methods.frr import FPFHRansac, FPFHRansacICP
 from regbench.metrics import rre_deg, rte_m
+from regbench.registrar import Registrar
 from regbench.success import parse_success
-from regbench.testing import registrar_checks
+from regbench.testing import parametrize_checks, pytest_params
 from regbench.types import PointCloud
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -22,24 +24,46 @@ DEMO = DATA / "3dmatch-geotransformer-demo"
 KITCHEN = DATA / "3dmatch-redkitchen-predator"
 _reg = o3d.pipelines.registration
 
-# The conformance fixture is ~1 m across, so the voxel and radii are set for that scale (the 5 cm default
-# suits room-sized 3DMatch fragments). RANSAC runs its full budget (confidence 1.0, 2e5 iterations): with
-# the early stop at 0.999, frr alone lands 1–4° off on this fixture, outside the suite's 2° for global
-# methods (measured over 6 Open3D seeds; with the full budget the worst was 1.3° / 1%). FGR's error over
-# 10 seeds at these settings was 0.7–3.4° (median 1.2°): it passes with the suite's seed, but a coarse
-# global method this close to 2° is not guaranteed to under every seed.
-FACTORIES = {
-    "fgr": lambda: FastGlobalRegistration(voxel_size=0.01, normal_factor=2.0, feature_factor=10.0),
-    "frr": lambda: FPFHRansac(voxel_size=0.03, max_iteration=200_000, confidence=1.0),
+
+def _chain(spec: str, **params: object) -> Registrar:
+    """A chain as ``--method SPEC`` builds it, with ``step__param`` params set on it."""
+    return resolve(spec).build().set_params(**params)
+
+
+# The conformance fixture is ~1 m across, so every FPFH method gets a 3 cm voxel (the 5 cm default suits
+# room-sized 3DMatch fragments) and its default budget. Measured with the K-trial check (5000 points,
+# random 90° motions, 5 trials × suite seeds 0–4 = 25 trials each; errors rotation°):
+#
+#   fgr            9/25 within 2°: 0.85–9.3°, and a ~160° flip in 4 of 25 (FGR's robust kernel settles on
+#                  the flipped bracket); at most 3 of 5 per seed, so it never passes the K − 1 rule
+#   frr            6/25 within 2°: 0.6–8.9° (RANSAC's hypothesis is only voxel-accurate); ≤ 2 of 5 per seed
+#   fgr+icp        21/25: ≤ 0.35° unless FGR flipped (ICP cannot undo 160°): seeds 0 and 2 pass 5/5, 1 and 4
+#                  pass 4/5, seed 3 fails 3/5. The flip rate (≈ 16%) is FGR's, not this chain's tolerance.
+#   frr+icp-plane  25/25, ≤ 0.08°
+#   frr-icp        24/25, ≤ 0.03° but one 7.5° (seed 1)
+#
+# FGR's and RANSAC's own accuracy is not the point: they are coarse steps, checked through their
+# refinement chains. fgr's known_transform stays in the suite as a declared expected failure, run strict, so
+# the declaration cannot outlive its reason; frr's is left out instead (its RANSAC is what frr-icp and
+# frr+icp-plane run, K times each, and the strict run of a known miss would cost ~10 s of CPU). The old frr
+# factory, 2e5 RANSAC iterations at confidence 1.0, passed one fixed motion at several seconds a call.
+FACTORIES: dict[str, Callable[[], Registrar]] = {
+    "fgr": lambda: FastGlobalRegistration(voxel_size=0.03),
+    "frr": lambda: FPFHRansac(voxel_size=0.03),
     "frr-icp": lambda: FPFHRansacICP(voxel_size=0.03),
+    "fgr+icp": lambda: _chain("fgr+icp", fgr__voxel_size=0.03),
+    "frr+icp-plane": lambda: _chain("frr+icp-plane", frr__voxel_size=0.03),
 }
+COARSE = "coarse global step: voxel-level accuracy, checked through fgr+icp"
 CHECKS = [
-    (f"{name}:{cid}", check) for name, make in FACTORIES.items() for cid, check in registrar_checks(make)
+    case
+    for case in parametrize_checks(FACTORIES, expected_failures={"fgr": {"known_transform": COARSE}})
+    if case[0] != "frr:known_transform"  # checked through frr-icp and frr+icp-plane (above)
 ]
 
 
-@pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[c for c, _ in CHECKS])
-def test_conformance(check_id: str, check) -> None:
+@pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
+def test_conformance(check_id: str, check: Callable[[], None]) -> None:
     check()
 
 

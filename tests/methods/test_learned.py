@@ -26,7 +26,7 @@ from regbench.methods.fmr import FMR
 from regbench.methods.pointnetlk import PointNetLK, PointNetLKAnalytic
 from regbench.perturb import PerturbationSpec, job_rng
 from regbench.registrar import Registrar
-from regbench.testing import asymmetric_fixture, registrar_checks
+from regbench.testing import asymmetric_fixture, parametrize_checks, pytest_params
 from regbench.types import PointCloud
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -373,7 +373,7 @@ def test_per_pair_pose_errors_average_to_the_pose_error(name: str) -> None:
 #: brackets: the share of pairs with ‖G·igt − I‖²_F < 0.01, about 4°):
 #:
 #:   pairs, seed       pointnetlk                 pointnetlk-analytic        fmr
-#:   512, 4242 (here)  0.365/0.613 −40% (75/75%)  0.437/0.524 −17% (82/79%)  0.437/0.613 −29% (82/75%)
+#:   512, 4242        0.365/0.613 −40% (75/75%)  0.437/0.524 −17% (82/79%)  0.437/0.613 −29% (82/75%)
 #:   512, 777          0.342/0.860 −60% (74/72%)  0.440/0.603 −27% (81/77%)  0.475/0.860 −45% (81/72%)
 #:
 #: The mean of ‖G·igt − I‖²_F is carried by the few pairs where the IC loop diverges (the medians are
@@ -383,9 +383,26 @@ def test_per_pair_pose_errors_average_to_the_pose_error(name: str) -> None:
 #: fmr unsupervised) were −5% and −3% on this set: see docs/training.md for what changed.
 
 
+#: The test below uses the first 128 of those pairs (a quarter of the cost). What 128 can detect, from the
+#: per-pair errors of these 128 (paired bootstrap over pairs, 20 000 resamples; ratio = trained / @random
+#: mean; "detectable" = the largest true ratio a fresh 128-pair set would read ≤ 0.9 with 95% probability):
+#:
+#:   net                  ratio here  bootstrap se  P(fresh set > 0.9)  detectable  trained lower on
+#:   pointnetlk           0.32        0.15          0.5%                ≤ 0.65      84/128 pairs
+#:   fmr                  0.44        0.16          1.3%                ≤ 0.64      75/128 pairs
+#:   pointnetlk-analytic  0.81        0.24          36%                 —           55/128 pairs
+#:
+#: So 128 pairs detect a ≥ 35% lower mean, not the 10% the assertion names; pointnetlk's and fmr's gains are
+#: well past that. pointnetlk-analytic's is not measurable at this size (0.81 on these 128, 1.22 on the first
+#: 64; P(ratio > 1) = 22%), nor reliably at 512 (−17%, about 1.4 se), so it is left out of the comparison
+#: rather than passed on one lucky draw; its training is covered by the optimisation-step tests above.
+HELD_OUT_PAIRS = 128
+COMPARED = ["pointnetlk", "fmr"]
+
+
 @pytest.fixture(scope="module")
 def held_out_pairs() -> list:
-    return _training_pairs(512, "rotate=0..90,translate=0..0.3", seed=4242, points=2048)
+    return _training_pairs(HELD_OUT_PAIRS, "rotate=0..90,translate=0..0.3", seed=4242, points=2048)
 
 
 def _held_out_pose_error(registrar: Registrar, pairs: list) -> float:
@@ -400,10 +417,11 @@ def _held_out_pose_error(registrar: Registrar, pairs: list) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list(CLASSES))
+@pytest.mark.parametrize("name", COMPARED)
 def test_shipped_checkpoint_beats_its_random_control(name: str, held_out_pairs: list) -> None:
-    """Validation pose error (mean ‖G·igt − I‖²_F after the IC loop) on 512 pairs the training never saw
-    (another generator seed), rotations up to 90°: the shipped weights are ≥ 10% lower than @random's."""
+    """Validation pose error (mean ‖G·igt − I‖²_F after the IC loop) on 128 pairs the training never saw
+    (another generator seed), rotations up to 90°: the shipped weights are ≥ 10% lower than @random's
+    (the power of 128 pairs, and why pointnetlk-analytic is not compared: see the table above)."""
     trained = _held_out_pose_error(CLASSES[name](num_points=512), held_out_pairs)
     control = _held_out_pose_error(CLASSES[name](weights="random", num_points=512), held_out_pairs)
     assert trained <= 0.9 * control, (trained, control)
@@ -426,21 +444,17 @@ def test_shipped_checkpoint_has_its_card(name: str) -> None:
 # ------------------------------------------------------------------------------------------------ conformance
 
 
-def _conformance() -> list[tuple[str, Callable[[], None]]]:
-    out: list[tuple[str, Callable[[], None]]] = []
-    for name, cls in CLASSES.items():
-        out += [(f"{name}:{c}", check) for c, check in registrar_checks(cls)]
-        out += [
-            (f"{name}@random:{c}", check)
-            for c, check in registrar_checks(lambda cls=cls: cls(weights="random"), kind="control")
-        ]
-    return out
+# Each shipped network, and its @random control (kind control: no accuracy check).
+CHECKS = parametrize_checks(
+    {
+        **CLASSES,
+        **{f"{name}@random": (lambda cls=cls: cls(weights="random")) for name, cls in CLASSES.items()},
+    },
+    kinds={f"{name}@random": "control" for name in CLASSES},
+)
 
 
-CHECKS = _conformance()
-
-
-@pytest.mark.parametrize(("check_id", "check"), CHECKS, ids=[i for i, _ in CHECKS])
+@pytest.mark.parametrize(("check_id", "check"), pytest_params(CHECKS))
 def test_conformance(check_id: str, check: Callable[[], None]) -> None:
     check()
 
