@@ -30,15 +30,18 @@ def _chain(spec: str, **params: object) -> Registrar:
     return resolve(spec).build().set_params(**params)
 
 
-# The conformance fixture is ~1 m across, so every FPFH method gets a 3 cm voxel (the 5 cm default suits
-# room-sized 3DMatch fragments) and its default budget. Measured with the K-trial check (5000 points,
-# random 90° motions, 5 trials × suite seeds 0–4 = 25 trials each; errors rotation°):
+# The conformance fixture is ~1 m across, so the FPFH methods get voxels of a few cm (the defaults' 5 cm
+# suits room-sized 3DMatch fragments, and suits FGR here too) and their default budgets. Measured with the
+# K-trial check (random 90° motions, 5 trials per suite seed; errors rotation°):
 #
-#   fgr            9/25 within 2°: 0.85–9.3°, and a ~160° flip in 4 of 25 (FGR's robust kernel settles on
-#                  the flipped bracket); at most 3 of 5 per seed, so it never passes the K − 1 rule
-#   frr            6/25 within 2°: 0.6–8.9° (RANSAC's hypothesis is only voxel-accurate); ≤ 2 of 5 per seed
-#   fgr+icp        21/25: ≤ 0.35° unless FGR flipped (ICP cannot undo 160°): seeds 0 and 2 pass 5/5, 1 and 4
-#                  pass 4/5, seed 3 fails 3/5. The flip rate (≈ 16%) is FGR's, not this chain's tolerance.
+#   fgr   @3 cm    9/25 within 2° (seeds 0–4): 0.85–9.3°, and a ~160–180° flip in 4 of 25 (FGR's robust
+#                  kernel settles on the flipped bracket); at most 3 of 5 per seed: never passes K − 1
+#   fgr   @5 cm    9/50 within 2°, flips in 5 of 50 (seeds 0–9); @1.5–2 cm flips in 9 of 25, @7 cm 11 of 50
+#   frr   @3 cm    6/25 within 2°: 0.6–8.9° (RANSAC's hypothesis is only voxel-accurate); ≤ 2 of 5 per seed
+#   fgr+icp @5 cm  46/50 (seeds 0–9): ≤ 0.33° unless FGR flipped (ICP cannot undo 160°): 9 of 10 suite
+#                  seeds pass (seed 0, the suite's: 4 of 5), seed 8 fails with 2 flips. So this check fails
+#                  for about one suite seed in ten: the flip rate (≈ 8%) is FGR's own, not the tolerance.
+#                  At 3 cm it was 21/25 and failed seed 3.
 #   frr+icp-plane  25/25, ≤ 0.08°
 #   frr-icp        24/25, ≤ 0.03° but one 7.5° (seed 1)
 #
@@ -48,10 +51,10 @@ def _chain(spec: str, **params: object) -> Registrar:
 # frr+icp-plane run, K times each, and the strict run of a known miss would cost ~10 s of CPU). The old frr
 # factory, 2e5 RANSAC iterations at confidence 1.0, passed one fixed motion at several seconds a call.
 FACTORIES: dict[str, Callable[[], Registrar]] = {
-    "fgr": lambda: FastGlobalRegistration(voxel_size=0.03),
+    "fgr": lambda: FastGlobalRegistration(voxel_size=0.05),
     "frr": lambda: FPFHRansac(voxel_size=0.03),
     "frr-icp": lambda: FPFHRansacICP(voxel_size=0.03),
-    "fgr+icp": lambda: _chain("fgr+icp", fgr__voxel_size=0.03),
+    "fgr+icp": lambda: _chain("fgr+icp", fgr__voxel_size=0.05),
     "frr+icp-plane": lambda: _chain("frr+icp-plane", frr__voxel_size=0.03),
 }
 COARSE = "coarse global step: voxel-level accuracy, checked through fgr+icp"
