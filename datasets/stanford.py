@@ -1,7 +1,8 @@
 """Stanford 3D Scanning Repository range scans aligned by a ``.conf`` file (e.g. the bunny's ``bun.conf``).
 
 The conf holds lines ``bmesh <file> tx ty tz q1 q2 q3 q4`` (a ``camera`` line is ignored). Verified
-convention (MANIFEST §5): read q1..q4 as (qx, qy, qz, qw) and R = R(q); then T_ref←scan = [Rᵀ | t], where
+convention (docs/data-sources.md §5): read q1..q4 as (qx, qy, qz, qw) and R = R(q); then
+T_ref←scan = [Rᵀ | t], where
 ref is the conf's common frame (the first bmesh's, whose pose is the identity for the bunny). With it,
 91.4% of bun045 lands within 1 mm of bun000; using R instead of Rᵀ gives < 1%.
 """

@@ -2,7 +2,8 @@
 
 Layout: ``root`` holds the fragments ``cloud_bin_<k>.{ply,pcd,npy}``; ``gt.log`` lies in ``root`` or in
 one of its immediate subfolders (e.g. ``benchmark_3DMatch_7-scenes-redkitchen/``), whose fragments are
-used too. A ``gt.log`` block ``i j n`` + T is T_i←j (verified on redkitchen 21/34, see MANIFEST §7), so
+used too. A ``gt.log`` block ``i j n`` + T is T_i←j (verified on redkitchen 21/34, see
+docs/data-sources.md §7), so
 the pair's source is fragment j, its target fragment i and T_gt = T. Only pairs with both fragments on
 disk are listed.
 """

@@ -34,7 +34,7 @@ pose3     (−35, 15, −25)          42.62°      smaller rotations about all t
 
 ``T_init`` is the identity (the dataset gives no initial estimate). Success by default is
 :data:`TOF_SUCCESS`: RRE < 5° and RTE < 0.1 m (2v; the source origin lies ~1 m from the model, so a 5°
-error already moves the translation by ~9 cm); τ = 0.05 m, the seed's voxel v (ALGORITHMS §7).
+error already moves the translation by ~9 cm); τ = 0.05 m, the seed's voxel v (docs/algorithms.md §7).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Voxel downsampling, normals and FPFH features as Open3D's global-registration recipe computes them.
 
-Every distance is a multiple of the voxel size ``v`` (ALGORITHMS.md §5.1): normals over a hybrid
+Every distance is a multiple of the voxel size ``v`` (docs/algorithms.md §5.1): normals over a hybrid
 neighbourhood of radius ``normal_factor·v`` (≤ ``normal_max_nn`` points), FPFH over ``feature_factor·v``
 (≤ ``feature_max_nn`` points).
 """

@@ -1,6 +1,6 @@
 """FGR: FPFH features + Fast Global Registration (Zhou, Park & Koltun 2016), Open3D's C++ implementation.
 
-Settings as in ALGORITHMS.md §5.3 and the Open3D tutorial; the correspondence distance is
+Settings as in docs/algorithms.md §5.3 and the Open3D tutorial; the correspondence distance is
 ``max_correspondence_factor·v`` (0.5v), division factor 1.4, 64 iterations, tuple test 0.95 with ≤ 1000
 tuples; each is a recorded parameter.
 

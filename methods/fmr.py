@@ -1,4 +1,4 @@
-"""FMR — feature-metric registration (Huang, Mei & Zhang, CVPR 2020), our torch code (ALGORITHMS §4).
+"""FMR — feature-metric registration (Huang, Mei & Zhang, CVPR 2020), our torch code (docs/algorithms.md §4).
 
 The encoder is PointNetLK's PointNet (3→64→64→64→128→1024, max-pool); a decoder (FC 1024→1024→512→256,
 BN + ReLU each, then FC 256→3·2048 and tanh) reconstructs 2048 points from the global feature. Training is
@@ -131,7 +131,8 @@ class FMR(ICLKRegistrar):
             recon = recon + chamfer(cloud, model.decoder(model.encoder(cloud))).mean()
         model.eval()
         semi = self.training == "semi-supervised"
-        if train and not semi:  # the IC loop adds nothing to the unsupervised loss: skip it (ALGORITHMS §4)
+        # The IC loop adds nothing to the unsupervised loss: skip it (docs/algorithms.md §4).
+        if train and not semi:
             nan = torch.full((), float("nan"), dtype=recon.dtype, device=recon.device)
             return {"loss": recon, "pose_error": nan, "chamfer": recon.detach()}
         G, _ = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)

@@ -1,7 +1,7 @@
 """FRR: FPFH + RANSAC (``frr``), optionally refined by ICP on the full clouds (``frr-icp``).
 
 Both wrap Open3D's C++ pipeline (``registration_ransac_based_on_feature_matching``) with every setting
-recorded (ALGORITHMS.md §5.4). Presets:
+recorded (docs/algorithms.md §5.4). Presets:
 
 * ``@tutorial`` (the defaults): Open3D's current recipe — mutual filter, ``ransac_n`` 3, criteria
   (1e5 iterations, confidence 0.999), point-to-plane refinement.

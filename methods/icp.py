@@ -1,6 +1,6 @@
 """Iterative Closest Point, point-to-point (``icp``) and point-to-plane (``icp-plane``), Open3D backend.
 
-See ALGORITHMS.md §1. Both wrap ``open3d.pipelines.registration.registration_icp``; Open3D already uses
+See docs/algorithms.md §1. Both wrap ``open3d.pipelines.registration.registration_icp``; Open3D already uses
 our convention (its ``transformation`` maps source → target), so no conversion is needed.
 """
 

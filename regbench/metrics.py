@@ -1,4 +1,4 @@
-"""Registration metrics, each declared with a name, a unit and a direction (ALGORITHMS.md §7).
+"""Registration metrics, each declared with a name, a unit and a direction (docs/algorithms.md §7).
 
 GT metrics compare the estimate with the ground truth; GT-free metrics (chamfer, hit rate, inlier RMSE)
 compare the registered source with the target. Every value becomes one row of the long metrics table

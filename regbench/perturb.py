@@ -4,7 +4,7 @@ Every function returns a new pair (inputs are never mutated) and writes its para
 flat ``perturb:<name>`` scalars, so a record says exactly what was done to the pair it was run on.
 
 Rigid perturbations move the **source** by a transform T_δ and update the ground truth to
-T_gt' = T_gt · T_δ⁻¹ (ALGORITHMS.md §8), so the GT-posed source is unchanged. ``T_init`` is kept: the
+T_gt' = T_gt · T_δ⁻¹ (docs/algorithms.md §8), so the GT-posed source is unchanged. ``T_init`` is kept: the
 perturbation adds misalignment on top of whatever initial pose the dataset provides.
 
 :class:`PerturbationSpec` is the spec language of the CLI (``"rotate=0..20,noise=0.002"``) and
@@ -160,7 +160,7 @@ def rotate(
     """
     angle = _finite("rotate", angle_deg)
     u, label = _direction("rotate axis", axis, rng)
-    # The centroid pivot keeps a pure rotation from also translating the cloud (ALGORITHMS.md §8).
+    # The centroid pivot keeps a pure rotation from also translating the cloud (docs/algorithms.md §8).
     pivot = pair.source.points.mean(axis=0) if len(pair.source) else np.zeros(3)
     T_delta = rotation_about_point(axis_angle_rotation(u, math.radians(angle)), pivot)
     meta: dict[str, Scalar] = {"perturb:rotate_deg": angle, "perturb:rotate_axis": label}
@@ -333,7 +333,8 @@ def _gt_posed_source(pair: Pair, what: str) -> np.ndarray:
 def measure_overlap(pair: Pair) -> float:
     """Fraction of source points whose GT-posed position has a target neighbour within 2× the target spacing.
 
-    The target spacing is the median nearest-neighbour distance within the target (DESIGN.md, Metrics).
+    The target spacing is the median nearest-neighbour distance within the target
+    (docs/architecture.md, Metrics).
     Returns a value in [0, 1]; 0 when the source is empty or the target has fewer than 2 points.
     """
     src = _gt_posed_source(pair, "measuring overlap")

@@ -7,5 +7,5 @@
 * :mod:`.registrar` — the registrar base class shared by ``pointnetlk``, ``pointnetlk-analytic`` and
   ``fmr``: resampling, normalisation, convention conversion and the training hooks.
 
-ALGORITHMS.md §3–4 describe the methods; no reference code is copied.
+docs/algorithms.md §3–4 describe the methods; no reference code is copied.
 """

@@ -1,4 +1,5 @@
-"""Template Jacobians and the inverse-compositional Lucas–Kanade loop on global features (ALGORITHMS §3.2).
+"""Template Jacobians and the inverse-compositional Lucas–Kanade loop on global features
+(docs/algorithms.md §3.2).
 
 Template P_T (``p0``, regbench's target) and source P_S (``p1``), both pre-centred by the caller. The
 Jacobian J = ∂φ(exp(ξ)·P_T)/∂ξ at ξ = 0, shape (B, K, 6), is computed once; then, from G = I,

@@ -1,4 +1,4 @@
-"""The PointNet feature extractor φ of PointNetLK and FMR (ALGORITHMS.md §3.1, §4).
+"""The PointNet feature extractor φ of PointNetLK and FMR (docs/algorithms.md §3.1, §4).
 
 A shared per-point MLP, each layer a 1×1 convolution, batch normalisation and ReLU, then a max-pool over
 the points: φ: (B, N, 3) → (B, K) with K the last width. No T-Nets. The widths are an argument, so the one

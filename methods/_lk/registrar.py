@@ -1,4 +1,4 @@
-"""The registrar base shared by ``pointnetlk``, ``pointnetlk-analytic`` and ``fmr`` (ALGORITHMS §3–4).
+"""The registrar base shared by ``pointnetlk``, ``pointnetlk-analytic`` and ``fmr`` (docs/algorithms.md §3–4).
 
 At registration, both clouds go into the target's unit cube with one shared normaliser (x' = (x − c)/s,
 c the target's bounding-box centre, s its largest extent: PointNetLK's ``OnUnitCube``), are resampled to

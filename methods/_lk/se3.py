@@ -1,4 +1,4 @@
-"""Batched SE(3) exponential map in torch, twist ξ = (ω, v) with rotation first (ALGORITHMS.md §0)."""
+"""Batched SE(3) exponential map in torch, twist ξ = (ω, v) with rotation first (docs/algorithms.md §0)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Rigid Coherent Point Drift (``cpd``): our own torch implementation, CPU or CUDA (ALGORITHMS.md §2).
+"""Rigid Coherent Point Drift (``cpd``): our own torch implementation, CPU or CUDA (docs/algorithms.md §2).
 
 The source is the moving set Y (the centroids of a Gaussian mixture with one isotropic σ²), the target
 the fixed set X; a uniform component of weight ``w`` absorbs outliers. EM alternates an E-step

@@ -1,4 +1,4 @@
-"""E-steps of rigid CPD (ALGORITHMS.md §2): the exact blocked dense one and the KD-tree truncated one.
+"""E-steps of rigid CPD (docs/algorithms.md §2): the exact blocked dense one and the KD-tree truncated one.
 
 Both are callables ``(TY, σ²) → Posterior`` bound to a static target: they return the sufficient
 statistics of the M-step and the mixture's negative log-likelihood at the parameters they were given.
@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 D = 3
 
-#: Lowest exponent passed to ``exp``: float32 ``exp`` is 4–5× slower below about −88 (PACKAGES.md), where
+#: Lowest exponent passed to ``exp``: float32 ``exp`` is 4–5× slower below about −88 (docs/packages.md), where
 #: its results turn subnormal; float64's subnormals start below about −708, hence −700. Each column's
 #: exponents are shifted so that its largest is 0, so a clamped term (≤ e^−87 ≈ 1.6e-38 of the largest)
 #: changes no column sum.

@@ -1,4 +1,4 @@
-"""M-step of rigid CPD (ALGORITHMS.md §2): weighted Procrustes with reflection guard, scale, σ².
+"""M-step of rigid CPD (docs/algorithms.md §2): weighted Procrustes with reflection guard, scale, σ².
 
 All arithmetic here is float64 (the sums are O(M+N); only the 3×3 SVD goes to numpy).
 """

@@ -1,7 +1,7 @@
 """The EM loop of rigid CPD and the two schedules built on it (``exact`` and ``fast``).
 
 Iteration k runs the E-step at θ_{k−1} (which yields NLL(θ_{k−1})), then the M-step, giving θ_k.
-Stopping rules, checked after each M-step in this order (ALGORITHMS.md §2):
+Stopping rules, checked after each M-step in this order (docs/algorithms.md §2):
 
 * σ² ≤ 10·eps of the working dtype (a perfect fit): stop, converged;
 * |NLL_k − NLL_{k−1}| < tol·|NLL_k| (relative change; tol = 0 never stops): stop, converged;

@@ -2,7 +2,7 @@
 
 A sweep measures, per registrar label and per *curve* (an axis and sign of rigid misalignment, or one
 varied quantity), the success rate ŝ(m) over K pairs × S repeats at each magnitude m. Magnitudes are
-chosen adaptively (ALGORITHMS.md §8, with fewer steps):
+chosen adaptively (docs/algorithms.md §8, with fewer steps):
 
 1. a coarse grid from easy to hard (rotation 0.5, 1, 2, … 64, 90°; translation 0.0025 … 0.16 of the
    pair scale, doubling), stopped early once a curve has stayed at 0% for two steps;

@@ -10,8 +10,6 @@ from pathlib import Path
 
 import pytest
 
-SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-
 
 def regbench_argv(*args: str) -> list[str]:
     """The command line of the installed ``regbench`` console script (same interpreter as the tests)."""

@@ -11,6 +11,7 @@ import pytest
 from regbench.errors import ConfigError
 from regbench.harness.study import load_study, run_study
 
+from ..conftest import shared
 from .conftest import RunCli, run_dirs
 
 STUDIES = Path(__file__).resolve().parents[2] / "studies"
@@ -118,11 +119,7 @@ def test_user_epochs_through_the_surfside_pipeline(tmp_path: Path) -> None:
     from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
     from regbench.harness.study import run_study
 
-    colmap = (
-        STUDIES.parents[1] / "shared" / "data" / "sfm-maupertuis-drone-colmap" / "colmap" / "reconstruction"
-    )
-    if not colmap.is_dir():
-        pytest.skip(f"shared data not present: {colmap}")
+    colmap = shared("sfm-maupertuis-drone-colmap/colmap/reconstruction")
     from regbench.datasets.io.sfm_models import read_colmap
 
     T = make_transform(axis_angle_rotation(np.array([0.3, -0.2, 1.0]), np.radians(3.0)), [0.8, -0.5, 0.2])

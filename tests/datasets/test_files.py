@@ -314,4 +314,4 @@ def test_real_geotransformer_demo_through_a_pair_list(tmp_path: Path) -> None:
     pair = FilesDataset(lst).load("demo")
     assert (len(pair.source), len(pair.target)) == (15953, 18977)
     d, _ = cKDTree(pair.target.points).query(transform_points(pair.T_gt, pair.source.points))
-    assert (d < 0.05).mean() == pytest.approx(0.448, abs=0.005)  # MANIFEST §8
+    assert (d < 0.05).mean() == pytest.approx(0.448, abs=0.005)  # docs/data-sources.md §8

@@ -143,7 +143,7 @@ def test_real_bunny_pair_convention() -> None:
     assert (len(pair.source), len(pair.target)) == (40097, 40256)
     tree = cKDTree(pair.target.points)
     hit = (tree.query(transform_points(pair.T_gt, pair.source.points))[0] < 0.001).mean()
-    assert hit > 0.90  # MANIFEST §5: 91.4 %
+    assert hit > 0.90  # docs/data-sources.md §5: 91.4 %
     # The other reading of the conf (R instead of Rᵀ) must fail, or this test would not check the convention.
     R_wrong = pair.T_gt[:3, :3].T
     wrong = make_transform(R_wrong, pair.T_gt[:3, 3])

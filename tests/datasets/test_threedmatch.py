@@ -16,7 +16,8 @@ from ..conftest import shared
 
 REDKITCHEN = "3dmatch-redkitchen-predator"
 
-#: T_21←34 as MANIFEST §7 quotes it (the 3DLoMatch block; the staged 3DMatch gt.log does not hold this pair).
+#: T_21←34 as docs/data-sources.md §7 quotes it (the 3DLoMatch block; the staged 3DMatch gt.log does
+#: not hold this pair).
 T_21_34 = np.array(
     [
         [-0.455262791, -0.674319721, 0.581230622, -1.796732970],
@@ -204,5 +205,5 @@ def test_real_pair_21_34_convention(tmp_path: Path) -> None:
     tree = cKDTree(pair.target.points)
     hit = (tree.query(transform_points(pair.T_gt, pair.source.points))[0] < 0.05).mean()
     wrong_way = (tree.query(transform_points(invert(pair.T_gt), pair.source.points))[0] < 0.05).mean()
-    assert hit == pytest.approx(0.247, abs=0.005)  # MANIFEST §7
+    assert hit == pytest.approx(0.247, abs=0.005)  # docs/data-sources.md §7
     assert wrong_way < 0.01

@@ -19,9 +19,10 @@ from regbench.success import parse_success
 from regbench.testing import parametrize_checks, pytest_params
 from regbench.types import PointCloud
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-DEMO = DATA / "3dmatch-geotransformer-demo"
-KITCHEN = DATA / "3dmatch-redkitchen-predator"
+from ..conftest import shared
+
+DEMO = "3dmatch-geotransformer-demo"
+KITCHEN = "3dmatch-redkitchen-predator"
 _reg = o3d.pipelines.registration
 
 
@@ -70,14 +71,8 @@ def test_conformance(check_id: str, check: Callable[[], None]) -> None:
     check()
 
 
-def require(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"shared data not present: {path} (a checkout without ../shared/data?)")
-    return path
-
-
 def demo_pair() -> tuple[PointCloud, PointCloud, np.ndarray]:
-    root = require(DEMO)
+    root = shared(DEMO)
     return (
         PointCloud(np.load(root / "src.npy")),
         PointCloud(np.load(root / "ref.npy")),
@@ -202,8 +197,8 @@ def test_redkitchen_low_overlap_pair_is_an_ok_record_and_a_3dmatch_miss(tmp_path
     """21 ↔ 34 (≈25% overlap): the tutorial recipe fails here, and the summary must say so honestly."""
     from regbench.harness import api
 
-    root = require(KITCHEN)
-    # T_21←34 from MANIFEST §7 (the 3DLoMatch block; 3DMatch's gt.log does not list this pair).
+    root = shared(KITCHEN)
+    # T_21←34 from docs/data-sources.md §7 (the 3DLoMatch block; 3DMatch's gt.log does not list this pair).
     gt = (
         "-0.455262791 -0.674319721 0.581230622 -1.796732970 0.526546951 0.322440636 0.786464376 -0.772399229 "
     )

@@ -29,8 +29,9 @@ from regbench.registrar import Registrar
 from regbench.testing import asymmetric_fixture, parametrize_checks, pytest_params
 from regbench.types import PointCloud
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-WEIGHTS = SHARED / "weights"
+from ..conftest import SHARED_DATA
+
+WEIGHTS = SHARED_DATA / "weights"
 LEARNING3D = WEIGHTS / "learning3d_pointnetlk" / "best_model.t7"
 LEARNING3D_PTNET = WEIGHTS / "learning3d_pointnetlk" / "best_ptnet_model.t7"
 REVISITED = WEIGHTS / "pointnetlk_revisited" / "model_trained_on_ModelNet40_model_best.pth"
@@ -279,8 +280,8 @@ def test_init_is_composed() -> None:
 # --------------------------------------------------------------------------------------------- public files
 
 
-AIRPLANES = SHARED / "modelnet40-samples"
-PERT = SHARED / "fmr-data" / "pert_010.csv"
+AIRPLANES = SHARED_DATA / "modelnet40-samples"
+PERT = SHARED_DATA / "fmr-data" / "pert_010.csv"
 
 
 def _airplane_errors(registrar: Registrar) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""ICP against published reference numbers on real data (shared/data/MANIFEST.md §1, §6, §A).
+"""ICP against published reference numbers on real data (docs/data-sources.md §1, §6, §A).
 
 The data live beside the checkout, in ``../shared/data``; each test skips with a reason when it is absent.
 """
@@ -16,9 +16,10 @@ from regbench.methods.icp import PointToPointICP
 from regbench.metrics import hit_rate_and_inlier_rmse
 from regbench.types import PointCloud
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+from ..conftest import shared
 
-# Open3D ICP tutorial (MANIFEST §A): threshold, initial pose and the point-to-plane result, verbatim.
+# Open3D ICP tutorial (docs/data-sources.md §A): threshold, initial pose and the point-to-plane result,
+# verbatim.
 TAU = 0.02
 TRANS_INIT = np.array(
     [
@@ -37,7 +38,8 @@ T_P2L = np.array(
     ]
 )
 
-# PCL test_registration.cpp, TEST (PCL, IterativeClosestPoint): rows 0-2 of bun0 → bun4 (MANIFEST §6).
+# PCL test_registration.cpp, TEST (PCL, IterativeClosestPoint): rows 0-2 of bun0 → bun4
+# (docs/data-sources.md §6).
 PCL_EXPECTED = np.array(
     [
         [0.8806, 0.036481287330389023, -0.4724, 0.03453],
@@ -50,11 +52,7 @@ PCL_TOL[0, 1] = 1e-2
 
 
 def _require(*relative: str) -> list[Path]:
-    paths = [DATA / r for r in relative]
-    missing = [str(p) for p in paths if not p.is_file()]
-    if missing:
-        pytest.skip(f"reference data not found (a checkout without ../shared/data?): {', '.join(missing)}")
-    return paths
+    return [shared(r) for r in relative]
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The import floors of DESIGN.md, and the package mapping of methods/ and datasets/."""
+"""The import floors of docs/architecture.md, and the package mapping of methods/ and datasets/."""
 
 from __future__ import annotations
 

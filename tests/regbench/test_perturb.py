@@ -358,7 +358,8 @@ def test_measure_overlap_closed_cases() -> None:
 
 def test_measure_overlap_of_independent_samples_reads_15_16() -> None:
     # For two independent uniform samples of one surface, P(no target point within 2·median spacing)
-    # = exp(−4 ln 2) = 1/16 (2-D Poisson), so the DESIGN definition reads ≈ 0.94 at full overlap.
+    # = exp(−4 ln 2) = 1/16 (2-D Poisson), so the definition in docs/architecture.md, Metrics, reads ≈ 0.94
+    # at full overlap.
     assert measure_overlap(plane_pair(20000, independent=True)) == pytest.approx(15 / 16, abs=0.01)
 
 

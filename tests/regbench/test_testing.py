@@ -37,7 +37,7 @@ from regbench.types import PointCloud, Result
 
 
 class NumpyICP(Registrar):
-    """A correct toy: point-to-point ICP with a KD-tree and Kabsch (ALGORITHMS.md §1.1)."""
+    """A correct toy: point-to-point ICP with a KD-tree and Kabsch (docs/algorithms.md §1.1)."""
 
     name: ClassVar[str] = "numpy-icp"
     info: ClassVar[RegistrarInfo] = RegistrarInfo(kind="local")
