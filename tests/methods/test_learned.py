@@ -285,11 +285,15 @@ PERT = SHARED_DATA / "fmr-data" / "pert_010.csv"
 
 
 def _airplane_errors(registrar: Registrar) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation errors of identity and of ``registrar`` on the 3 airplanes × the first 40 pert_010 rows."""
+    """Rotation errors of identity and of ``registrar`` on the 3 airplanes × the first 12 pert_010 rows.
+
+    12 rows, not 40: over all 120 pairs the medians are 1.06° (learning3d) and 0.49° (revisited), over
+    these 36 0.92° and 0.52°, both far inside the 2° bound, so a third of the pairs keeps the verdict at a
+    third of the cost."""
     from regbench.datasets.perturbations import PerturbationSetDataset
 
     shapes = ",".join(str(AIRPLANES / f"airplane_000{k}.off") for k in (4, 5, 6))
-    dataset = PerturbationSetDataset(perturbations=str(PERT), shapes=shapes, rows=40, points=1024)
+    dataset = PerturbationSetDataset(perturbations=str(PERT), shapes=shapes, rows=12, points=1024)
     registrar.setup("cpu")
     before, after = [], []
     for k, pair_id in enumerate(dataset.pair_ids()):
@@ -313,7 +317,7 @@ def _airplane_errors(registrar: Registrar) -> tuple[np.ndarray, np.ndarray]:
 )
 def test_public_checkpoints_on_modelnet_airplanes(cls: type, path: Path) -> None:
     before, after = _airplane_errors(cls(weights=str(path)))
-    assert len(after) == 120
+    assert len(after) == 36
     assert np.median(before) == pytest.approx(10.0, abs=1e-4)
     assert np.median(after) < 2.0
 
