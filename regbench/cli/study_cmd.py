@@ -38,23 +38,21 @@ def study_command(
     from regbench.harness import api
     from regbench.harness.study import run_study
 
-    def run_one(spec: Any, **kwargs: Any) -> Any:
+    def with_progress(title: str, call: Any, target: Any, **kwargs: Any) -> Any:
+        """One study run (``api.run`` or ``api.resume``) under its own titled progress bar."""
         progress = Progress(quiet)
         if not quiet:
-            err.print(f"[bold]run {spec.label}[/bold]", highlight=False)
+            err.print(f"[bold]{title}[/bold]", highlight=False)
         try:
-            return api.run(spec, on_start=progress.start, on_record=progress.advance, **kwargs)
+            return call(target, on_start=progress.start, on_record=progress.advance, **kwargs)
         finally:
             progress.stop()
 
+    def run_one(spec: Any, **kwargs: Any) -> Any:
+        return with_progress(f"run {spec.label}", api.run, spec, **kwargs)
+
     def resume_one(run_dir: Path, **kwargs: Any) -> Any:
-        progress = Progress(quiet)
-        if not quiet:
-            err.print(f"[bold]resume {run_dir.name}[/bold]", highlight=False)
-        try:
-            return api.resume(run_dir, on_start=progress.start, on_record=progress.advance, **kwargs)
-        finally:
-            progress.stop()
+        return with_progress(f"resume {run_dir.name}", api.resume, run_dir, **kwargs)
 
     check_study_file(file)
     check_out_folder(out)
