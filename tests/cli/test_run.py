@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from regbench.harness.runspec import usable_cores
 from regbench.harness.summaries import load_run, wide_table
 
 from .conftest import RunCli, run_dirs
@@ -104,7 +105,7 @@ def test_same_seed_same_records(cli: RunCli, tmp_path: Path) -> None:
         "--repeats",
         "2",
         "--threads",
-        "2",
+        str(min(2, usable_cores())),  # two threads where there are two cores (--threads may not exceed them)
     )
     assert cli(*args).returncode == 0
     assert cli(*args).returncode == 0
