@@ -133,10 +133,18 @@ def _map_clouds(pair: Pair, which: str, fn: Callable[[str, PointCloud], PointClo
     return out
 
 
+def _without_frames(pair: Pair, **changes: object) -> dict[str, object]:
+    """``changes`` plus no RGB-D frames when a cloud changed: its frame no longer shows what it holds."""
+    if any(name in changes for name in ("source", "target")) and pair.has_rgbd:
+        return {**changes, "source_rgbd": None, "target_rgbd": None}
+    return changes
+
+
 def _moved_source(pair: Pair, T_delta: np.ndarray, meta: dict[str, Scalar]) -> Pair:
     """The pair with its source moved by T_δ and the GT updated to T_gt · T_δ⁻¹ (T_init untouched)."""
     T_gt = None if pair.T_gt is None else pair.T_gt @ invert(T_delta)
-    return pair.replace(source=pair.source.transformed(T_delta), T_gt=T_gt, meta=meta)
+    frame = None if pair.source_rgbd is None else pair.source_rgbd.moved(T_delta)
+    return pair.replace(source=pair.source.transformed(T_delta), T_gt=T_gt, meta=meta, source_rgbd=frame)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -232,7 +240,7 @@ def add_noise(
         "perturb:noise_norm": _norm(metres, pair),
         "perturb:noise_on": which,
     }
-    return pair.replace(**clouds, meta=meta)
+    return pair.replace(**_without_frames(pair, **clouds), meta=meta)
 
 
 def _outlier_cloud(cloud: PointCloud, count: int, rng: np.random.Generator) -> PointCloud:
@@ -286,7 +294,7 @@ def add_outliers(pair: Pair, ratio: float, *, which: Which = "source", rng: np.r
     clouds = _map_clouds(pair, which, with_outliers)
     meta: dict[str, Scalar] = {"perturb:outliers": ratio, "perturb:outliers_on": which}
     meta |= {f"perturb:outliers_n_{name}": n for name, n in counts.items()}
-    return pair.replace(**clouds, meta=meta)
+    return pair.replace(**_without_frames(pair, **clouds), meta=meta)
 
 
 def subsample(pair: Pair, n: int, *, which: Which = "both", rng: np.random.Generator) -> Pair:
@@ -313,7 +321,7 @@ def subsample(pair: Pair, n: int, *, which: Which = "both", rng: np.random.Gener
     clouds = _map_clouds(pair, which, subset)
     meta: dict[str, Scalar] = {"perturb:points": limit}
     meta |= {f"perturb:points_actual_{name}": k for name, k in actual.items()}
-    return pair.replace(**clouds, meta=meta)
+    return pair.replace(**_without_frames(pair, **clouds), meta=meta)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -381,7 +389,9 @@ def crop_overlap(pair: Pair, ratio: float, *, rng: np.random.Generator) -> Pair:
     tgt_order = np.argsort(pair.target.points @ d, kind="stable")
     keep_src = np.sort(src_order[len(src) - _keep_count(len(src), q) :])
     keep_tgt = np.sort(tgt_order[: _keep_count(len(tgt_order), q)])
-    cropped = pair.replace(source=pair.source.subset(keep_src), target=pair.target.subset(keep_tgt))
+    cropped = pair.replace(
+        **_without_frames(pair, source=pair.source.subset(keep_src), target=pair.target.subset(keep_tgt))
+    )
     meta: dict[str, Scalar] = {"perturb:overlap": r, **_vector_meta("perturb:overlap_dir", d)}
     return cropped.replace(meta=meta | {"overlap": measure_overlap(cropped)})
 

@@ -22,6 +22,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from regbench.errors import ConfigError, InvalidInputError
+from regbench.rgbd import RGBDFrame
 from regbench.types import Pair, PointCloud, Result
 
 #: Version of this API; a plug-in may declare ``plugin_api`` to say which one it was written for.
@@ -136,6 +137,26 @@ class Registrar:
         Must not modify ``source``, ``target`` or ``init``. Randomness must come from ``rng`` only.
         """
         raise NotImplementedError
+
+    def register_rgbd(
+        self,
+        source: PointCloud,
+        target: PointCloud,
+        source_frame: RGBDFrame,
+        target_frame: RGBDFrame,
+        *,
+        init: np.ndarray,
+        rng: np.random.Generator,
+    ) -> Result:
+        """Like :meth:`register`, with the RGB-D frames the clouds came from (for ``needs_rgbd`` registrars).
+
+        The harness calls this instead of :meth:`register` when ``info.needs_rgbd`` is set and the pair
+        has frames (a ``needs_rgbd`` registrar on a pair without frames is a ``skipped`` record). Each
+        frame's ``T_cloud_cam`` maps its camera into the coordinates of ``source`` / ``target``, so the
+        estimate keeps the one convention: target ← source in cloud coordinates. The default ignores
+        the frames.
+        """
+        return self.register(source, target, init=init, rng=rng)
 
     # Training hooks. ``regbench train`` (the harness) draws pairs from a dataset and calls these, so a
     # registrar never needs to know where its training data come from. Only ``trainable`` registrars

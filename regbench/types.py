@@ -14,6 +14,7 @@ import numpy as np
 
 from regbench.errors import InvalidInputError
 from regbench.geometry import as_rigid_transform, rotate_vectors, transform_points
+from regbench.rgbd import RGBDFrame
 
 Status = Literal["ok", "failed", "timeout", "skipped"]
 Scalar = str | int | float | bool | None
@@ -123,6 +124,10 @@ class Pair:
             bounding-box extent.
         meta: flat scalar facts (scene, sensor, overlap, ``perturb:*`` values).
         extras: structured facts that are not flat scalars (camera poses, intrinsics, information matrices).
+        source_rgbd, target_rgbd: the RGB-D frames the clouds were back-projected from, when the dataset
+            has them (both or neither). Registrars that declare ``needs_rgbd`` receive them; preprocessing
+            leaves them as loaded, a rigid perturbation moves them with the source, and perturbations that
+            change a cloud otherwise (noise, outliers, crops) drop them.
     """
 
     pair_id: str
@@ -133,6 +138,8 @@ class Pair:
     scale: float | None = None
     meta: Mapping[str, Scalar] = field(default_factory=dict)
     extras: Mapping[str, Any] = field(default_factory=dict)
+    source_rgbd: RGBDFrame | None = None
+    target_rgbd: RGBDFrame | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.pair_id, str) or not self.pair_id:
@@ -140,6 +147,14 @@ class Pair:
         for name in ("source", "target"):
             if not isinstance(getattr(self, name), PointCloud):
                 raise InvalidInputError(f"{self.pair_id}: {name} must be a PointCloud")
+        for name in ("source_rgbd", "target_rgbd"):
+            frame = getattr(self, name)
+            if frame is not None and not isinstance(frame, RGBDFrame):
+                raise InvalidInputError(f"{self.pair_id}: {name} must be an RGBDFrame or None")
+        if (self.source_rgbd is None) != (self.target_rgbd is None):
+            raise InvalidInputError(
+                f"{self.pair_id}: give both RGB-D frames (source_rgbd, target_rgbd) or neither"
+            )
         if self.T_gt is not None:
             object.__setattr__(
                 self, "T_gt", _readonly(as_rigid_transform(self.T_gt, f"{self.pair_id}: T_gt"))
@@ -158,8 +173,13 @@ class Pair:
         object.__setattr__(self, "meta", dict(self.meta))
         object.__setattr__(self, "extras", dict(self.extras))
 
+    @property
+    def has_rgbd(self) -> bool:
+        """Both RGB-D frames are present."""
+        return self.source_rgbd is not None and self.target_rgbd is not None
+
     def replace(self, **changes: Any) -> Pair:
-        """A copy with some fields changed (``meta`` is merged, not replaced)."""
+        """A copy with some fields changed (``meta`` merged, not replaced; frames kept unless given)."""
         fields = {
             "pair_id": self.pair_id,
             "source": self.source,
@@ -169,6 +189,8 @@ class Pair:
             "scale": self.scale,
             "meta": dict(self.meta),
             "extras": dict(self.extras),
+            "source_rgbd": self.source_rgbd,
+            "target_rgbd": self.target_rgbd,
         }
         meta = changes.pop("meta", None)
         fields.update(changes)

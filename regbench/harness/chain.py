@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from regbench.registrar import Registrar, RegistrarInfo
+from regbench.rgbd import RGBDFrame
 from regbench.types import PointCloud, Result
 
 #: Separates a step's key from its param's name in a chain's params (scikit-learn's convention).
@@ -146,6 +147,30 @@ class Chain(Registrar):
     def register(
         self, source: PointCloud, target: PointCloud, *, init: np.ndarray, rng: np.random.Generator
     ) -> Result:
+        return self._run_steps(source, target, None, init=init, rng=rng)
+
+    def register_rgbd(
+        self,
+        source: PointCloud,
+        target: PointCloud,
+        source_frame: RGBDFrame,
+        target_frame: RGBDFrame,
+        *,
+        init: np.ndarray,
+        rng: np.random.Generator,
+    ) -> Result:
+        return self._run_steps(source, target, (source_frame, target_frame), init=init, rng=rng)
+
+    def _run_steps(
+        self,
+        source: PointCloud,
+        target: PointCloud,
+        frames: tuple[RGBDFrame, RGBDFrame] | None,
+        *,
+        init: np.ndarray,
+        rng: np.random.Generator,
+    ) -> Result:
+        """Each step from the previous step's estimate; steps that need RGB-D frames get them."""
         T = np.array(init, dtype=np.float64)
         diagnostics: dict[str, Any] = {}
         stage_times: dict[str, float] = {}
@@ -153,7 +178,10 @@ class Chain(Registrar):
         converged = True
         for k, (label, step) in enumerate(self.steps):
             t0 = time.perf_counter()
-            result = step.register(source, target, init=T, rng=rng)
+            if frames is not None and step.info.needs_rgbd:
+                result = step.register_rgbd(source, target, *frames, init=T, rng=rng)
+            else:
+                result = step.register(source, target, init=T, rng=rng)
             stage_times[f"{k}:{label}"] = time.perf_counter() - t0
             T = np.array(result.T, dtype=np.float64)
             converged = converged and result.converged

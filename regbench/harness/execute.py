@@ -264,6 +264,9 @@ def _normalized(pair: Pair, name: str) -> tuple[Pair, Normalizer]:
         T_gt=T_gt,
         T_init=norm.transform(pair.T_init),
         scale=1.0,
+        # A scaled frame is not a camera any more: RGB-D registrars are skipped under normalisation.
+        source_rgbd=None,
+        target_rgbd=None,
     ), norm
 
 
@@ -293,9 +296,25 @@ def _run_job(
         "time_setup_s": setup_s,
         "time_preprocess_s": extra.seconds,
     }
+    if registrar.info.needs_rgbd and not seen.has_rgbd:
+        why = (
+            "--normalize drops them (a scaled frame is no camera)"
+            if pair.has_rgbd
+            else "it has none (the dataset loads no frames, or a perturbation changed its clouds)"
+        )
+        exc = InvalidInputError(f"{job.label} needs the pair's RGB-D frames; {why}")
+        log.warning("pair %s: %s", job.pair_id, exc)
+        return _base_record(
+            prepared, job, status="skipped", error_type=type(exc).__name__, error_message=str(exc), **common
+        )
     t0 = time.perf_counter()
     try:
-        result = registrar.register(seen.source, seen.target, init=seen.T_init.copy(), rng=rng)
+        if registrar.info.needs_rgbd:
+            result = registrar.register_rgbd(
+                seen.source, seen.target, seen.source_rgbd, seen.target_rgbd, init=seen.T_init.copy(), rng=rng
+            )
+        else:
+            result = registrar.register(seen.source, seen.target, init=seen.T_init.copy(), rng=rng)
         elapsed = time.perf_counter() - t0
         T, fields = _checked_result(result)
         if norm is not None:
