@@ -42,7 +42,7 @@ def test_back_projection_reprojects_to_the_pixel_centres_and_drops_invalid_pixel
 
 
 @pytest.mark.parametrize("size", [(24, 32), (16, 16), (96, 128)])
-def test_resize_rescales_K_so_a_plane_keeps_its_metric_footprint(size):
+def test_resize_rescales_the_intrinsics_so_a_plane_keeps_its_metric_footprint(size):
     """A fronto-parallel plane at 2 m: every resized pixel still back-projects onto the same plane patch."""
     h, w = 48, 64
     f = RGBDFrame(np.full((h, w, 3), 0.5), np.full((h, w), 2.0), K)
