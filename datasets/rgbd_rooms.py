@@ -88,9 +88,10 @@ BIN_CHOICES = (*BINS, "both")
 
 @dataclass(frozen=True, eq=False)
 class RoomPairViews:
-    """Everything generated for one pair: the room, both clean renders, the delivered frames and the
+    """Everything generated for one pair: its id, the room, both clean renders, the delivered frames and the
     photometric parameters applied to each (source first)."""
 
+    pair_id: str
     room_index: int
     room: Room
     bin: str
@@ -268,6 +269,7 @@ class RGBDRoomsDataset(Dataset):
             frames.append(RGBDFrame(color, depth, self.K, c.T_world_cam, frame_id=f"{pair_id}/{name}"))
             params.append(p)
         return RoomPairViews(
+            pair_id,
             room_index,
             caster.room,
             which,
@@ -279,7 +281,10 @@ class RGBDRoomsDataset(Dataset):
 
     def load(self, pair_id: str) -> Pair:
         """Pair ``pair_id`` (``"0003-room03-low"``); PairLoadError for an unknown id or an unfillable bin."""
-        v = self.views(pair_id)
+        return self.pair(self.views(pair_id))
+
+    def pair(self, v: RoomPairViews) -> Pair:
+        """The :class:`Pair` of generated views (what :meth:`load` returns)."""
         src, tgt = v.frames
         T_gt = relative_pose(src, tgt)
         meta = {
@@ -297,7 +302,7 @@ class RGBDRoomsDataset(Dataset):
             "room_size_m": v.room.size.tolist(),
         }
         return Pair(
-            pair_id,
+            v.pair_id,
             src.to_cloud(),
             tgt.to_cloud(),
             T_gt=T_gt,
