@@ -141,7 +141,7 @@ class RGBDRoomsDataset(Dataset):
     Options:
         pairs: number of pairs (default 30).
         seed: generator seed (≥ 0).
-        resolution: image size, an integer (square) or [height, width] (default 128).
+        resolution: image size, an integer (square) or a two-item list (height, width) (default 128).
         rooms: number of distinct rooms, cycled over the pairs (default 6).
         bin: ``"high"``, ``"low"`` or ``"both"`` (alternating; default).
         noise: Kinect-like depth noise and holes (default true; false = exact depth, no holes).
