@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 
 import numpy as np
 import pytest
@@ -235,6 +236,9 @@ def test_unknown_pair_and_unfillable_bin(monkeypatch: pytest.MonkeyPatch) -> Non
     ds = RGBDRoomsDataset(pairs=2, resolution=32)
     with pytest.raises(PairLoadError, match="unknown pair id 'nope'"):
         ds.load("nope")
+    first = ds.load("0000-room00-high")
+    shipped = pickle.loads(pickle.dumps(ds))  # a process pool ships datasets; the Open3D scene is rebuilt
+    np.testing.assert_array_equal(shipped.load("0000-room00-high").source_rgbd.depth, first.source_rgbd.depth)
     monkeypatch.setitem(BINS, "high", Bin((0.999, 1.0), (40.0, 45.0), (0.9, 1.0)))
     monkeypatch.setattr(rooms_module, "MAX_TARGETS", 3)
     with pytest.raises(PairLoadError) as info:
