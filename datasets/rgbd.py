@@ -28,6 +28,7 @@ layout's). Colour images of another size than their depth image are box-resized 
 
 from __future__ import annotations
 
+import itertools
 import logging
 from collections.abc import Sequence as Seq
 from numbers import Integral, Real
@@ -257,7 +258,7 @@ class RGBDDataset(RootedDataset):
         assert self._seq is not None
         if self.frame_tokens is not None:
             index = [self._find_frame(t) for t in self.frame_tokens]
-            return [(i, j, None) for i, j in zip(index, index[1:], strict=False)]
+            return [(i, j, None) for i, j in itertools.pairwise(index)]
         groups = self._by_sequence()
         if self.band is None:
             longest = max(len(g) for g in groups)
@@ -296,9 +297,11 @@ class RGBDDataset(RootedDataset):
         if any(f.T_world_cam is None for f in self._seq.frames):
             raise DatasetError(f"rgbd: overlap selection needs GT poses, and {self.root} has none")
         candidates = [
-            (g[a], g[b]) for g in groups for gap in range(1, len(g)) for a in range(0, len(g) - gap, self.stride)
-            for b in (a + gap,)
-        ]  # fmt: skip
+            (g[a], g[a + gap])
+            for g in groups
+            for gap in range(1, len(g))
+            for a in range(0, len(g) - gap, self.stride)
+        ]
         if len(candidates) > self.max_candidates:  # spread the examined pairs over every gap
             keep = np.unique(np.linspace(0, len(candidates) - 1, self.max_candidates).round().astype(int))
             candidates = [candidates[k] for k in keep]
@@ -462,7 +465,7 @@ class RGBDDataset(RootedDataset):
     def _load_row(self, row: ListedPair) -> Pair:
         base = self.root.parent
         try:
-            K = intrinsics_matrix(row.K(), "fx, fy, cx, cy")
+            K = intrinsics_matrix(row.intrinsics(), "fx, fy, cx, cy")
         except InvalidInputError as exc:
             raise PairLoadError(exc.message, field="fx") from exc
         scale = row.number("depth_scale", self.depth_scale or 0.001)

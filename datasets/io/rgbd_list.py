@@ -60,7 +60,8 @@ class ListedPair:
             raise PairLoadError(f"{key}: must be finite, got {value!r}", field=key)
         return number
 
-    def K(self) -> np.ndarray:
+    def intrinsics(self) -> np.ndarray:
+        """(3,3) K from the row's fx, fy, cx, cy (pixels)."""
         fx, fy, cx, cy = (self.number(k, None) for k in ("fx", "fy", "cx", "cy"))
         return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 

@@ -34,15 +34,21 @@ def poses(n: int = 4) -> list[np.ndarray]:
     """c2w poses inside the room: yawing 12° per frame, drifting along x and z, a little pitch."""
     out = []
     for k in range(n):
-        R = axis_angle_rotation([0, 1, 0], np.radians(12.0 * k)) @ axis_angle_rotation([1, 0, 0], np.radians(4.0))
+        R = axis_angle_rotation([0, 1, 0], np.radians(12.0 * k)) @ axis_angle_rotation(
+            [1, 0, 0], np.radians(4.0)
+        )
         out.append(make_transform(R, [0.15 * k - 0.2, 0.05 * k, 0.1 * k - 0.3]))
     return out
 
 
-def render(T_wc: np.ndarray, h: int = H, w: int = W, k_matrix: np.ndarray = K) -> tuple[np.ndarray, np.ndarray]:
+def render(
+    T_wc: np.ndarray, h: int = H, w: int = W, k_matrix: np.ndarray = K
+) -> tuple[np.ndarray, np.ndarray]:
     """(depth (h, w) metres, colour (h, w, 3) uint8) of the room seen by a camera with c2w ``T_wc``."""
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    rays = np.stack([(u - k_matrix[0, 2]) / k_matrix[0, 0], (v - k_matrix[1, 2]) / k_matrix[1, 1], np.ones_like(u)], -1)
+    rays = np.stack(
+        [(u - k_matrix[0, 2]) / k_matrix[0, 0], (v - k_matrix[1, 2]) / k_matrix[1, 1], np.ones_like(u)], -1
+    )
     d = rays.reshape(-1, 3) @ T_wc[:3, :3].T  # world directions, camera-z component 1
     c = T_wc[:3, 3]
     with np.errstate(divide="ignore"):
@@ -96,7 +102,9 @@ def write_tum(root: Path, T_list: list[np.ndarray], *, icl: bool = False) -> Pat
         assoc.append(f"{td:.6f} depth/{td:.6f}.png {tc:.6f} rgb/{tc:.6f}.png\n")
         # GT samples 40 ms either side of the depth stamp; the loader interpolates back to T exactly.
         for dt, twist in ((-0.04, -1), (0.04, 1)):
-            step = make_transform(axis_angle_rotation([0, 1, 0], np.radians(0.5 * twist)), [0.01 * twist, 0, 0])
+            step = make_transform(
+                axis_angle_rotation([0, 1, 0], np.radians(0.5 * twist)), [0.01 * twist, 0, 0]
+            )
             sample = T @ step
             gt.append(tum_line(td + dt, MIRROR_Y @ sample @ MIRROR_Y if icl else sample))
     fy = -K[1, 1] if icl else K[1, 1]
@@ -150,7 +158,9 @@ def write_redwood(root: Path, T_list: list[np.ndarray], *, blocks: int | None = 
         depth, color = render(T)
         save_depth(root / "depth" / f"{k:05d}.png", depth, 0.001)
         save_color(root / "color" / f"{k:05d}.jpg", color)
-    log = "".join(f"{k} {k} {k + 1}\n" + matrix_text(T) for k, T in enumerate(T_list[: blocks or len(T_list)]))
+    log = "".join(
+        f"{k} {k} {k + 1}\n" + matrix_text(T) for k, T in enumerate(T_list[: blocks or len(T_list)])
+    )
     (root / "trajectory.log").write_text(log)
     column_major = ", ".join(f"{v:g}" for v in K.T.ravel())
     (root / "camera_primesense.json").write_text(
@@ -239,7 +249,9 @@ def test_icl_nuim_negative_fy_mirrors_the_poses_and_keeps_them_rigid(tmp_path: P
     # Read as plain TUM (ignoring the sign), the points would be mirrored and miss the walls.
     plain = RGBDDataset(tmp_path, layout="tum", gap=1, intrinsics=f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}")
     mirrored = plain.load(plain.pair_ids()[1])
-    miss = off_wall(transform_points(mirrored.target_rgbd.T_world_cam @ mirrored.T_gt, mirrored.source.points))
+    miss = off_wall(
+        transform_points(mirrored.target_rgbd.T_world_cam @ mirrored.T_gt, mirrored.source.points)
+    )
     assert np.median(np.abs(miss)) > 0.05
 
 
@@ -285,7 +297,11 @@ def test_resolution_resamples_frames_with_k_rescaled(tmp_path: Path) -> None:
 def test_selection_options_gap_stride_frames_pairs_and_overlap(tmp_path: Path) -> None:
     T_list = poses(6)
     root = write_threedmatch(tmp_path, T_list, seq=None)
-    assert RGBDDataset(root, gap=1, stride=2).pair_ids() == ["000000-000001", "000002-000003", "000004-000005"]
+    assert RGBDDataset(root, gap=1, stride=2).pair_ids() == [
+        "000000-000001",
+        "000002-000003",
+        "000004-000005",
+    ]
     assert RGBDDataset(root, gap=1, pairs=2).pair_ids() == ["000000-000001", "000001-000002"]
     assert RGBDDataset(root, frames="0,3,5").pair_ids() == ["000000-000003", "000003-000005"]
     every = RGBDDataset(root, overlap="0..1")
@@ -296,7 +312,9 @@ def test_selection_options_gap_stride_frames_pairs_and_overlap(tmp_path: Path) -
     assert by_gap[0] > by_gap[1] > by_gap[2]
     lo, hi = sorted(values.values())[5], sorted(values.values())[10]
     band = RGBDDataset(root, overlap=f"{lo}..{hi}")
-    assert 0 < len(band) < 15 and all(lo - 1e-4 <= band.load(p).meta["overlap"] <= hi + 1e-4 for p in band.pair_ids())
+    assert 0 < len(band) < 15 and all(
+        lo - 1e-4 <= band.load(p).meta["overlap"] <= hi + 1e-4 for p in band.pair_ids()
+    )
     assert len(RGBDDataset(root, overlap="0..1", max_candidates=4)) == 4
 
 
@@ -304,12 +322,17 @@ def test_depth_options_scale_max_and_invalid(tmp_path: Path) -> None:
     T_list = poses(2)
     root = write_threedmatch(tmp_path, T_list)
     base = RGBDDataset(root, gap=1).load("seq-01/000000-seq-01/000001").source_rgbd.depth
-    doubled = RGBDDataset(root, gap=1, depth_scale=0.002).load("seq-01/000000-seq-01/000001").source_rgbd.depth
+    doubled = (
+        RGBDDataset(root, gap=1, depth_scale=0.002).load("seq-01/000000-seq-01/000001").source_rgbd.depth
+    )
     np.testing.assert_allclose(doubled, 2 * base)
-    near = RGBDDataset(root, gap=1, depth_max=2.0).load("seq-01/000000-seq-01/000001").source_rgbd.depth
-    assert near.max() <= 2.0 and np.count_nonzero(near) < np.count_nonzero(base)
-    stored = int(round(base[20, 30] * 1000))
-    masked = RGBDDataset(root, gap=1, invalid=str(stored)).load("seq-01/000000-seq-01/000001").source_rgbd.depth
+    cut = float(np.median(base[base > 0]))
+    near = RGBDDataset(root, gap=1, depth_max=cut).load("seq-01/000000-seq-01/000001").source_rgbd.depth
+    assert near.max() <= cut and 0 < np.count_nonzero(near) < np.count_nonzero(base)
+    stored = round(base[20, 30] * 1000)
+    masked = (
+        RGBDDataset(root, gap=1, invalid=str(stored)).load("seq-01/000000-seq-01/000001").source_rgbd.depth
+    )
     assert masked[20, 30] == 0 and np.count_nonzero(masked) < np.count_nonzero(base)
 
 
@@ -325,7 +348,7 @@ def test_a_truncated_png_and_a_missing_depth_file_are_pair_errors_naming_the_fil
     with pytest.raises(PairLoadError, match=r"frame-000001\.depth\.png: not a readable image"):
         ds.load("seq-01/000000-seq-01/000001")
     with pytest.raises(PairLoadError, match=r"frame-000002\.color\.png: missing file"):
-        ds.load("seq-01/000001-seq-01/000002")
+        RGBDDataset(root, frames="0,2").load("seq-01/000000-seq-01/000002")
     (root / "seq-01" / "frame-000000.depth.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
     with pytest.raises(PairLoadError, match=r"frame-000000\.depth\.png"):
         ds.load("seq-01/000000-seq-01/000001")
@@ -349,7 +372,9 @@ def test_a_missing_depth_file_of_a_listed_frame_is_named(tmp_path: Path) -> None
         ("nothing", {"layout": "3dmatch"}, r"holds no frames"),
     ],
 )
-def test_bad_folders_are_one_line_dataset_errors(tmp_path: Path, setup: str, options: dict, match: str) -> None:
+def test_bad_folders_are_one_line_dataset_errors(
+    tmp_path: Path, setup: str, options: dict, match: str
+) -> None:
     root = tmp_path / "scene"
     if setup == "blocks":
         write_redwood(root, poses(3), blocks=2)
@@ -379,7 +404,9 @@ def test_conflicting_selection_options_are_config_errors(tmp_path: Path) -> None
 
 
 def _fraction_within(pair, T: np.ndarray, radius: float) -> float:
-    dist, _ = cKDTree(pair.target.points).query(transform_points(T, pair.source.points), distance_upper_bound=radius)
+    """Fraction of the source's valid pixels (every 4th, for speed) with a target point within ``radius``."""
+    source = transform_points(T, pair.source.points[::4])
+    dist, _ = cKDTree(pair.target.points).query(source, distance_upper_bound=radius)
     return float(np.mean(np.isfinite(dist)))
 
 
@@ -399,7 +426,10 @@ def test_redwood_livingroom_frames_load_with_their_trajectory_gt() -> None:
 
 def test_sun3d_studyroom_frames_small_and_large_baselines() -> None:
     root = shared("3dmatch-rgbd-sun3d-studyroom-nvblox")
-    assert RGBDDataset(root, gap=1).pair_ids()[:2] == ["seq-01/000000-seq-01/000001", "seq-01/000001-seq-01/000002"]
+    assert RGBDDataset(root, gap=1).pair_ids()[:2] == [
+        "seq-01/000000-seq-01/000001",
+        "seq-01/000001-seq-01/000002",
+    ]
     assert len(RGBDDataset(root, gap=2)) == 3
     ds = RGBDDataset(root, frames="0,116,422")
     assert ds.pair_ids() == ["seq-01/000000-seq-01/000116", "seq-01/000116-seq-01/000422"]
