@@ -154,7 +154,19 @@ def _intrinsics_option(value: object) -> np.ndarray | None:
 
 
 class RGBDDataset(RootedDataset):
-    """Pairs of RGB-D frames (module docstring for layouts and options).
+    """Pairs of RGB-D frames from a sequence folder or a pair list (more in the module docstring).
+
+    Options:
+        root: a folder (layouts tum, icl-nuim, scannet, redwood, 3dmatch) or a ``.csv`` / ``.toml`` pair list.
+        layout: one of those or ``list``; detected when not given.
+        gap, stride: pairs (i, i + gap) for i = 0, stride, … (default gap 20, stride 1).
+        frames: ``"0,116,422"``: consecutive pairs of these frames instead.
+        overlap: ``"0.1..0.4"``: pairs whose GT overlap (within ``overlap_radius`` m, default 0.05) lies
+            in the band, among at most ``max_candidates`` (default 500) pairs examined.
+        depth_scale, depth_max, invalid: metres per stored depth unit (overrides the layout's), farthest
+            valid depth in metres, extra stored values meaning "no depth".
+        resolution: ``128`` or ``"120x160"`` (height × width): frames resampled with K rescaled.
+        intrinsics: ``"fx,fy,cx,cy"`` or an intrinsics file, overriding the layout's.
 
     Pair ids are ``f"{source frame}-{target frame}"`` for a sequence, the list's ``pair_id`` (else the row
     number) for a pair list.
