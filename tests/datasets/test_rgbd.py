@@ -430,7 +430,12 @@ def test_sun3d_studyroom_frames_small_and_large_baselines() -> None:
         "seq-01/000000-seq-01/000001",
         "seq-01/000001-seq-01/000002",
     ]
-    assert len(RGBDDataset(root, gap=2)) == 3
+    two = RGBDDataset(root, gap=2)  # frames 0, 1, 2, 116, 422 → (0, 2), (1, 116), (2, 422)
+    assert two.pair_ids()[0] == "seq-01/000000-seq-01/000002" and len(two) == 3
+    # 0 vs 2 is a 0.8° / 3 cm step: 84% within 3 cm under GT (MANIFEST.md: 78.8%). The identity does as
+    # well here (the two depth maps are partly bit-identical), so only the large baselines test GT vs I.
+    small = two.load(two.pair_ids()[0])
+    assert _fraction_within(small, small.T_gt, 0.03) == pytest.approx(0.843, abs=0.02)
     ds = RGBDDataset(root, frames="0,116,422")
     assert ds.pair_ids() == ["seq-01/000000-seq-01/000116", "seq-01/000116-seq-01/000422"]
     # Within 3 cm under GT (every valid pixel; MANIFEST.md's 22.5% / 28.7% were measured another way),
