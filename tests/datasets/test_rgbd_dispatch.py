@@ -6,9 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from regbench.harness.execute import execute
 from regbench.harness.plan import prepare, setup_registrars
+from regbench.harness.registry import dataset_entries
 from regbench.harness.runspec import RunSpec
 from regbench.harness.store import RecordStore
 from regbench.registrar import Registrar, RegistrarInfo
@@ -60,6 +62,8 @@ def _run(tmp_path: Path, spec: RunSpec) -> tuple[list[dict], FrameProbe]:
 
 
 def test_rgbd_registrars_get_frames_at_the_chosen_resolution_and_others_get_clouds(tmp_path: Path) -> None:
+    if "rgbd" not in dataset_entries():
+        pytest.skip("the 'rgbd' entry point is not registered in this install: pip install -e . again")
     root = write_redwood(tmp_path / "scene", poses(3))
     spec = RunSpec(
         methods=["identity", "icp", "probe"],
