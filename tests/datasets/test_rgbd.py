@@ -10,6 +10,8 @@ Real frames (Redwood, SUN3D) are checked against the overlaps their GT gives.
 from __future__ import annotations
 
 import logging
+import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +20,8 @@ from PIL import Image
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from regbench.datasets.io.rgbd_images import read_depth_raw
+from regbench.datasets.io.rgbd_poses import associate
 from regbench.datasets.rgbd import RGBDDataset
 from regbench.errors import ConfigError, DatasetError, PairLoadError
 from regbench.geometry import axis_angle_rotation, make_transform, transform_points
@@ -444,3 +448,23 @@ def test_sun3d_studyroom_frames_small_and_large_baselines() -> None:
         pair = ds.load(pid)
         assert _fraction_within(pair, pair.T_gt, 0.03) == pytest.approx(expected, abs=0.02)
         assert _fraction_within(pair, np.eye(4), 0.03) < 0.1
+
+
+def test_an_image_header_declaring_a_huge_size_is_refused_before_decoding(tmp_path: Path) -> None:
+    path = tmp_path / "huge.depth.png"
+    ihdr = b"IHDR" + struct.pack(">IIBBBBB", 6000, 6000, 16, 0, 0, 0, 0)
+    idat = b"IDAT" + zlib.compress(b"\0" * 64)  # a first data chunk: enough for the header to parse
+
+    def chunk(body: bytes) -> bytes:
+        return struct.pack(">I", len(body) - 4) + body + struct.pack(">I", zlib.crc32(body))
+
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(ihdr) + chunk(idat))
+    with pytest.raises(PairLoadError, match=r"huge\.depth\.png: declares 6000×6000 px"):
+        read_depth_raw(path)
+
+
+def test_tum_association_takes_the_closest_stamp_within_20_ms_once() -> None:
+    depth = np.array([0.00, 0.10, 0.20, 0.30])
+    rgb = np.array([0.005, 0.095, 0.104, 0.225, 0.31])
+    # 0.10 takes 0.104 (4 ms) over 0.095 (5 ms); 0.20 has nothing within 20 ms (0.225 is 25 ms away).
+    assert associate(depth, rgb) == [(0, 0), (1, 2), (3, 4)]
