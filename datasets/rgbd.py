@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import itertools
 import logging
-from collections.abc import Sequence as Seq
+from collections.abc import Sequence
 from numbers import Integral, Real
 from pathlib import Path
 from typing import Any, ClassVar
@@ -41,7 +41,7 @@ from scipy.spatial import cKDTree
 from regbench.dataset import Modality, RootedDataset, RootKind
 from regbench.datasets.io.matrices import GT_ROUNDING_TOL
 from regbench.datasets.io.rgbd_images import depth_to_metres, read_color, read_depth_raw, resize_color
-from regbench.datasets.io.rgbd_layouts import LAYOUTS, FrameFiles, Sequence, detect_layout, open_sequence
+from regbench.datasets.io.rgbd_layouts import LAYOUTS, FrameFiles, FrameSequence, detect_layout, open_sequence
 from regbench.datasets.io.rgbd_list import ListedPair, read_pair_list
 from regbench.datasets.io.rgbd_poses import read_intrinsics
 from regbench.errors import ConfigError, DatasetError, InvalidInputError, PairLoadError
@@ -113,7 +113,7 @@ def _band(value: object) -> tuple[float, float] | None:
 def _invalid_values(value: object) -> tuple[float, ...]:
     if value is None:
         return ()
-    items = value.split(",") if isinstance(value, str) else value if isinstance(value, Seq) else [value]
+    items = value.split(",") if isinstance(value, str) else value if isinstance(value, Sequence) else [value]
     try:
         return tuple(float(v) for v in items)
     except (TypeError, ValueError):
@@ -125,7 +125,7 @@ def _invalid_values(value: object) -> tuple[float, ...]:
 def _frame_tokens(value: object) -> list[str] | None:
     if value is None:
         return None
-    items = value.split(",") if isinstance(value, str) else value if isinstance(value, Seq) else [value]
+    items = value.split(",") if isinstance(value, str) else value if isinstance(value, Sequence) else [value]
     tokens = [str(v).strip() for v in items if str(v).strip()]
     if len(tokens) < 2:
         raise ConfigError(f"rgbd: frames must name at least two frames, got {value!r}")
@@ -137,7 +137,7 @@ def _intrinsics_option(value: object) -> np.ndarray | None:
         return None
     if isinstance(value, str) and not any(c.isalpha() for c in value.replace("e", "")):
         numbers = value.replace(",", " ").split()
-    elif isinstance(value, Seq) and not isinstance(value, str):
+    elif isinstance(value, Sequence) and not isinstance(value, str):
         numbers = list(value)
     else:
         return read_intrinsics(Path(str(value)).expanduser())[0]
@@ -196,15 +196,15 @@ class RGBDDataset(RootedDataset):
         layout: str | None = None,
         gap: int | None = None,
         stride: int = 1,
-        frames: str | Seq[Any] | None = None,
-        overlap: str | Seq[float] | None = None,
+        frames: str | Sequence[Any] | None = None,
+        overlap: str | Sequence[float] | None = None,
         overlap_radius: float = 0.05,
         max_candidates: int = 500,
         depth_scale: float | None = None,
         depth_max: float | None = None,
-        invalid: str | float | Seq[float] | None = None,
+        invalid: str | float | Sequence[float] | None = None,
         resolution: int | str | None = None,
-        intrinsics: str | Seq[float] | None = None,
+        intrinsics: str | Sequence[float] | None = None,
     ) -> None:
         if pairs is not None:
             pairs = _positive_int("pairs", pairs)
@@ -229,7 +229,7 @@ class RGBDDataset(RootedDataset):
         self.intrinsics = intrinsics
         K = _intrinsics_option(intrinsics)
         self._rows: dict[str, ListedPair] = {}
-        self._seq: Sequence | None = None
+        self._seq: FrameSequence | None = None
         self._pairs: dict[str, tuple[int, int, float | None]] = {}
         if self.layout == "list":
             if not self.root.is_file():
@@ -355,7 +355,7 @@ class RGBDDataset(RootedDataset):
 
     # -- Dataset API ----------------------------------------------------------------------------------
 
-    def pair_ids(self) -> Seq[str]:
+    def pair_ids(self) -> Sequence[str]:
         return list(self._rows) if self.layout == "list" else list(self._pairs)
 
     def load(self, pair_id: str) -> Pair:
@@ -385,7 +385,7 @@ class RGBDDataset(RootedDataset):
             meta["overlap"] = round(overlap, 4)
         return self._pair(pair_id, source, target, relative_pose(source, target), None, meta)
 
-    def input_files(self) -> Seq[Path]:
+    def input_files(self) -> Sequence[Path]:
         if self.layout == "list":
             return [self.root, *(p for r in self._rows.values() for p in r.files(self.root.parent))]
         assert self._seq is not None

@@ -43,7 +43,7 @@ from regbench.datasets.io.rgbd_poses import (
 )
 from regbench.errors import DatasetError, PairLoadError
 
-__all__ = ["LAYOUTS", "FrameFiles", "Sequence", "detect_layout", "open_sequence"]
+__all__ = ["LAYOUTS", "FrameFiles", "FrameSequence", "detect_layout", "open_sequence"]
 
 log = logging.getLogger("regbench")
 
@@ -70,7 +70,7 @@ class FrameFiles:
 
 
 @dataclass(eq=False)
-class Sequence:
+class FrameSequence:
     """The frames of a folder and how to read them.
 
     Attributes:
@@ -143,7 +143,7 @@ def _threedmatch_folders(root: Path) -> list[Path]:
     return [f for f in folders if any(f.glob("frame-*.depth.png"))]
 
 
-def open_sequence(root: Path, layout: str, *, K: np.ndarray | None = None) -> Sequence:
+def open_sequence(root: Path, layout: str, *, K: np.ndarray | None = None) -> FrameSequence:
     """List the frames of ``root`` in ``layout`` (not ``list``); ``K`` overrides the layout's intrinsics.
 
     Raises:
@@ -166,7 +166,7 @@ def open_sequence(root: Path, layout: str, *, K: np.ndarray | None = None) -> Se
     return _mirror_if_negative_fy(seq)
 
 
-def _mirror_if_negative_fy(seq: Sequence) -> Sequence:
+def _mirror_if_negative_fy(seq: FrameSequence) -> FrameSequence:
     """fy < 0 → |fy| with every pose T → F·T·F (module docstring)."""
     if seq.K[1, 1] >= 0:
         return seq
@@ -186,7 +186,7 @@ def _mirror_if_negative_fy(seq: Sequence) -> Sequence:
     return seq
 
 
-def _drop_unposed(seq: Sequence, why: str) -> Sequence:
+def _drop_unposed(seq: FrameSequence, why: str) -> FrameSequence:
     """Drop frames without a pose when others have one (a warning names them); keep all when none has."""
     posed = [f for f in seq.frames if f.T_world_cam is not None]
     if posed and len(posed) < len(seq.frames):
@@ -243,7 +243,7 @@ def _tum_intrinsics(root: Path, layout: str) -> tuple[np.ndarray, list[Path]]:
     return _pinhole(TUM_INTRINSICS["default"]), []
 
 
-def _open_tum(root: Path, layout: str) -> Sequence:
+def _open_tum(root: Path, layout: str) -> FrameSequence:
     rows, files = _tum_pairs(root)
     K, k_files = _tum_intrinsics(root, layout)
     gt = _tum_gt_file(root)
@@ -255,7 +255,7 @@ def _open_tum(root: Path, layout: str) -> Sequence:
     for t, depth, color in rows:
         T = None if stamps is None else pose_at(stamps, poses, t)
         frames.append(FrameFiles(f"{t:.6f}", root / color, root / depth, T))
-    seq = Sequence(layout, root.name, frames, K, 1.0 / 5000.0, (), files + k_files)
+    seq = FrameSequence(layout, root.name, frames, K, 1.0 / 5000.0, (), files + k_files)
     return _drop_unposed(seq, f"outside the trajectory in {gt.name if gt else ''}")
 
 
@@ -273,7 +273,7 @@ def _paired_images(root: Path) -> list[tuple[str, Path, Path]]:
     ]
 
 
-def _open_redwood(root: Path, layout: str) -> Sequence:
+def _open_redwood(root: Path, layout: str) -> FrameSequence:
     images = _paired_images(root)
     json_path = root / "camera_primesense.json"
     files = []
@@ -287,13 +287,13 @@ def _open_redwood(root: Path, layout: str) -> Sequence:
         poses = list(read_trajectory_log(traj, len(images)))
         files.append(traj)
     frames = [FrameFiles(s, c, d, T) for (s, c, d), T in zip(images, poses, strict=True)]
-    return Sequence(layout, root.name, frames, K, 0.001, (), files)
+    return FrameSequence(layout, root.name, frames, K, 0.001, (), files)
 
 
 # -- ScanNet exports ---------------------------------------------------------------------------------------
 
 
-def _open_scannet(root: Path, layout: str) -> Sequence:
+def _open_scannet(root: Path, layout: str) -> FrameSequence:
     intrinsic = root / "intrinsic" / "intrinsic_depth.txt"
     if not intrinsic.is_file():
         raise DatasetError(f"rgbd scannet: {intrinsic} not found (the depth camera's 4×4 intrinsics)")
@@ -305,14 +305,14 @@ def _open_scannet(root: Path, layout: str) -> Sequence:
         except PairLoadError as exc:
             raise DatasetError(exc.message) from None
         frames.append(FrameFiles(stem, color, depth, T))
-    seq = Sequence(layout, root.name, frames, K, 0.001, (), [intrinsic])
+    seq = FrameSequence(layout, root.name, frames, K, 0.001, (), [intrinsic])
     return _drop_unposed(seq, "pose/*.txt holds -inf or NaN: tracking was lost")
 
 
 # -- 3DMatch RGB-D / 7-Scenes ------------------------------------------------------------------------------
 
 
-def _open_threedmatch(root: Path, layout: str) -> Sequence:
+def _open_threedmatch(root: Path, layout: str) -> FrameSequence:
     intrinsics = root / "camera-intrinsics.txt"
     if not intrinsics.is_file():
         raise DatasetError(f"rgbd 3dmatch: {intrinsics} not found (3×3 depth intrinsics)")
@@ -340,5 +340,5 @@ def _open_threedmatch(root: Path, layout: str) -> Sequence:
                 FrameFiles(f"{sequence}/{frame_id}" if sequence else frame_id, color, depth, T, sequence)
             )
     # 7-Scenes marks missing depth with 65535; no real Kinect v1 depth reaches 65.5 m.
-    seq = Sequence(layout, root.name, frames, K, 0.001, (65535.0,), [intrinsics])
+    seq = FrameSequence(layout, root.name, frames, K, 0.001, (65535.0,), [intrinsics])
     return _drop_unposed(seq, "no finite frame-*.pose.txt")
