@@ -184,7 +184,8 @@ def _box_resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
 
     wy = weights(image.shape[0], height)
     wx = weights(image.shape[1], width)
-    out = np.einsum("ih,hwc,jw->ijc", wy, image, wx)
+    # One axis at a time (a three-operand einsum would contract both at once: O(H·W·h·w) operations).
+    out = np.tensordot(wx, np.tensordot(wy, image, axes=(1, 0)), axes=(1, 1)).transpose(1, 0, 2)
     return np.clip(out, 0.0, 1.0)
 
 

@@ -55,6 +55,10 @@ def sweep_command(
     max_jobs: Annotated[
         int | None, typer.Option(help="Cap on the number of jobs; says what it left out.")
     ] = None,
+    bisections: Annotated[
+        int | None,
+        typer.Option(help="Bisection steps at each curve's 50% crossing (default 6; fewer is faster)."),
+    ] = None,
     threads: Annotated[int | None, typer.Option(help="Threads per job.")] = None,
     pin_cores: Annotated[
         bool, typer.Option("--pin-cores", help="Pin to --threads cores no other regbench process holds.")
@@ -97,6 +101,11 @@ def sweep_command(
         others = [flag for flag, value in saved.items() if value is not None]
         if others:
             raise ConfigError(f"--resume takes the sweep's saved settings; drop {', '.join(others)}")
+        if bisections is not None:
+            raise ConfigError(
+                "--resume: --bisections is fixed when a sweep starts (run.json keeps it); drop it",
+                hint="start a new sweep to bisect more or less finely",
+            )
         changing = [flag for flag, value in (("--seed", seed), ("--param", param)) if value is not None]
         if changing:
             raise ConfigError(
@@ -140,7 +149,13 @@ def sweep_command(
         if max_jobs is not None and max_jobs < 1:
             raise ConfigError(f"--max-jobs must be ≥ 1, got {max_jobs}")
         check_out_folder(out)
-        sweep = SweepSpec(axes=axes_list, vary=vary_list, point_counts=point_counts, max_jobs=max_jobs)
+        sweep = SweepSpec(
+            axes=axes_list,
+            vary=vary_list,
+            point_counts=point_counts,
+            max_jobs=max_jobs,
+            **({} if bisections is None else {"bisections": bisections}),
+        )
         result = run_sweep(
             spec, sweep, out_root=out, argv=sys.argv, on_round=on_round, on_record=progress.advance
         )

@@ -6,7 +6,8 @@ chosen adaptively (docs/algorithms.md §8, with fewer steps):
 
 1. a coarse grid from easy to hard (rotation 0.5, 1, 2, … 64, 90°; translation 0.0025 … 0.16 of the
    pair scale, doubling), stopped early once a curve has stayed at 0% for two steps;
-2. then 6 bisection steps between the last magnitude with ŝ ≥ 50% and the first with ŝ < 50%.
+2. then ``bisections`` steps (6 by default) between the last magnitude with ŝ ≥ 50% and the first with
+   ŝ < 50%; each halves the bracket, so the breakdown value is known to 1/2⁶ of a grid step by default.
 
 The next magnitudes are always re-derived from the records in the store, so the sweep adds jobs as it
 goes and ``--resume`` continues where it stopped. The breakdown value m* is the first magnitude (easy to
@@ -111,7 +112,13 @@ class CurveState:
     finished: bool = False
 
 
-def plan(grid: Sequence[float], rates: dict[float, float], *, adaptive: bool = True) -> CurveState:
+def plan(
+    grid: Sequence[float],
+    rates: dict[float, float],
+    *,
+    adaptive: bool = True,
+    bisections: int = BISECTION_STEPS,
+) -> CurveState:
     """Replay the adaptive schedule over the evaluated ``rates``; say what to evaluate next.
 
     ``grid`` is easy → hard. Returns the next magnitude(s) to run (empty when the curve is finished)
@@ -137,8 +144,8 @@ def plan(grid: Sequence[float], rates: dict[float, float], *, adaptive: bool = T
     index = coarse.index(hi)
     lo = coarse[index - 1] if index > 0 else None
     if lo is None:  # it already fails at the easiest grid point: bisect towards "no perturbation"
-        lo = _round(grid[0] / 2 ** (BISECTION_STEPS + 1)) if grid[0] > grid[-1] else 0.0
-    for _ in range(BISECTION_STEPS):
+        lo = _round(grid[0] / 2 ** (bisections + 1)) if grid[0] > grid[-1] else 0.0
+    for _ in range(bisections):
         mid = _round((lo + hi) / 2)
         if mid in (lo, hi):
             break
@@ -194,6 +201,7 @@ def breakdown_rows(
     curves: Sequence[Curve],
     grids: Callable[[Curve], Sequence[float]],
     adaptive: Callable[[Curve], bool],
+    bisections: int = BISECTION_STEPS,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """``breakdown.csv`` rows and the curves table from the records so far."""
     rates = rates_by_cell(table)
@@ -202,7 +210,7 @@ def breakdown_rows(
         for curve in curves:
             grid = grids(curve)
             r = {m: rates[(label, curve.cell(m))] for m in _magnitudes(rates, label, curve)}
-            state = plan(grid, r, adaptive=adaptive(curve))
+            state = plan(grid, r, adaptive=adaptive(curve), bisections=bisections)
             firsts = first_failures(table, label, curve, list(r), grid)
             finite = np.array([f for f in firsts if not math.isnan(f)])
             q1, med, q3 = np.percentile(finite, [25, 50, 75]) if len(finite) else (math.nan,) * 3

@@ -29,6 +29,7 @@ from regbench.harness.session import RunLock, RunSession, check_resumable
 from regbench.harness.store import RecordStore
 from regbench.harness.summaries import summarize, wide_table
 from regbench.harness.sweep import (
+    BISECTION_STEPS,
     GRIDS,
     Curve,
     breakdown_rows,
@@ -51,6 +52,12 @@ class SweepSpec:
     vary: list[str] = field(default_factory=list)
     point_counts: list[int] = field(default_factory=list)
     max_jobs: int | None = None
+    bisections: int = BISECTION_STEPS
+
+    def __post_init__(self) -> None:
+        b = self.bisections
+        if isinstance(b, bool) or not isinstance(b, int) or not 0 <= b <= 20:
+            raise ConfigError(f"bisections must be an integer in 0..20, got {b!r}")
 
     def curves(self) -> list[Curve]:
         return curves_for(self.axes, self.vary)
@@ -106,7 +113,9 @@ def _proposals(store: RecordStore, prepared: PreparedRun, sweep: SweepSpec) -> l
                 m = magnitude_of(curve, cell) if lab == label and (lab, cell) in complete else None
                 if m is not None:
                     known[m] = rate
-            state = plan(sweep.grid(curve), known, adaptive=sweep.adaptive(curve))
+            state = plan(
+                sweep.grid(curve), known, adaptive=sweep.adaptive(curve), bisections=sweep.bisections
+            )
             wanted += [(label, _cell_id(curve, m)) for m in state.proposals]
     return wanted
 
@@ -266,7 +275,7 @@ def _outputs(
     wide = wide_table(store.records_frame(), store.metrics_frame())
     table = success_table(wide, prepared.criterion)
     breakdown, curves = breakdown_rows(
-        table, list(prepared.registrars), sweep.curves(), sweep.grid, sweep.adaptive
+        table, list(prepared.registrars), sweep.curves(), sweep.grid, sweep.adaptive, sweep.bisections
     )
     breakdown.to_csv(run_dir / "breakdown.csv", index=False, float_format="%.10g")
     curves.to_csv(run_dir / "curves.csv", index=False, float_format="%.10g")
@@ -310,7 +319,9 @@ def rescore_sweep(
     wide = wide_table(run.records, run.metrics)
     labels = list(run.info.get("registrars") or dict.fromkeys(run.records["registrar_label"]))
     table = success_table(wide, criterion) if not wide.empty else wide
-    breakdown, curves = breakdown_rows(table, labels, sweep.curves(), sweep.grid, sweep.adaptive)
+    breakdown, curves = breakdown_rows(
+        table, labels, sweep.curves(), sweep.grid, sweep.adaptive, sweep.bisections
+    )
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)

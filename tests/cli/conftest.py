@@ -1,4 +1,4 @@
-"""Helpers for end-to-end CLI tests: run ``regbench`` as a user would, in a subprocess."""
+"""Helpers for end-to-end CLI tests: run ``regbench`` as a user would (in-process or in a subprocess)."""
 
 from __future__ import annotations
 
@@ -23,21 +23,42 @@ RunCli = Callable[..., subprocess.CompletedProcess]
 
 
 @pytest.fixture
-def cli(tmp_path: Path) -> RunCli:
-    """Run ``regbench ARGS`` in ``tmp_path`` (outside the repository); returns the completed process.
+def cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]) -> RunCli:
+    """Run ``regbench ARGS`` in ``tmp_path`` (outside the repository); returns a completed process.
 
-    No time limit by default: a busy machine is slow, not wrong (pytest's own timeout, if any, applies).
+    By default the command runs in this process through :func:`regbench.cli.main.main`, the console
+    script's own entry point, with ``sys.argv``, the working directory and ``COLUMNS`` set as the shell
+    would set them: the same code path minus ~3 s of interpreter and library start-up per call.
+    ``isolated=True`` (and any ``env``, e.g. a plug-in on ``PYTHONPATH``) runs the real console script in a
+    subprocess instead, for what only a process shows (entry points on another path, signals, exit of the
+    interpreter). No time limit by default: a busy machine is slow, not wrong.
     """
 
     def run(
-        *args: str, env: dict[str, str] | None = None, timeout: float | None = None
+        *args: str, env: dict[str, str] | None = None, timeout: float | None = None, isolated: bool = False
     ) -> subprocess.CompletedProcess:
-        full_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-        full_env["COLUMNS"] = "200"
-        full_env.update(env or {})
-        return subprocess.run(
-            regbench_argv(*args), cwd=tmp_path, env=full_env, capture_output=True, text=True, timeout=timeout
-        )
+        if isolated or env or timeout is not None:
+            full_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+            full_env["COLUMNS"] = "200"
+            full_env.update(env or {})
+            return subprocess.run(
+                regbench_argv(*args),
+                cwd=tmp_path,
+                env=full_env,
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+            )
+        from regbench.cli.main import main
+
+        with monkeypatch.context() as m:
+            m.chdir(tmp_path)
+            m.setenv("COLUMNS", "200")
+            m.setattr(sys, "argv", [regbench_argv()[0], *args])
+            capfd.readouterr()  # drop what earlier code printed
+            code = main(list(args))
+            captured = capfd.readouterr()
+        return subprocess.CompletedProcess(["regbench", *args], code, captured.out, captured.err)
 
     return run
 

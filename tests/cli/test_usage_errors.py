@@ -328,7 +328,7 @@ def test_console_script_usage_errors_exit_1(cli: RunCli) -> None:
         (["run", "--bogus"], "--bogus"),
         (["run", "--pairs", "x"], "--pairs"),
     ):
-        res = cli(*argv)
+        res = cli(*argv, isolated=True)  # the installed script, as a shell runs it
         assert res.returncode == 1, (argv, res.returncode, res.stderr)
         lines = error_lines(res.stderr)
         assert len(lines) == 1 and needle in lines[0] and "Traceback" not in res.stderr, res.stderr

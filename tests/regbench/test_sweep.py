@@ -16,11 +16,11 @@ from regbench.harness.sweep_run import SweepSpec, is_sweep_folder, rescore_sweep
 from regbench.perturb import PerturbationSpec
 
 
-def drive(grid, rate) -> tuple[dict[float, float], float | None]:
+def drive(grid, rate, **kwargs) -> tuple[dict[float, float], float | None]:
     """Run the schedule against a known success-rate function; returns evaluations and breakdown."""
     rates: dict[float, float] = {}
     for _ in range(100):
-        state = plan(grid, rates)
+        state = plan(grid, rates, **kwargs)
         if state.finished:
             return rates, state.breakdown
         (m,) = state.proposals
@@ -34,6 +34,19 @@ def test_step_function_is_bisected_to_its_edge() -> None:
     assert {0.5, 1, 2, 4, 8, 16, 32} <= set(rates) and 64 not in rates
     assert len(rates) == 13
     assert 10 <= breakdown <= 10 + 8 / 2**6
+
+
+@pytest.mark.parametrize("bisections", [0, 2, 9])
+def test_bisections_set_the_precision_of_the_breakdown(bisections: int) -> None:
+    rates, breakdown = drive(GRIDS["rotation"], lambda m: 1.0 if m < 10 else 0.0, bisections=bisections)
+    assert len(rates) == 7 + bisections  # the coarse grid to the early stop, then one job per bisection
+    assert 10 <= breakdown <= 10 + 8 / 2**bisections
+
+
+@pytest.mark.parametrize("bad", [-1, 21, 2.5, True, "3"])
+def test_bisections_out_of_range_are_a_config_error(bad) -> None:
+    with pytest.raises(ConfigError, match=r"bisections must be an integer in 0\.\.20"):
+        SweepSpec(axes=["rx"], bisections=bad)
 
 
 def test_a_method_that_never_fails_has_no_breakdown() -> None:
