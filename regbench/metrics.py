@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from regbench.geometry import invert, rotation_error_deg, transform_points, translation_error
+from regbench.rgbd import RGBDFrame
 from regbench.types import MetricValue, Pair
 
 
@@ -51,6 +52,21 @@ METRICS: dict[str, MetricSpec] = {
             "lower",
             False,
             "½·(mean source→target + mean target→source NN distance), unsquared, registered source",
+        ),
+        MetricSpec(
+            "chamfer_urr",
+            "m2",
+            "lower",
+            True,
+            "UR&R/PointMBF/OG-UPCR chamfer: squared NN distances between the joint cloud of both RGB-D frames "
+            "(every pixel) placed by the estimate and by the GT, in view-0 (source) coordinates",
+        ),
+        MetricSpec(
+            "chamfer_urr_x1e3",
+            "1e-3 m2",
+            "lower",
+            True,
+            "chamfer_urr × 1000, the value the UR&R/OG-UPCR tables print as 'mm' (the unit is 10⁻³ m²)",
         ),
         MetricSpec(
             "hit_rate",
@@ -106,6 +122,40 @@ def chamfer(source_points: np.ndarray, target_points: np.ndarray, T: np.ndarray)
     d_st, _ = cKDTree(target_points).query(moved, k=1, workers=-1)
     d_ts, _ = cKDTree(moved).query(target_points, k=1, workers=-1)
     return float(0.5 * (d_st.mean() + d_ts.mean()))
+
+
+def _mean_sq_nn(queries: np.ndarray, reference: np.ndarray) -> float:
+    """Σ over the (M,3) ``queries`` (with multiplicity) of the squared distance to the nearest (K,3)
+    ``reference`` point. Both are deduplicated first: invalid pixels all sit on a camera centre, and a
+    k-d tree over thousands of identical points degrades to a linear scan."""
+    ref = np.unique(reference, axis=0)
+    uq, counts = np.unique(queries, axis=0, return_counts=True)
+    d, _ = cKDTree(ref).query(uq, k=1, workers=-1)
+    return float(np.sum(counts * d * d))
+
+
+def chamfer_urr(
+    source_frame: RGBDFrame, target_frame: RGBDFrame, T_est: np.ndarray, T_gt: np.ndarray
+) -> float:
+    """The UR&R / PointMBF / OG-UPCR chamfer of an estimate, in m² (docs/algorithms.md §7).
+
+    View 0 is the **source** frame and view 1 the target: UR&R's Rt maps view 0 into view 1, and our T maps
+    source into target, so Rt = T. Both sets live in view-0 (source cloud) coordinates: every H·W pixel of
+    view 0 (``camera_points``, invalid ones at the camera centre) placed by its ``T_cloud_cam``, plus every
+    pixel of view 1 placed by ``T_cloud_cam`` and then mapped by inv(T): inv(T_est) for the predicted set P,
+    inv(T_gt) for the GT set G. The value is mean_{p∈P} min_{g∈G} ‖p − g‖² + mean_{g∈G} min_{p∈P} ‖p − g‖²
+    (PyTorch3D ``chamfer_distance`` defaults: squared, mean per direction, summed).
+
+    View 0's points are in both sets, so their NN distance is exactly 0 and only view 1's points are
+    queried; the means still divide by the full count, |P| = |G| = H₀W₀ + H₁W₁.
+    """
+    view0 = transform_points(source_frame.T_cloud_cam, source_frame.camera_points())
+    view1 = transform_points(target_frame.T_cloud_cam, target_frame.camera_points())
+    pred1 = transform_points(invert(T_est), view1)
+    gt1 = transform_points(invert(T_gt), view1)
+    pred, gt = np.vstack([view0, pred1]), np.vstack([view0, gt1])
+    n = len(pred)
+    return (_mean_sq_nn(pred1, gt) + _mean_sq_nn(gt1, pred)) / n
 
 
 def hit_rate_and_inlier_rmse(
@@ -166,7 +216,7 @@ def compute_metrics(pair: Pair, T_est: np.ndarray, *, taus: Sequence[float]) -> 
 
     Hit rate and inlier RMSE are computed at each τ in ``taus`` (metres) and carry τ as their parameter.
     GT metrics are left out when the pair has no ground truth; ``rmse_3dmatch_m`` needs
-    ``pair.extras["gt_info"]``.
+    ``pair.extras["gt_info"]``; ``chamfer_urr`` (and its ×10³ twin) needs the pair's RGB-D frames.
     """
     src, tgt = pair.source.points, pair.target.points
     out: list[MetricValue] = []
@@ -184,6 +234,11 @@ def compute_metrics(pair: Pair, T_est: np.ndarray, *, taus: Sequence[float]) -> 
         info = pair.extras.get("gt_info")
         if info is not None:
             add("rmse_3dmatch_m", rmse_3dmatch(T_est, pair.T_gt, np.asarray(info, dtype=np.float64)))
+        if pair.has_rgbd:
+            assert pair.source_rgbd is not None and pair.target_rgbd is not None  # has_rgbd says so
+            cd = chamfer_urr(pair.source_rgbd, pair.target_rgbd, T_est, pair.T_gt)
+            add("chamfer_urr", cd)
+            add("chamfer_urr_x1e3", 1e3 * cd)
     add("chamfer_m", chamfer(src, tgt, T_est))
     tree = cKDTree(tgt)
     for tau in taus:

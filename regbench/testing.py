@@ -28,6 +28,11 @@ samplings and registrar ``rng`` (:func:`trial_draws`). A check passes when at le
 median trial are within tolerance; its failure lists every trial's rotation (°) and translation (% of the
 scale) errors. Baselines and controls, whose accuracy is not checked, get one identity-pair trial.
 
+Colour. A registrar that declares ``info.uses_colors`` gets every fixture painted with
+:func:`fixture_colors` (a smooth solid RGB pattern, consistent across samplings); every other registrar
+gets the uncoloured clouds. The rejection checks' bad clouds stay uncoloured: the error must still name
+the role of the bad cloud.
+
 Expected failures. A registrar may declare checks it is known to fail, with a reason
 (:meth:`~regbench.registrar.Registrar.expected_failed_checks`, like scikit-learn's
 ``expected_failed_checks``), and a test may add its own (``expected_failures=``). They still run; the
@@ -94,6 +99,7 @@ __all__ = [
     "KnownTransformSpec",
     "TrialDraw",
     "asymmetric_fixture",
+    "fixture_colors",
     "check_registrar",
     "parametrize_checks",
     "pytest_params",
@@ -230,7 +236,26 @@ def _inside_any(pts: np.ndarray, skip: int) -> np.ndarray:
     return inside
 
 
-def asymmetric_fixture(n: int = _N_POINTS, *, seed: int | np.random.SeedSequence = 0) -> PointCloud:
+#: Periods (m) and phases of the fixture's colour pattern: one sinusoid per channel, each along its own
+#: axis, so colour varies across every face (including the flat plates where geometry slides freely) and
+#: no period divides the fixture's extents.
+_COLOR_PERIODS = np.array([0.3, 0.25, 0.2])
+_COLOR_PHASES = np.array([0.0, 1.0, 2.0])
+
+
+def fixture_colors(points: np.ndarray) -> np.ndarray:
+    """The colour pattern of :func:`asymmetric_fixture` at (N,3) fixture-frame points (metres).
+
+    RGB channel c is 0.5 + 0.4·sin(2π x_c / period_c + phase_c), periods 0.3 / 0.25 / 0.2 m: a smooth
+    "painted" solid texture, so independent samplings of the surface carry consistent colours and colour
+    gradients are informative everywhere. Returns (N,3) float64 in [0.1, 0.9].
+    """
+    return 0.5 + 0.4 * np.sin(2.0 * np.pi * np.asarray(points) / _COLOR_PERIODS + _COLOR_PHASES)
+
+
+def asymmetric_fixture(
+    n: int = _N_POINTS, *, seed: int | np.random.SeedSequence = 0, colored: bool = False
+) -> PointCloud:
     """The suite's own test object: ``n`` points sampled uniformly on the surface of an asymmetric solid.
 
     An L-bracket (base plate 1.0 × 0.5 × 0.05 m, upright 0.05 × 0.5 × 0.63 m), an off-axis cylinder
@@ -238,10 +263,11 @@ def asymmetric_fixture(n: int = _N_POINTS, *, seed: int | np.random.SeedSequence
     the union is sampled (points inside another part are dropped), with outward unit normals. The
     bounding box, 1.0 × 0.5 × 0.65 m (largest extent 1 m), is centred on the origin in every sampling, so
     two seeds give two independent samplings of the same surface in the same frame. ``seed`` is an int or
-    a :class:`numpy.random.SeedSequence` (the accuracy checks pass one spawned per trial).
+    a :class:`numpy.random.SeedSequence` (the accuracy checks pass one spawned per trial). ``colored``
+    adds the :func:`fixture_colors` pattern (the same random draws, so the points do not change).
 
     Returns:
-        A :class:`PointCloud` with (n,3) points in metres and (n,3) normals.
+        A :class:`PointCloud` with (n,3) points in metres, (n,3) normals and, with ``colored``, (n,3) colours.
     """
     if n < 1:
         raise InvalidInputError(f"n: expected a positive point count, got {n}")
@@ -267,7 +293,8 @@ def asymmetric_fixture(n: int = _N_POINTS, *, seed: int | np.random.SeedSequence
             nrm_parts.append(nrm[keep])
     pts, nrm = np.vstack(pts_parts), np.vstack(nrm_parts)
     order = rng.permutation(len(pts))[:n]  # mixes the parts, so the first n are not all from one
-    return PointCloud(pts[order] - _CENTRE, normals=nrm[order])
+    pts = pts[order] - _CENTRE
+    return PointCloud(pts, normals=nrm[order], colors=fixture_colors(pts) if colored else None)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -349,17 +376,19 @@ def _known_pair(
     *,
     n: int = _N_POINTS,
     normals: bool = True,
+    colored: bool = False,
     seeds: tuple[int | np.random.SeedSequence, ...] = (_SEED_A, _SEED_B, _SEED_MOTION),
 ) -> tuple[PointCloud, PointCloud, np.ndarray, float]:
     """Source, the known T applied to an independent sampling, T, and the scale (m).
 
     ``seeds`` are (source sampling, target sampling, motion); the default is the contract checks' fixed pair.
+    ``colored`` paints both samplings (:func:`fixture_colors`; the target's colours move with its points).
     """
     seed_source, seed_target, seed_motion = seeds
-    source = asymmetric_fixture(n, seed=seed_source)
+    source = asymmetric_fixture(n, seed=seed_source, colored=colored)
     scale = source.bbox_extent()
     T_true = _motion(spec, scale, seed_motion)
-    target = asymmetric_fixture(n, seed=seed_target).transformed(T_true)
+    target = asymmetric_fixture(n, seed=seed_target, colored=colored).transformed(T_true)
     if not normals:
         source, target = source.without_normals(), target.without_normals()
     return source, target, T_true, scale
@@ -457,9 +486,16 @@ def _same_params(a: dict[str, Any], b: dict[str, Any]) -> bool:
     return True
 
 
+def _colored(registrar: Registrar) -> bool:
+    """Whether the checks hand this registrar coloured fixtures (it declares ``uses_colors``); every other
+    registrar gets the uncoloured clouds it always got."""
+    info = type(registrar).info
+    return isinstance(info, RegistrarInfo) and info.uses_colors
+
+
 def _expect_rejection(registrar: Registrar, check: str, bad: PointCloud, what: str) -> None:
     """``bad`` in each role (the other a good cloud) must raise a ValueError that names the role."""
-    good = asymmetric_fixture(seed=_SEED_A)
+    good = asymmetric_fixture(seed=_SEED_A, colored=_colored(registrar))
     for role, (source, target) in {"source": (bad, good), "target": (good, bad)}.items():
         try:
             registrar.register(source, target, init=np.eye(4), rng=np.random.default_rng(0))
@@ -523,7 +559,7 @@ def check_identity_pair(
     registrar = _build(make, name, device)
     errors = []
     for draw in trial_draws(seed, trials):
-        cloud = asymmetric_fixture(_N_POINTS, seed=draw.source)
+        cloud = asymmetric_fixture(_N_POINTS, seed=draw.source, colored=_colored(registrar))
         rng = np.random.default_rng(draw.registrar)
         where = f"trial {draw.index}: "
         result = _register(registrar, name, cloud, cloud, rng=rng, where=where)
@@ -555,7 +591,9 @@ def check_known_transform(
     errors = []
     for draw in trial_draws(seed, trials):
         seeds = (draw.source, draw.target, draw.motion)
-        source, target, T_true, scale = _known_pair(spec, n=spec.points, normals=normals, seeds=seeds)
+        source, target, T_true, scale = _known_pair(
+            spec, n=spec.points, normals=normals, colored=_colored(registrar), seeds=seeds
+        )
         where = f"trial {draw.index}: "
         rng = np.random.default_rng(draw.registrar)
         T = _as_transform(
@@ -574,7 +612,7 @@ def check_output_contract(make: Factory, device: str = "cpu") -> None:
     """Result with a finite float64 rigid 4×4 T, bool converged, int-or-None iterations, flat diagnostics."""
     name = "output_contract"
     registrar = _build(make, name, device)
-    source, target, _, _ = _known_pair(KNOWN_TRANSFORM["local"])
+    source, target, _, _ = _known_pair(KNOWN_TRANSFORM["local"], colored=_colored(registrar))
     result = _register(registrar, name, source, target)
     T = result.T
     if not isinstance(T, np.ndarray):
@@ -603,7 +641,7 @@ def check_no_mutation(make: Factory, device: str = "cpu") -> None:
     """Source, target (points, normals, colours, labels), init and the registrar's params are unchanged."""
     name = "no_mutation"
     registrar = _build(make, name, device)
-    source, target, _, _ = _known_pair(KNOWN_TRANSFORM["local"])
+    source, target, _, _ = _known_pair(KNOWN_TRANSFORM["local"], colored=_colored(registrar))
     init = make_transform(axis_angle_rotation(np.array([0.0, 0.0, 1.0]), np.radians(2.0)), [0.01, 0.0, 0.0])
     init.setflags(write=True)  # a registrar that writes into init must be caught, not stopped by numpy
     before = {"source": _cloud_digest(source), "target": _cloud_digest(target), "init": _digest(init)}
@@ -624,7 +662,7 @@ def check_determinism(make: Factory, device: str = "cpu") -> None:
     """Two calls with ``np.random.default_rng(0)`` each give the same T to 1e-9."""
     name = "determinism"
     registrar = _build(make, name, device)
-    source, target, _, _ = _known_pair(KNOWN_TRANSFORM["local"])
+    source, target, _, _ = _known_pair(KNOWN_TRANSFORM["local"], colored=_colored(registrar))
     T1 = _as_transform(_register(registrar, name, source, target), name)
     T2 = _as_transform(_register(registrar, name, source, target), name)
     diff = float(np.max(np.abs(T1 - T2)))
