@@ -94,7 +94,7 @@ class ColoredICP(Registrar):
         self.relative_rmse = relative_rmse
 
     def check_params(self) -> None:
-        """ConfigError for a bad length, schedule, normal setting, λ outside [0, 1] or a negative tolerance."""
+        """ConfigError for a bad length, schedule or normal setting, λ ∉ [0, 1], a negative tolerance."""
         require_positive(self.voxel_size, "voxel_size")
         if not math.isfinite(self.voxel_size):
             raise ConfigError(f"parameter voxel_size: expected a finite length, got {self.voxel_size!r}")
@@ -117,7 +117,9 @@ class ColoredICP(Registrar):
 
     def _level(self, cloud: o3d.geometry.PointCloud, radius: float) -> o3d.geometry.PointCloud:
         down = cloud.voxel_down_sample(radius)
-        down.estimate_normals(normal_search_param(float(self.normal_factor) * radius, int(self.normal_max_nn)))
+        down.estimate_normals(
+            normal_search_param(float(self.normal_factor) * radius, int(self.normal_max_nn))
+        )
         return down
 
     def register(
@@ -127,8 +129,8 @@ class ColoredICP(Registrar):
 
         Both clouds need (N,3) colours in [0, 1]; given normals are ignored (each level estimates its own on
         the downsampled cloud, as the tutorial does). Diagnostics are the last completed level's Open3D
-        ``fitness``, ``inlier_rmse`` (metres) and ``n_correspondences``, and ``levels_run``. A level that loses
-        every correspondence stops the schedule: T is the previous level's and ``converged`` is False.
+        ``fitness``, ``inlier_rmse`` (metres) and ``n_correspondences``, and ``levels_run``. A level that
+        loses every correspondence stops the schedule: T is the previous level's, ``converged`` is False.
         """
         self.check_params()
         require_registrable(source, "source")

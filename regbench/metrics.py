@@ -58,8 +58,8 @@ METRICS: dict[str, MetricSpec] = {
             "m2",
             "lower",
             True,
-            "UR&R/PointMBF/OG-UPCR chamfer: squared NN distances between the joint cloud of both RGB-D frames "
-            "(every pixel) placed by the estimate and by the GT, in view-0 (source) coordinates",
+            "UR&R/PointMBF/OG-UPCR chamfer: squared NN distances between the joint cloud of both RGB-D "
+            "frames (every pixel) placed by the estimate and by the GT, in view-0 (source) coordinates",
         ),
         MetricSpec(
             "chamfer_urr_x1e3",

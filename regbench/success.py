@@ -45,12 +45,28 @@ class Rule:
 
 
 @dataclass(frozen=True)
+class SummaryColumn:
+    """An extra summary column a criterion asks for, in its table order.
+
+    Either an accuracy column (``rule`` set: the fraction of counted records meeting it, in [0, 1], with
+    failed records as misses, like ``success``) or a statistic (``metric`` and ``stat``, ``mean`` or
+    ``median``, over ok records) named ``<metric>_<stat>``.
+    """
+
+    name: str
+    rule: Rule | None = None
+    metric: str | None = None
+    stat: str | None = None
+
+
+@dataclass(frozen=True)
 class SuccessCriterion:
-    """All rules must hold for a record to count as a success."""
+    """All rules must hold for a record to count as a success; ``columns`` adds summary columns."""
 
     name: str
     rules: tuple[Rule, ...]
     doc: str = ""
+    columns: tuple[SummaryColumn, ...] = ()
 
     def evaluate(self, values: Mapping[str, float]) -> bool | None:
         """Success of one ok record from its metric values; ``None`` when a needed metric is missing."""
@@ -93,6 +109,39 @@ def parse_rules(spec: str) -> tuple[Rule, ...]:
     return tuple(rules)
 
 
+#: UR&R / PointMBF / OG-UPCR accuracy thresholds (seed 000 Tables 1–2): (label, metric, threshold).
+#: Translation in metres (5/10/25 cm); chamfer on the ×10³ scale the tables print (10⁻³ m²).
+URR_THRESHOLDS: tuple[tuple[str, str, tuple[float, ...], tuple[str, ...]], ...] = (
+    ("rot", "rre_deg", (5.0, 10.0, 45.0), ("5", "10", "45")),
+    ("trans", "rte_m", (0.05, 0.10, 0.25), ("5", "10", "25")),
+    ("chamfer", "chamfer_urr_x1e3", (1.0, 5.0, 10.0), ("1", "5", "10")),
+)
+
+
+def _urr_presets() -> list[SuccessCriterion]:
+    """``urr-rot5`` … ``urr-chamfer10``, one threshold each, and ``urr``, whose summary carries all nine
+    accuracies plus mean and median of each error in the seed's column order. ``urr``'s own success is
+    RRE < 5° and RTE < 5 cm, the strictest pose thresholds of the table (UR&R itself has no joint one)."""
+    out: list[SuccessCriterion] = []
+    columns: list[SummaryColumn] = []
+    for label, metric, thresholds, names in URR_THRESHOLDS:
+        unit = {"rot": "°", "trans": " cm", "chamfer": " ×10⁻³ m²"}[label]
+        for threshold, suffix in zip(thresholds, names, strict=True):
+            rule = Rule(metric, "<", threshold)
+            doc = f"UR&R/OG-UPCR accuracy: {metric} < {threshold:g}" + (
+                f" ({suffix}{unit})" if label != "rot" else unit
+            )
+            out.append(SuccessCriterion(f"urr-{label}{suffix}", (rule,), doc))
+            columns.append(SummaryColumn(f"acc_{label}{suffix}", rule=rule))
+        columns += [
+            SummaryColumn(f"{metric}_{stat}", metric=metric, stat=stat) for stat in ("mean", "median")
+        ]
+    headline = parse_rules("rre_deg<5,rte_m<0.05")
+    doc = "UR&R table: success = RRE < 5° and RTE < 5 cm; columns acc_rot5 … acc_chamfer10, mean, median"
+    out.append(SuccessCriterion("urr", headline, doc, tuple(columns)))
+    return out
+
+
 PRESETS: dict[str, SuccessCriterion] = {
     p.name: p
     for p in (
@@ -105,6 +154,7 @@ PRESETS: dict[str, SuccessCriterion] = {
         _preset("3dmatch", "rre_deg<15,rte_m<0.3", "DGR/PointDSC style recall: RRE < 15° and RTE < 0.3 m"),
         _preset("3dmatch-rr", "rmse_3dmatch_m<0.2", "classic 3DMatch recall: gt.info RMSE < 0.2 m"),
         _preset("kitti", "rre_deg<5,rte_m<2", "KITTI odometry pairs: RRE < 5° and RTE < 2 m"),
+        *_urr_presets(),
     )
 }
 

@@ -28,8 +28,12 @@ CONSOLE_COLUMNS = (
 
 
 def summary_table(summary: pd.DataFrame, *, title: str | None = None) -> Table:
-    """The console table of a summary DataFrame."""
-    cols = [c for c in CONSOLE_COLUMNS if c in summary.columns]
+    """The console table of a summary DataFrame; a criterion's own columns (``urr``'s accuracies and
+    errors) follow ``success``."""
+    extra = [c for c in summary.attrs.get("criterion_columns", ()) if c in summary.columns]
+    shown = [c for c in CONSOLE_COLUMNS if c not in extra]
+    at = shown.index("success") + 1
+    cols = [c for c in (*shown[:at], *extra, *shown[at:]) if c in summary.columns]
     table = Table(title=title, title_justify="left")
     for c in cols:
         table.add_column(

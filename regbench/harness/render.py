@@ -23,10 +23,11 @@ def to_csv(summary: pd.DataFrame) -> str:
 
 def format_value(value: Any, column: str) -> str:
     """One summary cell as text, alike in every table (console, Markdown, LaTeX): a dash for a missing
-    value, ``success`` (a fraction) as a percentage, floats to 4 significant digits."""
+    value, ``success`` and ``acc_*`` accuracies (fractions) as percentages, floats to 4 significant
+    digits."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "–"
-    if column == "success":
+    if column == "success" or column.startswith("acc_"):
         return f"{100 * value:.1f}%"
     if isinstance(value, float):
         return f"{value:.4g}"

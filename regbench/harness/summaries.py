@@ -30,6 +30,8 @@ SUMMARY_METRICS = (
     "rmse_gt_m",
     "rmse_3dmatch_m",
     "chamfer_m",
+    "chamfer_urr",
+    "chamfer_urr_x1e3",
     "hit_rate",
     "inlier_rmse_m",
     "ro_in",
@@ -104,9 +106,10 @@ def summarize(
     """The summary table: one row per registrar label × dataset (× cell, × run).
 
     Columns: n, n_ok, success (fraction), the median point counts of the clouds the registrars received
-    (``n_source_median``, ``n_target_median``, after preprocessing), then mean / median / p90 of each
-    metric over ok records, then the median registration time in seconds. The cell column is kept only when
-    cells differ.
+    (``n_source_median``, ``n_target_median``, after preprocessing), then the criterion's own columns in
+    its order (e.g. ``urr``: ``acc_rot5`` … fractions counted like success, and means / medians), then
+    mean / median / p90 of each metric over ok records (those not already shown), then the median
+    registration time in seconds. The cell column is kept only when cells differ.
     A criterion on a metric the records do not hold raises ConfigError (``strict``) or warns.
     """
     df = wide.copy()
@@ -120,6 +123,9 @@ def summarize(
             raise ConfigError(message, hint=f"recorded metrics: {', '.join(recorded) or 'none'}")
         log.warning("%s; success is left blank", message)
     df["success"] = success_column(df, criterion)
+    accuracies = [c for c in criterion.columns if c.rule is not None]
+    for column in accuracies:  # each accuracy is a one-rule criterion, scored exactly like success
+        df[column.name] = success_column(df, SuccessCriterion(column.name, (column.rule,)))
     df = df.rename(columns={"registrar_label": "registrar"})
     keys = [*(["run"] if by_run else []), *GROUP_COLUMNS]
     for optional in ("cell", "preprocess"):  # shown only when a run has several
@@ -138,10 +144,16 @@ def summarize(
         for side in ("n_source", "n_target"):  # what the registrars received, after preprocessing
             counts = part[side].dropna().to_numpy(dtype=float) if side in part.columns else np.empty(0)
             row[f"{side}_median"] = float(np.median(counts)) if len(counts) else np.nan
+        for column in criterion.columns:
+            if column.rule is not None:
+                hits = part[column.name].dropna()
+                row[column.name] = float(hits.astype(bool).mean()) if len(hits) else np.nan
+            else:
+                assert column.metric is not None and column.stat is not None
+                row[column.name] = _stat(ok, column.metric, column.stat)
         for col in metric_cols:
-            vals = ok[col].dropna().to_numpy(dtype=float)
-            for stat, fn in (("mean", np.mean), ("median", np.median), ("p90", _p90)):
-                row[f"{col}_{stat}"] = float(fn(vals)) if len(vals) else np.nan
+            for stat in _STATS:
+                row.setdefault(f"{col}_{stat}", _stat(ok, col, stat))
         times = ok["time_register_s"].dropna().to_numpy(dtype=float)
         row["time_s_median"] = float(np.median(times)) if len(times) else np.nan
         rows.append(row)
@@ -149,6 +161,7 @@ def summarize(
     if "preprocess" in out.columns:
         out["preprocess"] = out["preprocess"].replace("", "none")
     out.attrs["success"] = criterion.describe()
+    out.attrs["criterion_columns"] = [c.name for c in criterion.columns]
     return out
 
 
@@ -156,9 +169,18 @@ def _p90(values: np.ndarray) -> float:
     return float(np.percentile(values, 90))
 
 
+_STATS = {"mean": np.mean, "median": np.median, "p90": _p90}
+
+
+def _stat(ok: pd.DataFrame, column: str, stat: str) -> float:
+    """``stat`` of a metric column over ok records; NaN when the column is absent or holds no value."""
+    vals = ok[column].dropna().to_numpy(dtype=float) if column in ok.columns else np.empty(0)
+    return float(_STATS[stat](vals)) if len(vals) else np.nan
+
+
 def column_direction(column: str) -> str | None:
     """``lower`` / ``higher`` is better for a summary column, or None for counts and keys."""
-    if column == "success":
+    if column == "success" or column.startswith("acc_"):
         return "higher"
     if column.startswith("time_s"):
         return "lower"

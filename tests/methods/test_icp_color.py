@@ -1,4 +1,4 @@
-"""Open3D coloured ICP (``icp-color``): conformance on coloured fixtures, params, colour resolving geometry."""
+"""Open3D coloured ICP (``icp-color``): conformance on coloured fixtures, params, colour beats geometry."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def test_fixture_colours_only_when_asked() -> None:
     assert plain.colors is None
     np.testing.assert_array_equal(painted.points, plain.points)
     np.testing.assert_allclose(painted.colors, fixture_colors(plain.points))
-    assert 0.1 - 1e-12 <= painted.colors.min() and painted.colors.max() <= 0.9 + 1e-12
+    assert painted.colors.min() >= 0.1 - 1e-12 and painted.colors.max() <= 0.9 + 1e-12
     assert painted.colors.std(axis=0).min() > 0.1  # every channel varies over the surface
 
 
@@ -107,7 +107,9 @@ def _textured_plane(n: int, rng: np.random.Generator) -> PointCloud:
             0.5 + 0.4 * np.sin(2 * np.pi * (xy[:, 0] + xy[:, 1]) / 0.23 + 2.0),
         ]
     )
-    return PointCloud(np.column_stack([xy, np.zeros(n)]), normals=np.tile([0.0, 0.0, 1.0], (n, 1)), colors=colors)
+    return PointCloud(
+        np.column_stack([xy, np.zeros(n)]), normals=np.tile([0.0, 0.0, 1.0], (n, 1)), colors=colors
+    )
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -118,9 +120,11 @@ def test_colour_resolves_an_in_plane_slide(seed: int) -> None:
     angle = rng.uniform(0.0, 2 * np.pi)
     R = axis_angle_rotation(np.array([0.0, 0.0, 1.0]), np.radians(rng.uniform(-3.0, 3.0)))
     T = make_transform(R, [0.03 * np.cos(angle), 0.03 * np.sin(angle), 0.0])
-    source, target = _textured_plane(20_000, rng), _textured_plane(20_000, rng).transformed(T)
+    source, target = _textured_plane(12_000, rng), _textured_plane(12_000, rng).transformed(T)
     coloured = ColoredICP().register(source, target, init=np.eye(4), rng=RNG)
-    plane = PointToPlaneICP(max_correspondence_distance=0.04).register(source, target, init=np.eye(4), rng=RNG)
+    plane = PointToPlaneICP(max_correspondence_distance=0.04).register(
+        source, target, init=np.eye(4), rng=RNG
+    )
     assert coloured.converged and coloured.diagnostics["levels_run"] == 3
     assert rotation_error_deg(coloured.T[:3, :3], R) < 0.05 and translation_error(coloured.T, T) < 1e-3
     assert translation_error(plane.T, T) > 0.02  # the geometric method cannot see the slide
@@ -132,22 +136,25 @@ def test_colour_resolves_an_in_plane_slide(seed: int) -> None:
 def _redwood_frame(root: Path, index: int, poses: np.ndarray) -> RGBDFrame:
     color = np.asarray(o3d.io.read_image(str(root / "color" / f"{index:05d}.jpg")), dtype=np.float64) / 255.0
     depth = np.asarray(o3d.io.read_image(str(root / "depth" / f"{index:05d}.png")), dtype=np.float64) / 1000.0
-    K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])  # camera_primesense.json
-    return RGBDFrame(color, depth, K, T_world_cam=poses[index], frame_id=str(index)).resized(240, 320)
+    # camera_primesense.json at every second pixel (exact: pixel 2u' is centred at u = 2u', so fx, cx halve).
+    K = np.array([[262.5, 0.0, 159.75], [0.0, 262.5, 119.75], [0.0, 0.0, 1.0]])
+    return RGBDFrame(color[::2, ::2], depth[::2, ::2], K, T_world_cam=poses[index], frame_id=str(index))
 
 
 def test_redwood_frames_with_trajectory_ground_truth() -> None:
     """Redwood living-room1 frames 0 → 2 (1.5°, 4.7 cm apart; c2w trajectory.log GT), from identity.
 
-    The default 1 cm finest level diverges on this single-frame depth (the schedule then stops and says
-    so); a 2 cm finest voxel recovers the motion. Full-resolution runs gave 0.04° / 1.4 mm.
+    At full resolution the default 1 cm finest level diverges on this single-frame depth (the schedule
+    then stops and says so); a 2 cm finest voxel recovers the motion (full resolution: 0.04° / 1.4 mm).
     """
     root = shared("open3d-redwood-livingroom1-rgbd")
     rows = [line.split() for line in (root / "trajectory.log").read_text().splitlines() if line.strip()]
     poses = np.array([[float(v) for v in row] for row in rows if len(row) == 4]).reshape(-1, 4, 4)
     source, target = _redwood_frame(root, 0, poses), _redwood_frame(root, 2, poses)
     T_gt = relative_pose(source, target)
-    result = ColoredICP(voxel_size=0.02).register(source.to_cloud(), target.to_cloud(), init=np.eye(4), rng=RNG)
+    result = ColoredICP(voxel_size=0.02).register(
+        source.to_cloud(), target.to_cloud(), init=np.eye(4), rng=RNG
+    )
     assert result.converged
     assert rotation_error_deg(result.T[:3, :3], T_gt[:3, :3]) < 0.4
     assert translation_error(result.T, T_gt) < 0.01

@@ -7,6 +7,7 @@ import pytest
 
 from regbench import metrics as m
 from regbench.geometry import axis_angle_rotation, make_transform
+from regbench.rgbd import RGBDFrame
 from regbench.types import Pair, PointCloud
 
 
@@ -116,3 +117,63 @@ def test_every_metric_declares_unit_and_direction() -> None:
         assert spec.unit and spec.direction in ("lower", "higher")
     assert m.metric_key("hit_rate", 0.05) == "hit_rate@0.05"
     assert m.metric_key("rre_deg", None) == "rre_deg"
+
+
+# --- chamfer_urr (UR&R / PointMBF / OG-UPCR) --------------------------------------------------------
+
+
+def _frame(depth: np.ndarray, K: np.ndarray, T_cloud_cam: np.ndarray | None = None) -> RGBDFrame:
+    return RGBDFrame(np.zeros((*depth.shape, 3)), depth, K, T_cloud_cam=T_cloud_cam)
+
+
+def _brute_chamfer(a: np.ndarray, b: np.ndarray) -> float:
+    d2 = np.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=-1)
+    return float(d2.min(axis=1).mean() + d2.min(axis=0).mean())
+
+
+def _random_motion(rng: np.random.Generator, deg: float, shift: float) -> np.ndarray:
+    axis = rng.normal(size=3)
+    return make_transform(axis_angle_rotation(axis, np.radians(deg)), shift * rng.normal(size=3))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_chamfer_urr_matches_brute_force(seed: int) -> None:
+    """Every pixel (a quarter of them invalid, at the camera centre) of both frames in source coordinates:
+    view 1 (the target) is mapped by inv(T_est) vs inv(T_gt); squared NN distances, mean per direction."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[40.0, 0.0, 3.5], [0.0, 42.0, 2.5], [0.0, 0.0, 1.0]])
+    depths = [rng.uniform(0.5, 3.0, shape) * (rng.random(shape) > 0.25) for shape in ((6, 8), (5, 7))]
+    T_cc = _random_motion(rng, 20.0, 0.3)  # the source cloud was moved (a perturbation)
+    source, target = _frame(depths[0], K, T_cc), _frame(depths[1], K)
+    T_gt, T_est = _random_motion(rng, 30.0, 0.5), _random_motion(rng, 30.0, 0.5)
+    view0 = source.camera_points() @ T_cc[:3, :3].T + T_cc[:3, 3]
+    view1 = target.camera_points()
+    pred = np.vstack([view0, m.transform_points(np.linalg.inv(T_est), view1)])
+    gt = np.vstack([view0, m.transform_points(np.linalg.inv(T_gt), view1)])
+    assert m.chamfer_urr(source, target, T_est, T_gt) == pytest.approx(_brute_chamfer(pred, gt), rel=1e-10)
+    assert m.chamfer_urr(source, target, T_gt, T_gt) == 0.0
+
+
+def test_chamfer_urr_hand_case() -> None:
+    """Source: one invalid pixel (at the origin). Target: one pixel at depth 1 on the axis, (0, 0, 1).
+
+    T_gt = I and T_est shifts x by 0.1 m, so the predicted target point is (−0.1, 0, 1):
+    P = {0, (−0.1, 0, 1)}, G = {0, (0, 0, 1)}; each direction averages 0.01 m² over 2 points, so
+    0.005 + 0.005 = 0.01 m² (= 10 on the ×10³ scale the tables print)."""
+    K = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    source, target = _frame(np.zeros((1, 1)), K), _frame(np.ones((1, 1)), K)
+    T_est = make_transform(t=[0.1, 0.0, 0.0])
+    assert m.chamfer_urr(source, target, T_est, np.eye(4)) == pytest.approx(0.01)
+    pair = Pair(
+        "p",
+        PointCloud(np.eye(3)),
+        PointCloud(np.eye(3)),
+        T_gt=np.eye(4),
+        source_rgbd=source,
+        target_rgbd=target,
+    )
+    by = {r.metric: r for r in m.compute_metrics(pair, T_est, taus=[0.1])}
+    assert by["chamfer_urr"].value == pytest.approx(0.01) and by["chamfer_urr"].unit == "m2"
+    assert by["chamfer_urr_x1e3"].value == pytest.approx(10.0) and by["chamfer_urr_x1e3"].unit == "1e-3 m2"
+    no_gt = {r.metric for r in m.compute_metrics(pair.replace(T_gt=None), T_est, taus=[0.1])}
+    assert "chamfer_urr" not in no_gt  # a GT metric
