@@ -46,3 +46,41 @@ def test_unknown_names_get_a_hint() -> None:
     assert "rre_deg" in exc.value.hint
     with pytest.raises(ConfigError):
         parse_success("rre_deg<<5")
+
+
+def test_urr_presets_parse_with_the_seed_thresholds() -> None:
+    expected = {
+        "urr-rot5": ("rre_deg", 5.0),
+        "urr-rot10": ("rre_deg", 10.0),
+        "urr-rot45": ("rre_deg", 45.0),
+        "urr-trans5": ("rte_m", 0.05),
+        "urr-trans10": ("rte_m", 0.10),
+        "urr-trans25": ("rte_m", 0.25),
+        "urr-chamfer1": ("chamfer_urr_x1e3", 1.0),
+        "urr-chamfer5": ("chamfer_urr_x1e3", 5.0),
+        "urr-chamfer10": ("chamfer_urr_x1e3", 10.0),
+    }
+    for name, (metric, threshold) in expected.items():
+        (rule,) = parse_success(name).rules
+        assert (rule.metric, rule.op, rule.threshold) == (metric, "<", pytest.approx(threshold)), name
+    urr = parse_success("urr")
+    assert [str(r) for r in urr.rules] == ["rre_deg<5", "rte_m<0.05"]
+    assert [c.name for c in urr.columns] == [
+        *("acc_rot5", "acc_rot10", "acc_rot45", "rre_deg_mean", "rre_deg_median"),
+        *("acc_trans5", "acc_trans10", "acc_trans25", "rte_m_mean", "rte_m_median"),
+        *(
+            "acc_chamfer1",
+            "acc_chamfer5",
+            "acc_chamfer10",
+            "chamfer_urr_x1e3_mean",
+            "chamfer_urr_x1e3_median",
+        ),
+    ]
+    assert parse_success("urr-chamfer1").evaluate({"chamfer_urr_x1e3": 0.99}) is True
+    assert parse_success("urr-chamfer1").evaluate({"chamfer_urr_x1e3": 1.0}) is False
+
+
+def test_unknown_urr_preset_gets_did_you_mean() -> None:
+    with pytest.raises(UnknownNameError, match="urr-rot7") as exc:
+        parse_success("urr-rot7")
+    assert "urr-rot5" in exc.value.hint

@@ -102,3 +102,57 @@ def test_report_puts_runs_side_by_side(tmp_path: Path) -> None:
         api.report([a.run_dir, c.run_dir])
     _, rescored = api.report([a.run_dir, c.run_dir], success="kitti")
     assert not math.isnan(rescored["success"].iloc[0])
+
+
+def test_urr_accuracy_columns_equal_a_hand_computation() -> None:
+    """Five records: ok ones score each threshold, the failed one is a miss, the skipped one is left out;
+    the chamfer columns count only the records that have chamfer_urr (the no-frames one is left out)."""
+    recs = [  # rre_deg, rte_m, chamfer_urr_x1e3
+        ("ok", 2.0, 0.03, 0.5),
+        ("ok", 7.0, 0.08, 3.0),
+        ("ok", 30.0, 0.20, np.nan),  # a pair without RGB-D frames
+        ("failed", np.nan, np.nan, np.nan),
+        ("skipped", np.nan, np.nan, np.nan),
+    ]
+    df = wide(
+        [
+            {"registrar_label": "a", "status": st, "rre_deg": r, "rte_m": t, "chamfer_urr_x1e3": c}
+            for st, r, t, c in recs
+        ]
+    )
+    s = summarize(df, parse_success("urr"))
+    row = s.iloc[0]
+    # Counted: 3 ok + 1 failed = 4 for pose; chamfer: 2 ok with a value + 1 failed = 3.
+    hand = {
+        "acc_rot5": 1 / 4,
+        "acc_rot10": 2 / 4,
+        "acc_rot45": 3 / 4,
+        "acc_trans5": 1 / 4,
+        "acc_trans10": 2 / 4,
+        "acc_trans25": 3 / 4,
+        "acc_chamfer1": 1 / 3,
+        "acc_chamfer5": 2 / 3,
+        "acc_chamfer10": 2 / 3,
+        "rre_deg_mean": 13.0,
+        "rre_deg_median": 7.0,
+        "rte_m_mean": 0.31 / 3,
+        "rte_m_median": 0.08,
+        "chamfer_urr_x1e3_mean": 1.75,
+        "chamfer_urr_x1e3_median": 1.75,
+        "success": 1 / 4,  # rre < 5 and rte < 5 cm
+    }
+    for column, value in hand.items():
+        assert row[column] == pytest.approx(value), column
+    cols = list(s.columns)
+    block = [c.name for c in parse_success("urr").columns]
+    assert cols[cols.index("n_target_median") + 1 : cols.index("n_target_median") + 1 + len(block)] == block
+    assert cols.count("rre_deg_mean") == 1 and "rre_deg_p90" in cols  # the generic stats still follow
+    assert column_direction("acc_rot5") == "higher"
+    md = to_markdown(s)
+    assert "acc_chamfer10" in md and "25.0%" in md  # accuracies print as percentages
+    assert "acc_rot5" in to_latex(s).replace("\\_", "_") and "acc_trans25" in to_csv(s)
+
+
+def test_accuracy_columns_only_with_a_criterion_that_asks() -> None:
+    df = wide([{"registrar_label": "a", "status": "ok", "rre_deg": 1.0, "rte_norm": 0.0}])
+    assert not any(c.startswith("acc_") for c in summarize(df, parse_success("synthetic")).columns)
