@@ -28,3 +28,21 @@ def shared(rel: str | Path = "") -> Path:
             "../shared/data beside the repository)"
         )
     return path
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under pytest-xdist, give each worker one core of its own (``pytest -n auto``, the README's default).
+
+    Every worker would otherwise size its OpenMP / BLAS / torch pools to all the cores the machine has,
+    and two workers on two cores would run four busy threads on two: measured here, that oversubscription
+    made torch-heavy tests 5–10× slower than alone. Pinned, each worker is a one-core machine, which the
+    suite also passes on (``taskset -c 0 pytest``); what a run records as its threads follows from it.
+    """
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if not worker.startswith("gw") or not hasattr(os, "sched_setaffinity"):
+        return
+    cores = sorted(os.sched_getaffinity(0))
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if count > len(cores):
+        return  # more workers than cores: nothing to give each one alone
+    os.sched_setaffinity(0, {cores[int(worker[2:]) % len(cores)]})

@@ -31,6 +31,7 @@ folder's run.json keeps its status like a run's (``interrupted``, ``crashed`` â€
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -243,9 +244,19 @@ def build_table(records: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
         ok = ok[ok[column] == value]
     stat = _STATS[spec.stat]
     grouped = ok.groupby([*spec.rows, *spec.columns], sort=True, dropna=False)[spec.values].agg(stat)
-    table = grouped.unstack(spec.columns).sort_index(axis=1) if spec.columns else grouped
+    table = grouped.unstack(spec.columns).sort_index(axis=1, key=_natural_order) if spec.columns else grouped
     table.attrs["stat"] = spec.stat
     return table
+
+
+def _natural_order(index: pd.Index) -> pd.Index:
+    """Sort keys that order numbers inside labels by value: ``points=500`` before ``points=1500``."""
+
+    def key(value: Any) -> tuple[tuple[int, Any], ...]:
+        parts = re.split(r"(\d+(?:\.\d+)?)", str(value))
+        return tuple((0, float(p)) if i % 2 else (1, p) for i, p in enumerate(parts) if p)
+
+    return pd.Index([key(v) for v in index], tupleize_cols=False)
 
 
 def _column_name(col: Any) -> str:

@@ -98,7 +98,7 @@ def test_surfside_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Pat
         breakdown.columns
     )
     rre = pd.read_csv(tables / "table1_rre.csv", index_col=0)
-    assert list(rre.columns) == ["rre_deg / points=1000", "rre_deg / points=3000"]
+    assert list(rre.columns) == ["rre_deg / points=500", "rre_deg / points=1500"]
     sweep_dir = study_dir / json.loads((study_dir / "run.json").read_text())["runs"]["breakdown"]
     assert (sweep_dir / "breakdown.csv").is_file() and (
         sweep_dir / "plots" / "success_vs_magnitude.svg"
