@@ -184,7 +184,8 @@ def _box_resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
 
     wy = weights(image.shape[0], height)
     wx = weights(image.shape[1], width)
-    out = np.einsum("ih,hwc,jw->ijc", wy, image, wx)
+    # optimize=True contracts one axis at a time; the default three-operand loop takes minutes at 640×480.
+    out = np.einsum("ih,hwc,jw->ijc", wy, image, wx, optimize=True)
     return np.clip(out, 0.0, 1.0)
 
 

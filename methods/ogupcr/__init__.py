@@ -1,0 +1,11 @@
+"""OG-UPCR (seed 000): RGB-D registration by Lowe-weighted matches, OCID (RO + GL) and GRPA refinement.
+
+Modules, one stage each: :mod:`.descriptors` (hand-crafted FPFH + colour, standing in for the learned
+backbone), :mod:`.matching` (Lowe weights, top-k both ways), :mod:`.procrustes` (weighted and randomized
+weighted Procrustes), :mod:`.overlap` (RO), :mod:`.sc2` (GL) and :mod:`.registrar` (the ``og-upcr``
+registrar, its switches and presets). GRPA is :func:`regbench.methods._gs.refine.refine_pose`.
+"""
+
+from regbench.methods.ogupcr.registrar import OGUPCR
+
+__all__ = ["OGUPCR"]

@@ -1,0 +1,124 @@
+"""Training-free per-pixel descriptors: FPFH ‖ λ_c · colour histogram (docs/algorithms.md §6.2, option 1).
+
+This replaces the paper's learned PointMBF backbone (KPConv + image U-Net): the descriptors are
+**hand-crafted**, so results measure OG-UPCR's correspondence, OCID and GRPA stages on top of FPFH + colour,
+not the seed's learned features.
+
+Both parts are computed directly on the back-projected valid pixels (no voxel grid, so no two pixels share a
+descriptor, which would make every Lowe ratio 1): normals over radius ``normal_factor · v`` oriented towards
+the camera, FPFH over ``feature_factor · v`` (Open3D), and over the same neighbourhood a 1/d-weighted
+histogram of the neighbours' colours, ``bins`` per channel in CIE-Lab or HSV.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+COLOR_SPACES = ("lab", "hsv")
+
+
+def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
+    """(N, 3) sRGB in [0, 1] → (N, 3) CIE-Lab (D65): L in [0, 100], a and b roughly in [−110, 110]."""
+    lin = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    m = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
+    xyz = lin @ m.T / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.stack((116 * f[:, 1] - 16, 500 * (f[:, 0] - f[:, 1]), 200 * (f[:, 1] - f[:, 2])), -1)
+
+
+def rgb_to_hsv(rgb: np.ndarray) -> np.ndarray:
+    """(N, 3) RGB in [0, 1] → (N, 3) HSV, each in [0, 1] (hue as a fraction of a turn)."""
+    mx, mn = rgb.max(1), rgb.min(1)
+    c = mx - mn
+    r, g, b = rgb.T
+    safe = np.where(c > 0, c, 1.0)
+    h = np.where(mx == r, ((g - b) / safe) % 6, np.where(mx == g, (b - r) / safe + 2, (r - g) / safe + 4))
+    h = np.where(c > 0, h / 6.0, 0.0)
+    s = np.where(mx > 0, c / np.where(mx > 0, mx, 1.0), 0.0)
+    return np.stack((h, s, mx), -1)
+
+
+def color_bins(rgb: np.ndarray, space: str, bins: int) -> np.ndarray:
+    """(N, 3) int bin index per channel, in 0..bins−1."""
+    if space == "lab":
+        lab = rgb_to_lab(rgb)
+        lo, hi = np.array([0.0, -100.0, -100.0]), np.array([100.0, 100.0, 100.0])
+        unit = (lab - lo) / (hi - lo)
+    elif space == "hsv":
+        unit = rgb_to_hsv(rgb)
+    else:
+        raise ValueError(f"color space must be one of {COLOR_SPACES}, got {space!r}")
+    return np.clip((unit * bins).astype(np.int64), 0, bins - 1)
+
+
+def color_histograms(
+    points: np.ndarray, rgb: np.ndarray, radius: float, max_nn: int, space: str, bins: int, floor: float
+) -> np.ndarray:
+    """(N, 3·bins) histograms of the neighbours' colours within ``radius`` (≤ ``max_nn`` nearest).
+
+    Each neighbour at distance d adds 1 / max(d, floor) to its bin in each channel (the point itself counts
+    at ``floor``). Rows are not normalised.
+    """
+    n = len(points)
+    dist, nbr = cKDTree(points).query(points, k=min(max_nn, n), distance_upper_bound=radius)
+    dist, nbr = dist.reshape(n, -1), nbr.reshape(n, -1)
+    found = nbr < n
+    rows = np.broadcast_to(np.arange(n)[:, None], nbr.shape)[found]
+    w = 1.0 / np.maximum(dist[found], floor)
+    b = color_bins(rgb, space, bins)[nbr[found]]
+    hist = np.zeros(n * 3 * bins)
+    for c in range(3):
+        np.add.at(hist, rows * 3 * bins + c * bins + b[:, c], w)
+    return hist.reshape(n, 3 * bins)
+
+
+def _unit_rows(x: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(x, axis=1, keepdims=True)
+    return np.where(norm > 0, x / np.where(norm > 0, norm, 1.0), 0.0)
+
+
+def pixel_descriptors(
+    points: np.ndarray,
+    rgb: np.ndarray,
+    valid: np.ndarray,
+    voxel: float = 0.025,
+    normal_factor: float = 2.0,
+    normal_max_nn: int = 30,
+    feature_factor: float = 5.0,
+    feature_max_nn: int = 100,
+    color_weight: float = 1.0,
+    color_space: str = "lab",
+    bins: int = 8,
+) -> np.ndarray:
+    """Unit descriptors [FPFH/‖FPFH‖ ; λ_c · hist/‖hist‖] / ‖·‖ of every pixel (zeros where invalid).
+
+    Args:
+        points: (N, 3) camera-frame points of all N = H·W pixels (metres); rgb: (N, 3) in [0, 1];
+            valid: (N,) bool, depth > 0.
+        voxel: the length unit v (m); normals over ``normal_factor · v``, FPFH and colours over
+            ``feature_factor · v``.
+        color_weight: λ_c (0 drops colour).
+
+    Returns:
+        (N, 33 + 3·bins) float32.
+    """
+    keep = np.flatnonzero(valid)
+    pts = points[keep]
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(normal_factor * voxel, normal_max_nn))
+    # Camera-facing normals: FPFH depends on the sign, and the camera is the one viewpoint both views share.
+    cloud.orient_normals_towards_camera_location(np.zeros(3))
+    fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+        cloud, o3d.geometry.KDTreeSearchParamHybrid(feature_factor * voxel, feature_max_nn)
+    )
+    parts = [_unit_rows(np.asarray(fpfh.data).T)]
+    if color_weight > 0:
+        hist = color_histograms(
+            pts, rgb[keep], feature_factor * voxel, feature_max_nn, color_space, bins, 0.5 * voxel
+        )
+        parts.append(color_weight * _unit_rows(hist))
+    desc = np.zeros((len(points), sum(p.shape[1] for p in parts)), dtype=np.float32)
+    desc[keep] = _unit_rows(np.concatenate(parts, axis=1))
+    return desc

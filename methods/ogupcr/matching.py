@@ -1,0 +1,111 @@
+"""Initial correspondences: Lowe-ratio weights and the top-k matches in both directions (docs/algorithms.md §6.3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+#: Ratio distances: the released code's cosine distance 1 − cos, or the paper's Euclidean distance.
+LOWE_MODES = ("cosine", "euclidean")
+
+
+def _top2(sim: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Best index, best and second-best value of ``sim`` along ``dim``. Two max passes: topk(2) is several
+    times slower on wide CPU rows. Overwrites the best entries of ``sim``."""
+    best, idx = sim.max(dim)
+    sim.scatter_(dim, idx.unsqueeze(dim), -3.0)  # below any cosine
+    return idx, best, sim.max(dim).values
+
+
+def _ratio_weights(best: torch.Tensor, second: torch.Tensor, mode: str) -> torch.Tensor:
+    """w = 1 − d(1st)/d(2nd) from the two highest cosine similarities of unit descriptors."""
+    if mode == "cosine":
+        d1, d2 = (1.0 - best).clamp(min=1e-9), (1.0 - second).clamp(min=1e-9)
+    else:
+        d1 = (2.0 - 2.0 * best).clamp(min=0.0).sqrt().clamp(min=1e-9)
+        d2 = (2.0 - 2.0 * second).clamp(min=0.0).sqrt().clamp(min=1e-9)
+    return (1.0 - d1 / d2).clamp(min=0.0)
+
+
+def lowe_weights(
+    fa: torch.Tensor, fb: torch.Tensor, mode: str = "cosine", chunk: int = 2048
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Lowe-ratio matches in both directions from one pass over the similarity matrix fa · fbᵀ.
+
+    Args:
+        fa: (Na, D) and fb: (Nb, D) unit-norm descriptors (Na, Nb ≥ 2).
+        mode: ``cosine`` — d = max(1 − cos, 1e-9) (the code; on unit vectors ½‖a − b‖², a squared ratio);
+            ``euclidean`` — d = ‖a − b‖ (the paper), clamped at 1e-9 likewise.
+        chunk: rows of ``fa`` per similarity block (bounds memory at chunk · Nb).
+
+    Returns:
+        (nearest fb row of each fa row (Na,), its weight (Na,), nearest fa row of each fb row (Nb,), its
+        weight (Nb,)); weights w = 1 − d(1st)/d(2nd) in [0, 1].
+    """
+    if mode not in LOWE_MODES:
+        raise ValueError(f"lowe mode must be one of {LOWE_MODES}, got {mode!r}")
+    rows_idx, rows_w = [], []
+    col_best = torch.full((fb.shape[0],), -3.0, dtype=fa.dtype, device=fa.device)
+    col_second = col_best.clone()
+    col_idx = torch.zeros(fb.shape[0], dtype=torch.int64, device=fa.device)
+    for start in range(0, fa.shape[0], chunk):
+        sim = fa[start : start + chunk] @ fb.T
+        # Reductions along contiguous rows only: a max over dim 0 is several times slower on the CPU.
+        cidx, cbest, csecond = _top2(sim.T.contiguous(), 1)
+        idx, best, second = _top2(sim, 1)
+        rows_idx.append(idx)
+        rows_w.append(_ratio_weights(best, second, mode))
+        # Merge this block's two best per column into the running two best.
+        new_best = cbest > col_best
+        col_second = torch.where(new_best, torch.maximum(col_best, csecond), torch.maximum(col_second, cbest))
+        col_idx = torch.where(new_best, cidx + start, col_idx)
+        col_best = torch.where(new_best, cbest, col_best)
+    col_w = _ratio_weights(col_best, col_second, mode)
+    return torch.cat(rows_idx), torch.cat(rows_w), col_idx, col_w
+
+
+@dataclass(frozen=True)
+class Correspondences:
+    """2k matches between source and target pixels (P→Q first, then Q→P; duplicates allowed).
+
+    Attributes:
+        src, tgt: (M,) int64 pixel indices (row-major) into the source / target images.
+        weight: (M,) Lowe weights (0 where either end has no depth).
+    """
+
+    src: torch.Tensor
+    tgt: torch.Tensor
+    weight: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.src.shape[0])
+
+
+def top_k_both_ways(
+    fp: torch.Tensor,
+    fq: torch.Tensor,
+    valid_p: torch.Tensor,
+    valid_q: torch.Tensor,
+    k: int,
+    mode: str = "cosine",
+) -> Correspondences:
+    """The k highest-weight P→Q matches and the k highest-weight Q→P matches, concatenated.
+
+    Only valid pixels take part (an invalid one would have weight 0 anyway); k is capped at the number of
+    valid pixels on the querying side, so a small image gives fewer than 2k matches.
+
+    Args:
+        fp: (Np, D), fq: (Nq, D) unit descriptors of every pixel; valid_p (Np,), valid_q (Nq,) bool.
+        k: matches per direction.
+    """
+    ip = torch.nonzero(valid_p).squeeze(1)
+    iq = torch.nonzero(valid_q).squeeze(1)
+    if ip.numel() < 2 or iq.numel() < 2:
+        raise ValueError(f"need ≥ 2 valid pixels per view, got {ip.numel()} and {iq.numel()}")
+    nn_pq, w_pq, nn_qp, w_qp = lowe_weights(fp[ip], fq[iq], mode)
+    top_p = torch.topk(w_pq, k=min(k, ip.numel())).indices
+    top_q = torch.topk(w_qp, k=min(k, iq.numel())).indices
+    src = torch.cat((ip[top_p], ip[nn_qp[top_q]]))
+    tgt = torch.cat((iq[nn_pq[top_p]], iq[top_q]))
+    return Correspondences(src, tgt, torch.cat((w_pq[top_p], w_qp[top_q])))
