@@ -61,12 +61,18 @@ class ROResult:
         overlaps: (N,) overlap of each subset's pose.
         poses: (N, 4, 4) float64 subset poses.
         accepted: (N,) bool, O ≥ O_thr.
+        consensus_pose: (4, 4) weighted-SVD pose of all M correspondences under the updated weights.
+        consensus_overlap: the overlap under that pose, RO's estimate of the pair's overlap. (The best
+            subset's overlap is a maximum over N noisy poses and runs high when the pose that maximises the
+            overlap is not the true one.)
     """
 
     weights: torch.Tensor
     overlaps: np.ndarray
     poses: torch.Tensor
     accepted: np.ndarray
+    consensus_pose: torch.Tensor
+    consensus_overlap: float
 
     @property
     def best_overlap(self) -> float:
@@ -127,7 +133,9 @@ def random_overlap(
         weights = w.clone()
         for n in range(n_subsets):
             weights = _update(weights, idx[n], bool(accepted[n]), reward)
-    return ROResult(weights, overlaps, poses, accepted)
+    consensus = weighted_procrustes(p, q, weights)
+    consensus_overlap = float(overlap_ratio(source, target, consensus[None].cpu().numpy(), tau, side)[0])
+    return ROResult(weights, overlaps, poses, accepted, consensus, consensus_overlap)
 
 
 def _update(weights: torch.Tensor, members: torch.Tensor, accepted: bool, reward: float) -> torch.Tensor:

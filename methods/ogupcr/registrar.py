@@ -342,8 +342,8 @@ class OGUPCR(Registrar):
                 mode=self.ro_mode,
             )
             w = ro.weights
-            diag["ro_overlap"] = ro.best_overlap
-            diag["ro_overlap_median"] = float(np.median(ro.overlaps))
+            diag["ro_overlap"] = ro.consensus_overlap
+            diag["ro_overlap_best_subset"] = ro.best_overlap
             diag["ro_n_accepted"] = int(ro.accepted.sum())
         keep = torch.topk(w, k=min(2 * int(self.num_final), len(corr))).indices
         p_f, q_f, w_f = p[keep], q[keep], w[keep]
