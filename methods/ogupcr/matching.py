@@ -1,4 +1,4 @@
-"""Initial correspondences: Lowe-ratio weights and the top-k matches in both directions (docs/algorithms.md §6.3)."""
+"""Initial correspondences: Lowe-ratio weights, top-k matches in both directions (docs/algorithms.md §6.3)."""
 
 from __future__ import annotations
 

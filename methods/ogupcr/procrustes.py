@@ -1,4 +1,4 @@
-"""Weighted Procrustes (Kabsch) in batches, and UR&R's randomized weighted Procrustes (docs/algorithms.md §0, §6.4).
+"""Batched weighted Procrustes (Kabsch), UR&R's randomized weighted Procrustes (docs/algorithms.md §0, §6.4).
 
 Poses map source → target (x_q = R x_p + t) and are (…, 4, 4) float64 tensors on the inputs' device.
 """
@@ -61,7 +61,7 @@ def randomized_procrustes(
     n_subsets: int = 100,
     ratio: float = 0.05,
 ) -> tuple[torch.Tensor, int, torch.Tensor]:
-    """UR&R's randomized weighted Procrustes: fit random subsets, keep the one with the lowest weighted residual.
+    """UR&R's randomized weighted Procrustes: fit random subsets, keep the lowest weighted residual's.
 
     Each of ``n_subsets`` subsets holds max(3, ⌊ratio · M⌋) distinct correspondences (drawn by ``rng``, on the
     CPU, so every device sees the same subsets); the score of a subset's pose is Σ wᵢ ‖T pᵢ − qᵢ‖ / Σ wᵢ

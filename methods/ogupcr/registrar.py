@@ -202,12 +202,19 @@ class OGUPCR(Registrar):
             or not 0.0 <= self.overlap_thr <= 1.0
         ):
             raise ConfigError(
-                f"parameter overlap_thr: expected a fraction in [0, 1] or None (median), got {self.overlap_thr!r}"
+                "parameter overlap_thr: expected a fraction in [0, 1] or None (median), "
+                f"got {self.overlap_thr!r}"
             )
-        if isinstance(self.ro_reward, bool) or not isinstance(self.ro_reward, int | float) or self.ro_reward < 1:
+        if (
+            isinstance(self.ro_reward, bool)
+            or not isinstance(self.ro_reward, int | float)
+            or self.ro_reward < 1
+        ):
             raise ConfigError(f"parameter ro_reward: expected a number ≥ 1, got {self.ro_reward!r}")
-        if isinstance(self.color_weight, bool) or not isinstance(self.color_weight, int | float) or not (
-            self.color_weight >= 0 and math.isfinite(self.color_weight)
+        if (
+            isinstance(self.color_weight, bool)
+            or not isinstance(self.color_weight, int | float)
+            or not (self.color_weight >= 0 and math.isfinite(self.color_weight))
         ):
             raise ConfigError(f"parameter color_weight: expected a number ≥ 0, got {self.color_weight!r}")
         for name in ("gl_refine_iterations", "grpa_iterations"):
@@ -247,7 +254,7 @@ class OGUPCR(Registrar):
     ) -> Result:
         """Not available: OG-UPCR works on pixel-aligned RGB-D frames, which clouds alone do not carry."""
         raise InvalidInputError(
-            "og-upcr needs the pair's RGB-D frames (pixel-aligned depth and colour); this pair has clouds only",
+            "og-upcr needs the pair's RGB-D frames (pixel-aligned depth and colour); it has clouds only",
             hint="use an RGB-D dataset, and do not pass --normalize (it drops the frames)",
         )
 
@@ -272,7 +279,9 @@ class OGUPCR(Registrar):
         src, tgt = self._prepared(source_frame, "source"), self._prepared(target_frame, "target")
         T_cam, diagnostics, times = self.register_frames(src, tgt, rng=rng, device=device)
         T = target_frame.T_cloud_cam @ T_cam @ np.linalg.inv(source_frame.T_cloud_cam)
-        return Result(T=T, converged=bool(diagnostics["n_final"] >= 3), diagnostics=diagnostics, stage_times=times)
+        return Result(
+            T=T, converged=bool(diagnostics["n_final"] >= 3), diagnostics=diagnostics, stage_times=times
+        )
 
     def _prepared(self, frame: RGBDFrame, role: str) -> RGBDFrame:
         if self.image_size is not None and frame.shape != (self.image_size, self.image_size):
@@ -377,7 +386,7 @@ class OGUPCR(Registrar):
 
         T_cam = T0.detach().cpu().numpy().astype(np.float64)
         if self.grpa:
-            as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
+            as_t = lambda a: torch.tensor(np.array(a), dtype=torch.float32, device=device)  # noqa: E731
             refined = refine_pose(
                 as_t(src.color),
                 as_t(src.depth),

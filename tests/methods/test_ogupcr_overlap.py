@@ -8,12 +8,12 @@ import torch
 from scipy.spatial import cKDTree
 
 from regbench.methods.ogupcr.overlap import overlap_ratio, random_overlap
-from regbench.rgbd import relative_pose
+from regbench.rgbd import RGBDFrame, relative_pose
 
 from .ogupcr_frames import sun3d
 
 
-def _valid(frame) -> np.ndarray:  # noqa: ANN001
+def _valid(frame: RGBDFrame) -> np.ndarray:
     return frame.camera_points()[frame.valid.reshape(-1)]
 
 

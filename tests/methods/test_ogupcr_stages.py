@@ -82,7 +82,9 @@ def test_randomized_procrustes_picks_the_subset_with_the_lowest_weighted_residua
             mine.append(np.sum(w * np.linalg.norm(_move(Ts, p) - q, axis=1)) / w.sum())
         np.testing.assert_allclose(scores.numpy(), mine, rtol=1e-9)
         assert best == int(np.argmin(mine))
-        np.testing.assert_allclose(T.numpy(), weighted_procrustes(pt[idx[best]], qt[idx[best]], wt[idx[best]]))
+        np.testing.assert_allclose(
+            T.numpy(), weighted_procrustes(pt[idx[best]], qt[idx[best]], wt[idx[best]])
+        )
 
 
 # -- Lowe weights and top-k -----------------------------------------------------------------------------
@@ -203,12 +205,16 @@ def test_ro_rewards_subsets_whose_pose_overlaps() -> None:
     for seed in range(4):
         rng = np.random.default_rng(seed)
         A = _pose(rng, 20.0, 0.2)
-        cloud = rng.uniform(-1, 1, size=(3000, 3))  # NN spacing ~8 cm ≫ τ = 2 cm: a wrong pose barely overlaps
+        cloud = rng.uniform(
+            -1, 1, size=(3000, 3)
+        )  # NN spacing ~8 cm ≫ τ = 2 cm: a wrong pose barely overlaps
         target = _move(A, cloud)
         p = cloud[:200]
         q = _move(A, p)
         out = np.zeros(200, bool)
-        out[rng.choice(200, 60, replace=False)] = True  # 30 % outliers: subsets of 4 are clean 24 % of the time
+        out[rng.choice(200, 60, replace=False)] = (
+            True  # 30 % outliers: subsets of 4 are clean 24 % of the time
+        )
         q[out] = rng.uniform(-1, 1, size=(60, 3))
         w0 = torch.from_numpy(rng.uniform(0.5, 1.0, 200))
         ro = random_overlap(
