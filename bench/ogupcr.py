@@ -1,0 +1,100 @@
+"""Per-stage time of the ``og-upcr`` registrar on real RGB-D pairs (issue 12, item 4).
+
+    python bench/ogupcr.py                          # all on (@full), 128×128, the four SUN3D pairs
+    python bench/ogupcr.py --preset ocid --threads 2 --repeats 2
+    python bench/ogupcr.py --grpa-iterations 10 --size 96
+
+Reads the SUN3D studyroom frames of the shared data (``$REGBENCH_SHARED_DATA``, else ``../shared/data``
+beside the repository; folder ``3dmatch-rgbd-sun3d-studyroom-nvblox``) and exits with a message when they
+are absent. Each pair runs ``--repeats`` times with seeds 0, 1, …; the table lists every run's stage
+seconds (``descriptors``, ``matching``, ``ro``, ``gl``, ``grpa``), its total and its rotation (°) and
+translation (m) errors against the frames' poses, then the median of every column. On a shared, loaded
+machine the times are upper bounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+from regbench.geometry import rotation_error_deg
+from regbench.harness.specs import resolve
+from regbench.rgbd import RGBDFrame, relative_pose
+
+FOLDER = "3dmatch-rgbd-sun3d-studyroom-nvblox"
+PAIRS = ((0, 1), (0, 2), (0, 116), (116, 422))
+STAGES = ("descriptors", "matching", "ro", "gl", "grpa")
+
+
+def shared_root() -> Path:
+    env = os.environ.get("REGBENCH_SHARED_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def load(root: Path, frame: int) -> RGBDFrame:
+    """One SUN3D frame: uint16 mm depth, 8-bit colour, camera-to-world 4×4 pose."""
+    stem = root / "seq-01" / f"frame-{frame:06d}"
+    rgb = np.asarray(Image.open(f"{stem}.color.png").convert("RGB"), dtype=np.float64) / 255.0
+    depth = np.asarray(Image.open(f"{stem}.depth.png"), dtype=np.float64) / 1000.0
+    K = np.loadtxt(root / "camera-intrinsics.txt")
+    return RGBDFrame(rgb, depth, K, np.loadtxt(f"{stem}.pose.txt"), frame_id=f"{frame:06d}")
+
+
+def main() -> int:
+    fmt = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
+    parser.add_argument("--preset", default="full")
+    parser.add_argument("--size", type=int, default=128, help="image_size (square, K rescaled)")
+    parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--grpa-iterations", type=int, default=None)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    root = shared_root() / FOLDER
+    if not root.exists():
+        print(f"bench/ogupcr.py: the SUN3D frames are not present at {root} (set REGBENCH_SHARED_DATA)")
+        return 1
+    torch.set_num_threads(args.threads)
+    reg = resolve(f"og-upcr@{args.preset}").build()
+    reg.image_size = args.size
+    if args.grpa_iterations is not None:
+        reg.grpa_iterations = args.grpa_iterations
+    reg.check_params()
+    reg.setup(args.device)
+    frames = {i: load(root, i).resized(args.size) for i in sorted({i for pair in PAIRS for i in pair})}
+    header = f"{'pair':>9} {'seed':>4} " + " ".join(f"{s:>11}" for s in STAGES) + "   total   RRE°    RTE m"
+    print(f"og-upcr@{args.preset}  {args.size}×{args.size}  threads {args.threads}  device {args.device}")
+    print(header)
+    rows: list[list[float]] = []
+    for a, b in PAIRS:
+        src, tgt = frames[a], frames[b]
+        G = relative_pose(src, tgt)
+        assert G is not None
+        for seed in range(args.repeats):
+            start = time.perf_counter()
+            res = reg.register_rgbd(
+                src.to_cloud(), tgt.to_cloud(), src, tgt, init=np.eye(4), rng=np.random.default_rng(seed)
+            )
+            total = time.perf_counter() - start
+            rre = rotation_error_deg(res.T[:3, :3], G[:3, :3])
+            rte = float(np.linalg.norm(res.T[:3, 3] - G[:3, 3]))
+            row = [res.stage_times.get(s, 0.0) for s in STAGES] + [total, rre, rte]
+            rows.append(row)
+            cells = " ".join(f"{v:11.2f}" for v in row[: len(STAGES)])
+            print(f"{a:>4}-{b:<4} {seed:>4} {cells} {total:7.2f} {rre:6.2f} {rte:8.3f}", flush=True)
+    med = [statistics.median(col) for col in zip(*rows, strict=True)]
+    cells = " ".join(f"{v:11.2f}" for v in med[: len(STAGES)])
+    print(f"{'median':>14} {cells} {med[-3]:7.2f} {med[-2]:6.2f} {med[-1]:8.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
