@@ -59,6 +59,8 @@ class OGUPCR(Registrar):
         k1, k2: consensus sizes; inlier_tau: τ_in (m); gl_refine_iterations: post-refinement rounds.
         procrustes_subsets, procrustes_ratio: the GL-off fitting (UR&R test mode: 100 subsets of 5 %).
         grpa_iterations, grpa_lr_rot, grpa_lr_trans, grpa_lr_photo: Adam on the pose twist and (α, β).
+        grpa_size: render GRPA at this square size (K rescaled; the pose does not depend on it) instead
+            of ``image_size``: the rasteriser's cost grows with the pixel count. ``None``: the same size.
         device: ``cpu`` | ``cuda[:N]``; ``None`` uses the device given to :meth:`setup`.
     """
 
@@ -133,6 +135,7 @@ class OGUPCR(Registrar):
         grpa_lr_rot: float = 1e-3,
         grpa_lr_trans: float = 2e-3,
         grpa_lr_photo: float = 1e-2,
+        grpa_size: int | None = None,
         device: str | None = None,
     ) -> None:
         self.ro = ro
@@ -171,6 +174,7 @@ class OGUPCR(Registrar):
         self.grpa_lr_rot = grpa_lr_rot
         self.grpa_lr_trans = grpa_lr_trans
         self.grpa_lr_photo = grpa_lr_photo
+        self.grpa_size = grpa_size
         self.device = device
         self._setup_device = "cpu"
 
@@ -181,6 +185,7 @@ class OGUPCR(Registrar):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"parameter {name}: expected true or false, got {getattr(self, name)!r}")
         require_positive(self.image_size, "image_size", allow_none=True, integer=True)
+        require_positive(self.grpa_size, "grpa_size", allow_none=True, integer=True)
         positive = (
             "voxel_size normal_factor feature_factor overlap_tau gl_distance nms_radius inlier_tau "
             "grpa_lr_rot grpa_lr_trans grpa_lr_photo"
@@ -386,6 +391,8 @@ class OGUPCR(Registrar):
 
         T_cam = T0.detach().cpu().numpy().astype(np.float64)
         if self.grpa:
+            if self.grpa_size is not None:
+                src, tgt = src.resized(int(self.grpa_size)), tgt.resized(int(self.grpa_size))
             as_t = lambda a: torch.tensor(np.array(a), dtype=torch.float32, device=device)  # noqa: E731
             refined = refine_pose(
                 as_t(src.color),

@@ -60,6 +60,7 @@ def test_presets_resolve_to_the_six_table_3_switch_sets() -> None:
     [
         ("ro", "yes"),
         ("image_size", 0),
+        ("grpa_size", 12.5),
         ("voxel_size", -0.01),
         ("overlap_tau", float("inf")),
         ("lowe", "manhattan"),
