@@ -2,7 +2,7 @@
 
     python bench/ogupcr.py                          # all on (@full), 128×128, the four SUN3D pairs
     python bench/ogupcr.py --preset ocid --threads 2 --repeats 2
-    python bench/ogupcr.py --grpa-iterations 10 --size 96
+    python bench/ogupcr.py --grpa-iterations 10 --grpa-size 64
 
 Reads the SUN3D studyroom frames of the shared data (``$REGBENCH_SHARED_DATA``, else ``../shared/data``
 beside the repository; folder ``3dmatch-rgbd-sun3d-studyroom-nvblox``) and exits with a message when they
@@ -56,6 +56,7 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--grpa-iterations", type=int, default=None)
+    parser.add_argument("--grpa-size", type=int, default=None, help="render GRPA at this square size")
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     root = shared_root() / FOLDER
@@ -67,11 +68,15 @@ def main() -> int:
     reg.image_size = args.size
     if args.grpa_iterations is not None:
         reg.grpa_iterations = args.grpa_iterations
+    reg.grpa_size = args.grpa_size
     reg.check_params()
     reg.setup(args.device)
     frames = {i: load(root, i).resized(args.size) for i in sorted({i for pair in PAIRS for i in pair})}
     header = f"{'pair':>9} {'seed':>4} " + " ".join(f"{s:>11}" for s in STAGES) + "   total   RRE°    RTE m"
-    print(f"og-upcr@{args.preset}  {args.size}×{args.size}  threads {args.threads}  device {args.device}")
+    print(
+        f"og-upcr@{args.preset}  {args.size}×{args.size}  grpa {reg.grpa_iterations} iterations at "
+        f"{reg.grpa_size or args.size} px  threads {args.threads}  device {args.device}"
+    )
     print(header)
     rows: list[list[float]] = []
     for a, b in PAIRS:

@@ -76,7 +76,7 @@ class ROResult:
 
     @property
     def best_overlap(self) -> float:
-        """The largest subset overlap: the overlap estimate at the subset pose nearest the truth."""
+        """The largest subset overlap (a maximum over noisy poses, so it runs high; see consensus_overlap)."""
         return float(self.overlaps.max())
 
 
@@ -107,7 +107,8 @@ def random_overlap(
         threshold: O_thr; ``None`` uses the median of the N overlaps (rewards the better half).
         reward: w_r; the penalty is w_p = 1 / w_r.
         mode: ``parallel`` — every subset is fitted with the initial weights, then all updates applied (the
-            code); ``sequential`` — each subset is fitted with the weights as updated so far.
+            code); ``sequential`` — each subset is fitted with the weights as updated so far. With the
+            median threshold the updates must wait for all N overlaps, so both modes update in parallel.
     """
     if mode not in RO_MODES:
         raise ValueError(f"RO mode must be one of {RO_MODES}, got {mode!r}")
