@@ -98,6 +98,7 @@ def test_register_rgbd_expresses_the_estimate_in_cloud_coordinates() -> None:
     np.testing.assert_allclose(moved, N @ base @ np.linalg.inv(M), atol=1e-9)
 
 
+@pytest.mark.slow
 def test_full_method_succeeds_on_the_high_overlap_pair_and_grpa_keeps_its_guard() -> None:
     src, tgt = sun3d(0, 64), sun3d(2, 64)
     G = relative_pose(src, tgt)
@@ -114,6 +115,7 @@ def test_full_method_succeeds_on_the_high_overlap_pair_and_grpa_keeps_its_guard(
     assert ok >= 4, f"{ok}/5 seeds within 5° and 10 cm"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("a", "b"), LOW_OVERLAP)
 def test_each_switch_changes_the_estimate_on_low_overlap_pairs(a: int, b: int) -> None:
     src, tgt = sun3d(a, 64), sun3d(b, 64)
