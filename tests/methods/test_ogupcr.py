@@ -147,3 +147,23 @@ def test_cpu_and_cuda_agree() -> None:
         # Float32 matching may break a tie differently; the poses must still agree closely.
         assert rre < 1.0 and rte < 0.03, (seed, rre, rte)
         assert _errors(gpu.T, G)[0] < 5.0
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        # Options that do not interact share a case, to keep the file fast.
+        {"lowe": "euclidean", "color_space": "hsv"},
+        {"ro_mode": "sequential", "seed_confidence": "eigenvector"},
+        {"overlap_thr": None, "overlap_side": "symmetric"},
+        {"overlap_tau": 0.0375, "overlap_side": "target"},  # @code
+        {"color_weight": 0.0},
+    ],
+    ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()),
+)
+def test_the_options_still_register_the_high_overlap_pair(options: dict[str, object]) -> None:
+    """Every non-default code path runs end to end and still registers the easy pair (2 of 3 seeds)."""
+    src, tgt = sun3d(0, 64), sun3d(2, 64)
+    G = relative_pose(src, tgt)
+    errors = [_errors(_run(src, tgt, seed, grpa=False, **options).T, G) for seed in range(3)]
+    assert sum(rre < 5.0 and rte < 0.10 for rre, rte in errors) >= 2, errors
