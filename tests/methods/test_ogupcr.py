@@ -167,3 +167,10 @@ def test_the_options_still_register_the_high_overlap_pair(options: dict[str, obj
     G = relative_pose(src, tgt)
     errors = [_errors(_run(src, tgt, seed, grpa=False, **options).T, G) for seed in range(3)]
     assert sum(rre < 5.0 and rte < 0.10 for rre, rte in errors) >= 2, errors
+
+
+def test_frames_of_another_size_are_resized_to_image_size() -> None:
+    src, tgt = sun3d(0, 128), sun3d(2, 128)
+    given = _run(src, tgt, 0, grpa=False).T  # FAST: image_size 64
+    resized = _run(src.resized(64), tgt.resized(64), 0, grpa=False).T
+    np.testing.assert_array_equal(given, resized)
