@@ -133,17 +133,20 @@ def test_frr_icp_tutorial_matches_open3d_on_the_3dmatch_demo(seed: int) -> None:
 
 
 def test_frr_icp_equals_the_chain_frr_plus_icp() -> None:
+    """Bit-equal on real data; every 4th point and a 5k RANSAC budget keep it cheap (equality, not
+    accuracy, is the point)."""
     source, target, _ = demo_pair()
+    source, target = source.subset(np.arange(0, len(source), 4)), target.subset(np.arange(0, len(target), 4))
     rng = np.random.default_rng(0)
     for icp_label, method, extra in (
         ("icp", "point-to-point", []),
         ("icp-plane", "point-to-plane", ["normal_radius=0.1"]),
     ):
         chain = {f"frr+{icp_label}": resolve(f"frr+{icp_label}")}
-        overrides = ["frr.seed=7", f"{icp_label}.max_correspondence_distance=0.02", *extra]
-        apply_param_overrides(chain, [f"frr+{icp_label}.{o}" for o in overrides])
+        overrides = ["frr.seed=7", "frr.max_iteration=5000", f"{icp_label}.max_correspondence_distance=0.02"]
+        apply_param_overrides(chain, [f"frr+{icp_label}.{o}" for o in [*overrides, *extra]])
         T_chain = chain[f"frr+{icp_label}"].build().register(source, target, init=np.eye(4), rng=rng).T
-        single = FPFHRansacICP(seed=7, icp_method=method)
+        single = FPFHRansacICP(seed=7, icp_method=method, max_iteration=5000)
         T_single = single.register(source, target, init=np.eye(4), rng=rng).T
         np.testing.assert_allclose(T_single, T_chain, rtol=0, atol=1e-12)
 
