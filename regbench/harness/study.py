@@ -22,6 +22,14 @@ A study file (``studies/*.toml``) holds::
     values = ["hit_rate@0.05", "inlier_rmse_m@0.05", "rre_deg"]   # metric columns or time_register_s
     stat = "mean"                 # mean | median | p90 | count, over ok records
 
+    [[tables]]
+    name = "table1"
+    run = "registration"
+    summary = true                # values are summary columns under the run's success criterion:
+    rows = ["registrar"]          # accuracies (urr: acc_rot5 …, failed records count as misses), success,
+    values = ["acc_rot5", "rre_deg_mean", "rre_deg_median", "time_s_median"]   # n, <metric>_<stat> …
+    where = { target_size = "20000", registrar = ["frr@tof-seed", "fgr"] }  # a list: any of, in its order
+
 Each run of a study is an ordinary run folder inside the study folder, so ``regbench report`` and
 ``regbench run --resume`` work on it. Tables are rebuilt from the stores, never from memory. The study
 folder's run.json keeps its status like a run's (``interrupted``, ``crashed`` …), and
@@ -44,9 +52,10 @@ from regbench.errors import ConfigError
 from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now, write_run_json
 from regbench.harness.runspec import RunSpec, config_fields, read_toml
 from regbench.harness.session import RunLock, RunSession
-from regbench.harness.summaries import SUMMARY_METRICS, load_run, wide_table
+from regbench.harness.summaries import SUMMARY_METRICS, column_direction, load_run, summarize, wide_table
 from regbench.harness.sweep_run import SweepSpec
 from regbench.metrics import METRICS
+from regbench.success import PRESETS, SuccessCriterion
 
 _RUN_KEYS = {"name", "quick", "methods", "params", "registrars", "dataset", "run"}
 _STATS: dict[str, Callable[[pd.Series], float]] = {
@@ -70,6 +79,9 @@ class TableSpec:
     stat: str = "mean"
     caption: str = ""
     where: dict[str, Any] = field(default_factory=dict)
+    #: Values are summary columns (regbench.harness.summaries.summarize) per rows × columns group, under
+    #: the run's success criterion, instead of a ``stat`` of record columns; rows keep the run's order.
+    summary: bool = False
 
 
 @dataclass
@@ -176,6 +188,15 @@ def _check_table(spec: TableSpec, path: Path) -> None:
                 f"{', '.join(sorted(_BREAKDOWN_COLUMNS))}",
             )
         return
+    if spec.summary:
+        bad = [v for v in spec.values if not _is_summary_column(v)]
+        if bad:
+            raise ConfigError(
+                f"{where}: no summary column {', '.join(map(repr, bad))}",
+                hint=f"e.g. {', '.join(sorted(_SUMMARY_FIXED))}, rre_deg_mean, rre_deg_median, a success "
+                "preset's own columns (urr: acc_rot5 …)",
+            )
+        return
     for value in spec.values:
         name, at, param = value.partition("@")
         ok = value in _RECORD_VALUES or (name in _METRIC_NAMES and (not at or _is_number(param)))
@@ -185,6 +206,36 @@ def _check_table(spec: TableSpec, path: Path) -> None:
                 "column",
                 hint=f"metrics: {', '.join(_METRIC_NAMES)}; columns: {', '.join(sorted(_RECORD_VALUES))}",
             )
+
+
+#: Summary columns every criterion has (regbench.harness.summaries.summarize).
+_SUMMARY_FIXED = {"n", "n_ok", "success", "n_source_median", "n_target_median", "time_s_median"}
+_SUMMARY_STAT = re.compile(r"^(?P<metric>[a-z0-9_]+?)(?:@(?P<param>[^_]+))?_(?:mean|median|p90)$")
+
+
+def _is_summary_column(value: str) -> bool:
+    """Whether some criterion's summary can hold ``value``; the run's own criterion is checked later."""
+    if value in _SUMMARY_FIXED or any(value in _criterion_columns(c) for c in PRESETS.values()):
+        return True
+    m = _SUMMARY_STAT.match(value)
+    return bool(m) and m["metric"] in SUMMARY_METRICS and (m["param"] is None or _is_number(m["param"]))
+
+
+def _criterion_columns(criterion: SuccessCriterion) -> set[str]:
+    return {c.name for c in criterion.columns}
+
+
+def check_summary_values(spec: TableSpec, criterion: SuccessCriterion, path: Path) -> None:
+    """A summary table's accuracy columns must be its run's criterion's (``acc_rot5`` needs ``urr``)."""
+    own = _criterion_columns(criterion)
+    other = {name for c in PRESETS.values() for name in _criterion_columns(c)} - own
+    bad = [v for v in spec.values if v in other]
+    if bad:
+        raise ConfigError(
+            f"study {path}: table {spec.name!r}: {', '.join(map(repr, bad))} is not a column of the "
+            f"summary under run {spec.run!r}'s success {criterion.describe()}",
+            hint=f"its own columns: {', '.join(sorted(own)) or 'none'}; set success in [runs.run]",
+        )
 
 
 def _is_number(text: str) -> bool:
@@ -227,8 +278,16 @@ def record_table(run_dir: Path) -> pd.DataFrame:
     return wide
 
 
-def build_table(records: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
-    """Pivot ok records: one row per ``rows`` value, one column per (value, *columns) combination."""
+def build_table(
+    records: pd.DataFrame, spec: TableSpec, criterion: SuccessCriterion | None = None
+) -> pd.DataFrame:
+    """Pivot ok records: one row per ``rows`` value, one column per (value, *columns) combination.
+
+    A ``summary`` table (``criterion`` required) takes its values from the run's summary instead, one
+    summary row per rows × columns group of all its records (failed ones count as misses)."""
+    if spec.summary:
+        assert criterion is not None, "a summary table needs its run's success criterion"
+        return _summary_table(records, spec, criterion)
     missing = [c for c in [*spec.rows, *spec.columns] if c not in records.columns]
     absent = [v for v in spec.values if v not in records.columns]
     if missing or absent:
@@ -238,14 +297,70 @@ def build_table(records: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
             hint=f"available: {', '.join(sorted(map(str, records.columns)))}",
         )
     ok = records[records["status"] == "ok"]
-    for column, value in spec.where.items():
+    for column in spec.where:
         if column not in ok.columns:
             raise ConfigError(f"table {spec.name!r}: where names unknown column {column!r}")
-        ok = ok[ok[column] == value]
+    ok = _select(ok, spec.where)
     stat = _STATS[spec.stat]
     grouped = ok.groupby([*spec.rows, *spec.columns], sort=True, dropna=False)[spec.values].agg(stat)
     table = grouped.unstack(spec.columns).sort_index(axis=1, key=_natural_order) if spec.columns else grouped
+    table = _listed_order(table, spec)
     table.attrs["stat"] = spec.stat
+    return table
+
+
+def _select(records: pd.DataFrame, where: dict[str, Any]) -> pd.DataFrame:
+    """The records whose ``column`` equals each ``where`` value, or is one of a listed value's items."""
+    for column, value in where.items():
+        hit = records[column].isin(value) if isinstance(value, list) else records[column] == value
+        records = records[hit]
+    return records
+
+
+def _listed_order(table: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
+    """Rows whose key is selected by a ``where`` list come in that list's order (a paper's row order)."""
+    listed = [
+        (level, spec.where[name])
+        for level, name in enumerate(spec.rows)
+        if isinstance(spec.where.get(name), list)
+    ]
+    if not listed:
+        return table
+
+    def position(key: Any) -> tuple[int, ...]:
+        keys = key if isinstance(key, tuple) else (key,)
+        return tuple(items.index(keys[level]) for level, items in listed)
+
+    order = sorted(range(len(table)), key=lambda i: position(table.index[i]))
+    return table.iloc[order]
+
+
+def _summary_table(records: pd.DataFrame, spec: TableSpec, criterion: SuccessCriterion) -> pd.DataFrame:
+    keys = [*spec.rows, *spec.columns]
+    missing = [c for c in [*keys, *spec.where] if c not in records.columns]
+    if missing:
+        raise ConfigError(
+            f"table {spec.name!r}: no column {', '.join(missing)} in the records of run {spec.run!r}",
+            hint=f"available: {', '.join(sorted(map(str, records.columns)))}",
+        )
+    part = _select(records, spec.where)
+    # summarize names the label ``registrar`` itself; record_table's copy of it would be a second one.
+    summary = summarize(part.drop(columns=["registrar"]), criterion, keys=keys)
+    absent = [v for v in spec.values if v not in summary.columns]
+    if absent or summary.empty:
+        raise ConfigError(
+            f"table {spec.name!r}: no summary column {', '.join(absent)} for run {spec.run!r}"
+            if absent
+            else f"table {spec.name!r}: no records of run {spec.run!r} match where = {spec.where}",
+            hint=f"available: {', '.join(map(str, summary.columns))}",
+        )
+    table = summary.set_index(keys)[spec.values]
+    if spec.columns:  # the values in the order given, each value's columns in natural order
+        table = table.unstack(spec.columns)
+        order = {v: i for i, v in enumerate(spec.values)}
+        table = table[sorted(table.columns, key=lambda c: (order[c[0]], *_natural_order(pd.Index(c[1:]))))]
+    table = _listed_order(table, spec)
+    table.attrs["note"] = f"summary under success {criterion.describe()}; failed records count as misses"
     return table
 
 
@@ -269,7 +384,7 @@ def _direction(col: Any) -> str | None:
     name = str(value).split("@", 1)[0]
     if name.startswith("time_"):
         return "lower"
-    return METRICS[name].direction if name in METRICS else None
+    return METRICS[name].direction if name in METRICS else column_direction(str(value))
 
 
 def _best(table: pd.DataFrame) -> dict[Any, set[int]]:
@@ -288,13 +403,17 @@ def _fmt(v: Any) -> str:
     return "–" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.4g}"
 
 
+def _subtitle(table: pd.DataFrame) -> str:
+    return table.attrs.get("note") or f"{table.attrs.get('stat', '')} over ok records"
+
+
 def table_markdown(table: pd.DataFrame, title: str) -> str:
     """Markdown with the best value per column in bold."""
     index_names = [str(n) for n in (table.index.names or ["row"])]
     cols = list(table.columns)
     best = _best(table)
     lines = [
-        f"**{title}** ({table.attrs.get('stat', '')} over ok records)",
+        f"**{title}** ({_subtitle(table)})",
         "",
         "| " + " | ".join([*index_names, *map(_column_name, cols)]) + " |",
         "| " + " | ".join(["---"] * len(index_names) + ["---:"] * len(cols)) + " |",
@@ -316,7 +435,7 @@ def table_latex(table: pd.DataFrame, title: str) -> str:
     cols = list(table.columns)
     best = _best(table)
     lines = [
-        f"% {title} ({table.attrs.get('stat', '')} over ok records)",
+        f"% {title} ({_subtitle(table)})",
         f"\\begin{{tabular}}{{{'l' * len(index_names)}{'r' * len(cols)}}}",
         "\\toprule",
         " & ".join(tex_escape(x) for x in [*index_names, *map(_column_name, cols)]) + r" \\",
@@ -380,8 +499,12 @@ def run_study(
     from regbench.harness.sweep_run import resume_sweep, run_sweep
 
     study = load_study(Path(path), quick=quick)
-    for spec in [*study.runs.values(), *(s for s, _ in study.sweeps.values())]:
+    criteria = {name: prepare(spec).criterion for name, spec in study.runs.items()}
+    for spec, _ in study.sweeps.values():
         prepare(spec)  # fails before anything runs or any folder is made
+    for table in study.tables:
+        if table.summary:
+            check_summary_values(table, criteria[table.run], study.path)
     wanted = {
         **{name: {"spec": spec.to_dict()} for name, spec in study.runs.items()},
         **{name: {"spec": spec.to_dict(), "sweep": asdict(sw)} for name, (spec, sw) in study.sweeps.items()},
@@ -445,7 +568,7 @@ def run_study(
                 source = pd.read_csv(run_dirs[spec.sweep] / "breakdown.csv").assign(status="ok")
             else:
                 source = record_table(run_dirs[spec.run])
-            table = build_table(source, spec)
+            table = build_table(source, spec, criteria.get(spec.run))
             write_table(table, spec, study_dir / "tables")
             tables[spec.name] = table_markdown(table, spec.caption or spec.name)
         info["tables"] = [t.name for t in study.tables]

@@ -101,15 +101,21 @@ def success_column(wide: pd.DataFrame, criterion: SuccessCriterion) -> pd.Series
 
 
 def summarize(
-    wide: pd.DataFrame, criterion: SuccessCriterion, *, by_run: bool = False, strict: bool = True
+    wide: pd.DataFrame,
+    criterion: SuccessCriterion,
+    *,
+    by_run: bool = False,
+    strict: bool = True,
+    keys: list[str] | None = None,
 ) -> pd.DataFrame:
-    """The summary table: one row per registrar label × dataset (× cell, × run).
+    """The summary table: one row per registrar label × dataset (× cell, × run), or per ``keys``.
 
     Columns: n, n_ok, success (fraction), the median point counts of the clouds the registrars received
     (``n_source_median``, ``n_target_median``, after preprocessing), then the criterion's own columns in
     its order (e.g. ``urr``: ``acc_rot5`` … fractions counted like success, and means / medians), then
     mean / median / p90 of each metric over ok records (those not already shown), then the median
-    registration time in seconds. The cell column is kept only when cells differ.
+    registration time in seconds. The cell column is kept only when cells differ. ``keys`` replaces
+    the grouping columns (``registrar`` names the label; others are columns of ``wide``, e.g. meta keys).
     A criterion on a metric the records do not hold raises ConfigError (``strict``) or warns.
     """
     df = wide.copy()
@@ -127,10 +133,11 @@ def summarize(
     for column in accuracies:  # each accuracy is a one-rule criterion, scored exactly like success
         df[column.name] = success_column(df, SuccessCriterion(column.name, (column.rule,)))
     df = df.rename(columns={"registrar_label": "registrar"})
-    keys = [*(["run"] if by_run else []), *GROUP_COLUMNS]
-    for optional in ("cell", "preprocess"):  # shown only when a run has several
-        if optional not in df.columns or df[optional].fillna("").nunique() <= 1:
-            keys.remove(optional)
+    if keys is None:
+        keys = [*(["run"] if by_run else []), *GROUP_COLUMNS]
+        for optional in ("cell", "preprocess"):  # shown only when a run has several
+            if optional not in df.columns or df[optional].fillna("").nunique() <= 1:
+                keys.remove(optional)
     metric_cols = [c for c in df.columns if c.split("@", 1)[0] in SUMMARY_METRICS]
     rows = []
     for group, part in df.groupby(keys, sort=False, dropna=False):
