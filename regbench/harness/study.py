@@ -13,6 +13,7 @@ A study file (``studies/*.toml``) holds::
     target_size = "20000,50000"
     [runs.quick]                  # the --quick profile: the same layout, merged over the run
     dataset = { frames_per_setting = 1 }
+                                  # (quick = false in a run: not in the quick profile, nor its tables)
 
     [[tables]]
     name = "table4"               # written as tables/table4.{csv,md,tex}
@@ -28,7 +29,7 @@ A study file (``studies/*.toml``) holds::
     summary = true                # values are summary columns under the run's success criterion:
     rows = ["registrar"]          # accuracies (urr: acc_rot5 …, failed records count as misses), success,
     values = ["acc_rot5", "rre_deg_mean", "rre_deg_median", "time_s_median"]   # n, <metric>_<stat> …
-    where = { target_size = "20000", registrar = ["frr@tof-seed", "fgr"] }  # a list: any of, in its order
+    where = { registrar = ["frr@tof-seed", "fgr"] }   # only these records; a list: any of, in its order
 
 Each run of a study is an ordinary run folder inside the study folder, so ``regbench report`` and
 ``regbench run --resume`` work on it. Tables are rebuilt from the stores, never from memory. The study
@@ -112,10 +113,13 @@ def load_study(path: Path, *, quick: bool = False) -> Study:
     unknown = set(data) - {"name", "description", "runs", "sweeps", "tables"}
     if unknown:
         raise ConfigError(f"study {path}: unknown keys {', '.join(sorted(unknown))}")
-    runs = {name: spec for name, spec, _ in _entries(data.get("runs", []), path, quick, "run", set())}
+    left_out: set[str] = set()  # runs and sweeps marked quick = false, in the quick profile
+    runs = {
+        name: spec for name, spec, _ in _entries(data.get("runs", []), path, quick, "run", set(), left_out)
+    }
     sweeps = {
         name: (spec, SweepSpec(**extra))
-        for name, spec, extra in _entries(data.get("sweeps", []), path, quick, "sweep", _SWEEP_KEYS)
+        for name, spec, extra in _entries(data.get("sweeps", []), path, quick, "sweep", _SWEEP_KEYS, left_out)
     }
     if not runs and not sweeps:
         raise ConfigError(f"study {path} defines no [[runs]] or [[sweeps]]")
@@ -127,6 +131,8 @@ def load_study(path: Path, *, quick: bool = False) -> Study:
             raise ConfigError(f"study {path}: table {t.get('name', '?')!r}: {exc}") from exc
         if bool(spec.run) == bool(spec.sweep):
             raise ConfigError(f"study {path}: table {spec.name!r} needs exactly one of run = … or sweep = …")
+        if (spec.run or spec.sweep) in left_out:
+            continue  # its run is not part of the quick profile
         if spec.run and spec.run not in runs:
             raise ConfigError(
                 f"study {path}: table {spec.name!r} names unknown run {spec.run!r}",
@@ -247,9 +253,17 @@ def _is_number(text: str) -> bool:
 
 
 def _entries(
-    tables: list[dict[str, Any]], path: Path, quick: bool, kind: str, extra_keys: set[str]
+    tables: list[dict[str, Any]],
+    path: Path,
+    quick: bool,
+    kind: str,
+    extra_keys: set[str],
+    left_out: set[str],
 ) -> list[tuple[str, RunSpec, dict[str, Any]]]:
-    """(name, run spec, extra keys) of each [[runs]] / [[sweeps]] table, quick overrides merged."""
+    """(name, run spec, extra keys) of each [[runs]] / [[sweeps]] table, quick overrides merged.
+
+    ``quick = false`` keeps a run out of the quick profile (e.g. one that reads data a user may not
+    have); its name goes into ``left_out``, and the tables built from it are left out too."""
     out = []
     for k, table in enumerate(tables):
         name = table.get("name") or f"{kind}{k}"
@@ -257,8 +271,16 @@ def _entries(
         if bad:
             raise ConfigError(f"study {path}: {kind} {name!r} has unknown keys {', '.join(sorted(bad))}")
         body = {key: value for key, value in table.items() if key not in ("name", "quick")}
+        over = table.get("quick", {})
+        if over is not False and not isinstance(over, dict):
+            raise ConfigError(
+                f"study {path}: {kind} {name!r}: quick must be a table of overrides or false, got {over!r}"
+            )
+        if quick and over is False:
+            left_out.add(name)
+            continue
         if quick:
-            body = _merge(body, table.get("quick", {}))
+            body = _merge(body, over or {})
         extra = {key: body.pop(key) for key in list(body) if key in extra_keys}
         fields = config_fields(body, base=path.parent, where=f"study {path}, {kind} {name!r}")
         fields.setdefault("label", name)

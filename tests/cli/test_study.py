@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness.study import load_study, run_study
+from regbench.harness.study import TableSpec, build_table, load_study, run_study, table_markdown
+from regbench.success import PRESETS
 
 from ..conftest import shared
 from .conftest import RunCli, run_dirs
@@ -52,6 +53,9 @@ def test_study_file_errors_are_clear(tmp_path: Path) -> None:
     bad.write_text('[[runs]]\nname = "a"\nmethodz = ["icp"]\n')
     with pytest.raises(ConfigError, match="unknown keys methodz"):
         load_study(bad)
+    bad.write_text('[[runs]]\nname = "a"\nmethods = ["icp"]\nquick = 1\n')
+    with pytest.raises(ConfigError, match="quick must be a table of overrides or false"):
+        load_study(bad)
     bad.write_text('name = "x"\n')
     with pytest.raises(ConfigError, match="no \\[\\[runs\\]\\]"):
         load_study(bad)
@@ -65,6 +69,12 @@ def test_study_file_errors_are_clear(tmp_path: Path) -> None:
         ('run = "a"\nrows = ["registrar"]', "values is empty"),
         ('sweep = "s"\nrows = ["registrar"]\nvalues = ["rre_deg"]', "no breakdown column 'rre_deg'"),
         ('sweep = "s"\nrows = ["method"]\nvalues = ["breakdown"]', "no breakdown column 'method'"),
+        (
+            'run = "a"\nsummary = true\nrows = ["registrar"]\nvalues = ["rre_deg"]',
+            "no summary column 'rre_deg'",
+        ),
+        # acc_rot5 is a column of urr's summary; run a is scored by the synthetic dataset's default.
+        ('run = "a"\nsummary = true\nrows = ["registrar"]\nvalues = ["acc_rot5"]', "under run 'a'"),
     ],
 )
 def test_table_definitions_are_checked_before_any_run(tmp_path: Path, table: str, message: str) -> None:
@@ -76,6 +86,53 @@ def test_table_definitions_are_checked_before_any_run(tmp_path: Path, table: str
     with pytest.raises(ConfigError, match=message):
         run_study(study, out_root=tmp_path / "results")
     assert not (tmp_path / "results").exists()  # refused before any folder was made
+
+
+def test_summary_tables_score_accuracies_over_all_records_and_errors_over_ok_ones() -> None:
+    """``summary = true``: the run's summary columns per rows × columns group; a failed record is a miss
+    of every accuracy, a skipped one is not counted; a ``where`` list orders the rows."""
+    nan = float("nan")
+    records = pd.DataFrame(
+        {
+            "registrar_label": ["a", "a", "a", "a", "b", "b", "b", "b"],
+            "status": ["ok", "ok", "ok", "failed", "ok", "ok", "skipped", "ok"],
+            "bin": ["high", "high", "low", "high", "high", "low", "high", "high"],
+            "rre_deg": [1.0, 7.0, 2.0, nan, 50.0, 3.0, nan, 4.0],
+            "rte_m": [0.01, 0.2, 0.03, nan, 1.0, 0.04, nan, 0.06],
+            "chamfer_urr_x1e3": [0.5, 8.0, 0.7, nan, 90.0, 0.2, nan, 3.0],
+            "time_register_s": [1.0, 3.0, 2.0, nan, 4.0, 5.0, nan, 6.0],
+            "n_source": 100,
+            "n_target": 100,
+        }
+    )
+    records["registrar"] = records["registrar_label"]
+    values = ["acc_rot5", "acc_rot10", "rre_deg_mean", "rre_deg_median", "acc_trans5", "time_s_median"]
+    spec = TableSpec(
+        name="t",
+        run="r",
+        rows=["registrar"],
+        values=values,
+        summary=True,
+        where={"bin": "high", "registrar": ["b", "a"]},
+    )
+    table = build_table(records, spec, PRESETS["urr"])
+    assert list(table.index) == ["b", "a"] and list(table.columns) == values
+    # a, high: ok 1° / 7° and one failure; b, high: ok 50° / 4°, the skipped pair left out.
+    assert table.loc["a"].tolist() == pytest.approx([1 / 3, 2 / 3, 4.0, 4.0, 1 / 3, 2.0])
+    assert table.loc["b"].tolist() == pytest.approx([0.5, 0.5, 27.0, 27.0, 0.0, 5.0])
+    assert "failed records count as misses" in table_markdown(table, "t")
+    by_bin = build_table(
+        records,
+        TableSpec(name="u", run="r", rows=["registrar"], columns=["bin"], values=values[:2], summary=True),
+        PRESETS["urr"],
+    )
+    assert list(by_bin.columns) == [
+        ("acc_rot5", "high"),
+        ("acc_rot5", "low"),
+        ("acc_rot10", "high"),
+        ("acc_rot10", "low"),
+    ]
+    assert by_bin.loc["a"].tolist() == pytest.approx([1 / 3, 1.0, 2 / 3, 1.0])
 
 
 def test_quick_profile_merges_over_the_full_one() -> None:
