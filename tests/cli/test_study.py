@@ -224,3 +224,55 @@ def test_learned_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path
     assert (rre.loc["pointnetlk"] < 5).all()  # a 30° start is within what the shipped weights solve
     sweep_dir = study_dir / json.loads((study_dir / "run.json").read_text())["runs"]["rotation"]
     assert (sweep_dir / "plots" / "success_vs_magnitude.png").is_file()
+
+
+#: The seed's Table 1 columns: rotation, translation and chamfer accuracies, mean, median; time.
+URR_COLUMNS = [
+    "acc_rot5", "acc_rot10", "acc_rot45", "rre_deg_mean", "rre_deg_median",
+    "acc_trans5", "acc_trans10", "acc_trans25", "rte_m_mean", "rte_m_median",
+    "acc_chamfer1", "acc_chamfer5", "acc_chamfer10", "chamfer_urr_x1e3_mean", "chamfer_urr_x1e3_median",
+    "time_s_median",
+]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
+    """The seed-000 study's quick profile: Tables 1/2/3 on two rgbd-rooms pairs a bin, no shared data.
+
+    What is asserted holds for every generator seed: the identity's errors are the generated motion, whose
+    ranges the bins fix (high: 5–15°, 0.1–0.35 m; low: 15–45°, 0.3–1 m), and on the high bin some
+    registrar lowers the identity's chamfer median (checked over seeds 0–3 with a margin of ≥ 3×).
+    og-upcr itself is not asserted to beat the identity here: at the quick profile's 64×64 it does not
+    on every seed."""
+    res = cli("study", str(STUDIES / "ogupcr.toml"), "--quick")
+    assert res.returncode == 0, res.stderr
+    (study_dir,) = run_dirs(tmp_path / "results")
+    info = json.loads((study_dir / "run.json").read_text())
+    assert set(info["runs"]) == {"rooms"}  # the real-frame runs are left out of --quick
+    tables = study_dir / "tables"
+    assert not list(tables.glob("table1_redwood*")) and not list(tables.glob("table1_sun3d*"))
+    table_1 = ["og-upcr", "og-upcr@baseline", "frr-icp", "icp-color", "icp", "identity"]
+    table_3 = ["og-upcr@baseline", "og-upcr@grpa", "og-upcr@ocid", "og-upcr@gl", "og-upcr@ro", "og-upcr"]
+    expected = {"table1_high": table_1, "table2_low": table_1, "table3_high": table_3, "table3_low": table_3}
+    read = {}
+    for name, rows in expected.items():
+        for ext in ("csv", "md", "tex"):
+            assert (tables / f"{name}.{ext}").is_file(), (name, ext)
+        table = read[name] = pd.read_csv(tables / f"{name}.csv", index_col=0)
+        assert list(table.index) == rows and list(table.columns) == URR_COLUMNS, name
+        acc = table[[c for c in URR_COLUMNS if c.startswith("acc_")]]
+        assert ((acc >= 0) & (acc <= 1)).all().all(), name  # failed pairs count as misses, never NaN
+        for kind, thresholds in [("rot", (5, 10, 45)), ("trans", (5, 10, 25)), ("chamfer", (1, 5, 10))]:
+            cols = [f"acc_{kind}{t}" for t in thresholds]
+            assert (acc[cols].diff(axis=1).iloc[:, 1:] >= 0).all().all(), (name, kind)
+    high, low = read["table1_high"].loc["identity"], read["table2_low"].loc["identity"]
+    assert 5 <= high["rre_deg_median"] <= 15 and 15 <= low["rre_deg_median"] <= 45
+    assert 0.1 <= high["rte_m_median"] <= 0.35 and 0.3 <= low["rte_m_median"] <= 1.0
+    assert high[["acc_rot5", "acc_trans5"]].tolist() == [0, 0] and low["acc_rot10"] == low["acc_trans25"] == 0
+    assert high["acc_rot45"] == low["acc_rot45"] == 1
+    assert low["chamfer_urr_x1e3_median"] > 2 * high["chamfer_urr_x1e3_median"]
+    others = read["table1_high"].drop(index="identity")["chamfer_urr_x1e3_median"]
+    assert others.min() < high["chamfer_urr_x1e3_median"] / 2, others
+    # og-upcr (= @full) is a row of Tables 1 and 3 from the same records.
+    pd.testing.assert_series_equal(read["table1_high"].loc["og-upcr"], read["table3_high"].loc["og-upcr"])
+    assert "Table 3 analogue" in res.stdout
