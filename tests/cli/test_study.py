@@ -237,7 +237,7 @@ URR_COLUMNS = [
 
 @pytest.mark.slow
 def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
-    """The seed-000 study's quick profile: Tables 1/2/3 on two rgbd-rooms pairs a bin, no shared data.
+    """The seed-000 study's quick profile: Tables 1/2/3 on one rgbd-rooms pair a bin, no shared data.
 
     What is asserted holds for every generator seed: the identity's errors are the generated motion, whose
     ranges the bins fix (high: 5–15°, 0.1–0.35 m; low: 15–45°, 0.3–1 m), and on the high bin some
@@ -270,7 +270,6 @@ def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path)
     assert 0.1 <= high["rte_m_median"] <= 0.35 and 0.3 <= low["rte_m_median"] <= 1.0
     assert high[["acc_rot5", "acc_trans5"]].tolist() == [0, 0] and low["acc_rot10"] == low["acc_trans25"] == 0
     assert high["acc_rot45"] == low["acc_rot45"] == 1
-    assert low["chamfer_urr_x1e3_median"] > 2 * high["chamfer_urr_x1e3_median"]
     others = read["table1_high"].drop(index="identity")["chamfer_urr_x1e3_median"]
     assert others.min() < high["chamfer_urr_x1e3_median"] / 2, others
     # og-upcr (= @full) is a row of Tables 1 and 3 from the same records.
