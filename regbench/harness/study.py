@@ -195,6 +195,11 @@ def _check_table(spec: TableSpec, path: Path) -> None:
             )
         return
     if spec.summary:
+        if spec.stat != "mean":
+            raise ConfigError(
+                f"{where}: stat does not apply to a summary table (each column names its statistic)",
+                hint='e.g. values = ["rre_deg_median"]',
+            )
         bad = [v for v in spec.values if not _is_summary_column(v)]
         if bad:
             raise ConfigError(

@@ -73,6 +73,10 @@ def test_study_file_errors_are_clear(tmp_path: Path) -> None:
             'run = "a"\nsummary = true\nrows = ["registrar"]\nvalues = ["rre_deg"]',
             "no summary column 'rre_deg'",
         ),
+        (
+            'run = "a"\nsummary = true\nrows = ["registrar"]\nvalues = ["n"]\nstat = "p90"',
+            "stat does not apply",
+        ),
         # acc_rot5 is a column of urr's summary; run a is scored by the synthetic dataset's default.
         ('run = "a"\nsummary = true\nrows = ["registrar"]\nvalues = ["acc_rot5"]', "under run 'a'"),
     ],
@@ -275,3 +279,24 @@ def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path)
     # og-upcr (= @full) is a row of Tables 1 and 3 from the same records.
     pd.testing.assert_series_equal(read["table1_high"].loc["og-upcr"], read["table3_high"].loc["og-upcr"])
     assert "Table 3 analogue" in res.stdout
+
+
+def test_ogupcr_study_full_profile_selects_the_shared_frame_pairs() -> None:
+    """The full profile's real-frame runs open the shared frames the study file names (relative to the
+    file) and select the seed-style pairs: Redwood gap 1 and 2, SUN3D 0–1–2, 0–2 and the wide 0–116–422."""
+    from regbench.harness.plan import open_dataset
+
+    runs = load_study(STUDIES / "ogupcr.toml").runs
+    expected = {
+        "redwood-gap1": ["00000-00001", "00001-00002", "00002-00003", "00003-00004"],
+        "redwood-gap2": ["00000-00002", "00001-00003", "00002-00004"],
+        "sun3d-gap1": ["seq-01/000000-seq-01/000001", "seq-01/000001-seq-01/000002"],
+        "sun3d-gap2": ["seq-01/000000-seq-01/000002"],
+        "sun3d-wide": ["seq-01/000000-seq-01/000116", "seq-01/000116-seq-01/000422"],
+    }
+    assert set(runs) == {"rooms", *expected}
+    for name, pair_ids in expected.items():
+        root = Path(runs[name].dataset_root or "")
+        if shared(root.name).resolve() != root.resolve():
+            pytest.skip(f"the shared data ({shared()}) is not the study file's ../../shared/data")
+        assert list(open_dataset(runs[name]).pair_ids()) == pair_ids, name
