@@ -236,7 +236,7 @@ def _criterion_columns(criterion: SuccessCriterion) -> set[str]:
     return {c.name for c in criterion.columns}
 
 
-def check_summary_values(spec: TableSpec, criterion: SuccessCriterion, path: Path) -> None:
+def _check_summary_values(spec: TableSpec, criterion: SuccessCriterion, path: Path) -> None:
     """A summary table's accuracy columns must be its run's criterion's (``acc_rot5`` needs ``urr``)."""
     own = _criterion_columns(criterion)
     other = {name for c in PRESETS.values() for name in _criterion_columns(c)} - own
@@ -373,12 +373,12 @@ def _summary_table(records: pd.DataFrame, spec: TableSpec, criterion: SuccessCri
     part = _select(records, spec.where)
     # summarize names the label ``registrar`` itself; record_table's copy of it would be a second one.
     summary = summarize(part.drop(columns=["registrar"]), criterion, keys=keys)
+    if summary.empty:
+        raise ConfigError(f"table {spec.name!r}: no records of run {spec.run!r} match where = {spec.where}")
     absent = [v for v in spec.values if v not in summary.columns]
-    if absent or summary.empty:
+    if absent:
         raise ConfigError(
-            f"table {spec.name!r}: no summary column {', '.join(absent)} for run {spec.run!r}"
-            if absent
-            else f"table {spec.name!r}: no records of run {spec.run!r} match where = {spec.where}",
+            f"table {spec.name!r}: no summary column {', '.join(absent)} for run {spec.run!r}",
             hint=f"available: {', '.join(map(str, summary.columns))}",
         )
     table = summary.set_index(keys)[spec.values]
@@ -531,7 +531,7 @@ def run_study(
         prepare(spec)  # fails before anything runs or any folder is made
     for table in study.tables:
         if table.summary:
-            check_summary_values(table, criteria[table.run], study.path)
+            _check_summary_values(table, criteria[table.run], study.path)
     wanted = {
         **{name: {"spec": spec.to_dict()} for name, spec in study.runs.items()},
         **{name: {"spec": spec.to_dict(), "sweep": asdict(sw)} for name, (spec, sw) in study.sweeps.items()},

@@ -137,6 +137,9 @@ def test_summary_tables_score_accuracies_over_all_records_and_errors_over_ok_one
         ("acc_rot10", "low"),
     ]
     assert by_bin.loc["a"].tolist() == pytest.approx([1 / 3, 1.0, 2 / 3, 1.0])
+    spec.where = {"bin": "medium"}
+    with pytest.raises(ConfigError, match="no records of run 'r' match where"):
+        build_table(records, spec, PRESETS["urr"])
 
 
 def test_quick_profile_merges_over_the_full_one() -> None:
