@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness.study import load_study, run_study
+from regbench.harness.study import TableSpec, build_table, load_study, run_study, table_markdown
+from regbench.success import PRESETS
 
 from ..conftest import shared
 from .conftest import RunCli, run_dirs
@@ -52,6 +53,9 @@ def test_study_file_errors_are_clear(tmp_path: Path) -> None:
     bad.write_text('[[runs]]\nname = "a"\nmethodz = ["icp"]\n')
     with pytest.raises(ConfigError, match="unknown keys methodz"):
         load_study(bad)
+    bad.write_text('[[runs]]\nname = "a"\nmethods = ["icp"]\nquick = 1\n')
+    with pytest.raises(ConfigError, match="quick must be a table of overrides or false"):
+        load_study(bad)
     bad.write_text('name = "x"\n')
     with pytest.raises(ConfigError, match="no \\[\\[runs\\]\\]"):
         load_study(bad)
@@ -65,6 +69,16 @@ def test_study_file_errors_are_clear(tmp_path: Path) -> None:
         ('run = "a"\nrows = ["registrar"]', "values is empty"),
         ('sweep = "s"\nrows = ["registrar"]\nvalues = ["rre_deg"]', "no breakdown column 'rre_deg'"),
         ('sweep = "s"\nrows = ["method"]\nvalues = ["breakdown"]', "no breakdown column 'method'"),
+        (
+            'run = "a"\nsummary = true\nrows = ["registrar"]\nvalues = ["rre_deg"]',
+            "no summary column 'rre_deg'",
+        ),
+        (
+            'run = "a"\nsummary = true\nrows = ["registrar"]\nvalues = ["n"]\nstat = "p90"',
+            "stat does not apply",
+        ),
+        # acc_rot5 is a column of urr's summary; run a is scored by the synthetic dataset's default.
+        ('run = "a"\nsummary = true\nrows = ["registrar"]\nvalues = ["acc_rot5"]', "under run 'a'"),
     ],
 )
 def test_table_definitions_are_checked_before_any_run(tmp_path: Path, table: str, message: str) -> None:
@@ -76,6 +90,56 @@ def test_table_definitions_are_checked_before_any_run(tmp_path: Path, table: str
     with pytest.raises(ConfigError, match=message):
         run_study(study, out_root=tmp_path / "results")
     assert not (tmp_path / "results").exists()  # refused before any folder was made
+
+
+def test_summary_tables_score_accuracies_over_all_records_and_errors_over_ok_ones() -> None:
+    """``summary = true``: the run's summary columns per rows × columns group; a failed record is a miss
+    of every accuracy, a skipped one is not counted; a ``where`` list orders the rows."""
+    nan = float("nan")
+    records = pd.DataFrame(
+        {
+            "registrar_label": ["a", "a", "a", "a", "b", "b", "b", "b"],
+            "status": ["ok", "ok", "ok", "failed", "ok", "ok", "skipped", "ok"],
+            "bin": ["high", "high", "low", "high", "high", "low", "high", "high"],
+            "rre_deg": [1.0, 7.0, 2.0, nan, 50.0, 3.0, nan, 4.0],
+            "rte_m": [0.01, 0.2, 0.03, nan, 1.0, 0.04, nan, 0.06],
+            "chamfer_urr_x1e3": [0.5, 8.0, 0.7, nan, 90.0, 0.2, nan, 3.0],
+            "time_register_s": [1.0, 3.0, 2.0, nan, 4.0, 5.0, nan, 6.0],
+            "n_source": 100,
+            "n_target": 100,
+        }
+    )
+    records["registrar"] = records["registrar_label"]
+    values = ["acc_rot5", "acc_rot10", "rre_deg_mean", "rre_deg_median", "acc_trans5", "time_s_median"]
+    spec = TableSpec(
+        name="t",
+        run="r",
+        rows=["registrar"],
+        values=values,
+        summary=True,
+        where={"bin": "high", "registrar": ["b", "a"]},
+    )
+    table = build_table(records, spec, PRESETS["urr"])
+    assert list(table.index) == ["b", "a"] and list(table.columns) == values
+    # a, high: ok 1° / 7° and one failure; b, high: ok 50° / 4°, the skipped pair left out.
+    assert table.loc["a"].tolist() == pytest.approx([1 / 3, 2 / 3, 4.0, 4.0, 1 / 3, 2.0])
+    assert table.loc["b"].tolist() == pytest.approx([0.5, 0.5, 27.0, 27.0, 0.0, 5.0])
+    assert "failed records count as misses" in table_markdown(table, "t")
+    by_bin = build_table(
+        records,
+        TableSpec(name="u", run="r", rows=["registrar"], columns=["bin"], values=values[:2], summary=True),
+        PRESETS["urr"],
+    )
+    assert list(by_bin.columns) == [
+        ("acc_rot5", "high"),
+        ("acc_rot5", "low"),
+        ("acc_rot10", "high"),
+        ("acc_rot10", "low"),
+    ]
+    assert by_bin.loc["a"].tolist() == pytest.approx([1 / 3, 1.0, 2 / 3, 1.0])
+    spec.where = {"bin": "medium"}
+    with pytest.raises(ConfigError, match="no records of run 'r' match where"):
+        build_table(records, spec, PRESETS["urr"])
 
 
 def test_quick_profile_merges_over_the_full_one() -> None:
@@ -167,3 +231,75 @@ def test_learned_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path
     assert (rre.loc["pointnetlk"] < 5).all()  # a 30° start is within what the shipped weights solve
     sweep_dir = study_dir / json.loads((study_dir / "run.json").read_text())["runs"]["rotation"]
     assert (sweep_dir / "plots" / "success_vs_magnitude.png").is_file()
+
+
+#: The seed's Table 1 columns: rotation, translation and chamfer accuracies, mean, median; time.
+URR_COLUMNS = [
+    "acc_rot5", "acc_rot10", "acc_rot45", "rre_deg_mean", "rre_deg_median",
+    "acc_trans5", "acc_trans10", "acc_trans25", "rte_m_mean", "rte_m_median",
+    "acc_chamfer1", "acc_chamfer5", "acc_chamfer10", "chamfer_urr_x1e3_mean", "chamfer_urr_x1e3_median",
+    "time_s_median",
+]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
+    """The seed-000 study's quick profile: Tables 1/2/3 on one rgbd-rooms pair a bin, no shared data.
+
+    What is asserted holds for every generator seed: the identity's errors are the generated motion, whose
+    ranges the bins fix (high: 5–15°, 0.1–0.35 m; low: 15–45°, 0.3–1 m), and on the high bin some
+    registrar lowers the identity's chamfer median (checked over seeds 0–3 with a margin of ≥ 3×).
+    og-upcr itself is not asserted to beat the identity here: at the quick profile's 64×64 it does not
+    on every seed."""
+    res = cli("study", str(STUDIES / "ogupcr.toml"), "--quick")
+    assert res.returncode == 0, res.stderr
+    (study_dir,) = run_dirs(tmp_path / "results")
+    info = json.loads((study_dir / "run.json").read_text())
+    assert set(info["runs"]) == {"rooms"}  # the real-frame runs are left out of --quick
+    tables = study_dir / "tables"
+    assert not list(tables.glob("table1_redwood*")) and not list(tables.glob("table1_sun3d*"))
+    table_1 = ["og-upcr", "og-upcr@baseline", "frr-icp", "icp-color", "icp", "identity"]
+    table_3 = ["og-upcr@baseline", "og-upcr@grpa", "og-upcr@ocid", "og-upcr@gl", "og-upcr@ro", "og-upcr"]
+    expected = {"table1_high": table_1, "table2_low": table_1, "table3_high": table_3, "table3_low": table_3}
+    read = {}
+    for name, rows in expected.items():
+        for ext in ("csv", "md", "tex"):
+            assert (tables / f"{name}.{ext}").is_file(), (name, ext)
+        table = read[name] = pd.read_csv(tables / f"{name}.csv", index_col=0)
+        assert list(table.index) == rows and list(table.columns) == URR_COLUMNS, name
+        acc = table[[c for c in URR_COLUMNS if c.startswith("acc_")]]
+        assert ((acc >= 0) & (acc <= 1)).all().all(), name  # failed pairs count as misses, never NaN
+        for kind, thresholds in [("rot", (5, 10, 45)), ("trans", (5, 10, 25)), ("chamfer", (1, 5, 10))]:
+            cols = [f"acc_{kind}{t}" for t in thresholds]
+            assert (acc[cols].diff(axis=1).iloc[:, 1:] >= 0).all().all(), (name, kind)
+    high, low = read["table1_high"].loc["identity"], read["table2_low"].loc["identity"]
+    assert 5 <= high["rre_deg_median"] <= 15 and 15 <= low["rre_deg_median"] <= 45
+    assert 0.1 <= high["rte_m_median"] <= 0.35 and 0.3 <= low["rte_m_median"] <= 1.0
+    assert high[["acc_rot5", "acc_trans5"]].tolist() == [0, 0] and low["acc_rot10"] == low["acc_trans25"] == 0
+    assert high["acc_rot45"] == low["acc_rot45"] == 1
+    others = read["table1_high"].drop(index="identity")["chamfer_urr_x1e3_median"]
+    assert others.min() < high["chamfer_urr_x1e3_median"] / 2, others
+    # og-upcr (= @full) is a row of Tables 1 and 3 from the same records.
+    pd.testing.assert_series_equal(read["table1_high"].loc["og-upcr"], read["table3_high"].loc["og-upcr"])
+    assert "Table 3 analogue" in res.stdout
+
+
+def test_ogupcr_study_full_profile_selects_the_shared_frame_pairs() -> None:
+    """The full profile's real-frame runs open the shared frames the study file names (relative to the
+    file) and select the seed-style pairs: Redwood gap 1 and 2, SUN3D 0–1–2, 0–2 and the wide 0–116–422."""
+    from regbench.harness.plan import open_dataset
+
+    runs = load_study(STUDIES / "ogupcr.toml").runs
+    expected = {
+        "redwood-gap1": ["00000-00001", "00001-00002", "00002-00003", "00003-00004"],
+        "redwood-gap2": ["00000-00002", "00001-00003", "00002-00004"],
+        "sun3d-gap1": ["seq-01/000000-seq-01/000001", "seq-01/000001-seq-01/000002"],
+        "sun3d-gap2": ["seq-01/000000-seq-01/000002"],
+        "sun3d-wide": ["seq-01/000000-seq-01/000116", "seq-01/000116-seq-01/000422"],
+    }
+    assert set(runs) == {"rooms", *expected}
+    for name, pair_ids in expected.items():
+        root = Path(runs[name].dataset_root or "")
+        if shared(root.name).resolve() != root.resolve():
+            pytest.skip(f"the shared data ({shared()}) is not the study file's ../../shared/data")
+        assert list(open_dataset(runs[name]).pair_ids()) == pair_ids, name
