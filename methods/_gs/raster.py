@@ -189,7 +189,11 @@ def sort_pairs(
     depth_rank = torch.empty(n, dtype=torch.int64, device=z.device)
     depth_rank[torch.argsort(z.detach(), stable=True)] = torch.arange(n, device=z.device)
     key = pixel * n + depth_rank[point]
-    order = torch.argsort(key)
+    # The keys are unique, so any sort gives the same permutation; int32 sorts ~2x faster than int64 on the
+    # CPU; H·W·N fits in int32 for images up to ~210² (checked on the actual bound, else int64).
+    if pixel.numel() and int(pixel.max()) < (2**31 - 1) // max(n, 1):
+        key = key.to(torch.int32)
+    order = torch.sort(key).indices
     pixel_sorted = pixel[order]
     first = torch.ones_like(pixel_sorted, dtype=torch.bool)
     first[1:] = pixel_sorted[1:] != pixel_sorted[:-1]
@@ -246,25 +250,24 @@ def splat_pairs(
         alpha_grid = _alpha(table.detach()[:, None, :6], pu.to(means.dtype), pv.to(means.dtype), s.alpha_max)
         point, pixel = _select(pu, pv, in_window & (alpha_grid >= s.alpha_min), W)
         del alpha_grid
-        order, first, _ = sort_pairs(point, pixel, proj.z)
-    point, pixel = point[order], pixel[order]
+        order, _, rank = sort_pairs(point, pixel, proj.z)
+        point, pixel = point[order], pixel[order]
+        pair_u = (pixel % W).to(means.dtype)
+        pair_v = torch.div(pixel, W, rounding_mode="floor").to(means.dtype)
+        # Index of each pair's segment start, for the per-pixel offset of the cumulative sum below.
+        seg_start = torch.arange(rank.shape[0], device=rank.device) - rank
     n_pairs = int(point.shape[0])
-    # Differentiable α only for the kept pairs, already in (pixel, depth) order.
-    rows = table[point]
-    alpha = _alpha(
-        rows[:, :6],
-        (pixel % W).to(means.dtype),
-        torch.div(pixel, W, rounding_mode="floor").to(means.dtype),
-        s.alpha_max,
-    )
+    # Differentiable α only for the kept pairs, already in (pixel, depth) order. index_select rather than
+    # advanced indexing: its backward is an index_add, not a sorting index_put.
+    rows = table.index_select(0, point)
+    alpha = _alpha(rows[:, :6], pair_u, pair_v, s.alpha_max)
 
     # Segmented exclusive cumsum of log(1 − α). Done in float64: the running sum over ~10⁶ pairs reaches
     # ~10⁶ in magnitude, where float32 would lose the per-pixel differences.
     log_keep = torch.log1p(-alpha.to(torch.float64))
     inclusive = torch.cumsum(log_keep, 0)
     exclusive = inclusive - log_keep
-    seg_id = torch.cumsum(first.to(torch.int64), 0) - 1
-    seg_offset = exclusive[first][seg_id]
+    seg_offset = exclusive.index_select(0, seg_start)
     # 3DGS stops before the contribution whose T·(1 − α) would fall below t_min; T decreases, so a prefix.
     # A 0/1 factor instead of a selection: the pairs past the stop are few, a gather would cost more.
     alive = ((inclusive - seg_offset).detach() >= math.log(s.t_min)).to(alpha.dtype)
