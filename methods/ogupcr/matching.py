@@ -28,16 +28,35 @@ def _ratio_weights(best: torch.Tensor, second: torch.Tensor, mode: str) -> torch
     return (1.0 - d1 / d2).clamp(min=0.0)
 
 
+def _merge(
+    running: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    block: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Merge a later block's (best index, best, second) into the running ones of the same rows.
+
+    A strictly greater best replaces the running one, so ties keep the earlier (lower) index, as a single
+    max over the whole row would."""
+    idx, best, second = running
+    bidx, bbest, bsecond = block
+    new_best = bbest > best
+    second = torch.where(new_best, torch.maximum(best, bsecond), torch.maximum(second, bbest))
+    return torch.where(new_best, bidx, idx), torch.where(new_best, bbest, best), second
+
+
 def lowe_weights(
-    fa: torch.Tensor, fb: torch.Tensor, mode: str = "cosine", chunk: int = 2048
+    fa: torch.Tensor, fb: torch.Tensor, mode: str = "cosine", block: int = 1024
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Lowe-ratio matches in both directions from one pass over the similarity matrix fa · fbᵀ.
+
+    The matrix is visited in (block × block) tiles, never whole: a tile stays in cache for its two
+    reductions, which makes this ~2x faster on the CPU than row strips of the full width (128×128 frames:
+    ~14k × 14k similarities).
 
     Args:
         fa: (Na, D) and fb: (Nb, D) unit-norm descriptors (Na, Nb ≥ 2).
         mode: ``cosine`` — d = max(1 − cos, 1e-9) (the code; on unit vectors ½‖a − b‖², a squared ratio);
             ``euclidean`` — d = ‖a − b‖ (the paper), clamped at 1e-9 likewise.
-        chunk: rows of ``fa`` per similarity block (bounds memory at chunk · Nb).
+        block: tile side (bounds memory at block² similarities).
 
     Returns:
         (nearest fb row of each fa row (Na,), its weight (Na,), nearest fa row of each fb row (Nb,), its
@@ -45,24 +64,29 @@ def lowe_weights(
     """
     if mode not in LOWE_MODES:
         raise ValueError(f"lowe mode must be one of {LOWE_MODES}, got {mode!r}")
-    rows_idx, rows_w = [], []
-    col_best = torch.full((fb.shape[0],), -3.0, dtype=fa.dtype, device=fa.device)
-    col_second = col_best.clone()
-    col_idx = torch.zeros(fb.shape[0], dtype=torch.int64, device=fa.device)
-    for start in range(0, fa.shape[0], chunk):
-        sim = fa[start : start + chunk] @ fb.T
-        # Reductions along contiguous rows only: a max over dim 0 is several times slower on the CPU.
-        cidx, cbest, csecond = _top2(sim.T.contiguous(), 1)
-        idx, best, second = _top2(sim, 1)
-        rows_idx.append(idx)
-        rows_w.append(_ratio_weights(best, second, mode))
-        # Merge this block's two best per column into the running two best.
-        new_best = cbest > col_best
-        col_second = torch.where(new_best, torch.maximum(col_best, csecond), torch.maximum(col_second, cbest))
-        col_idx = torch.where(new_best, cidx + start, col_idx)
-        col_best = torch.where(new_best, cbest, col_best)
-    col_w = _ratio_weights(col_best, col_second, mode)
-    return torch.cat(rows_idx), torch.cat(rows_w), col_idx, col_w
+
+    def empty(n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        low = torch.full((n,), -3.0, dtype=fa.dtype, device=fa.device)  # below any cosine
+        return torch.zeros(n, dtype=torch.int64, device=fa.device), low, low.clone()
+
+    rows = empty(fa.shape[0])
+    cols = empty(fb.shape[0])
+    for i in range(0, fa.shape[0], block):
+        a = fa[i : i + block]
+        row = empty(a.shape[0])
+        for j in range(0, fb.shape[0], block):
+            sim = a @ fb[j : j + block].T
+            # Reductions along contiguous rows only: a max over dim 0 is several times slower on the CPU.
+            cidx, cbest, csecond = _top2(sim.T.contiguous(), 1)
+            c = slice(j, j + sim.shape[1])
+            merged = _merge((cols[0][c], cols[1][c], cols[2][c]), (cidx + i, cbest, csecond))
+            for running, value in zip(cols, merged, strict=True):
+                running[c] = value
+            ridx, rbest, rsecond = _top2(sim, 1)
+            row = _merge(row, (ridx + j, rbest, rsecond))
+        for running, value in zip(rows, row, strict=True):
+            running[i : i + a.shape[0]] = value
+    return rows[0], _ratio_weights(rows[1], rows[2], mode), cols[0], _ratio_weights(cols[1], cols[2], mode)
 
 
 @dataclass(frozen=True)

@@ -94,21 +94,35 @@ def _unit(x: np.ndarray) -> np.ndarray:
     return x / np.linalg.norm(x, axis=1, keepdims=True)
 
 
-@pytest.mark.parametrize("mode", ["cosine", "euclidean"])
-def test_lowe_weights_match_brute_force_both_ways(mode: str) -> None:
+@pytest.mark.parametrize(
+    ("mode", "block"), [("cosine", 64), ("euclidean", 64), ("cosine", 97), ("cosine", 1024)]
+)
+def test_lowe_weights_match_brute_force_both_ways(mode: str, block: int) -> None:
+    # Tiles that divide neither side (97), several tiles per side (64) and one tile for everything (1024).
     rng = np.random.default_rng(3)
     a, b = _unit(rng.normal(size=(300, 8))), _unit(rng.normal(size=(250, 8)))
     if mode == "cosine":
         d = np.maximum(1.0 - a @ b.T, 1e-9)
     else:
         d = np.maximum(np.linalg.norm(a[:, None] - b[None], axis=2), 1e-9)
-    i, w, j, v = lowe_weights(torch.from_numpy(a), torch.from_numpy(b), mode, chunk=64)
+    i, w, j, v = lowe_weights(torch.from_numpy(a), torch.from_numpy(b), mode, block=block)
     srt = np.sort(d, axis=1)
     np.testing.assert_array_equal(i.numpy(), np.argmin(d, axis=1))
     np.testing.assert_allclose(w.numpy(), 1 - srt[:, 0] / srt[:, 1], atol=1e-6)
     srt = np.sort(d, axis=0)
     np.testing.assert_array_equal(j.numpy(), np.argmin(d, axis=0))
     np.testing.assert_allclose(v.numpy(), 1 - srt[0] / srt[1], atol=1e-6)
+
+
+def test_lowe_weights_ties_across_tiles_keep_the_first_index() -> None:
+    # b's rows 10 and 200 are equal and lie in different tiles: every a row whose nearest is that
+    # descriptor must name row 10 (as one max over the whole row would) with weight 0 (1st = 2nd).
+    rng = np.random.default_rng(5)
+    a, b = _unit(rng.normal(size=(150, 4))), _unit(rng.normal(size=(260, 4)))
+    b[200] = b[10]
+    a[:5] = b[10] + 1e-3 * rng.normal(size=(5, 4))
+    i, w, _, _ = lowe_weights(torch.from_numpy(_unit(a)), torch.from_numpy(b), block=64)
+    assert (i[:5] == 10).all() and (w[:5] == 0).all()
 
 
 def test_top_k_both_ways_counts_validity_and_duplicates() -> None:
