@@ -56,7 +56,9 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--grpa-iterations", type=int, default=None)
-    parser.add_argument("--grpa-size", type=int, default=None, help="render GRPA at this square size")
+    parser.add_argument(
+        "--grpa-size", type=int, default=None, help="render GRPA at this size (default: preset's)"
+    )
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     root = shared_root() / FOLDER
@@ -68,7 +70,8 @@ def main() -> int:
     reg.image_size = args.size
     if args.grpa_iterations is not None:
         reg.grpa_iterations = args.grpa_iterations
-    reg.grpa_size = args.grpa_size
+    if args.grpa_size is not None:
+        reg.grpa_size = args.grpa_size
     reg.check_params()
     reg.setup(args.device)
     frames = {i: load(root, i).resized(args.size) for i in sorted({i for pair in PAIRS for i in pair})}

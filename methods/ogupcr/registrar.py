@@ -61,6 +61,8 @@ class OGUPCR(Registrar):
         grpa_iterations, grpa_lr_rot, grpa_lr_trans, grpa_lr_photo: Adam on the pose twist and (α, β).
         grpa_size: render GRPA at this square size (K rescaled; the pose does not depend on it) instead
             of ``image_size``: the rasteriser's cost grows with the pixel count. ``None``: the same size.
+            64 by default: on the SUN3D pairs of ``bench/ogupcr.py`` it refines as far as 128 px does, at
+            about a fifth of the time (docs/algorithms.md §6.5).
         device: ``cpu`` | ``cuda[:N]``; ``None`` uses the device given to :meth:`setup`.
     """
 
@@ -135,7 +137,7 @@ class OGUPCR(Registrar):
         grpa_lr_rot: float = 1e-3,
         grpa_lr_trans: float = 2e-3,
         grpa_lr_photo: float = 1e-2,
-        grpa_size: int | None = None,
+        grpa_size: int | None = 64,
         device: str | None = None,
     ) -> None:
         self.ro = ro
@@ -391,8 +393,11 @@ class OGUPCR(Registrar):
 
         T_cam = T0.detach().cpu().numpy().astype(np.float64)
         if self.grpa:
-            if self.grpa_size is not None:
-                src, tgt = src.resized(int(self.grpa_size)), tgt.resized(int(self.grpa_size))
+            size = self.grpa_size
+            if size is not None and src.shape != (size, size):
+                src = src.resized(int(size))
+            if size is not None and tgt.shape != (size, size):
+                tgt = tgt.resized(int(size))
             as_t = lambda a: torch.tensor(np.array(a), dtype=torch.float32, device=device)  # noqa: E731
             refined = refine_pose(
                 as_t(src.color),
