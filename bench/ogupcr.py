@@ -10,6 +10,12 @@ are absent. Each pair runs ``--repeats`` times with seeds 0, 1, …; the table l
 seconds (``descriptors``, ``matching``, ``ro``, ``gl``, ``grpa``), its total and its rotation (°) and
 translation (m) errors against the frames' poses, then the median of every column. On a shared, loaded
 machine the times are upper bounds.
+
+Measured (@full, 128×128, 2 threads, a 2-core machine shared with other torch jobs at load 4–6), medians
+in seconds — descriptors, matching, ro, gl, grpa, total:
+    GRPA at 128 px (the former default):  3.14  10.12  0.32  0.30  79.23  93.51
+    GRPA at 64 px (grpa_size, default):   3.27  12.20  0.44  0.11  24.66  43.72
+The ≤ 5 s bar is not met on that machine; see docs/algorithms.md §6.5 for what was changed and why.
 """
 
 from __future__ import annotations

@@ -44,13 +44,13 @@ def _merge(
 
 
 def lowe_weights(
-    fa: torch.Tensor, fb: torch.Tensor, mode: str = "cosine", block: int = 1024
+    fa: torch.Tensor, fb: torch.Tensor, mode: str = "cosine", block: int = 2048
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Lowe-ratio matches in both directions from one pass over the similarity matrix fa · fbᵀ.
 
-    The matrix is visited in (block × block) tiles, never whole: a tile stays in cache for its two
-    reductions, which makes this ~2x faster on the CPU than row strips of the full width (128×128 frames:
-    ~14k × 14k similarities).
+    The matrix is visited in (block × block) tiles, never whole. On 128×128 frames (~14k × 14k
+    similarities) one torch thread takes ~0.6 of the time of full-width row strips (the tile's matmul and
+    reductions stay in cache); two threads on a busy machine took about the same time either way.
 
     Args:
         fa: (Na, D) and fb: (Nb, D) unit-norm descriptors (Na, Nb ≥ 2).

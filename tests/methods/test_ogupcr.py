@@ -1,6 +1,7 @@
 """The og-upcr registrar on real RGB-D frames: presets, params, switches, GRPA's guard, cloud coordinates.
 
-Frames are 64×64 (v = 5 cm) to keep the suite fast; the 128×128 defaults are timed by bench/ogupcr.py.
+Frames are 64×64 (v = 5 cm), GRPA 3 steps at 32 px, to keep the suite fast; the 128×128 defaults are timed
+by bench/ogupcr.py.
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ from regbench.types import Result
 
 from .ogupcr_frames import sun3d
 
-FAST = {"image_size": 64, "voxel_size": 0.05, "grpa_iterations": 3}
+# GRPA renders at 32 px here: what these tests check of it (the guard, the loss going down when it moves the
+# pose) does not depend on the render size; its accuracy is tested in test_gs_raster.py.
+FAST = {"image_size": 64, "voxel_size": 0.05, "grpa_iterations": 3, "grpa_size": 32}
 LOW_OVERLAP = [(0, 116), (116, 422)]
 
 
