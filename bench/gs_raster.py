@@ -9,8 +9,8 @@ backward pass is taken w.r.t. the pose twist ξ and the photometric (α, β). Pr
 median forward and forward+backward seconds over the repeats (after one warm-up). The notes' target is
 ~0.1–0.3 s per forward+backward on 2 cores; on a shared, loaded machine the numbers are upper bounds.
 Measured on a nearly idle 2-core machine (load 0.8), float32, 2 threads: 626k pairs, forward 0.21 s,
-forward+backward 0.41 s. On a busy one (load ~5) a render of a real SUN3D 128×128 frame (567k pairs) took
-2.1 s at 2 threads and 1.0 s at 1: every parallel op waits for the slower thread.
+forward+backward 0.41 s. On a busy one (load ~5) a forward+backward of a real SUN3D 128×128 frame
+(567k pairs) took 2.1 s at 2 threads and 1.0 s at 1: every parallel op waits for the slower thread.
 """
 
 from __future__ import annotations
