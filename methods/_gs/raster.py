@@ -247,7 +247,9 @@ def splat_pairs(
     with torch.no_grad():
         # The α ≥ alpha_min cut is a discrete choice: decide it on the dense (N, S) window grid (broadcasts,
         # no gathers) and without an autograd graph.
-        alpha_grid = _alpha(table.detach()[:, None, :6], pu.to(means.dtype), pv.to(means.dtype), s.alpha_max)
+        alpha_grid = _alpha(
+            table.detach()[:, None, :6], pu.to(means.dtype), pv.to(means.dtype), s.alpha_max, s.exact_ewa
+        )
         point, pixel = _select(pu, pv, in_window & (alpha_grid >= s.alpha_min), W)
         del alpha_grid
         order, _, rank = sort_pairs(point, pixel, proj.z)
@@ -260,7 +262,7 @@ def splat_pairs(
     # Differentiable α only for the kept pairs, already in (pixel, depth) order. index_select rather than
     # advanced indexing: its backward is an index_add, not a sorting index_put.
     rows = table.index_select(0, point)
-    alpha = _alpha(rows[:, :6], pair_u, pair_v, s.alpha_max)
+    alpha = _alpha(rows[:, :6], pair_u, pair_v, s.alpha_max, s.exact_ewa)
 
     # Segmented exclusive cumsum of log(1 − α). Done in float64: the running sum over ~10⁶ pairs reaches
     # ~10⁶ in magnitude, where float32 would lose the per-pixel differences.
@@ -275,11 +277,17 @@ def splat_pairs(
     return Pairs(point, pixel, weight, alive.bool(), rows[:, 6], rows[:, 7:], n_pairs)
 
 
-def _alpha(terms: torch.Tensor, pu: torch.Tensor, pv: torch.Tensor, alpha_max: float) -> torch.Tensor:
-    """α = min(alpha_max, o exp(−½ dᵀ conic d)) of (..., 6) rows (u, v, A, B, C, o) at pixels (pu, pv)."""
+def _alpha(
+    terms: torch.Tensor, pu: torch.Tensor, pv: torch.Tensor, alpha_max: float, general: bool = True
+) -> torch.Tensor:
+    """α = min(alpha_max, o exp(−½ dᵀ conic d)) of (..., 6) rows (u, v, A, B, C, o) at pixels (pu, pv).
+
+    ``general=False`` asserts an isotropic conic (B = 0, C = A), as :func:`project` builds without exact
+    EWA: the power is then −½ A ‖d‖², a third fewer per-pair ops forward and backward."""
     u, v, A, B, C, o = terms.unbind(-1)
     du, dv = pu - u, pv - v
-    return torch.clamp(o * torch.exp(-0.5 * (A * du * du + 2 * B * du * dv + C * dv * dv)), max=alpha_max)
+    power = A * du * du + 2 * B * du * dv + C * dv * dv if general else A * (du * du + dv * dv)
+    return torch.clamp(o * torch.exp(-0.5 * power), max=alpha_max)
 
 
 def rasterize(
