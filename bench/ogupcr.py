@@ -15,6 +15,7 @@ Measured (@full, 128×128, 2 threads, a 2-core machine shared with other torch j
 in seconds — descriptors, matching, ro, gl, grpa, total:
     GRPA at 128 px (the former default):  3.14  10.12  0.32  0.30  79.23  93.51
     GRPA at 64 px (grpa_size, default):   3.27  12.20  0.44  0.11  24.66  43.72
+    the same, --threads 1:                2.72   6.19  0.33  0.05   9.00  18.23
 The ≤ 5 s bar is not met on that machine; see docs/algorithms.md §6.5 for what was changed and why.
 """
 
