@@ -10,6 +10,13 @@ are absent. Each pair runs ``--repeats`` times with seeds 0, 1, …; the table l
 seconds (``descriptors``, ``matching``, ``ro``, ``gl``, ``grpa``), its total and its rotation (°) and
 translation (m) errors against the frames' poses, then the median of every column. On a shared, loaded
 machine the times are upper bounds.
+
+Measured (@full, 128×128, 2 threads, a 2-core machine shared with other torch jobs at load 4–6), medians
+in seconds — descriptors, matching, ro, gl, grpa, total:
+    GRPA at 128 px (the former default):  3.14  10.12  0.32  0.30  79.23  93.51
+    GRPA at 64 px (grpa_size, default):   3.27  12.20  0.44  0.11  24.66  43.72
+    the same, --threads 1:                2.72   6.19  0.33  0.05   9.00  18.23
+The ≤ 5 s bar is not met on that machine; see docs/algorithms.md §6.5 for what was changed and why.
 """
 
 from __future__ import annotations
@@ -56,7 +63,9 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--grpa-iterations", type=int, default=None)
-    parser.add_argument("--grpa-size", type=int, default=None, help="render GRPA at this square size")
+    parser.add_argument(
+        "--grpa-size", type=int, default=None, help="render GRPA at this size (default: preset's)"
+    )
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     root = shared_root() / FOLDER
@@ -68,7 +77,8 @@ def main() -> int:
     reg.image_size = args.size
     if args.grpa_iterations is not None:
         reg.grpa_iterations = args.grpa_iterations
-    reg.grpa_size = args.grpa_size
+    if args.grpa_size is not None:
+        reg.grpa_size = args.grpa_size
     reg.check_params()
     reg.setup(args.device)
     frames = {i: load(root, i).resized(args.size) for i in sorted({i for pair in PAIRS for i in pair})}
