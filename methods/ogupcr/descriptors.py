@@ -17,6 +17,11 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 COLOR_SPACES = ("lab", "hsv")
+#: Colour normalisation before binning: none (the raw space), per image, or per neighbourhood (each
+#: neighbourhood's channels standardised, which removes any affine change that is locally constant).
+COLOR_NORMALIZE = ("none", "image", "local")
+#: Standardised values are binned over ±_Z_RANGE standard deviations.
+_Z_RANGE = 2.5
 
 
 def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
@@ -40,34 +45,74 @@ def rgb_to_hsv(rgb: np.ndarray) -> np.ndarray:
     return np.stack((h, s, mx), -1)
 
 
-def color_bins(rgb: np.ndarray, space: str, bins: int) -> np.ndarray:
-    """(N, 3) int bin index per channel, in 0..bins−1."""
+def color_unit(rgb: np.ndarray, space: str) -> np.ndarray:
+    """(N, 3) colours in ``space`` scaled so each channel roughly spans [0, 1]."""
     if space == "lab":
         lab = rgb_to_lab(rgb)
         lo, hi = np.array([0.0, -100.0, -100.0]), np.array([100.0, 100.0, 100.0])
-        unit = (lab - lo) / (hi - lo)
-    elif space == "hsv":
-        unit = rgb_to_hsv(rgb)
-    else:
-        raise ValueError(f"color space must be one of {COLOR_SPACES}, got {space!r}")
+        return (lab - lo) / (hi - lo)
+    if space == "hsv":
+        return rgb_to_hsv(rgb)
+    raise ValueError(f"color space must be one of {COLOR_SPACES}, got {space!r}")
+
+
+def _binned(unit: np.ndarray, bins: int) -> np.ndarray:
     return np.clip((unit * bins).astype(np.int64), 0, bins - 1)
 
 
+def _z_unit(z: np.ndarray) -> np.ndarray:
+    """Standardised values → [0, 1] over ±_Z_RANGE."""
+    return (z + _Z_RANGE) / (2 * _Z_RANGE)
+
+
+def color_bins(rgb: np.ndarray, space: str, bins: int, normalize: str = "none") -> np.ndarray:
+    """(N, 3) int bin index per channel, in 0..bins−1.
+
+    ``normalize = "image"`` standardises each channel over the N colours first (mean 0, std 1, binned over
+    ±2.5 std), so a global gain and bias of the image move no colour to another bin.
+    """
+    unit = color_unit(rgb, space)
+    if normalize == "image":
+        unit = _z_unit((unit - unit.mean(0)) / np.maximum(unit.std(0), 1e-6))
+    elif normalize != "none":
+        raise ValueError(f"color normalisation must be none or image here, got {normalize!r}")
+    return _binned(unit, bins)
+
+
 def color_histograms(
-    points: np.ndarray, rgb: np.ndarray, radius: float, max_nn: int, space: str, bins: int, floor: float
+    points: np.ndarray,
+    rgb: np.ndarray,
+    radius: float,
+    max_nn: int,
+    space: str,
+    bins: int,
+    floor: float,
+    normalize: str = "none",
 ) -> np.ndarray:
     """(N, 3·bins) histograms of the neighbours' colours within ``radius`` (≤ ``max_nn`` nearest).
 
     Each neighbour at distance d adds 1 / max(d, floor) to its bin in each channel (the point itself counts
-    at ``floor``). Rows are not normalised.
+    at ``floor``). Rows are not normalised. ``normalize``: see :data:`COLOR_NORMALIZE`; ``local``
+    standardises each channel over the point's neighbours (std floored at 1e-3 of the channel's range).
     """
+    if normalize not in COLOR_NORMALIZE:
+        raise ValueError(f"color normalisation must be one of {COLOR_NORMALIZE}, got {normalize!r}")
     n = len(points)
     dist, nbr = cKDTree(points).query(points, k=min(max_nn, n), distance_upper_bound=radius)
     dist, nbr = dist.reshape(n, -1), nbr.reshape(n, -1)
     found = nbr < n
     rows = np.broadcast_to(np.arange(n)[:, None], nbr.shape)[found]
     w = 1.0 / np.maximum(dist[found], floor)
-    b = color_bins(rgb, space, bins)[nbr[found]]
+    if normalize == "local":
+        unit = color_unit(rgb, space)
+        vals = np.where(found[..., None], unit[np.minimum(nbr, n - 1)], 0.0)  # (N, k, 3)
+        count = found.sum(1)[:, None]
+        mean = vals.sum(1) / count
+        var = np.where(found[..., None], (vals - mean[:, None]) ** 2, 0.0).sum(1) / count
+        z = (vals - mean[:, None]) / np.maximum(np.sqrt(var), 1e-3)[:, None]
+        b = _binned(_z_unit(z[found]), bins)
+    else:
+        b = color_bins(rgb, space, bins, normalize)[nbr[found]]
     hist = np.zeros(n * 3 * bins)
     for c in range(3):
         np.add.at(hist, rows * 3 * bins + c * bins + b[:, c], w)
@@ -91,6 +136,7 @@ def pixel_descriptors(
     color_weight: float = 1.0,
     color_space: str = "lab",
     bins: int = 8,
+    color_normalize: str = "none",
 ) -> np.ndarray:
     """Unit descriptors [FPFH/‖FPFH‖ ; λ_c · hist/‖hist‖] / ‖·‖ of every pixel (zeros where invalid).
 
@@ -99,7 +145,7 @@ def pixel_descriptors(
             valid: (N,) bool, depth > 0.
         voxel: the length unit v (m); normals over ``normal_factor · v``, FPFH and colours over
             ``feature_factor · v``.
-        color_weight: λ_c (0 drops colour).
+        color_weight: λ_c (0 drops colour). color_normalize: see :data:`COLOR_NORMALIZE`.
 
     Returns:
         (N, 33 + 3·bins) float32.
@@ -116,7 +162,14 @@ def pixel_descriptors(
     parts = [_unit_rows(np.asarray(fpfh.data).T)]
     if color_weight > 0:
         hist = color_histograms(
-            pts, rgb[keep], feature_factor * voxel, feature_max_nn, color_space, bins, 0.5 * voxel
+            pts,
+            rgb[keep],
+            feature_factor * voxel,
+            feature_max_nn,
+            color_space,
+            bins,
+            0.5 * voxel,
+            color_normalize,
         )
         parts.append(color_weight * _unit_rows(hist))
     desc = np.zeros((len(points), sum(p.shape[1] for p in parts)), dtype=np.float32)

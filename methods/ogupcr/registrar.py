@@ -17,7 +17,7 @@ import torch
 from regbench.errors import ConfigError, InvalidInputError
 from regbench.methods._gs.refine import refine_pose
 from regbench.methods._torch import device_type, require_available
-from regbench.methods.ogupcr.descriptors import COLOR_SPACES, pixel_descriptors
+from regbench.methods.ogupcr.descriptors import COLOR_NORMALIZE, COLOR_SPACES, pixel_descriptors
 from regbench.methods.ogupcr.matching import LOWE_MODES, top_k_both_ways
 from regbench.methods.ogupcr.overlap import OVERLAP_SIDES, RO_MODES, random_overlap
 from regbench.methods.ogupcr.procrustes import randomized_procrustes
@@ -47,6 +47,8 @@ class OGUPCR(Registrar):
         voxel_size: descriptor length unit v (m); normals over ``normal_factor·v``, FPFH and colour
             histograms over ``feature_factor·v`` (≤ ``feature_max_nn`` neighbours).
         color_weight, color_space, color_bins: λ_c, ``lab`` | ``hsv``, bins per channel.
+        color_normalize: ``none`` (the raw colour space), ``image`` (channels standardised per image) or
+            ``local`` (standardised per neighbourhood: invariant to a view's gain and bias).
         lowe: ratio distance, ``cosine`` (the code) or ``euclidean`` (the paper).
         num_corres: k, matches kept per direction (2k in all; capped at the valid pixels).
         num_final: k_f; the 2k_f highest weights after RO form C_f.
@@ -111,6 +113,7 @@ class OGUPCR(Registrar):
         color_weight: float = 1.0,
         color_space: str = "lab",
         color_bins: int = 8,
+        color_normalize: str = "none",
         lowe: str = "cosine",
         num_corres: int = 2500,
         num_final: int = 200,
@@ -150,6 +153,7 @@ class OGUPCR(Registrar):
         self.color_weight = color_weight
         self.color_space = color_space
         self.color_bins = color_bins
+        self.color_normalize = color_normalize
         self.lowe = lowe
         self.num_corres = num_corres
         self.num_final = num_final
@@ -228,6 +232,7 @@ class OGUPCR(Registrar):
                 raise ConfigError(f"parameter {name}: expected an integer ≥ 0, got {value!r}")
         choices = {
             "color_space": COLOR_SPACES,
+            "color_normalize": COLOR_NORMALIZE,
             "lowe": LOWE_MODES,
             "overlap_side": OVERLAP_SIDES,
             "ro_mode": RO_MODES,
@@ -309,6 +314,7 @@ class OGUPCR(Registrar):
             color_weight=float(self.color_weight),
             color_space=self.color_space,
             bins=int(self.color_bins),
+            color_normalize=self.color_normalize,
         )
 
     def register_frames(
