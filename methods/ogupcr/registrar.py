@@ -47,8 +47,9 @@ class OGUPCR(Registrar):
         voxel_size: descriptor length unit v (m); normals over ``normal_factor·v``, FPFH and colour
             histograms over ``feature_factor·v`` (≤ ``feature_max_nn`` neighbours).
         color_weight, color_space, color_bins: λ_c, ``lab`` | ``hsv``, bins per channel.
-        color_normalize: ``none`` (the raw colour space), ``image`` (channels standardised per image) or
-            ``local`` (standardised per neighbourhood: invariant to a view's gain and bias).
+        color_normalize: ``local`` (channels standardised per neighbourhood, so a view's gain and bias
+            barely move its histograms; docs/algorithms.md §6.2), ``image`` (per image) or ``none`` (the
+            raw colour space, as first written).
         lowe: ratio distance, ``cosine`` (the code) or ``euclidean`` (the paper).
         num_corres: k, matches kept per direction (2k in all; capped at the valid pixels).
         num_final: k_f; the 2k_f highest weights after RO form C_f.
@@ -113,7 +114,7 @@ class OGUPCR(Registrar):
         color_weight: float = 1.0,
         color_space: str = "lab",
         color_bins: int = 8,
-        color_normalize: str = "none",
+        color_normalize: str = "local",
         lowe: str = "cosine",
         num_corres: int = 2500,
         num_final: int = 200,

@@ -68,6 +68,7 @@ def test_presets_resolve_to_the_six_table_3_switch_sets() -> None:
         ("ro_mode", "serial"),
         ("seed_confidence", "degree"),
         ("color_space", "rgb"),
+        ("color_normalize", "global"),
         ("ro_ratio", 1.5),
         ("overlap_thr", 2.0),
         ("ro_reward", 0.5),
@@ -153,8 +154,8 @@ def test_cpu_and_cuda_agree() -> None:
     "options",
     [
         # Options that do not interact share a case, to keep the file fast.
-        {"lowe": "euclidean", "color_space": "hsv"},
-        {"ro_mode": "sequential", "seed_confidence": "eigenvector"},
+        {"lowe": "euclidean", "color_space": "hsv", "color_normalize": "image"},
+        {"ro_mode": "sequential", "seed_confidence": "eigenvector", "color_normalize": "none"},
         {"overlap_thr": None, "overlap_side": "symmetric"},
         {"overlap_tau": 0.0375, "overlap_side": "target"},  # @code
         {"color_weight": 0.0},

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from regbench.methods.ogupcr.descriptors import color_bins, rgb_to_hsv, rgb_to_lab
+from regbench.methods.ogupcr.descriptors import color_bins, color_histograms, rgb_to_hsv, rgb_to_lab
 from regbench.methods.ogupcr.matching import lowe_weights, top_k_both_ways
 from regbench.methods.ogupcr.overlap import overlap_ratio, random_overlap
 from regbench.methods.ogupcr.procrustes import randomized_procrustes, weighted_procrustes
@@ -251,3 +251,23 @@ def test_colour_conversions_at_known_colours() -> None:
     np.testing.assert_allclose(rgb_to_hsv(rgb), [[0, 0, 1], [0, 0, 0], [0, 1, 1]])
     # White sits on the a = b = 0 bin edge (rounding decides), so only black and red are pinned.
     assert color_bins(rgb, "lab", 8)[1:].tolist() == [[0, 4, 4], [4, 7, 6]]
+
+
+def test_normalised_colour_histograms_ignore_a_views_gain() -> None:
+    """Under I → g·I (no clipping) HSV's hue and saturation stay and V scales, so histograms over
+    standardised channels (per image or per neighbourhood) do not change, while raw ones do."""
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        pts = rng.uniform(0, 1, size=(400, 3))
+        rgb = rng.uniform(0.05, 0.6, size=(400, 3))
+        gain = float(np.exp(rng.uniform(0.2, 0.4)))
+
+        def hist(colors: np.ndarray, normalize: str) -> np.ndarray:
+            return color_histograms(pts, colors, 0.3, 30, "hsv", 8, 0.01, normalize)
+
+        for normalize in ("image", "local"):
+            np.testing.assert_allclose(hist(gain * rgb, normalize), hist(rgb, normalize), atol=1e-9)
+        assert not np.allclose(hist(gain * rgb, "none"), hist(rgb, "none"))
+        # Local standardisation bins every neighbourhood around its own mean: both halves of the range used.
+        local = hist(rgb, "local").reshape(400, 3, 8).sum(0)
+        assert np.all(local[:, :4].sum(1) > 0) and np.all(local[:, 4:].sum(1) > 0)
