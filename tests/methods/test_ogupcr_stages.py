@@ -262,7 +262,7 @@ def test_normalised_colour_histograms_ignore_a_views_gain() -> None:
         rgb = rng.uniform(0.05, 0.6, size=(400, 3))
         gain = float(np.exp(rng.uniform(0.2, 0.4)))
 
-        def hist(colors: np.ndarray, normalize: str) -> np.ndarray:
+        def hist(colors: np.ndarray, normalize: str, pts: np.ndarray = pts) -> np.ndarray:
             return color_histograms(pts, colors, 0.3, 30, "hsv", 8, 0.01, normalize)
 
         for normalize in ("image", "local"):
