@@ -7,7 +7,8 @@ not the seed's learned features.
 Both parts are computed directly on the back-projected valid pixels (no voxel grid, so no two pixels share a
 descriptor, which would make every Lowe ratio 1): normals over radius ``normal_factor · v`` oriented towards
 the camera, FPFH over ``feature_factor · v`` (Open3D), and over the same neighbourhood a 1/d-weighted
-histogram of the neighbours' colours, ``bins`` per channel in CIE-Lab or HSV.
+histogram of the neighbours' colours, ``bins`` per channel in CIE-Lab or HSV, optionally standardised per
+neighbourhood or per image first (:data:`COLOR_NORMALIZE`) so that a view's gain and bias do not move it.
 """
 
 from __future__ import annotations
