@@ -18,9 +18,9 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 COLOR_SPACES = ("lab", "hsv")
-#: Colour normalisation before binning: none (the raw space), per image, or per neighbourhood (each
+#: Colour normalisation before binning: raw (the colour space as it is), per image, or per neighbourhood (each
 #: neighbourhood's channels standardised, which removes any affine change that is locally constant).
-COLOR_NORMALIZE = ("none", "image", "local")
+COLOR_NORMALIZE = ("raw", "image", "local")
 #: Standardised values are binned over ±_Z_RANGE standard deviations.
 _Z_RANGE = 2.5
 
@@ -66,7 +66,7 @@ def _z_unit(z: np.ndarray) -> np.ndarray:
     return (z + _Z_RANGE) / (2 * _Z_RANGE)
 
 
-def color_bins(rgb: np.ndarray, space: str, bins: int, normalize: str = "none") -> np.ndarray:
+def color_bins(rgb: np.ndarray, space: str, bins: int, normalize: str = "raw") -> np.ndarray:
     """(N, 3) int bin index per channel, in 0..bins−1.
 
     ``normalize = "image"`` standardises each channel over the N colours first (mean 0, std 1, binned over
@@ -75,8 +75,8 @@ def color_bins(rgb: np.ndarray, space: str, bins: int, normalize: str = "none") 
     unit = color_unit(rgb, space)
     if normalize == "image":
         unit = _z_unit((unit - unit.mean(0)) / np.maximum(unit.std(0), 1e-6))
-    elif normalize != "none":
-        raise ValueError(f"color normalisation must be none or image here, got {normalize!r}")
+    elif normalize != "raw":
+        raise ValueError(f"color normalisation must be raw or image here, got {normalize!r}")
     return _binned(unit, bins)
 
 
@@ -88,7 +88,7 @@ def color_histograms(
     space: str,
     bins: int,
     floor: float,
-    normalize: str = "none",
+    normalize: str = "raw",
 ) -> np.ndarray:
     """(N, 3·bins) histograms of the neighbours' colours within ``radius`` (≤ ``max_nn`` nearest).
 
@@ -137,7 +137,7 @@ def pixel_descriptors(
     color_weight: float = 1.0,
     color_space: str = "lab",
     bins: int = 8,
-    color_normalize: str = "none",
+    color_normalize: str = "raw",
 ) -> np.ndarray:
     """Unit descriptors [FPFH/‖FPFH‖ ; λ_c · hist/‖hist‖] / ‖·‖ of every pixel (zeros where invalid).
 

@@ -48,7 +48,7 @@ class OGUPCR(Registrar):
             histograms over ``feature_factor·v`` (≤ ``feature_max_nn`` neighbours).
         color_weight, color_space, color_bins: λ_c, ``lab`` | ``hsv``, bins per channel.
         color_normalize: ``local`` (channels standardised per neighbourhood, so a view's gain and bias
-            barely move its histograms; docs/algorithms.md §6.2), ``image`` (per image) or ``none`` (the
+            barely move its histograms; docs/algorithms.md §6.2), ``image`` (per image) or ``raw`` (the
             raw colour space, as first written).
         lowe: ratio distance, ``cosine`` (the code) or ``euclidean`` (the paper).
         num_corres: k, matches kept per direction (2k in all; capped at the valid pixels).

@@ -155,7 +155,7 @@ def test_cpu_and_cuda_agree() -> None:
     [
         # Options that do not interact share a case, to keep the file fast.
         {"lowe": "euclidean", "color_space": "hsv", "color_normalize": "image"},
-        {"ro_mode": "sequential", "seed_confidence": "eigenvector", "color_normalize": "none"},
+        {"ro_mode": "sequential", "seed_confidence": "eigenvector", "color_normalize": "raw"},
         {"overlap_thr": None, "overlap_side": "symmetric"},
         {"overlap_tau": 0.0375, "overlap_side": "target"},  # @code
         {"color_weight": 0.0},

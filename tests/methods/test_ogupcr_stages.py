@@ -267,7 +267,7 @@ def test_normalised_colour_histograms_ignore_a_views_gain() -> None:
 
         for normalize in ("image", "local"):
             np.testing.assert_allclose(hist(gain * rgb, normalize), hist(rgb, normalize), atol=1e-9)
-        assert not np.allclose(hist(gain * rgb, "none"), hist(rgb, "none"))
+        assert not np.allclose(hist(gain * rgb, "raw"), hist(rgb, "raw"))
         # Local standardisation bins every neighbourhood around its own mean: both halves of the range used.
         local = hist(rgb, "local").reshape(400, 3, 8).sum(0)
         assert np.all(local[:, :4].sum(1) > 0) and np.all(local[:, 4:].sum(1) > 0)
