@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from regbench.errors import InvalidInputError
 
@@ -267,3 +268,14 @@ class Normalizer:
         """Inverse of :meth:`transform`: t = s t' + c − R c."""
         R, t = T_norm[:3, :3], T_norm[:3, 3]
         return make_transform(R, self.scale * t + self.center - R @ self.center)
+
+
+def nn_tree(points: np.ndarray) -> cKDTree:
+    """A k-d tree over (N, 3) points for exact nearest-neighbour queries.
+
+    Sliding-midpoint splits (``balanced_tree=False``) rather than scipy's default median splits: on scans and
+    rendered frames (clustered, surface-like points) queries run 2–3× faster, most of all for queries far
+    from the cloud (a wrong estimate), where median splits made one chamfer of a 77k-point ToF frame take
+    2.4 s against 1.0 s (measured, one core). The answers are the same: the search is exact either way.
+    """
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)

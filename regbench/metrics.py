@@ -14,7 +14,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial import cKDTree
 
-from regbench.geometry import invert, rotation_error_deg, transform_points, translation_error
+from regbench.geometry import invert, nn_tree, rotation_error_deg, transform_points, translation_error
 from regbench.rgbd import RGBDFrame
 from regbench.types import MetricValue, Pair
 
@@ -119,8 +119,8 @@ def chamfer(source_points: np.ndarray, target_points: np.ndarray, T: np.ndarray)
     ½ · (mean_{p} min_q ‖Tp − q‖ + mean_{q} min_p ‖Tp − q‖).
     """
     moved = transform_points(T, source_points)
-    d_st, _ = cKDTree(target_points).query(moved, k=1, workers=-1)
-    d_ts, _ = cKDTree(moved).query(target_points, k=1, workers=-1)
+    d_st, _ = nn_tree(target_points).query(moved, k=1, workers=-1)
+    d_ts, _ = nn_tree(moved).query(target_points, k=1, workers=-1)
     return float(0.5 * (d_st.mean() + d_ts.mean()))
 
 
@@ -130,7 +130,7 @@ def _mean_sq_nn(queries: np.ndarray, reference: np.ndarray) -> float:
     k-d tree over thousands of identical points degrades to a linear scan."""
     ref = np.unique(reference, axis=0)
     uq, counts = np.unique(queries, axis=0, return_counts=True)
-    d, _ = cKDTree(ref).query(uq, k=1, workers=-1)
+    d, _ = nn_tree(ref).query(uq, k=1, workers=-1)
     return float(np.sum(counts * d * d))
 
 
@@ -171,7 +171,7 @@ def hit_rate_and_inlier_rmse(
     Returns ``(fitness, inlier_rmse)``: the fraction of the (N,3) source points whose transformed position
     has a target neighbour within ``tau`` metres, and the RMS of those neighbour distances (0 when none).
     """
-    tree = tree if tree is not None else cKDTree(target_points)
+    tree = tree if tree is not None else nn_tree(target_points)
     d, _ = tree.query(transform_points(T, source_points), k=1, distance_upper_bound=tau, workers=-1)
     inliers = np.isfinite(d) & (d <= tau)
     n = int(inliers.sum())
@@ -240,7 +240,7 @@ def compute_metrics(pair: Pair, T_est: np.ndarray, *, taus: Sequence[float]) -> 
             add("chamfer_urr", cd)
             add("chamfer_urr_x1e3", 1e3 * cd)
     add("chamfer_m", chamfer(src, tgt, T_est))
-    tree = cKDTree(tgt)
+    tree = nn_tree(tgt)
     for tau in taus:
         fitness, rmse = hit_rate_and_inlier_rmse(src, tgt, T_est, float(tau), tree=tree)
         add("hit_rate", fitness, float(tau))

@@ -20,13 +20,13 @@ from dataclasses import dataclass, fields
 from typing import Any, Literal
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from regbench.errors import ConfigError
 from regbench.geometry import (
     axis_angle_rotation,
     invert,
     make_transform,
+    nn_tree,
     random_unit_vector,
     rotation_about_point,
     transform_points,
@@ -349,7 +349,7 @@ def measure_overlap(pair: Pair) -> float:
     tgt = pair.target.points
     if len(src) == 0 or len(tgt) < 2:
         return 0.0
-    tree = cKDTree(tgt)
+    tree = nn_tree(tgt)
     spacing = float(np.median(tree.query(tgt, k=2)[0][:, 1]))
     dist, _ = tree.query(src, k=1)
     return float(np.mean(dist <= 2.0 * spacing))

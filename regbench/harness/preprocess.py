@@ -27,10 +27,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from regbench.errors import ConfigError
-from regbench.geometry import transform_points
+from regbench.geometry import nn_tree, transform_points
 from regbench.suggest import did_you_mean
 from regbench.types import Pair, PointCloud
 
@@ -46,7 +45,7 @@ def statistical_outlier_removal(
     if len(cloud) == 0:
         return cloud
     k = min(int(nb_neighbors), len(cloud))
-    d, _ = cKDTree(cloud.points).query(cloud.points, k=k, workers=-1)
+    d, _ = nn_tree(cloud.points).query(cloud.points, k=k, workers=-1)
     mean = np.asarray(d).reshape(len(cloud), -1).mean(axis=1)
     # Open3D uses the sample standard deviation (n − 1) of the per-point means.
     limit = mean.mean() + std_ratio * (mean.std(ddof=1) if len(mean) > 1 else 0.0)
@@ -57,7 +56,7 @@ def radius_outlier_removal(cloud: PointCloud, *, nb_points: int = 16, radius: fl
     """Keep points with at least ``nb_points`` other points within ``radius`` metres (as Open3D counts)."""
     if len(cloud) == 0:
         return cloud
-    counts = cKDTree(cloud.points).query_ball_point(cloud.points, r=radius, return_length=True, workers=-1)
+    counts = nn_tree(cloud.points).query_ball_point(cloud.points, r=radius, return_length=True, workers=-1)
     return cloud.subset(np.flatnonzero(np.asarray(counts) - 1 >= nb_points))  # the count includes the point
 
 
@@ -112,7 +111,7 @@ def estimate_normals(cloud: PointCloud, *, k: int = 30, orient: str = "sensor") 
         raise ConfigError(f"normals: orient must be sensor, +z or none, got {orient!r}")
     if len(cloud) < 3:
         return cloud
-    _, idx = cKDTree(cloud.points).query(cloud.points, k=min(int(k), len(cloud)), workers=-1)
+    _, idx = nn_tree(cloud.points).query(cloud.points, k=min(int(k), len(cloud)), workers=-1)
     nbrs = cloud.points[idx]
     centred = nbrs - nbrs.mean(axis=1, keepdims=True)
     _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
