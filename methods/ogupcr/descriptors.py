@@ -114,9 +114,10 @@ def color_histograms(
         b = _binned(_z_unit(z[found]), bins)
     else:
         b = color_bins(rgb, space, bins, normalize)[nbr[found]]
-    hist = np.zeros(n * 3 * bins)
-    for c in range(3):
-        np.add.at(hist, rows * 3 * bins + c * bins + b[:, c], w)
+    # bincount rather than np.add.at (an order of magnitude slower); each bin still sums its neighbours in
+    # the same order, so the histograms are bit-identical.
+    flat = rows[:, None] * (3 * bins) + np.arange(3) * bins + b
+    hist = np.bincount(flat.ravel(), weights=np.repeat(w, 3), minlength=n * 3 * bins)
     return hist.reshape(n, 3 * bins)
 
 

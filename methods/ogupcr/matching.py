@@ -10,12 +10,55 @@ import torch
 LOWE_MODES = ("cosine", "euclidean")
 
 
-def _top2(sim: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Best index, best and second-best value of ``sim`` along ``dim``. Two max passes: topk(2) is several
-    times slower on wide CPU rows. Overwrites the best entries of ``sim``."""
-    best, idx = sim.max(dim)
-    sim.scatter_(dim, idx.unsqueeze(dim), -3.0)  # below any cosine
-    return idx, best, sim.max(dim).values
+#: Below any cosine of unit vectors: the value of padding and of removed entries.
+_LOW = -3.0
+#: Entries per group of the two-level top-2 below.
+_GROUP = 64
+
+
+def _first_max(x: torch.Tensor, best: torch.Tensor, dim: int) -> torch.Tensor:
+    """Index of the first entry of ``x`` along ``dim`` equal to ``best`` (argmax returns the first)."""
+    return (x == best.unsqueeze(dim)).to(torch.uint8).argmax(dim)
+
+
+def _top2_rows(sim: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Best column index, best and second-best value of every row of an (R, C) tile.
+
+    Two levels, because max-with-indices and topk are several times slower than a value-only ``amax`` on
+    wide CPU rows: the maxima of groups of :data:`_GROUP` columns, the winning group (the first that holds
+    the row's best), then the index and the runner-up inside it; the second-best value is the larger of the
+    runner-up inside the winning group and the second-largest group maximum. Exact, ties included (a tied
+    best gives second = best and the first column holding it)."""
+    R, C = sim.shape
+    if C % _GROUP:
+        sim = torch.nn.functional.pad(sim, (0, _GROUP - C % _GROUP), value=_LOW)
+    groups = sim.view(R, -1, _GROUP)  # (R, G, group)
+    gmax = groups.amax(2)  # (R, G)
+    best = gmax.amax(1)
+    g = _first_max(gmax, best, 1)
+    inside = groups[torch.arange(R, device=sim.device), g]  # (R, group)
+    second = inside.topk(2, 1).values[:, 1]
+    if gmax.shape[1] > 1:
+        second = torch.maximum(second, gmax.topk(2, 1).values[:, 1])
+    return g * _GROUP + _first_max(inside, best, 1), best, second
+
+
+def _top2_cols(sim: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Best row index, best and second-best value of every column of an (R, C) tile: as
+    :func:`_top2_rows`, grouping rows, so that nothing is transposed (a transposed copy of the tile cost
+    more than the reductions)."""
+    R, C = sim.shape
+    if R % _GROUP:
+        sim = torch.nn.functional.pad(sim, (0, 0, 0, _GROUP - R % _GROUP), value=_LOW)
+    groups = sim.view(-1, _GROUP, C)  # (G, group, C)
+    gmax = groups.amax(1)  # (G, C)
+    best = gmax.amax(0)
+    g = _first_max(gmax, best, 0)
+    inside = groups[g, :, torch.arange(C, device=sim.device)]  # (C, group)
+    second = inside.topk(2, 1).values[:, 1]
+    if gmax.shape[0] > 1:
+        second = torch.maximum(second, gmax.topk(2, 0).values[1])
+    return g * _GROUP + _first_max(inside, best, 1), best, second
 
 
 def _ratio_weights(best: torch.Tensor, second: torch.Tensor, mode: str) -> torch.Tensor:
@@ -66,7 +109,7 @@ def lowe_weights(
         raise ValueError(f"lowe mode must be one of {LOWE_MODES}, got {mode!r}")
 
     def empty(n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        low = torch.full((n,), -3.0, dtype=fa.dtype, device=fa.device)  # below any cosine
+        low = torch.full((n,), _LOW, dtype=fa.dtype, device=fa.device)
         return torch.zeros(n, dtype=torch.int64, device=fa.device), low, low.clone()
 
     rows = empty(fa.shape[0])
@@ -76,13 +119,12 @@ def lowe_weights(
         row = empty(a.shape[0])
         for j in range(0, fb.shape[0], block):
             sim = a @ fb[j : j + block].T
-            # Reductions along contiguous rows only: a max over dim 0 is several times slower on the CPU.
-            cidx, cbest, csecond = _top2(sim.T.contiguous(), 1)
+            cidx, cbest, csecond = _top2_cols(sim)
             c = slice(j, j + sim.shape[1])
             merged = _merge((cols[0][c], cols[1][c], cols[2][c]), (cidx + i, cbest, csecond))
             for running, value in zip(cols, merged, strict=True):
                 running[c] = value
-            ridx, rbest, rsecond = _top2(sim, 1)
+            ridx, rbest, rsecond = _top2_rows(sim)
             row = _merge(row, (ridx + j, rbest, rsecond))
         for running, value in zip(rows, row, strict=True):
             running[i : i + a.shape[0]] = value

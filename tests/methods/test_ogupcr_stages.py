@@ -125,6 +125,20 @@ def test_lowe_weights_ties_across_tiles_keep_the_first_index() -> None:
     assert (i[:5] == 10).all() and (w[:5] == 0).all()
 
 
+def test_lowe_weights_ties_inside_a_tile_keep_the_first_index_both_ways() -> None:
+    # Equal descriptors in different column groups of one tile (rows 3 and 150 of b; rows 7 and 130 of a):
+    # the first index wins and the weight is 0, in both directions.
+    rng = np.random.default_rng(6)
+    a, b = _unit(rng.normal(size=(200, 4))), _unit(rng.normal(size=(180, 4)))
+    b[150] = b[3]
+    a[:4] = _unit(b[3] + 1e-3 * rng.normal(size=(4, 4)))
+    a[130] = a[7]
+    b[:3] = _unit(a[7] + 1e-3 * rng.normal(size=(3, 4)))
+    i, w, j, v = lowe_weights(torch.from_numpy(a), torch.from_numpy(b), block=1024)
+    assert (i[:4] == 3).all() and (w[:4] == 0).all()
+    assert (j[:3] == 7).all() and (v[:3] == 0).all()
+
+
 def test_top_k_both_ways_counts_validity_and_duplicates() -> None:
     rng = np.random.default_rng(4)
     fp, fq = _unit(rng.normal(size=(120, 6))), _unit(rng.normal(size=(100, 6)))
