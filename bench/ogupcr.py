@@ -34,6 +34,7 @@ from PIL import Image
 
 from regbench.geometry import rotation_error_deg
 from regbench.harness.specs import resolve
+from regbench.harness.threads import apply_threads
 from regbench.rgbd import RGBDFrame, relative_pose
 
 FOLDER = "3dmatch-rgbd-sun3d-studyroom-nvblox"
@@ -72,8 +73,8 @@ def main() -> int:
     if not root.exists():
         print(f"bench/ogupcr.py: the SUN3D frames are not present at {root} (set REGBENCH_SHARED_DATA)")
         return 1
-    torch.set_num_threads(args.threads)
     reg = resolve(f"og-upcr@{args.preset}").build()
+    apply_threads(args.threads)  # torch, Open3D (FPFH), BLAS/OpenMP pools (all loaded by now), as a run does
     reg.image_size = args.size
     if args.grpa_iterations is not None:
         reg.grpa_iterations = args.grpa_iterations

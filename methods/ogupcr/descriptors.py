@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 import open3d as o3d
-from scipy.spatial import cKDTree
+
+from regbench.geometry import nn_tree
 
 COLOR_SPACES = ("lab", "hsv")
 #: Colour normalisation before binning: raw (the colour space as it is), per image, or per neighbourhood (each
@@ -99,7 +100,7 @@ def color_histograms(
     if normalize not in COLOR_NORMALIZE:
         raise ValueError(f"color normalisation must be one of {COLOR_NORMALIZE}, got {normalize!r}")
     n = len(points)
-    dist, nbr = cKDTree(points).query(points, k=min(max_nn, n), distance_upper_bound=radius)
+    dist, nbr = nn_tree(points).query(points, k=min(max_nn, n), distance_upper_bound=radius)
     dist, nbr = dist.reshape(n, -1), nbr.reshape(n, -1)
     found = nbr < n
     rows = np.broadcast_to(np.arange(n)[:, None], nbr.shape)[found]
