@@ -7,11 +7,14 @@ coordinates. Twists are ordered rotation first, ``ξ = (ω, v)``, as in PointNet
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from regbench.errors import InvalidInputError
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 #: Below this rotation angle (radians) the sinc-like coefficients use their Taylor expansions.
 _SMALL_ANGLE = 1e-4
@@ -278,4 +281,6 @@ def nn_tree(points: np.ndarray) -> cKDTree:
     from the cloud (a wrong estimate), where median splits made one chamfer of a 77k-point ToF frame take
     2.4 s against 1.0 s (measured, one core). The answers are the same: the search is exact either way.
     """
+    from scipy.spatial import cKDTree  # here: `import regbench.geometry` stays light (scipy.spatial ~0.5 s)
+
     return cKDTree(points, balanced_tree=False, compact_nodes=False)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
+from regbench.methods._gs.adam import Adam
 from regbench.methods._gs.gaussians import Gaussians, from_rgbd
 from regbench.methods._gs.raster import RasterSettings, Render, rasterize
 from regbench.methods._lk.se3 import se3_exp
@@ -155,13 +156,7 @@ def refine_pose(
     v = torch.zeros(3, dtype=torch.float64, device=device, requires_grad=True)
     n_photo = rgb_p.shape[-1] if per_channel else 1
     photo = [torch.zeros(n_photo, dtype=dtype, device=device, requires_grad=True) for _ in range(4)]
-    optimiser = torch.optim.Adam(
-        [
-            {"params": [omega], "lr": lr_rot},
-            {"params": [v], "lr": lr_trans},
-            {"params": photo, "lr": lr_photo},
-        ]
-    )
+    optimiser = Adam([([omega], lr_rot), ([v], lr_trans), (photo, lr_photo)])
 
     masks: list[torch.Tensor | None] = [None, None]
 

@@ -421,3 +421,32 @@ def test_cuda_matches_cpu() -> None:
     rgb_p, depth_p, rgb_q, depth_q = (x.cuda().float() for x in _scene())
     res = refine_pose(rgb_p, depth_p, rgb_q, depth_q, RK, torch.tensor(T_TRUE), iterations=3)
     assert res.T.is_cuda and res.T.dtype == torch.float64
+
+
+def test_grpa_adam_follows_torch_adam() -> None:
+    """GRPA's own Adam (no torch.optim: its first use imports torch._dynamo, seconds per process) takes
+    the steps torch.optim.Adam takes, over parameter groups with their own learning rates."""
+    from regbench.methods._gs.adam import Adam
+
+    target = torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64)
+
+    def run(make):
+        a = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+        b = torch.ones(2, dtype=torch.float64, requires_grad=True)
+        opt = make(a, b)
+        for _ in range(30):
+            opt.zero_grad()
+            loss = ((a - target) ** 2).sum() + (b**4).sum() + (a[0] * b[1]).sin()
+            loss.backward()
+            opt.step()
+        return torch.cat((a, b)).detach()
+
+    ours = run(lambda a, b: Adam([([a], 1e-2), ([b], 3e-2)]))
+    for foreach in (False, True):
+        theirs = run(
+            lambda a, b, f=foreach: torch.optim.Adam(
+                [{"params": [a], "lr": 1e-2}, {"params": [b], "lr": 3e-2}], foreach=f
+            )
+        )
+        torch.testing.assert_close(ours, theirs, rtol=1e-12, atol=1e-14)
+    assert not torch.equal(ours, torch.cat((torch.zeros(3), torch.ones(2))).double())  # it moved

@@ -1,0 +1,52 @@
+"""A minimal Adam for GRPA's ten parameters, the update of ``torch.optim.Adam`` (default betas and ε).
+
+Why not ``torch.optim.Adam``: in torch 2.13 the first optimiser constructed in a process imports
+``torch._dynamo`` (its ``__init__`` is wrapped by ``torch._disable_dynamo``), 3–5 s of one core that every
+fresh regbench process running og-upcr paid on its first pair. The arithmetic below is PyTorch's
+single-tensor path, in its order of operations, so the iterates agree to rounding
+(tests/methods/test_gs_raster.py checks it against ``torch.optim.Adam``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+
+class Adam:
+    """Adam over parameter groups ``[(tensors, lr), …]``; β = (0.9, 0.999), ε = 1e-8, no weight decay."""
+
+    def __init__(
+        self,
+        groups: Sequence[tuple[Sequence[torch.Tensor], float]],
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        self.groups = [(list(params), float(lr)) for params, lr in groups]
+        self.beta1, self.beta2 = betas
+        self.eps = eps
+        self.steps = 0
+        self._m = {id(p): torch.zeros_like(p) for params, _ in self.groups for p in params}
+        self._v = {id(p): torch.zeros_like(p) for params, _ in self.groups for p in params}
+
+    def zero_grad(self) -> None:
+        for params, _ in self.groups:
+            for p in params:
+                p.grad = None
+
+    @torch.no_grad()
+    def step(self) -> None:
+        """One update of every parameter that has a gradient."""
+        self.steps += 1
+        correction1 = 1 - self.beta1**self.steps
+        correction2_sqrt = (1 - self.beta2**self.steps) ** 0.5
+        for params, lr in self.groups:
+            for p in params:
+                if p.grad is None:
+                    continue
+                m, v = self._m[id(p)], self._v[id(p)]
+                m.lerp_(p.grad, 1 - self.beta1)
+                v.mul_(self.beta2).addcmul_(p.grad, p.grad, value=1 - self.beta2)
+                denom = (v.sqrt() / correction2_sqrt).add_(self.eps)
+                p.addcdiv_(m, denom, value=-lr / correction1)
