@@ -242,27 +242,40 @@ def splat_pairs(
     means = g.means if T is None else g.means @ T[:3, :3].transpose(0, 1) + T[:3, 3]
     proj = project(means, g.radii, K, s)
     pu, pv, in_window = window_grid(proj.uv, proj.radius, proj.valid, H, W)
-    # Per-Gaussian terms of α, depth and colour in one (N, 7 + C) table: each pair needs a single gather.
-    table = torch.cat((proj.uv, proj.conic, g.opacities[:, None], proj.z[:, None], g.colors), 1)
+    # Per-Gaussian terms: the pose-dependent ones (u, v, A, B, C, z) in one (N, 6) table and the rest
+    # (opacity, colour) in another, so that each pair needs one gather from each and the backward pass
+    # scatters only into what the pose moves (index_add over 6 columns rather than 7 + C).
+    geometry = torch.cat((proj.uv, proj.conic, proj.z[:, None]), 1)
+    appearance = torch.cat((g.opacities[:, None], g.colors), 1)
     with torch.no_grad():
         # The α ≥ alpha_min cut is a discrete choice: decide it on the dense (N, S) window grid (broadcasts,
         # no gathers) and without an autograd graph.
         alpha_grid = _alpha(
-            table.detach()[:, None, :6], pu.to(means.dtype), pv.to(means.dtype), s.alpha_max, s.exact_ewa
+            geometry.detach()[:, None, :5],
+            appearance.detach()[:, None, 0],
+            pu.to(means.dtype),
+            pv.to(means.dtype),
+            s.alpha_max,
+            s.exact_ewa,
         )
-        point, pixel = _select(pu, pv, in_window & (alpha_grid >= s.alpha_min), W)
+        keep = in_window & (alpha_grid >= s.alpha_min)
         del alpha_grid
+        flat = keep.reshape(-1).nonzero()[:, 0]
+        point = torch.div(flat, keep.shape[1], rounding_mode="floor")
+        pixel = (pv * W + pu).reshape(-1)[flat]
         order, _, rank = sort_pairs(point, pixel, proj.z)
-        point, pixel = point[order], pixel[order]
-        pair_u = (pixel % W).to(means.dtype)
-        pair_v = torch.div(pixel, W, rounding_mode="floor").to(means.dtype)
+        flat, point, pixel = flat[order], point[order], pixel[order]
+        # The pair's pixel coordinates straight from the grid (cheaper than pixel % W and pixel // W).
+        pair_u = pu.reshape(-1)[flat].to(means.dtype)
+        pair_v = pv.reshape(-1)[flat].to(means.dtype)
         # Index of each pair's segment start, for the per-pixel offset of the cumulative sum below.
         seg_start = torch.arange(rank.shape[0], device=rank.device) - rank
     n_pairs = int(point.shape[0])
     # Differentiable α only for the kept pairs, already in (pixel, depth) order. index_select rather than
     # advanced indexing: its backward is an index_add, not a sorting index_put.
-    rows = table.index_select(0, point)
-    alpha = _alpha(rows[:, :6], pair_u, pair_v, s.alpha_max, s.exact_ewa)
+    rows = geometry.index_select(0, point)
+    looks = appearance.index_select(0, point)
+    alpha = _alpha(rows[:, :5], looks[:, 0], pair_u, pair_v, s.alpha_max, s.exact_ewa)
 
     # Segmented exclusive cumsum of log(1 − α). Done in float64: the running sum over ~10⁶ pairs reaches
     # ~10⁶ in magnitude, where float32 would lose the per-pixel differences.
@@ -274,20 +287,26 @@ def splat_pairs(
     # A 0/1 factor instead of a selection: the pairs past the stop are few, a gather would cost more.
     alive = ((inclusive - seg_offset).detach() >= math.log(s.t_min)).to(alpha.dtype)
     weight = torch.exp(exclusive - seg_offset).to(alpha.dtype) * alpha * alive
-    return Pairs(point, pixel, weight, alive.bool(), rows[:, 6], rows[:, 7:], n_pairs)
+    return Pairs(point, pixel, weight, alive.bool(), rows[:, 5], looks[:, 1:], n_pairs)
 
 
 def _alpha(
-    terms: torch.Tensor, pu: torch.Tensor, pv: torch.Tensor, alpha_max: float, general: bool = True
+    terms: torch.Tensor,
+    opacity: torch.Tensor,
+    pu: torch.Tensor,
+    pv: torch.Tensor,
+    alpha_max: float,
+    general: bool = True,
 ) -> torch.Tensor:
-    """α = min(alpha_max, o exp(−½ dᵀ conic d)) of (..., 6) rows (u, v, A, B, C, o) at pixels (pu, pv).
+    """α = min(alpha_max, o exp(−½ dᵀ conic d)) of (..., 5) rows (u, v, A, B, C) with opacities (...) at
+    pixels (pu, pv).
 
     ``general=False`` asserts an isotropic conic (B = 0, C = A), as :func:`project` builds without exact
     EWA: the power is then −½ A ‖d‖², a third fewer per-pair ops forward and backward."""
-    u, v, A, B, C, o = terms.unbind(-1)
+    u, v, A, B, C = terms.unbind(-1)
     du, dv = pu - u, pv - v
     power = A * du * du + 2 * B * du * dv + C * dv * dv if general else A * (du * du + dv * dv)
-    return torch.clamp(o * torch.exp(-0.5 * power), max=alpha_max)
+    return torch.clamp(opacity * torch.exp(-0.5 * power), max=alpha_max)
 
 
 def rasterize(
