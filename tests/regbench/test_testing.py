@@ -62,19 +62,27 @@ class NumpyICP(Registrar):
         return Result(T=T, converged=done, iterations=iterations)
 
 
-class Transposed(NumpyICP):
+class QuickICP(NumpyICP):
+    """NumpyICP stopped after 10 iterations: the base of the toys whose breakage is a contract one (output,
+    mutation, errors), which no accuracy check needs to see; a fifth of the cost of the full toy."""
+
+    def __init__(self, *, max_iteration: int = 10, tol: float = 1e-10) -> None:
+        super().__init__(max_iteration=max_iteration, tol=tol)
+
+
+class Transposed(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         r = super().register(source, target, init=init, rng=rng)
         return Result(T=r.T.T.copy())
 
 
-class Reflection(NumpyICP):
+class Reflection(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         r = super().register(source, target, init=init, rng=rng)
         return Result(T=r.T @ np.diag([1.0, 1.0, -1.0, 1.0]))
 
 
-class MutatesSource(NumpyICP):
+class MutatesSource(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         r = super().register(source, target, init=init, rng=rng)
         source.points.setflags(write=True)  # PointCloud owns its arrays, so this is allowed…
@@ -82,14 +90,14 @@ class MutatesSource(NumpyICP):
         return r
 
 
-class MutatesInit(NumpyICP):
+class MutatesInit(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         r = super().register(source, target, init=init, rng=rng)
         init[:] = r.T  # "returns after modifying init in place"
         return r
 
 
-class MutatesParams(NumpyICP):
+class MutatesParams(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         self.max_iteration += 1
         return super().register(source, target, init=init, rng=rng)
@@ -103,7 +111,7 @@ class Nondeterministic(NumpyICP):
         return Result(T=T)
 
 
-class NaNOutput(NumpyICP):
+class NaNOutput(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         r = super().register(source, target, init=init, rng=rng)
         T = r.T.copy()
@@ -111,7 +119,7 @@ class NaNOutput(NumpyICP):
         return Result(T=T)
 
 
-class Float32Output(NumpyICP):
+class Float32Output(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         r = super().register(source, target, init=init, rng=rng)
         return Result(T=r.T.astype(np.float32))
@@ -124,14 +132,14 @@ class AcceptsEmpty(NumpyICP):
         return super().register(source, target, init=init, rng=rng)
 
 
-class WrongErrorType(NumpyICP):
+class WrongErrorType(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         if len(source) < 3 or len(target) < 3:
             raise RuntimeError("too few points")
         return super().register(source, target, init=init, rng=rng)
 
 
-class UnnamedRole(NumpyICP):
+class UnnamedRole(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         try:
             require_registrable(source, "source")
@@ -156,7 +164,7 @@ class RenamedParam(NumpyICP):
         self.tol = tol * 2  # not stored verbatim
 
 
-class ReturnsMatrix(NumpyICP):
+class ReturnsMatrix(QuickICP):
     def register(self, source, target, *, init, rng):  # type: ignore[no-untyped-def]
         return super().register(source, target, init=init, rng=rng).T
 
