@@ -31,7 +31,7 @@ from regbench.geometry import Normalizer, invert, make_transform, nearest_rotati
 from regbench.methods._lk.checkpoints import Weights, load_into, read_weights, write_weights
 from regbench.methods._lk.iclk import ICResult, analytic_jacobian, inverse_compositional, numerical_jacobian
 from regbench.methods._lk.pointnet import PointNet
-from regbench.methods._torch import device_type, require_available
+from regbench.methods._torch import TorchDevice, device_type
 from regbench.registrar import Preset, Registrar, RegistrarInfo, TrainingDefaults, require_registrable
 from regbench.types import Pair, PointCloud, Result
 
@@ -99,7 +99,7 @@ Diagnostics: iterations, residual (‖r‖ at the last evaluation), weights_form
 12 hex digits, or "random")."""
 
 
-class ICLKRegistrar(Registrar):
+class ICLKRegistrar(TorchDevice, Registrar):
     """Base class: a PointNet encoder and the IC loop, with resampling, normalisation and training hooks.
 
     Params and diagnostics: see :data:`PARAMS_DOC`.
@@ -207,15 +207,9 @@ class ICLKRegistrar(Registrar):
         """Module keys a public (encoder-only) file may leave out."""
         return ("delta",)
 
-    def _device(self) -> torch.device:
-        return torch.device(self.device if self.device is not None else self._setup_device)
-
     def setup(self, device: str = "cpu") -> None:
         """Build the model, load the weights (or the seeded random init), move it to the device, eval mode."""
-        device_type(device)
-        self._setup_device = device
-        target = self._device()
-        require_available(target)
+        target = self._use_setup_device(device)
         torch.manual_seed(self.weights_seed)
         model = self.new_model()
         if self.weights == "random":

@@ -31,7 +31,7 @@ import torch
 
 from regbench.errors import ConfigError
 from regbench.geometry import Normalizer, as_rigid_transform, make_transform, transform_points
-from regbench.methods._torch import device_type, require_available
+from regbench.methods._torch import TorchDevice, device_type, require_available
 from regbench.methods.cpd.mstep import Similarity
 from regbench.methods.cpd.solver import EMSettings, Stage, exact_schedule, fast_schedule
 from regbench.registrar import Registrar, RegistrarInfo, require_positive, require_registrable
@@ -79,7 +79,7 @@ def denormalize_similarity(T: Similarity, norm: Normalizer) -> tuple[np.ndarray,
     return T.R, t, T.s
 
 
-class RigidCPD(Registrar):
+class RigidCPD(TorchDevice, Registrar):
     """Rigid (optionally similarity) Coherent Point Drift, Myronenko & Song (TPAMI 2010).
 
     Args:
@@ -159,12 +159,7 @@ class RigidCPD(Registrar):
 
     def setup(self, device: str = "cpu") -> None:
         """Remember ``device`` for runs with ``device=None``; fail early if it is not available."""
-        device_type(device)
-        self._setup_device = device
-        require_available(self._device())
-
-    def _device(self) -> torch.device:
-        return torch.device(self.device if self.device is not None else self._setup_device)
+        self._use_setup_device(device)
 
     def register(
         self, source: PointCloud, target: PointCloud, *, init: np.ndarray, rng: np.random.Generator

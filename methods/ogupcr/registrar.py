@@ -16,7 +16,7 @@ import torch
 
 from regbench.errors import ConfigError, InvalidInputError
 from regbench.methods._gs.refine import refine_pose
-from regbench.methods._torch import device_type, require_available
+from regbench.methods._torch import TorchDevice, device_type, require_available
 from regbench.methods.ogupcr.descriptors import COLOR_NORMALIZE, COLOR_SPACES, pixel_descriptors
 from regbench.methods.ogupcr.matching import LOWE_MODES, top_k_both_ways
 from regbench.methods.ogupcr.overlap import OVERLAP_SIDES, RO_MODES, random_overlap
@@ -33,7 +33,7 @@ def _switches(ro: bool, gl: bool, grpa: bool) -> dict[str, bool]:
     return {"ro": ro, "gl": gl, "grpa": grpa}
 
 
-class OGUPCR(Registrar):
+class OGUPCR(TorchDevice, Registrar):
     """OG-UPCR (ICCV 2025) on two RGB-D frames, with **hand-crafted** descriptors (FPFH + colour histogram).
 
     The paper's learned PointMBF backbone is replaced by training-free FPFH ‖ colour descriptors, so this
@@ -253,12 +253,7 @@ class OGUPCR(Registrar):
 
     def setup(self, device: str = "cpu") -> None:
         """Remember ``device`` for runs with ``device=None``; fail early if it is not available."""
-        device_type(device)
-        self._setup_device = device
-        require_available(self._device())
-
-    def _device(self) -> torch.device:
-        return torch.device(self.device if self.device is not None else self._setup_device)
+        self._use_setup_device(device)
 
     # -- registration -----------------------------------------------------------------------------------
 
