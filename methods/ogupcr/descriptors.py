@@ -90,6 +90,7 @@ def color_histograms(
     bins: int,
     floor: float,
     normalize: str = "raw",
+    workers: int = 1,
 ) -> np.ndarray:
     """(N, 3·bins) histograms of the neighbours' colours within ``radius`` (≤ ``max_nn`` nearest).
 
@@ -100,7 +101,7 @@ def color_histograms(
     if normalize not in COLOR_NORMALIZE:
         raise ValueError(f"color normalisation must be one of {COLOR_NORMALIZE}, got {normalize!r}")
     n = len(points)
-    dist, nbr = nn_tree(points).query(points, k=min(max_nn, n), distance_upper_bound=radius)
+    dist, nbr = nn_tree(points).query(points, k=min(max_nn, n), distance_upper_bound=radius, workers=workers)
     dist, nbr = dist.reshape(n, -1), nbr.reshape(n, -1)
     found = nbr < n
     rows = np.broadcast_to(np.arange(n)[:, None], nbr.shape)[found]
@@ -139,7 +140,8 @@ def pixel_descriptors(
     color_weight: float = 1.0,
     color_space: str = "lab",
     bins: int = 8,
-    color_normalize: str = "raw",
+    color_normalize: str = "local",
+    workers: int = 1,
 ) -> np.ndarray:
     """Unit descriptors [FPFH/‖FPFH‖ ; λ_c · hist/‖hist‖] / ‖·‖ of every pixel (zeros where invalid).
 
@@ -148,7 +150,9 @@ def pixel_descriptors(
             valid: (N,) bool, depth > 0.
         voxel: the length unit v (m); normals over ``normal_factor · v``, FPFH and colours over
             ``feature_factor · v``.
-        color_weight: λ_c (0 drops colour). color_normalize: see :data:`COLOR_NORMALIZE`.
+        color_weight: λ_c (0 drops colour). color_normalize: see :data:`COLOR_NORMALIZE` (default ``local``,
+            the registrar's).
+        workers: threads of the colour neighbourhoods' k-d tree queries (FPFH runs on Open3D's pool).
 
     Returns:
         (N, 33 + 3·bins) float32.
@@ -173,6 +177,7 @@ def pixel_descriptors(
             bins,
             0.5 * voxel,
             color_normalize,
+            workers,
         )
         parts.append(color_weight * _unit_rows(hist))
     desc = np.zeros((len(points), sum(p.shape[1] for p in parts)), dtype=np.float32)

@@ -313,6 +313,7 @@ class OGUPCR(TorchDevice, Registrar):
             color_space=self.color_space,
             bins=int(self.color_bins),
             color_normalize=self.color_normalize,
+            workers=torch.get_num_threads(),  # the run's --threads, as torch and Open3D have it
         )
 
     def register_frames(
