@@ -195,11 +195,18 @@ def sort_pairs(
         key = key.to(torch.int32)
     order = torch.sort(key).indices
     pixel_sorted = pixel[order]
+    first, rank = _segments(pixel_sorted)
+    return order, first, rank
+
+
+def _segments(pixel_sorted: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """For (M,) pixel indices in sorted order: the first pair of each pixel (bool) and each pair's rank
+    inside its pixel's segment (0 = first)."""
     first = torch.ones_like(pixel_sorted, dtype=torch.bool)
     first[1:] = pixel_sorted[1:] != pixel_sorted[:-1]
-    idx = torch.arange(pixel_sorted.shape[0], device=z.device)
+    idx = torch.arange(pixel_sorted.shape[0], device=pixel_sorted.device)
     seg_start = torch.cummax(torch.where(first, idx, torch.zeros_like(idx)), 0).values
-    return order, first, idx - seg_start
+    return first, idx - seg_start
 
 
 @dataclass(frozen=True)
@@ -241,13 +248,17 @@ def splat_pairs(
     s = settings or RasterSettings()
     means = g.means if T is None else g.means @ T[:3, :3].transpose(0, 1) + T[:3, 3]
     proj = project(means, g.radii, K, s)
-    pu, pv, in_window = window_grid(proj.uv, proj.radius, proj.valid, H, W)
-    # Per-Gaussian terms: the pose-dependent ones (u, v, A, B, C, z) in one (N, 6) table and the rest
-    # (opacity, colour) in another, so that each pair needs one gather from each and the backward pass
-    # scatters only into what the pose moves (index_add over 6 columns rather than 7 + C).
-    geometry = torch.cat((proj.uv, proj.conic, proj.z[:, None]), 1)
-    appearance = torch.cat((g.opacities[:, None], g.colors), 1)
+    # The Gaussians in depth order first (ties by index, as a stable sort breaks them): the window grid then
+    # lists the pairs nearest-first, and one stable sort by pixel (a 2–4 byte key) gives the (pixel, depth)
+    # order that :func:`sort_pairs` builds from a combined key, the same order at about half the cost.
+    by_depth = torch.argsort(proj.z.detach(), stable=True)
+    # Per-Gaussian terms, in depth order: the pose-dependent ones (u, v, A, B, C, z) in one (N, 6) table and
+    # the rest (opacity, colour) in another, so that each pair needs one gather from each and the backward
+    # pass scatters only into what the pose moves (index_add over 6 columns rather than 7 + C).
+    geometry = torch.cat((proj.uv, proj.conic, proj.z[:, None]), 1).index_select(0, by_depth)
+    appearance = torch.cat((g.opacities[:, None], g.colors), 1).index_select(0, by_depth)
     with torch.no_grad():
+        pu, pv, in_window = window_grid(geometry[:, :2], proj.radius[by_depth], proj.valid[by_depth], H, W)
         # The α ≥ alpha_min cut is a discrete choice: decide it on the dense (N, S) window grid (broadcasts,
         # no gathers) and without an autograd graph.
         alpha_grid = _alpha(
@@ -261,10 +272,13 @@ def splat_pairs(
         keep = in_window & (alpha_grid >= s.alpha_min)
         del alpha_grid
         flat = keep.reshape(-1).nonzero()[:, 0]
-        point = torch.div(flat, keep.shape[1], rounding_mode="floor")
         pixel = (pv * W + pu).reshape(-1)[flat]
-        order, _, rank = sort_pairs(point, pixel, proj.z)
-        flat, point, pixel = flat[order], point[order], pixel[order]
+        key = pixel.to(torch.int16 if H * W <= 2**15 - 1 else torch.int32)
+        order = torch.sort(key, stable=True).indices
+        flat, pixel = flat[order], pixel[order]
+        _, rank = _segments(pixel)
+        local = torch.div(flat, keep.shape[1], rounding_mode="floor")  # the Gaussian, in depth order
+        point = by_depth[local]
         # The pair's pixel coordinates straight from the grid (cheaper than pixel % W and pixel // W).
         pair_u = pu.reshape(-1)[flat].to(means.dtype)
         pair_v = pv.reshape(-1)[flat].to(means.dtype)
@@ -273,8 +287,8 @@ def splat_pairs(
     n_pairs = int(point.shape[0])
     # Differentiable α only for the kept pairs, already in (pixel, depth) order. index_select rather than
     # advanced indexing: its backward is an index_add, not a sorting index_put.
-    rows = geometry.index_select(0, point)
-    looks = appearance.index_select(0, point)
+    rows = geometry.index_select(0, local)
+    looks = appearance.index_select(0, local)
     alpha = _alpha(rows[:, :5], looks[:, 0], pair_u, pair_v, s.alpha_max, s.exact_ewa)
 
     # Segmented exclusive cumsum of log(1 − α). Done in float64: the running sum over ~10⁶ pairs reaches
