@@ -231,9 +231,14 @@ def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, 
     if "methods" in data:
         out["methods"] = _strings(data["methods"], f"{where}: methods", split=True)
     if "params" in data:
-        out["params"] = _strings(data["params"], f"{where}: params")
+        out["params"] = [_param_relative_to(p, base) for p in _strings(data["params"], f"{where}: params")]
     if "registrars" in data:
-        out["variants"] = data["registrars"]
+        out["variants"] = {
+            label: {k: _path_relative_to(v, base) if k == "weights" else v for k, v in table.items()}
+            if isinstance(table, dict)
+            else table
+            for label, table in data["registrars"].items()
+        }
     ds = dict(data.get("dataset", {}))
     if "name" in ds:
         out["dataset"] = ds.pop("name")
@@ -263,6 +268,26 @@ def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, 
     if "taus" in out:
         out["taus"] = [float(t) for t in out["taus"]]
     return out
+
+
+#: ``weights`` values that name no file.
+_WEIGHT_KEYWORDS = ("default", "random")
+
+
+def _path_relative_to(value: Any, base: Path) -> Any:
+    """A relative ``weights`` path in a config file names a file beside it, as a dataset ``root`` does
+    (on the command line, ``--param weights=…`` stays relative to the working directory)."""
+    if not isinstance(value, str) or not value or value in _WEIGHT_KEYWORDS or Path(value).is_absolute():
+        return value
+    return str(base / value)
+
+
+def _param_relative_to(param: str, base: Path) -> str:
+    """``[label.]weights=PATH`` with PATH resolved by :func:`_path_relative_to`; other params unchanged."""
+    key, sep, value = param.partition("=")
+    if sep and key.strip().rsplit(".", 1)[-1] == "weights":
+        return f"{key}={_path_relative_to(value.strip(), base)}"
+    return param
 
 
 def _strings(value: Any, name: str, *, split: bool = False) -> list[str]:
