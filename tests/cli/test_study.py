@@ -37,7 +37,7 @@ def test_tof_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) ->
     # Table II: statistical outlier removal lowers the relative outliers at every frame rate; voxel
     # downsampling thins the dense, near object more than the far wall, and is penalised.
     mdro = pd.read_csv(tables / "table2_mdelta_ro.csv", index_col=0)
-    assert list(mdro.columns) == ["delta_ro / 5", "delta_ro / 10", "delta_ro / 15", "delta_ro / 25"]
+    assert list(mdro.columns) == ["delta_ro / 5", "delta_ro / 25"]  # the quick profile's two frame rates
     assert (mdro.loc["sor:nb_neighbors=20:std_ratio=2:on=source"] > 0).all()
     assert (mdro.loc["voxel:size=0.03:on=source"] < 0).all()
     assert "Table II analogue" in res.stdout
