@@ -17,13 +17,12 @@ def _valid(frame: RGBDFrame) -> np.ndarray:
     return frame.camera_points()[frame.valid.reshape(-1)]
 
 
-@pytest.mark.parametrize(("a", "b"), [(0, 2), (0, 116)])
-@pytest.mark.parametrize("side", ["source", "target"])
-def test_ro_overlap_estimate_is_within_5_points_of_the_true_overlap(a: int, b: int, side: str) -> None:
-    src_f, tgt_f = sun3d(a), sun3d(b)  # 128×128: point spacing (~2.7 cm) below τ
-    src, tgt = _valid(src_f), _valid(tgt_f)
-    G = relative_pose(src_f, tgt_f)
-    tau = 0.05
+def ro_overlap_errors(src: np.ndarray, tgt: np.ndarray, G: np.ndarray, side: str, tau: float = 0.05):
+    """(true overlap under the (4, 4) GT motion G, RO's estimate − true over 5 seeds) for (N, 3) source and
+    (M, 3) target camera points, from 400 correspondences with known GT inliers: 85 % are a source point
+    in the overlap and its GT position plus 5 mm noise, with Lowe-like high weights, 15 % random pairs with
+    low weights. The target's nearest point is not used: a real GT pose is itself a few cm off, and the
+    overlap is defined under it."""
     true = overlap_ratio(src, tgt, G[None], tau, side)[0]
     moved = src @ G[:3, :3].T + G[:3, 3]
     dist, _ = cKDTree(tgt).query(moved)
@@ -31,9 +30,6 @@ def test_ro_overlap_estimate_is_within_5_points_of_the_true_overlap(a: int, b: i
     errors = []
     for seed in range(5):
         rng = np.random.default_rng(seed)
-        # 400 correspondences, 85 % GT inliers (a source point in the overlap, moved by the GT pose plus 5 mm
-        # noise) with Lowe-like high weights, 15 % random pairs with low weights. The target's nearest point
-        # is not used: the GT pose is itself a few cm off, and the overlap is defined under it.
         n_in = 340
         i_in = rng.choice(overlapping, n_in)
         p = np.concatenate([src[i_in], src[rng.integers(0, len(src), 60)]])
@@ -44,4 +40,12 @@ def test_ro_overlap_estimate_is_within_5_points_of_the_true_overlap(a: int, b: i
             torch.from_numpy(p), torch.from_numpy(q), torch.from_numpy(w), src, tgt, rng, tau=tau, side=side
         )
         errors.append(ro.consensus_overlap - true)
+    return true, np.array(errors)
+
+
+@pytest.mark.parametrize(("a", "b"), [(0, 2), (0, 116)])
+@pytest.mark.parametrize("side", ["source", "target"])
+def test_ro_overlap_estimate_is_within_5_points_of_the_true_overlap(a: int, b: int, side: str) -> None:
+    src_f, tgt_f = sun3d(a), sun3d(b)  # 128×128: point spacing (~2.7 cm) below τ
+    true, errors = ro_overlap_errors(_valid(src_f), _valid(tgt_f), relative_pose(src_f, tgt_f), side)
     assert np.max(np.abs(errors)) < 0.05, f"true overlap {true:.3f}, estimate errors {np.round(errors, 3)}"

@@ -12,13 +12,12 @@ from functools import cache
 
 import numpy as np
 import pytest
-import torch
 
 from regbench.datasets.rgbd_rooms import RGBDRoomsDataset
-from regbench.geometry import nn_tree
 from regbench.methods.ogupcr import OGUPCR
-from regbench.methods.ogupcr.overlap import overlap_ratio, random_overlap
 from regbench.types import Pair, Result
+
+from .test_ogupcr_overlap import ro_overlap_errors
 
 FAST = {"image_size": 64, "voxel_size": 0.05, "grpa_iterations": 3, "grpa_size": 32}
 LOW_SET = 4  # pairs of the fixed set (the switch test takes the first two: ~3 s of one core per pair)
@@ -65,7 +64,8 @@ def test_each_switch_changes_the_result_and_grpa_keeps_its_guard_on_the_low_room
             changes["grpa"] += _changed(full, ocid)
         else:
             np.testing.assert_array_equal(full.T, ocid.T)
-    # RO re-weights only when a random subset reaches the overlap threshold, so it need not move every pair.
+    # A switch need not move every pair (RO's re-weighting may keep the same consensus, GRPA's guard may
+    # refuse), but each must move some. Measured at writing: each switch changed both pairs.
     assert min(changes.values()) >= 1, f"pairs (of 2) whose estimate each switch changed: {changes}"
 
 
@@ -82,34 +82,6 @@ def test_ro_overlap_estimate_is_within_5_points_of_the_true_overlap_on_the_low_r
     src_f, tgt_f = pair.source_rgbd, pair.target_rgbd
     src = src_f.camera_points()[src_f.valid.reshape(-1)]
     tgt = tgt_f.camera_points()[tgt_f.valid.reshape(-1)]
-    G = _camera_frame_gt(pair)
-    tau = 0.05
-    true = overlap_ratio(src, tgt, G[None], tau, "source")[0]
-    moved = src @ G[:3, :3].T + G[:3, 3]
-    dist, _ = nn_tree(tgt).query(moved)
-    overlapping = np.flatnonzero(dist < tau)
-    errors = []
-    for seed in range(5):
-        rng = np.random.default_rng(seed)
-        # 400 correspondences: 85 % GT inliers (an overlapping source point and its GT position plus 5 mm
-        # noise) with Lowe-like high weights, 15 % random pairs with low weights.
-        n_in = 340
-        i_in = rng.choice(overlapping, n_in)
-        p = np.concatenate([src[i_in], src[rng.integers(0, len(src), 60)]])
-        q = np.concatenate(
-            [moved[i_in] + rng.normal(scale=0.005, size=(n_in, 3)), tgt[rng.integers(0, len(tgt), 60)]]
-        )
-        w = np.concatenate([rng.uniform(0.5, 1.0, n_in), rng.uniform(0.0, 0.05, 60)])
-        ro = random_overlap(
-            torch.from_numpy(p),
-            torch.from_numpy(q),
-            torch.from_numpy(w),
-            src,
-            tgt,
-            rng,
-            tau=tau,
-            side="source",
-        )
-        errors.append(ro.consensus_overlap - true)
+    true, errors = ro_overlap_errors(src, tgt, _camera_frame_gt(pair), "source")
     assert 0.1 <= true <= 0.45  # a low-overlap pair (the bin's 0.1–0.4, measured on the rendered views)
     assert np.max(np.abs(errors)) < 0.05, f"true overlap {true:.3f}, estimate errors {np.round(errors, 3)}"
