@@ -107,13 +107,14 @@ def color_histograms(
     rows = np.broadcast_to(np.arange(n)[:, None], nbr.shape)[found]
     w = 1.0 / np.maximum(dist[found], floor)
     if normalize == "local":
-        unit = color_unit(rgb, space)
-        vals = np.where(found[..., None], unit[np.minimum(nbr, n - 1)], 0.0)  # (N, k, 3)
-        count = found.sum(1)[:, None]
-        mean = vals.sum(1) / count
-        var = np.where(found[..., None], (vals - mean[:, None]) ** 2, 0.0).sum(1) / count
-        z = (vals - mean[:, None]) / np.maximum(np.sqrt(var), 1e-3)[:, None]
-        b = _binned(_z_unit(z[found]), bins)
+        # Over the M found (point, neighbour) entries only, the per-point sums by bincount: the dense
+        # (N, k, 3) arrays with masks took ~3x longer at 128×128.
+        vals = color_unit(rgb, space)[nbr[found]]  # (M, 3)
+        count = np.bincount(rows, minlength=n)[:, None]
+        mean = np.stack([np.bincount(rows, vals[:, c], minlength=n) for c in range(3)], 1) / count
+        dev = vals - mean[rows]
+        var = np.stack([np.bincount(rows, dev[:, c] ** 2, minlength=n) for c in range(3)], 1) / count
+        b = _binned(_z_unit(dev / np.maximum(np.sqrt(var), 1e-3)[rows]), bins)
     else:
         b = color_bins(rgb, space, bins, normalize)[nbr[found]]
     # bincount rather than np.add.at (an order of magnitude slower); each bin still sums its neighbours in
