@@ -11,12 +11,12 @@ seconds (``descriptors``, ``matching``, ``ro``, ``gl``, ``grpa``), its total and
 translation (m) errors against the frames' poses, then the median of every column. On a shared, loaded
 machine the times are upper bounds.
 
-Measured (@full, 128×128, 2 threads, a 2-core machine shared with other torch jobs at load 4–6), medians
-in seconds — descriptors, matching, ro, gl, grpa, total:
-    GRPA at 128 px (the former default):  3.14  10.12  0.32  0.30  79.23  93.51
-    GRPA at 64 px (grpa_size, default):   3.27  12.20  0.44  0.11  24.66  43.72
-    the same, --threads 1:                2.72   6.19  0.33  0.05   9.00  18.23
-The ≤ 5 s bar is not met on that machine; see docs/algorithms.md §6.5 for what was changed and why.
+Measured (@full, 128×128, GRPA 25 steps at 64 px), medians over the four pairs in seconds — descriptors,
+matching, ro, gl, grpa, total:
+    idle 2-core machine, --threads 2:   2.04  1.30  0.25  0.02  3.74  7.23
+    the same, --threads 1:              1.95  1.60  0.15  0.02  3.77  7.73
+    (earlier, load 3–5, --threads 1:    2.72  6.19  0.33  0.05  9.00  18.23)
+The ≤ 5 s bar is not met; see docs/algorithms.md §6.5 for what was changed and what is left.
 """
 
 from __future__ import annotations
