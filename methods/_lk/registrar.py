@@ -149,7 +149,6 @@ class ICLKRegistrar(TorchDevice, Registrar):
         self.dtype = dtype
         self.train_bn_statistics = train_bn_statistics
         self._model: LKModel | None = None
-        self._setup_device = "cpu"
         self._weights_format = ""
         self._weights_sha = ""
 

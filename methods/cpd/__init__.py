@@ -137,7 +137,6 @@ class RigidCPD(TorchDevice, Registrar):
         self.coarse_points = coarse_points
         self.coarse_tol = coarse_tol
         self.truncation_eps = truncation_eps
-        self._setup_device = "cpu"
 
     def check_params(self) -> None:
         """Raise ConfigError for any out-of-range or mistyped parameter."""

@@ -183,7 +183,6 @@ class OGUPCR(TorchDevice, Registrar):
         self.grpa_lr_photo = grpa_lr_photo
         self.grpa_size = grpa_size
         self.device = device
-        self._setup_device = "cpu"
 
     # -- parameters -------------------------------------------------------------------------------------
 
