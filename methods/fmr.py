@@ -18,7 +18,7 @@ from torch import nn
 from regbench.errors import ConfigError
 from regbench.methods._lk.checkpoints import write_weights
 from regbench.methods._lk.pointnet import WIDTHS_ORIGINAL
-from regbench.methods._lk.registrar import PARAMS_DOC, ICLKRegistrar, LKModel, pose_errors
+from regbench.methods._lk.registrar import PARAMS_DOC, ICLKRegistrar, LKModel
 
 __all__ = ["FMR", "FMRModel", "chamfer"]
 
@@ -135,8 +135,7 @@ class FMR(ICLKRegistrar):
         if train and not semi:
             nan = torch.full((), float("nan"), dtype=recon.dtype, device=recon.device)
             return {"loss": recon, "pose_error": nan, "chamfer": recon.detach()}
-        G, _ = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
-        per_pair = pose_errors(G, batch["igt"])
+        per_pair, _ = self.batch_pose_errors(batch)
         pose_error = per_pair.mean()
         loss = recon + pose_error if semi else recon
         return {

@@ -120,6 +120,11 @@ def chamfer(source_points: np.ndarray, target_points: np.ndarray, T: np.ndarray)
     """
     moved = transform_points(T, source_points)
     d_st, _ = nn_tree(target_points).query(moved, k=1, workers=-1)
+    return _chamfer_from(d_st, moved, target_points)
+
+
+def _chamfer_from(d_st: np.ndarray, moved: np.ndarray, target_points: np.ndarray) -> float:
+    """:func:`chamfer` given the (N,) source → target NN distances of the moved (N,3) source."""
     d_ts, _ = nn_tree(moved).query(target_points, k=1, workers=-1)
     return float(0.5 * (d_st.mean() + d_ts.mean()))
 
@@ -173,11 +178,17 @@ def hit_rate_and_inlier_rmse(
     """
     tree = tree if tree is not None else nn_tree(target_points)
     d, _ = tree.query(transform_points(T, source_points), k=1, distance_upper_bound=tau, workers=-1)
-    inliers = np.isfinite(d) & (d <= tau)
+    return _hit_rate_from(d, tau)
+
+
+def _hit_rate_from(d: np.ndarray, tau: float) -> tuple[float, float]:
+    """:func:`hit_rate_and_inlier_rmse` given the (N,) NN distances of the moved source points (exact
+    ones, or ``inf`` beyond a bound ≥ ``tau``)."""
+    inliers = d <= tau  # inf (no neighbour within a bound) is never ≤ tau
     n = int(inliers.sum())
     if n == 0:
         return 0.0, 0.0
-    return n / len(source_points), float(np.sqrt(np.mean(d[inliers] ** 2)))
+    return n / len(d), float(np.sqrt(np.mean(d[inliers] ** 2)))
 
 
 def rmse_3dmatch(T_est: np.ndarray, T_gt: np.ndarray, info: np.ndarray) -> float:
@@ -239,10 +250,13 @@ def compute_metrics(pair: Pair, T_est: np.ndarray, *, taus: Sequence[float]) -> 
             cd = chamfer_urr(pair.source_rgbd, pair.target_rgbd, T_est, pair.T_gt)
             add("chamfer_urr", cd)
             add("chamfer_urr_x1e3", 1e3 * cd)
-    add("chamfer_m", chamfer(src, tgt, T_est))
-    tree = nn_tree(tgt)
+    # One exact source → target query serves the chamfer and every τ's hit rate (a bounded query per τ
+    # would find the same neighbours again).
+    moved = transform_points(T_est, src)
+    d_st, _ = nn_tree(tgt).query(moved, k=1, workers=-1)
+    add("chamfer_m", _chamfer_from(d_st, moved, tgt))
     for tau in taus:
-        fitness, rmse = hit_rate_and_inlier_rmse(src, tgt, T_est, float(tau), tree=tree)
+        fitness, rmse = _hit_rate_from(d_st, float(tau))
         add("hit_rate", fitness, float(tau))
         add("inlier_rmse_m", rmse, float(tau))
     return out

@@ -320,14 +320,22 @@ class ICLKRegistrar(TorchDevice, Registrar):
             model.encoder(batch["p1"] - batch["p1"].mean(1, keepdim=True))
         model.eval()
 
+    def batch_pose_errors(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ICResult]:
+        """Per-pair ‖G·igt − I‖²_F (B,) of the IC loop on a :meth:`training_batch`, and the loop's result.
+
+        The loop runs in eval mode (BN on its running statistics) for the training ``max_iter``: the pose
+        term of :meth:`training_loss`, without any other loss term (what a validation of registrations
+        needs)."""
+        model = self.model()
+        model.eval()
+        G, out = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
+        return pose_errors(G, batch["igt"]), out
+
     def training_loss(self, batch: dict[str, torch.Tensor], *, train: bool) -> dict[str, torch.Tensor]:
         """``loss`` (the optimised scalar) and ``pose_error`` = mean ‖G·igt − I‖²_F, plus its parts."""
-        model = self.model()
         if train and self.train_bn_statistics:
-            self._update_bn_statistics(model, batch)
-        model.eval()  # the IC loop always runs on running statistics
-        G, out = self.solve(model, batch["p0"], batch["p1"], self.training_defaults.max_iter)
-        per_pair = pose_errors(G, batch["igt"])
+            self._update_bn_statistics(self.model(), batch)
+        per_pair, out = self.batch_pose_errors(batch)  # the IC loop always runs on running statistics
         pose = per_pair.mean()
         if self.jacobian == "analytic":  # revisited: the change of the residual over the last step
             feature = ((out.r - out.r_prev) ** 2).sum(dim=1).mean()

@@ -345,9 +345,14 @@ def test_a_few_optimisation_steps_lower_the_loss(name: str) -> None:
     # From a random init, every train-mode pass moves BN's running statistics (momentum 0.1) towards the
     # data's, which changes the eval-mode network the IC loop runs on far more than a gradient step does;
     # settle them first, so that what is measured is the optimiser's effect.
+    # For the IC-LK networks only BN's update of a training pass is run (its IC loop, 15× the cost, moves
+    # nothing); FMR's unsupervised training pass has no IC loop and is run whole.
     with torch.no_grad():
         for _ in range(40):
-            registrar.training_loss(batch, train=True)
+            if name == "fmr":
+                registrar.training_loss(batch, train=True)
+            else:
+                registrar._update_bn_statistics(module, batch)
     optimiser = torch.optim.Adam([p for p in module.parameters() if p.requires_grad], lr=1e-3)
     losses = []
     for _ in range(6):
@@ -371,6 +376,9 @@ def test_per_pair_pose_errors_average_to_the_pose_error(name: str) -> None:
     assert terms["pose_errors"].shape == (5,)
     assert float(terms["pose_errors"].mean()) == pytest.approx(float(terms["pose_error"]), rel=1e-6)
     assert float(terms["pose_errors"].min()) >= 0
+    with torch.no_grad():  # what the held-out comparison below measures, without the other loss terms
+        again = registrar.batch_pose_errors(batch)[0]
+    torch.testing.assert_close(again, terms["pose_errors"], rtol=0, atol=0)
 
 
 #: Held-out validation pose error, trained / @random (rotations 0–90°, translation ≤ 0.3, 512 points per
@@ -411,13 +419,14 @@ def held_out_pairs() -> list:
 
 
 def _held_out_pose_error(registrar: Registrar, pairs: list) -> float:
+    """Mean ‖G·igt − I‖²_F: the ``pose_error`` of a validation pass (``training_loss(train=False)``), without
+    the loss terms that do not enter it (FMR's decoder chamfer is a quarter of its cost)."""
     registrar.setup("cpu")
     total = 0.0
     with torch.no_grad():
         for k in range(0, len(pairs), 16):
-            chunk = pairs[k : k + 16]
-            batch = registrar.training_batch(chunk, np.random.default_rng(k))
-            total += float(registrar.training_loss(batch, train=False)["pose_error"]) * len(chunk)
+            batch = registrar.training_batch(pairs[k : k + 16], np.random.default_rng(k))
+            total += float(registrar.batch_pose_errors(batch)[0].sum())
     return total / len(pairs)
 
 

@@ -112,6 +112,26 @@ def test_compute_metrics_rows_and_units() -> None:
     assert names == {"chamfer_m", "hit_rate", "inlier_rmse_m"}
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_compute_metrics_equals_the_single_metric_functions(seed: int) -> None:
+    """compute_metrics shares one exact source → target query between the chamfer and every τ; each
+    value equals the stand-alone function's (its own bounded query per τ) exactly."""
+    rng = np.random.default_rng(seed)
+    src, tgt = rng.normal(size=(700, 3)), rng.normal(size=(650, 3))
+    T = make_transform(axis_angle_rotation(rng.normal(size=3), 0.3), 0.2 * rng.normal(size=3))
+    taus = [0.01, 0.05, 0.2, 5.0]
+    by = {
+        (r.metric, r.param): r.value
+        for r in m.compute_metrics(Pair("p", PointCloud(src), PointCloud(tgt)), T, taus=taus)
+    }
+    assert by[("chamfer_m", None)] == m.chamfer(src, tgt, T)
+    for tau in taus:
+        assert (by[("hit_rate", tau)], by[("inlier_rmse_m", tau)]) == m.hit_rate_and_inlier_rmse(
+            src, tgt, T, tau
+        )
+    assert 0 < by[("hit_rate", 0.2)] < 1  # the τ's cut inside the distances: the test can tell them apart
+
+
 def test_every_metric_declares_unit_and_direction() -> None:
     for spec in m.METRICS.values():
         assert spec.unit and spec.direction in ("lower", "higher")
