@@ -56,8 +56,17 @@ def radius_outlier_removal(cloud: PointCloud, *, nb_points: int = 16, radius: fl
     """Keep points with at least ``nb_points`` other points within ``radius`` metres (as Open3D counts)."""
     if len(cloud) == 0:
         return cloud
-    counts = nn_tree(cloud.points).query_ball_point(cloud.points, r=radius, return_length=True, workers=-1)
-    return cloud.subset(np.flatnonzero(np.asarray(counts) - 1 >= nb_points))  # the count includes the point
+    k = int(nb_points) + 1  # the point itself is its own first neighbour
+    if k > len(cloud):
+        return cloud.subset(np.empty(0, dtype=np.int64))
+    # "≥ nb_points others within radius" ⟺ the k-th nearest neighbour is within radius: a k-NN query
+    # bounded by the radius, rather than counting every neighbour (hundreds on a dense scan). The bound is
+    # one ulp above the radius so that a neighbour at exactly ``radius`` counts, as Open3D's ≤ does.
+    d, _ = nn_tree(cloud.points).query(
+        cloud.points, k=k, distance_upper_bound=np.nextafter(radius, np.inf), workers=-1
+    )
+    kth = np.asarray(d).reshape(len(cloud), -1)[:, -1]
+    return cloud.subset(np.flatnonzero(kth <= radius))
 
 
 def crop_box(

@@ -54,6 +54,22 @@ def test_radius_outlier_removal_matches_open3d() -> None:
     assert (ours.labels == 0).sum() < 10  # nearly every outlier is gone
 
 
+@pytest.mark.parametrize("nb_points", [0, 1, 4, 6, 26, 300])
+def test_radius_outlier_removal_counts_a_neighbour_at_exactly_the_radius(nb_points: int) -> None:
+    """On a grid of spacing 1/4 the distances are exact binary fractions, many exactly the radius: the
+    k-NN form keeps exactly the points a full count within the closed ball keeps."""
+    from scipy.spatial import cKDTree
+
+    ax = np.arange(7) * 0.25
+    grid = np.stack(np.meshgrid(ax, ax, ax[:3]), -1).reshape(-1, 3)
+    cloud = PointCloud(np.vstack([grid, [[3.0, 3.0, 3.0]]]))
+    for radius in (0.25, 0.5):
+        counts = cKDTree(cloud.points).query_ball_point(cloud.points, r=radius, return_length=True)
+        kept = radius_outlier_removal(cloud, nb_points=nb_points, radius=radius)
+        np.testing.assert_array_equal(kept.points, cloud.points[np.asarray(counts) - 1 >= nb_points])
+    assert 0 < len(radius_outlier_removal(cloud, nb_points=6, radius=0.25)) < len(cloud)
+
+
 def test_voxel_downsample_averages_per_voxel_and_keeps_majority_label() -> None:
     pts = np.array([[0.01, 0.01, 0.01], [0.03, 0.03, 0.03], [0.02, 0.0, 0.0], [0.55, 0.5, 0.5]])
     cloud = PointCloud(pts, labels=[1, 1, 0, 0])
