@@ -20,7 +20,8 @@ def _save(fig, out_dir: Path, stem: str) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.svg"]
     for p in paths:
-        fig.savefig(p, dpi=130, bbox_inches="tight")
+        # The callers lay the figure out (tight_layout) once; bbox_inches="tight" would draw it twice more.
+        fig.savefig(p, dpi=130)
     return paths
 
 
@@ -58,6 +59,12 @@ def plot_success_curves(curves: pd.DataFrame, out_dir: Path, *, title: str = "")
         ax.set_ylim(-3, 103)
         if part["unit"].iloc[0] in ("scale", "deg") and (part["magnitude"] > 0).all():
             ax.set_xscale("log")
+            # Label the swept magnitudes themselves: log axes' default minor labels (2×10¹, 3×10¹…)
+            # run into each other over one decade.
+            ax.set_xticks(sorted(part["magnitude"].unique()))
+            ax.xaxis.set_major_formatter("{x:g}")
+            ax.xaxis.set_minor_formatter("")
+            ax.tick_params(axis="x", labelsize=7)
         ax.legend(fontsize=7)
     for ax in axes.ravel()[len(panels) :]:
         ax.axis("off")
