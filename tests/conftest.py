@@ -30,6 +30,16 @@ def shared(rel: str | Path = "") -> Path:
     return path
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Run the ``slow`` tests first (otherwise in collection order).
+
+    pytest-xdist's worksteal scheduler balances the workers by taking tests from the end of a busy
+    worker's queue; a 30-second test that starts last leaves the other core idle while it runs. Started
+    first, the long tests overlap the many short ones and the workers finish together.
+    """
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """Under pytest-xdist, give each worker one core of its own (``pytest -n auto``, the README's default).
 

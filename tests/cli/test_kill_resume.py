@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from regbench.harness.execute import KILL_AFTER_ENV
 from regbench.harness.runspec import RunSpec
@@ -54,6 +55,7 @@ def _assert_same_records(resumed: Path, reference: Path) -> None:
             np.testing.assert_allclose(a.loc[key, "T_est"], b.loc[key, "T_est"], rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_sweep_killed_inside_its_rounds_resumes_to_the_uninterrupted_sweep(tmp_path: Path) -> None:
     spec = RunSpec(methods=["identity", "icp"], pairs=PAIRS, points=300, seed=5, threads=1)
     reference = run_sweep(spec, SweepSpec(vary=["rotation"]), out_root=tmp_path / "reference")
@@ -129,6 +131,7 @@ values = ["breakdown"]
 """
 
 
+@pytest.mark.slow
 def test_a_killed_study_resumes_its_unfinished_runs_and_builds_its_tables(tmp_path: Path) -> None:
     study = tmp_path / "tiny.toml"
     study.write_text(STUDY)

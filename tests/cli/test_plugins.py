@@ -91,6 +91,7 @@ def plugin_site(tmp_path: Path) -> dict[str, str]:
     return {"PYTHONPATH": str(site)}
 
 
+@pytest.mark.slow
 def test_plugin_shows_in_list_and_runs(cli: RunCli, plugin_site: dict[str, str], tmp_path: Path) -> None:
     listed = cli("list", env=plugin_site)
     assert listed.returncode == 0, listed.stderr

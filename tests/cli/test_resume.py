@@ -68,6 +68,7 @@ def _wait_for_records(out: Path, proc: subprocess.Popen, n: int) -> Path:
     raise AssertionError(f"the run ended before it held {n} records: {proc.stderr.read()}")
 
 
+@pytest.mark.slow
 def test_sigint_then_resume_equals_an_uninterrupted_run(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from regbench.harness.runspec import usable_cores
 from regbench.harness.summaries import load_run, wide_table
@@ -29,6 +30,7 @@ def summary_rows(run_dir: Path) -> pd.DataFrame:
     return pd.read_csv(run_dir / "summary.csv").set_index("registrar")
 
 
+@pytest.mark.slow
 def test_default_suite_meets_its_promise(cli: RunCli, tmp_path: Path) -> None:
     """`regbench run` with no arguments: 24 synthetic pairs, 5k points, identity / icp / icp-plane."""
     res = cli("run")

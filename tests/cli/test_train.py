@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
 from .conftest import RunCli, regbench_argv, run_dirs
 
@@ -95,6 +96,7 @@ def test_train_refuses_what_it_cannot_train(cli: RunCli, tmp_path: Path) -> None
     assert not (tmp_path / "x.pt").exists()
 
 
+@pytest.mark.slow
 def test_ctrl_c_mid_epoch_keeps_the_last_finished_epoch_and_its_resume_command_works(tmp_path: Path) -> None:
     """SIGINT lands inside an epoch (the training stops at its next batch): exit 130, the checkpoint and
     card on disk are those of the last finished epoch, and the printed --resume command finishes it."""

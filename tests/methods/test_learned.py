@@ -335,6 +335,7 @@ def _training_pairs(n: int, spec: str, seed: int, points: int = 512) -> list:
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(CLASSES))
 def test_a_few_optimisation_steps_lower_the_loss(name: str) -> None:
     registrar = CLASSES[name](weights="random", num_points=128)

@@ -90,6 +90,7 @@ def test_bad_axes_are_config_errors() -> None:
         curves_for([], [])
 
 
+@pytest.mark.slow
 def test_capped_sweep_resumes_to_the_uncapped_result(tmp_path) -> None:
     spec = RunSpec(methods=["icp"], pairs=2, points=600, repeats=1, seed=1)
     sweep = SweepSpec(axes=["rx"])

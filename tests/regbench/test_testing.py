@@ -192,6 +192,7 @@ BROKEN: dict[str, tuple[Callable[[], Registrar], str]] = {
 }
 
 
+@pytest.mark.slow
 def test_correct_toy_registrar_passes() -> None:
     check_registrar(NumpyICP)
 
