@@ -52,6 +52,7 @@ def show_command(
     ] = None,
 ) -> None:
     from regbench.cli.checks import check_out_folder
+    from regbench.cli.console import err
     from regbench.cli.console import out as stdout
     from regbench.errors import ConfigError
 
@@ -77,15 +78,19 @@ def show_command(
         from regbench.datasets.io.clouds import read_cloud  # the face may read files; the harness may not
         from regbench.harness.show import preview_cloud
 
-        paths = [
-            preview_cloud(
-                read_cloud(target),
-                name=target.name,
-                out=out or Path("."),
-                preprocess=preprocess,
-                max_points=max_points,
+        preview = preview_cloud(
+            read_cloud(target),
+            name=target.name,
+            out=out or Path("."),
+            preprocess=preprocess,
+            max_points=max_points,
+        )
+        paths = [preview.path]
+        if preview.n_kept is not None:
+            err.print(
+                f"{target.name}: {preview.n_kept} of {preview.n_points} points kept by the pipeline",
+                highlight=False,
             )
-        ]
     else:
         raise ConfigError(f"{target}: no such run folder or point-cloud file")
     for path in paths:

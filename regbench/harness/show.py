@@ -223,6 +223,16 @@ def show_run(
     return paths
 
 
+@dataclass(frozen=True)
+class Preview:
+    """What :func:`preview_cloud` wrote: the PNG, the cloud's point count and, after a pipeline, the
+    count kept (None without one)."""
+
+    path: Path
+    n_points: int
+    n_kept: int | None = None
+
+
 def preview_cloud(
     cloud: PointCloud,
     *,
@@ -230,24 +240,25 @@ def preview_cloud(
     out: Path | str,
     preprocess: str | None = None,
     max_points: int = DEFAULT_MAX_POINTS,
-) -> Path:
+) -> Preview:
     """Draw one cloud in the three views to ``out/<name>.png``; with ``preprocess`` (a ``--preprocess``
     pipeline) a second row shows it after the pipeline, with the count kept. Every stage is applied to
-    this one cloud, whatever its ``on=`` says. Returns the PNG path."""
+    this one cloud, whatever its ``on=`` says."""
     ShowOptions(max_points=max_points).check()
     pipeline = Pipeline.parse(preprocess or "")
     rows = [_cloud_row(f"{'before: ' if pipeline else ''}{len(cloud)} points", cloud, max_points)]
-    title = name
+    title, n_kept = name, None
     if pipeline:
         after = cloud
         for stage in pipeline.stages:
             after = stage.apply(after)
-        kept = f"{len(after)} of {len(cloud)} points kept ({100 * len(after) / len(cloud):.1f} %)"
+        n_kept = len(after)
+        kept = f"{n_kept} of {len(cloud)} points kept ({100 * n_kept / len(cloud):.1f} %)"
         rows.append(_cloud_row(f"after: {kept}", after, max_points))
         title = f"{name}\npreprocess {pipeline.canonical()}: {kept}"
     path = Path(out) / f"{_safe(name)}.png"
     draw_views(rows, path, title=title)
-    return path
+    return Preview(path, len(cloud), n_kept)
 
 
 def _cloud_row(label: str, cloud: PointCloud, max_points: int) -> Row:

@@ -90,7 +90,7 @@ def draw_views(
 
         norm = Normalize(*value_range, clip=False)
     mappable = None
-    handles: dict[str, object] = {}
+    handles: dict[str, str] = {}  # legend label → flat colour
     for r, row in enumerate(rows):
         for c, (view, (i, j)) in enumerate(VIEWS):
             ax = fig.add_axes(_cell_rect(r, c, width, height))
@@ -115,7 +115,8 @@ def draw_views(
                 elif layer.colors is not None:
                     ax.scatter(pts[:, i], pts[:, j], c=layer.colors, **mark)
                 else:
-                    handles[layer.label] = ax.scatter(pts[:, i], pts[:, j], color=layer.color, **mark)
+                    ax.scatter(pts[:, i], pts[:, j], color=layer.color, **mark)
+                    handles[layer.label] = layer.color
             if row.note and not row.layers:
                 ax.text(0.5, 0.5, row.note, ha="center", va="center", transform=ax.transAxes, fontsize=9)
         top = 1 - (HEADER_PX + (r + 0.5) * CELL_PX) / height
@@ -128,13 +129,15 @@ def draw_views(
         bar.set_label(value_label, fontsize=9)
         bar.ax.tick_params(labelsize=7)
     if handles:
+        from matplotlib.lines import Line2D
+
+        proxies = [Line2D([], [], ls="", marker="o", ms=6, color=color) for color in handles.values()]
         fig.legend(
-            list(handles.values()),
+            proxies,
             list(handles),
             loc="upper left",
             bbox_to_anchor=(strip, 1 - HEADER_PX / height),
             fontsize=8,
-            markerscale=8,
             frameon=False,
         )
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -153,14 +156,14 @@ def marker_size(n: int) -> float:
 
 
 def _scale_bar(ax: Any, xlim: tuple[float, float]) -> None:
-    """A bar of a round length (1, 2 or 5 × 10^k m, about a fifth of the span) in the lower left."""
+    """A bar of a round length (1, 2 or 5 × 10^k m, about a fifth of the span) just under the panel, out
+    of the points' way: x in data units, y in axes fractions."""
     span = xlim[1] - xlim[0]
     length = nice_length(span / 5)
-    x0 = xlim[0] + 0.04 * span
-    ylim = ax.get_ylim()
-    y0 = ylim[0] + 0.04 * (ylim[1] - ylim[0])
-    ax.plot([x0, x0 + length], [y0, y0], color="black", lw=2.5, solid_capstyle="butt")
-    ax.text(x0 + length / 2, y0 + 0.015 * span, f"{length:g} m", ha="center", va="bottom", fontsize=9)
+    x0 = xlim[0] + 0.02 * span
+    under = ax.get_xaxis_transform()
+    ax.plot([x0, x0 + length], [-0.03, -0.03], transform=under, clip_on=False, color="black", lw=2.5)
+    ax.text(x0 + length + 0.02 * span, -0.03, f"{length:g} m", transform=under, va="center", fontsize=9)
 
 
 def nice_length(x: float) -> float:
@@ -171,7 +174,7 @@ def nice_length(x: float) -> float:
 
 def _cell_rect(row: int, col: int, width: int, height: int) -> tuple[float, float, float, float]:
     """The axes rectangle (figure fractions) of one panel: its cell minus room for ticks and labels."""
-    pad_left, pad_bottom, pad_right, pad_top = 14, 14, 14, 28
+    pad_left, pad_bottom, pad_right, pad_top = 14, 30, 14, 28
     x0 = LEFT_PX + col * CELL_PX + pad_left
     y_top = HEADER_PX + row * CELL_PX + pad_top
     w = CELL_PX - pad_left - pad_right

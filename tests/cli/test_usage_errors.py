@@ -348,7 +348,7 @@ def test_help_imports_no_pandas_torch_or_open3d(tmp_path: Path) -> None:
     argvs = [
         ["--help"],
         ["--version"],
-        *([cmd, "--help"] for cmd in ("run", "sweep", "study", "report", "train", "list", "info")),
+        *([cmd, "--help"] for cmd in ("run", "sweep", "study", "report", "train", "list", "info", "show")),
     ]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     probe = HELP_PROBE.replace("ARGVS", repr(argvs))
