@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import sqlite3
 from pathlib import Path
@@ -120,6 +121,23 @@ def test_show_names_an_unknown_pair_or_registrar_in_one_line(
     for word in words:
         assert word in line, line
     assert not (run_dir / "show").exists()  # nothing drawn
+
+
+def test_show_refuses_a_pair_that_no_longer_rebuilds_as_recorded(
+    cli: RunCli, run_dir: Path, tmp_path: Path
+) -> None:
+    """Another seed in run.json generates another pair: the recorded transforms no longer match it, and
+    `show` says so rather than drawing a different pair under the record's name."""
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    info = json.loads((copy / "run.json").read_text())
+    info["spec"]["seed"] = 1
+    (copy / "run.json").write_text(json.dumps(info))
+    res = cli("show", str(copy), "--pair", PAIR, "--registrar", "icp")
+    assert res.returncode == 1
+    (line,) = res.stderr.strip().splitlines()
+    assert "differs from the recorded one" in line and "T_gt" in line
+    assert not (copy / "show").exists()
 
 
 def test_show_refuses_a_folder_that_is_not_a_run(cli: RunCli, tmp_path: Path) -> None:
