@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from regbench.errors import ConfigError
+from regbench.errors import ConfigError, RegbenchError
 from regbench.geometry import nn_tree, transform_points
 from regbench.harness.preprocess import Pipeline
 from regbench.harness.replay import check_rebuilt, open_run_dataset, rebuild_pair
@@ -195,7 +195,13 @@ def show_run(
         key = (str(row["cell"]), int(row["repeat"]), str(row["preprocess"] or ""))
         where = f"{run_dir}: pair {pair_id}, registrar {row['registrar_label']}"
         if key not in rebuilt:
-            rebuilt[key] = rebuild_pair(spec, dataset, pair_id, *key)
+            try:
+                rebuilt[key] = rebuild_pair(spec, dataset, pair_id, *key)
+            except RegbenchError as exc:  # e.g. a file gone since the run, or a pair the run skipped
+                raise ConfigError(
+                    f"{where}: the pair cannot be rebuilt from the run's dataset "
+                    f"(record {row['status']}): {exc.message}"
+                ) from exc
         check_rebuilt(rebuilt[key], row, where)
         error = None
         if row["status"] != "ok":
