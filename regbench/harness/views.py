@@ -78,11 +78,18 @@ def draw_views(
 
     ``value_range`` (vmin, vmax) colours layers that carry ``values`` with :data:`ERROR_CMAP` and draws a
     colour bar labelled ``value_label``; values above vmax saturate (the bar says so with an arrow).
-    Without it the right strip holds the legend of the flat colours.
+    Without it the right strip holds the legend of the flat colours. Panels carry no ticks: the bottom
+    row has a scale bar per column instead (a column shares its limits).
     """
     plt = _pyplot()
     width, height = figure_pixels(len(rows))
     fig = plt.figure(figsize=(width / DPI, height / DPI), dpi=DPI)
+    # One axes in pixel coordinates (y down) holds every panel: nine matplotlib axes, each with its own
+    # ticks and spines, took most of the drawing time.
+    canvas = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+    canvas.set_xlim(0, width)
+    canvas.set_ylim(height, 0)
+    canvas.axis("off")
     limits = _shared_limits(rows)
     norm = None
     if value_range is not None:
@@ -93,35 +100,31 @@ def draw_views(
     handles: dict[str, str] = {}  # legend label → flat colour
     for r, row in enumerate(rows):
         for c, (view, (i, j)) in enumerate(VIEWS):
-            ax = fig.add_axes(_cell_rect(r, c, width, height))
-            ax.set_xlim(*limits[c][0])
-            ax.set_ylim(*limits[c][1])
-            ax.set_aspect("equal", adjustable="box")
-            # A scale bar instead of ticks: tick labels were most of the drawing time, and a column
-            # shares its limits, so one bar (bottom row) sizes every panel above it.
-            ax.set_xticks([])
-            ax.set_yticks([])
+            x0, y0 = panel_origin(r, c)
+            canvas.add_patch(_frame(x0, y0))
             if r == 0:
-                ax.set_title(f"{view} ({_AXES[i]} →, {_AXES[j]} ↑)", fontsize=11)
+                label = f"{view} ({_AXES[i]} →, {_AXES[j]} ↑)"
+                canvas.text(x0 + PANEL_PX / 2, y0 - 6, label, ha="center", va="bottom", fontsize=11)
             if r == len(rows) - 1:
-                _scale_bar(ax, limits[c][0])
-            for layer in row.layers:
-                pts = layer.points
-                mark = {**_MARK, "s": marker_size(len(pts))}
-                if layer.values is not None and norm is not None:
-                    mappable = ax.scatter(
-                        pts[:, i], pts[:, j], c=layer.values, cmap=ERROR_CMAP, norm=norm, **mark
-                    )
-                elif layer.colors is not None:
-                    ax.scatter(pts[:, i], pts[:, j], c=layer.colors, **mark)
-                else:
-                    ax.scatter(pts[:, i], pts[:, j], color=layer.color, **mark)
-                    handles[layer.label] = layer.color
+                _scale_bar(canvas, x0, y0, limits[c][0])
             if row.note and not row.layers:
-                ax.text(0.5, 0.5, row.note, ha="center", va="center", transform=ax.transAxes, fontsize=9)
-        top = 1 - (HEADER_PX + (r + 0.5) * CELL_PX) / height
-        fig.text(20 / width, top, row.label, rotation=90, ha="left", va="center", fontsize=10)
-    fig.text(0.5, 1 - 12 / height, title, ha="center", va="top", fontsize=11, wrap=True)
+                centre = (x0 + PANEL_PX / 2, y0 + PANEL_PX / 2)
+                canvas.text(*centre, row.note, ha="center", va="center", fontsize=9)
+        for layer in row.layers:
+            # One scatter per layer and row: its three projections side by side, in pixels.
+            uv = np.concatenate([_to_pixels(layer.points, r, c, limits[c]) for c in range(len(VIEWS))])
+            mark = {**_MARK, "s": marker_size(len(layer.points))}
+            if layer.values is not None and norm is not None:
+                values = np.tile(layer.values, len(VIEWS))
+                mappable = canvas.scatter(*uv.T, c=values, cmap=ERROR_CMAP, norm=norm, **mark)
+            elif layer.colors is not None:
+                canvas.scatter(*uv.T, c=np.tile(layer.colors, (len(VIEWS), 1)), **mark)
+            else:
+                canvas.scatter(*uv.T, color=layer.color, **mark)
+                handles[layer.label] = layer.color
+        middle = HEADER_PX + (r + 0.5) * CELL_PX
+        canvas.text(20, middle, row.label, rotation=90, ha="left", va="center", fontsize=10)
+    canvas.text(width / 2, 12, title, ha="center", va="top", fontsize=11)
     strip = (LEFT_PX + len(VIEWS) * CELL_PX) / width
     if mappable is not None:
         cax = fig.add_axes((strip + 20 / width, FOOTER_PX / height + 0.1, 18 / width, 0.7))
@@ -141,7 +144,9 @@ def draw_views(
             frameon=False,
         )
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    # zlib level 1: half the encoding time of the default 6 (the larger share of a figure's time once
+    # drawn), for about 12 % more bytes.
+    fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})
     plt.close(fig)
     return path
 
@@ -149,37 +154,53 @@ def draw_views(
 #: Dots without edges (``rasterized`` would only add a compositing pass: Agg is raster already).
 _MARK = {"marker": "o", "linewidths": 0}
 
+#: A panel is a square of PANEL_PX in its cell: room above for the column title, below for the scale bar.
+PAD_TOP_PX, PAD_BOTTOM_PX = 28, 30
+PANEL_PX = CELL_PX - PAD_TOP_PX - PAD_BOTTOM_PX
+
 
 def marker_size(n: int) -> float:
     """Dot area in pt² for a layer of ``n`` points: sparse clouds get bigger dots, so their colours show."""
     return float(np.clip(12_000 / max(n, 1), 1.0, 6.0))
 
 
-def _scale_bar(ax: Any, xlim: tuple[float, float]) -> None:
-    """A bar of a round length (1, 2 or 5 × 10^k m, about a fifth of the span) just under the panel, out
-    of the points' way: x in data units, y in axes fractions."""
+def panel_origin(row: int, col: int) -> tuple[float, float]:
+    """Pixel position (x right, y down) of the top-left corner of a panel."""
+    return LEFT_PX + col * CELL_PX + (CELL_PX - PANEL_PX) / 2, HEADER_PX + row * CELL_PX + PAD_TOP_PX
+
+
+def _to_pixels(
+    points: np.ndarray, row: int, col: int, limits: tuple[tuple[float, float], tuple[float, float]]
+) -> np.ndarray:
+    """(N,2) pixel positions of (N,3) points in one panel: its view's two coordinates, y drawn up."""
+    (u0, u1), (v0, v1) = limits
+    i, j = VIEWS[col][1]
+    x0, y0 = panel_origin(row, col)
+    u = x0 + (points[:, i] - u0) / (u1 - u0) * PANEL_PX
+    v = y0 + PANEL_PX - (points[:, j] - v0) / (v1 - v0) * PANEL_PX
+    return np.column_stack([u, v])
+
+
+def _frame(x0: float, y0: float) -> Any:
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((x0, y0), PANEL_PX, PANEL_PX, fill=False, lw=0.8, ec="black")
+
+
+def _scale_bar(canvas: Any, x0: float, y0: float, xlim: tuple[float, float]) -> None:
+    """A bar of a round length (1, 2 or 5 × 10^k m, about a fifth of the span) just under a panel."""
     span = xlim[1] - xlim[0]
     length = nice_length(span / 5)
-    x0 = xlim[0] + 0.02 * span
-    under = ax.get_xaxis_transform()
-    ax.plot([x0, x0 + length], [-0.03, -0.03], transform=under, clip_on=False, color="black", lw=2.5)
-    ax.text(x0 + length + 0.02 * span, -0.03, f"{length:g} m", transform=under, va="center", fontsize=9)
+    start, end = x0 + 0.02 * PANEL_PX, x0 + 0.02 * PANEL_PX + length / span * PANEL_PX
+    y = y0 + PANEL_PX + PAD_BOTTOM_PX / 2
+    canvas.plot([start, end], [y, y], color="black", lw=2.5)
+    canvas.text(end + 8, y, f"{length:g} m", va="center", fontsize=9)
 
 
 def nice_length(x: float) -> float:
     """The largest 1, 2 or 5 × 10^k not above ``x`` (> 0): the length of a scale bar."""
     k = math.floor(math.log10(x))
     return max(m * 10.0**k for m in (1, 2, 5) if m * 10.0**k <= x * (1 + 1e-12))
-
-
-def _cell_rect(row: int, col: int, width: int, height: int) -> tuple[float, float, float, float]:
-    """The axes rectangle (figure fractions) of one panel: its cell minus room for ticks and labels."""
-    pad_left, pad_bottom, pad_right, pad_top = 14, 30, 14, 28
-    x0 = LEFT_PX + col * CELL_PX + pad_left
-    y_top = HEADER_PX + row * CELL_PX + pad_top
-    w = CELL_PX - pad_left - pad_right
-    h = CELL_PX - pad_top - pad_bottom
-    return x0 / width, 1 - (y_top + h) / height, w / width, h / height
 
 
 def _shared_limits(rows: Sequence[Row]) -> list[tuple[tuple[float, float], tuple[float, float]]]:
