@@ -14,7 +14,13 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_LAZY = {"run": "regbench.harness.api", "report": "regbench.harness.api", "resume": "regbench.harness.api"}
+_LAZY = {
+    "run": "regbench.harness.api",
+    "report": "regbench.harness.api",
+    "resume": "regbench.harness.api",
+    "show_run": "regbench.harness.show",
+    "preview_cloud": "regbench.harness.show",
+}
 
 
 def __getattr__(name: str) -> Any:
