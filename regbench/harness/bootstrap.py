@@ -1,0 +1,307 @@
+"""Seeded bootstrap confidence intervals that resample *pairs*, not records.
+
+A benchmark's records are not independent: the repeats and sweep cells of one pair share its geometry, so
+a pair that is hard for a registrar is hard in every repeat. Resampling records would treat them as
+independent draws and give intervals that are too narrow. Here the unit of resampling is the pair (a
+*cluster* of records): a bootstrap sample draws K pairs with replacement from the K pairs present and
+takes every record of each drawn pair with it.
+
+A resample is represented by its cluster weights: an (R, K) integer matrix whose row r says how often
+each pair was drawn in resample r. Every statistic is a function of such a matrix, evaluated for all rows
+at once (no Python loop over resamples or records); the same function with all-ones weights gives the
+estimate, and with the K leave-one-pair-out rows ``1 - I`` the jackknife that BCa needs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.special import ndtr, ndtri
+
+#: A statistic of weighted records: (R, K) cluster weights → (R,) values (NaN where undefined).
+Statistic = Callable[[np.ndarray], np.ndarray]
+Method = Literal["bca", "percentile"]
+METHODS: tuple[str, ...] = ("bca", "percentile")
+
+#: Weighted medians are evaluated over this many (resample × record) cells at a time, bounding memory.
+_CHUNK_CELLS = 2_000_000
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A point estimate with its two-sided confidence interval; ``lo``/``hi`` NaN when undefined."""
+
+    estimate: float
+    lo: float
+    hi: float
+    level: float
+    method: str
+    n_clusters: int
+
+    def covers(self, value: float) -> bool:
+        """``lo <= value <= hi``."""
+        return bool(self.lo <= value <= self.hi)
+
+
+def cluster_codes(labels: Sequence[object] | np.ndarray) -> tuple[np.ndarray, int]:
+    """Integer cluster index (N,) of each record, in order of first appearance, and the cluster count K."""
+    _, first, inverse = np.unique(np.asarray(labels, dtype=object), return_index=True, return_inverse=True)
+    order = np.argsort(np.argsort(first))  # renumber clusters by first appearance (stable output)
+    codes = order[inverse.ravel()]
+    return codes.astype(np.intp), len(first)
+
+
+def resample_weights(k: int, n_resamples: int, rng: np.random.Generator) -> np.ndarray:
+    """(R, K) counts: how often each of K clusters is drawn when K are drawn with replacement."""
+    draws = rng.integers(0, k, size=(n_resamples, k))
+    offsets = (np.arange(n_resamples) * k)[:, None]
+    return np.bincount((draws + offsets).ravel(), minlength=n_resamples * k).reshape(n_resamples, k)
+
+
+def _columns(values: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``values`` as an (N, D) float array, and whether it was one column (N,)."""
+    values = np.asarray(values, dtype=float)
+    return (values[:, None], True) if values.ndim == 1 else (values, False)
+
+
+def _shaped(out: np.ndarray, single: bool) -> np.ndarray:
+    return out[:, 0] if single else out
+
+
+def mean(values: np.ndarray, codes: np.ndarray, k: int) -> Statistic:
+    """Mean of ``values`` (N,) or (N, D) over records, each weighted by its cluster's weight; NaN values
+    are left out. A success rate is the mean of 0/1 values with NaN for records that do not count.
+    The statistic returns (R,) for (N,) values and (R, D) for D columns (D datasets or metrics that
+    share one cluster structure, all evaluated under the same resamples)."""
+    cols, single = _columns(values)
+    ok = ~np.isnan(cols)
+    sums = np.zeros((k, cols.shape[1]))
+    counts = np.zeros((k, cols.shape[1]))
+    np.add.at(sums, codes, np.where(ok, cols, 0.0))
+    np.add.at(counts, codes, ok)
+
+    def stat(weights: np.ndarray) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return _shaped((weights @ sums) / (weights @ counts), single)
+
+    return stat
+
+
+def median(values: np.ndarray, codes: np.ndarray, k: int) -> Statistic:
+    """Median of ``values`` (N,) or (N, D) over the records of the weighted clusters (NaN left out).
+
+    With integer weights this is exactly ``np.median`` of the records the resample holds (each record
+    repeated as often as its pair was drawn): the mean of the two middle order statistics when their
+    count is even. Records are sorted once per column; a resample only accumulates its weights in that
+    order and finds the two middle positions by one binary search. Shapes as in :func:`mean`.
+    """
+    cols, single = _columns(values)
+    n, d = cols.shape
+    order = np.argsort(cols, axis=0, kind="stable").T  # (D, N); NaN sorts last
+    sorted_values = np.take_along_axis(cols.T, order, axis=1)  # (D, N)
+    # A NaN record belongs to an extra cluster K whose weight is always 0.
+    sorted_codes = np.where(np.isnan(sorted_values), k, codes[order])
+    filled = np.nan_to_num(sorted_values)
+
+    def stat(weights: np.ndarray) -> np.ndarray:
+        out = np.full((len(weights), d), np.nan)
+        if n == 0:
+            return _shaped(out, single)
+        # float64 weights: integer counts stay exact, and the row offsets below may exceed int32
+        padded = np.concatenate([weights, np.zeros((len(weights), 1))], axis=1).astype(float)
+        step = max(1, _CHUNK_CELLS // (n * d))
+        for start in range(0, len(weights), step):  # blocks of resamples, not a loop over each one
+            gathered = padded[start : start + step][:, sorted_codes]  # (r, D, N) record weights
+            rows = gathered.shape[0] * d
+            # Rows are made one non-decreasing sequence by starting each one above the end of the one
+            # before (a row sums to at most N × the largest weight), so that one binary search serves
+            # them all; the element at 0-based position p of a row's expanded sample is the first
+            # whose running sum exceeds p.
+            span = n * float(padded.max()) + 1.0
+            offset = (np.arange(rows) * span).reshape(-1, d)
+            gathered[:, :, 0] += offset
+            flat = np.cumsum(gathered, axis=2).ravel()
+            total = flat[n - 1 :: n].reshape(-1, d) - offset
+            base = (np.arange(rows) * n).reshape(-1, d)
+            middle = []
+            for pos in (np.floor((total - 1) / 2), np.floor(total / 2)):
+                found = np.searchsorted(flat, (pos + offset).ravel(), side="right").reshape(-1, d)
+                middle.append(filled[np.arange(d), (found - base).clip(0, n - 1)])
+            med = 0.5 * (middle[0] + middle[1])
+            out[start : start + step] = np.where(total > 0, med, np.nan)
+        return _shaped(out, single)
+
+    return stat
+
+
+def difference(a: Statistic, b: Statistic) -> Statistic:
+    """``a - b`` under the same resample (a paired difference when a and b share the clusters)."""
+    return lambda weights: a(weights) - b(weights)
+
+
+def relative(a: Statistic, b: Statistic) -> Statistic:
+    """``a / b - 1`` under the same resample (NaN where b is 0)."""
+
+    def stat(weights: np.ndarray) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            base = b(weights)
+            return np.where(base == 0, np.nan, a(weights) / base - 1.0)
+
+    return stat
+
+
+@dataclass(frozen=True)
+class Intervals:
+    """Estimates and intervals of D statistics computed under the same resamples, each (D,).
+
+    ``method`` (D,) says per statistic which interval was computed (BCa falls back to percentile)."""
+
+    estimate: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    method: np.ndarray
+    level: float
+    n_clusters: int
+
+    def __getitem__(self, i: int) -> Interval:
+        return Interval(
+            float(self.estimate[i]),
+            float(self.lo[i]),
+            float(self.hi[i]),
+            self.level,
+            str(self.method[i]),
+            self.n_clusters,
+        )
+
+
+def bootstrap_many(
+    stat: Statistic,
+    k: int,
+    *,
+    level: float = 0.95,
+    n_resamples: int = 2000,
+    seed: int = 0,
+    method: Method = "bca",
+) -> Intervals:
+    """Estimates of a statistic over K clusters and their ``level`` intervals from ``n_resamples`` draws.
+
+    ``stat`` returns (R,) or (R, D); the D statistics share the resamples. ``percentile``: the α/2 and
+    1−α/2 quantiles of the resampled statistic. ``bca`` (bias-corrected and accelerated, Efron 1987):
+    the quantile levels shifted by the bias z₀ (the share of resamples below the estimate, ties counted
+    half, so that a discrete statistic such as a success rate is not biased by its ties) and the
+    acceleration from the leave-one-pair-out jackknife. BCa falls back to percentile where it is
+    undefined (every resample on one side of the estimate, or fewer than 3 clusters). Resamples whose
+    statistic is undefined (they drew no pair with a value) are left out; a statistic undefined on the
+    whole sample has NaN bounds.
+    """
+    if not 0 < level < 1:
+        raise ValueError(f"confidence level {level} is not in (0, 1)")
+    if method not in METHODS:
+        raise ValueError(f"unknown interval method {method!r} (one of {', '.join(METHODS)})")
+    estimate = np.atleast_1d(stat(np.ones((1, max(k, 1))))[0]) if k else np.array([np.nan])
+    d = len(estimate)
+    lo, hi = np.full(d, np.nan), np.full(d, np.nan)
+    used = np.full(d, method, dtype=object)
+    if k == 0:
+        return Intervals(estimate, lo, hi, used, level, k)
+    rng = np.random.default_rng(seed)
+    rows = max(1, _CHUNK_CELLS // k)  # resamples drawn and evaluated a block at a time, bounding memory
+    boot = np.concatenate(
+        [
+            stat(resample_weights(k, min(rows, n_resamples - s), rng)).reshape(-1, d)
+            for s in range(0, n_resamples, rows)
+        ]
+    )
+    alpha = 1.0 - level
+    levels = np.tile([alpha / 2, 1 - alpha / 2], (d, 1))  # (D, 2)
+    if method == "bca":
+        shifted = _bca_levels(stat, k, estimate, boot, levels[0])
+        bad = np.isnan(shifted).any(axis=1)
+        levels = np.where(bad[:, None], levels, shifted)
+        used[bad] = "percentile"
+    bounds = _column_quantiles(boot, levels)
+    defined = ~np.isnan(estimate)
+    lo[defined], hi[defined] = bounds[defined, 0], bounds[defined, 1]
+    return Intervals(estimate, lo, hi, used, level, k)
+
+
+def bootstrap(
+    stat: Statistic,
+    k: int,
+    *,
+    level: float = 0.95,
+    n_resamples: int = 2000,
+    seed: int = 0,
+    method: Method = "bca",
+) -> Interval:
+    """:func:`bootstrap_many` for one statistic (``stat`` returns (R,))."""
+    return bootstrap_many(stat, k, level=level, n_resamples=n_resamples, seed=seed, method=method)[0]
+
+
+def _column_quantiles(boot: np.ndarray, levels: np.ndarray) -> np.ndarray:
+    """Per column j of ``boot`` (R, D), its quantiles at ``levels[j]`` (D, 2) over the non-NaN values
+    (linear interpolation, as ``np.quantile``); NaN where a column holds no value."""
+    ordered = np.sort(boot, axis=0)  # NaN last
+    valid = (~np.isnan(boot)).sum(axis=0)  # (D,)
+    pos = levels * (valid - 1).clip(min=0)[:, None]
+    below = np.floor(pos).astype(int)
+    above = np.minimum(below + 1, (valid - 1).clip(min=0)[:, None])
+    col = np.arange(boot.shape[1])[:, None]
+    frac = pos - below
+    out = ordered[below, col] * (1 - frac) + ordered[above, col] * frac
+    return np.where(valid[:, None] > 0, out, np.nan)
+
+
+def _bca_levels(
+    stat: Statistic, k: int, estimate: np.ndarray, boot: np.ndarray, levels: np.ndarray
+) -> np.ndarray:
+    """The BCa-adjusted quantile levels (D, 2); a row of NaN where BCa is undefined for that statistic."""
+    d = len(estimate)
+    if k < 3:
+        return np.full((d, 2), np.nan)
+    valid = (~np.isnan(boot)).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = (np.sum(boot < estimate, axis=0) + 0.5 * np.sum(boot == estimate, axis=0)) / valid
+        z0 = np.where((share > 0) & (share < 1), ndtri(share.clip(1e-300, 1 - 1e-16)), np.nan)
+    rows = max(1, _CHUNK_CELLS // k)
+    jack = np.concatenate(
+        [stat(_leave_one_out(k, s, min(s + rows, k))).reshape(-1, d) for s in range(0, k, rows)]
+    )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dev = np.nansum(jack, axis=0) / (~np.isnan(jack)).sum(axis=0) - jack
+        denom = 6.0 * np.nansum(dev**2, axis=0) ** 1.5
+        accel = np.where(denom > 0, np.nansum(dev**3, axis=0) / denom, 0.0)
+        z = ndtri(levels)[None, :]  # (1, 2)
+        shifted = z0[:, None] + (z0[:, None] + z) / (1 - accel[:, None] * (z0[:, None] + z))
+    return ndtr(shifted)
+
+
+def _leave_one_out(k: int, start: int, stop: int) -> np.ndarray:
+    """Rows ``start:stop`` of the jackknife weights ``1 - I`` (K, K): cluster i left out in row i."""
+    weights = np.ones((stop - start, k))
+    weights[np.arange(stop - start), np.arange(start, stop)] = 0.0
+    return weights
+
+
+def interval(
+    values: np.ndarray,
+    pairs: Sequence[object] | np.ndarray,
+    statistic: Literal["mean", "median"],
+    *,
+    level: float = 0.95,
+    n_resamples: int = 2000,
+    seed: int = 0,
+    method: Method = "bca",
+) -> Interval:
+    """The interval of the mean or median of ``values`` (N,), resampling the ``pairs`` (N,) labels.
+
+    A success rate is the mean of 0/1 values (NaN for records that do not count).
+    """
+    codes, k = cluster_codes(pairs)
+    make = {"mean": mean, "median": median}[statistic]
+    return bootstrap(
+        make(values, codes, k), k, level=level, n_resamples=n_resamples, seed=seed, method=method
+    )
