@@ -54,10 +54,11 @@ def _root(
 
 def _register_commands() -> None:
     # Command modules import the harness lazily inside their functions, so `--help` stays fast.
-    from regbench.cli import inspect_cmds, report_cmd, run_cmd, study_cmd, sweep_cmd, train_cmd
+    from regbench.cli import compare_cmd, inspect_cmds, report_cmd, run_cmd, study_cmd, sweep_cmd, train_cmd
 
     app.command("run", help=run_cmd.HELP)(run_cmd.run_command)
     app.command("report", help=report_cmd.HELP)(report_cmd.report_command)
+    app.command("compare", help=compare_cmd.HELP)(compare_cmd.compare_command)
     app.command("sweep", help=sweep_cmd.HELP)(sweep_cmd.sweep_command)
     app.command("study", help=study_cmd.HELP)(study_cmd.study_command)
     app.command("train", help=train_cmd.HELP)(train_cmd.train_command)

@@ -153,6 +153,11 @@ def relative(a: Statistic, b: Statistic) -> Statistic:
     return stat
 
 
+def stack(stats: Sequence[Statistic]) -> Statistic:
+    """Several (R,) statistics as one (R, D) statistic, so that they share the resamples."""
+    return lambda weights: np.column_stack([s(weights) for s in stats])
+
+
 @dataclass(frozen=True)
 class Intervals:
     """Estimates and intervals of D statistics computed under the same resamples, each (D,).
@@ -201,7 +206,7 @@ def bootstrap_many(
         raise ValueError(f"confidence level {level} is not in (0, 1)")
     if method not in METHODS:
         raise ValueError(f"unknown interval method {method!r} (one of {', '.join(METHODS)})")
-    estimate = np.atleast_1d(stat(np.ones((1, max(k, 1))))[0]) if k else np.array([np.nan])
+    estimate = np.atleast_1d(stat(np.ones((1, k)))[0])
     d = len(estimate)
     lo, hi = np.full(d, np.nan), np.full(d, np.nan)
     used = np.full(d, method, dtype=object)
