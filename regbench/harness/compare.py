@@ -38,6 +38,7 @@ from regbench.suggest import did_you_mean
 PAIR_KEYS = ("dataset", "pair_id", "cell", "preprocess", "repeat")
 #: Time columns a statistic can name (``time_s_median``): registration time, seconds.
 _TIME_COLUMN = "time_register_s"
+_BARE = re.compile(r"^[a-z_][a-z0-9_]*(?:@[0-9.eE+-]+)?$")
 _STAT = re.compile(r"^(?P<key>[a-z_][a-z0-9_]*(?:@[0-9.eE+-]+)?)_(?P<kind>median|mean)$")
 
 
@@ -60,7 +61,7 @@ def parse_stat(text: str) -> StatSpec:
     name = text.strip()
     if name == "success":
         return StatSpec("success", "success", "rate", "higher")
-    if name in METRICS or name.split("@", 1)[0] in METRICS:
+    if _BARE.match(name) and name.split("@", 1)[0] in METRICS:
         name = f"{name}_median"
     m = _STAT.match(name)
     metric = m["key"].split("@", 1)[0] if m else ""
@@ -381,6 +382,7 @@ def compare_runs(
     specs = [parse_stat(s) for s in stats] if stats else default_stats(criterion)
     sides = run_sides(runs, criterion)
     pairs = choose_pairs(sides, runs, baseline)
+    alone = [s for s in sides if not any(s in pair for pair in pairs)]
     if not pairs:
         raise ConfigError(
             "nothing to compare: no registrar appears on both sides",
@@ -396,4 +398,6 @@ def compare_runs(
         method=method,
     )
     result.success = criterion.describe()
+    several = len(runs) > 1
+    result.notes += [f"{s.name(several)} has no counterpart to compare with" for s in alone]
     return result
