@@ -137,24 +137,20 @@ def median(values: np.ndarray, codes: np.ndarray, k: int) -> Statistic:
     return stat
 
 
-def difference(a: Statistic, b: Statistic) -> Statistic:
-    """``a - b`` under the same resample (a paired difference when a and b share the clusters)."""
-    return lambda weights: a(weights) - b(weights)
-
-
-def relative(a: Statistic, b: Statistic) -> Statistic:
-    """``a / b - 1`` under the same resample (NaN where b is 0)."""
+def change(a: Statistic, b: Statistic) -> Statistic:
+    """(R, 2): ``a − b`` and ``a / b − 1`` under the same resample, each side evaluated once."""
 
     def stat(weights: np.ndarray) -> np.ndarray:
+        va, vb = a(weights), b(weights)
         with np.errstate(invalid="ignore", divide="ignore"):
-            base = b(weights)
-            return np.where(base == 0, np.nan, a(weights) / base - 1.0)
+            rel = np.where(vb == 0, np.nan, va / vb - 1.0)
+        return np.column_stack([va - vb, rel])
 
     return stat
 
 
 def stack(stats: Sequence[Statistic]) -> Statistic:
-    """Several (R,) statistics as one (R, D) statistic, so that they share the resamples."""
+    """Several (R,) or (R, d) statistics as one (R, D) statistic, so that they share the resamples."""
     return lambda weights: np.column_stack([s(weights) for s in stats])
 
 

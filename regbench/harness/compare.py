@@ -292,7 +292,7 @@ def compare_sides(
             a, b = _paired_values(both, spec)
             make = bs.median if spec.kind == "median" else bs.mean
             sa, sb = make(a, codes, k), make(b, codes, k)
-            statistics += [bs.difference(sa, sb), bs.relative(sa, sb)]
+            statistics.append(bs.change(sa, sb))  # columns 2i (difference) and 2i + 1 (relative)
             values.append((a, b, sa, sb))
         found = bs.bootstrap_many(
             bs.stack(statistics), k, level=level, n_resamples=n_resamples, seed=seed, method=method
