@@ -105,7 +105,12 @@ def _decide(rule: GateRule, row: pd.Series, level: str) -> GateResult:
     worse = "below" if rule.op == ">" else "above"
     head = f"{rule.text} [{row['registrar']}]: "
     if any(math.isnan(v) for v in (est, lo, hi)):
-        line = f"FAIL {head}cannot be decided: no paired records with a value ({int(row['n_records'])})"
+        why = (
+            "the old value is 0, so a relative change is undefined (give the margin without %)"
+            if rule.relative and float(row["value_baseline"]) == 0
+            else f"{int(row['n_records'])} paired records with a value"
+        )
+        line = f"FAIL {head}cannot be decided: {why}"
         return GateResult(rule, str(row["registrar"]), False, line)
     failed = hi < rule.margin if rule.op == ">" else lo > rule.margin
     verdict = "significantly" if failed else "not significantly"

@@ -101,6 +101,11 @@ def test_runs_pair_the_same_registrar_and_missing_records_are_named(tmp_path: Pa
 
     (fail,) = evaluate(result, parse_gate("success>-0.02"))
     assert not fail.passed and fail.line.startswith("FAIL success>-0.02 [good]: new − old = ")
+    (relative,) = evaluate(result, parse_gate("success>-10%"))  # old success is 1: a relative change
+    assert not relative.passed and "new/old − 1 = " in relative.line
+    never = write_run(tmp_path / "never", {"good": errors["good"] + 10.0})  # old success 0
+    (undecided,) = evaluate(compare_runs([never, new], stats=["success"]), parse_gate("success>-10%"))
+    assert not undecided.passed and "the old value is 0" in undecided.line
     same = compare_runs([old, write_run(tmp_path / "copy", {"good": errors["good"]})], n_resamples=500)
     assert all(o.passed for o in evaluate(same, parse_gate("success>-0.02,rre_deg_median<+10%")))
 
