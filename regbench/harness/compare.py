@@ -168,7 +168,7 @@ def choose_pairs(sides: list[Side], runs: Sequence[RunData], baseline: str | Non
                 hint=f"registrars in the run: {', '.join(labels)}",
             )
         baseline = names[0]
-    base_run = given.get(baseline, baseline if baseline in names else None)
+    base_run = given.get(str(Path(baseline)), baseline if baseline in names else None)
     if base_run is not None and baseline in labels:
         raise ConfigError(
             f"--baseline {baseline!r} names both a run and a registrar",
