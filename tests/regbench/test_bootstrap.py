@@ -96,7 +96,8 @@ def test_success_rate_interval_covers_p_at_its_level() -> None:
 
     Repetition i draws its data with seed i; the 400 are bootstrapped together under one set of
     resamples. Measured on other data (3 × 2000 and 20 × 400 repetitions, BCa, 1000 resamples): 95.0–96.1%
-    and 94.0–97.0%, mean 95.5%.
+    and 94.0–97.0%, mean 95.5%. This design over 10 blocks of 400 (seeds 400·k + i, resample seed k):
+    93.75–96.25%, mean 95.6%; the block asserted here (k = 0) is the lowest of them.
     """
     x = np.column_stack([successes(i) for i in range(REPS)])
     found = bs.bootstrap_many(bs.mean(x, CODES, PAIRS), PAIRS, n_resamples=1000, seed=0)
