@@ -232,20 +232,32 @@ class Pairs:
     n_pairs: int
 
 
-def splat_pairs(
-    g: Gaussians,
-    K: torch.Tensor,
-    H: int,
-    W: int,
-    T: torch.Tensor | None = None,
-    settings: RasterSettings | None = None,
-) -> Pairs:
-    """The compositing weights α T of every contributing pair; :func:`rasterize` sums them up.
+@dataclass(frozen=True)
+class _PairLists:
+    """The discrete part of a render (no autograd graph): which (pixel, Gaussian) pairs contribute, in
+    (pixel, depth) order, plus the per-Gaussian tables they gather from.
 
-    Arguments as for :func:`rasterize`. Exposed so that tests can check that the discrete pair set does not
-    change under a finite-difference step.
+    Attributes:
+        geometry: (N, 6) pose-dependent terms (u, v, A, B, C, z) per Gaussian in depth order (differentiable).
+        appearance: (N, 1 + C) opacity and colour per Gaussian, in depth order.
+        local: (M,) each pair's Gaussian as a row of those tables; point: (M,) the same as an index into g.
+        pixel: (M,) flat pixel index v·W + u; pair_u, pair_v: (M,) its column and row (means' dtype).
+        seg_start: (M,) index of the first pair of each pair's pixel.
     """
-    s = settings or RasterSettings()
+
+    geometry: torch.Tensor
+    appearance: torch.Tensor
+    local: torch.Tensor
+    point: torch.Tensor
+    pixel: torch.Tensor
+    pair_u: torch.Tensor
+    pair_v: torch.Tensor
+    seg_start: torch.Tensor
+
+
+def _pair_lists(
+    g: Gaussians, K: torch.Tensor, H: int, W: int, T: torch.Tensor | None, s: RasterSettings
+) -> _PairLists:
     means = g.means if T is None else g.means @ T[:3, :3].transpose(0, 1) + T[:3, 3]
     proj = project(means, g.radii, K, s)
     # The Gaussians in depth order first (ties by index, as a stable sort breaks them): the window grid then
@@ -258,7 +270,8 @@ def splat_pairs(
     geometry = torch.cat((proj.uv, proj.conic, proj.z[:, None]), 1).index_select(0, by_depth)
     appearance = torch.cat((g.opacities[:, None], g.colors), 1).index_select(0, by_depth)
     with torch.no_grad():
-        pu, pv, in_window = window_grid(geometry[:, :2], proj.radius[by_depth], proj.valid[by_depth], H, W)
+        radius = proj.radius.index_select(0, by_depth)
+        pu, pv, in_window = window_grid(geometry[:, :2], radius, proj.valid.index_select(0, by_depth), H, W)
         # The α ≥ alpha_min cut is a discrete choice: decide it on the dense (N, S) window grid (broadcasts,
         # no gathers) and without an autograd graph.
         alpha_grid = _alpha(
@@ -272,36 +285,157 @@ def splat_pairs(
         keep = in_window & (alpha_grid >= s.alpha_min)
         del alpha_grid
         flat = keep.reshape(-1).nonzero()[:, 0]
-        pixel = (pv * W + pu).reshape(-1)[flat]
+        # index_select rather than advanced indexing (x[idx]) throughout: the same values, 2–3x faster on
+        # the CPU for 1-D gathers.
+        pixel = (pv * W + pu).reshape(-1).index_select(0, flat)
         key = pixel.to(torch.int16 if H * W <= 2**15 - 1 else torch.int32)
         order = torch.sort(key, stable=True).indices
-        flat, pixel = flat[order], pixel[order]
-        _, rank = _segments(pixel)
-        local = torch.div(flat, keep.shape[1], rounding_mode="floor")  # the Gaussian, in depth order
-        point = by_depth[local]
+        flat, pixel = flat.index_select(0, order), pixel.index_select(0, order)
+        # The Gaussian of each pair, in depth order (int32: the grid's entries fit, and divide ~2x faster).
+        local = torch.div(flat.to(torch.int32), keep.shape[1], rounding_mode="floor").to(torch.int64)
+        point = by_depth.index_select(0, local)
         # The pair's pixel coordinates straight from the grid (cheaper than pixel % W and pixel // W).
-        pair_u = pu.reshape(-1)[flat].to(means.dtype)
-        pair_v = pv.reshape(-1)[flat].to(means.dtype)
-        # Index of each pair's segment start, for the per-pixel offset of the cumulative sum below.
-        seg_start = torch.arange(rank.shape[0], device=rank.device) - rank
-    n_pairs = int(point.shape[0])
-    # Differentiable α only for the kept pairs, already in (pixel, depth) order. index_select rather than
-    # advanced indexing: its backward is an index_add, not a sorting index_put.
-    rows = geometry.index_select(0, local)
-    looks = appearance.index_select(0, local)
-    alpha = _alpha(rows[:, :5], looks[:, 0], pair_u, pair_v, s.alpha_max, s.exact_ewa)
+        pair_u = pu.reshape(-1).index_select(0, flat).to(means.dtype)
+        pair_v = pv.reshape(-1).index_select(0, flat).to(means.dtype)
+        # Index of each pair's segment start, for the per-pixel offset of the cumulative sum: the pairs are
+        # sorted by pixel, so it is the number of pairs of all lower pixels (cheaper than a segmented scan).
+        counts = torch.bincount(pixel, minlength=H * W)
+        seg_start = (torch.cumsum(counts, 0) - counts).index_select(0, pixel)
+    return _PairLists(geometry, appearance, local, point, pixel, pair_u, pair_v, seg_start)
 
-    # Segmented exclusive cumsum of log(1 − α). Done in float64: the running sum over ~10⁶ pairs reaches
-    # ~10⁶ in magnitude, where float32 would lose the per-pixel differences.
+
+def _transmittance(
+    alpha: torch.Tensor, seg_start: torch.Tensor, t_min: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(T, alive) per pair from (M,) α in (pixel, depth) order: T = Π_{j<i} (1 − α_j) within the pixel, as
+    exp of a segmented exclusive cumsum of log(1 − α); alive (0/1, α's dtype) marks the pairs before the
+    pixel's T < t_min stop. Differentiable in α like any torch expression."""
+    # Done in float64: the running sum over ~10⁶ pairs reaches ~10⁶ in magnitude, where float32 would lose
+    # the per-pixel differences.
     log_keep = torch.log1p(-alpha.to(torch.float64))
     inclusive = torch.cumsum(log_keep, 0)
     exclusive = inclusive - log_keep
     seg_offset = exclusive.index_select(0, seg_start)
     # 3DGS stops before the contribution whose T·(1 − α) would fall below t_min; T decreases, so a prefix.
     # A 0/1 factor instead of a selection: the pairs past the stop are few, a gather would cost more.
-    alive = ((inclusive - seg_offset).detach() >= math.log(s.t_min)).to(alpha.dtype)
-    weight = torch.exp(exclusive - seg_offset).to(alpha.dtype) * alpha * alive
-    return Pairs(point, pixel, weight, alive.bool(), rows[:, 5], looks[:, 1:], n_pairs)
+    alive = ((inclusive - seg_offset).detach() >= math.log(t_min)).to(alpha.dtype)
+    return torch.exp(exclusive - seg_offset).to(alpha.dtype), alive
+
+
+def splat_pairs(
+    g: Gaussians,
+    K: torch.Tensor,
+    H: int,
+    W: int,
+    T: torch.Tensor | None = None,
+    settings: RasterSettings | None = None,
+) -> Pairs:
+    """The compositing weights α T of every contributing pair; :func:`rasterize` sums the same weights up
+    (with its own fused backward pass; this one's gradients are plain torch autograd).
+
+    Arguments as for :func:`rasterize`. Exposed so that tests can check that the discrete pair set does not
+    change under a finite-difference step, and that the fused backward agrees with autograd.
+    """
+    s = settings or RasterSettings()
+    lists = _pair_lists(g, K, H, W, T, s)
+    n_pairs = int(lists.point.shape[0])
+    # Differentiable α only for the kept pairs, already in (pixel, depth) order. index_select rather than
+    # advanced indexing: its backward is an index_add, not a sorting index_put.
+    rows = lists.geometry.index_select(0, lists.local)
+    looks = lists.appearance.index_select(0, lists.local)
+    alpha = _alpha(rows[:, :5], looks[:, 0], lists.pair_u, lists.pair_v, s.alpha_max, s.exact_ewa)
+    trans, alive = _transmittance(alpha, lists.seg_start, s.t_min)
+    weight = trans * alpha * alive
+    return Pairs(lists.point, lists.pixel, weight, alive.bool(), rows[:, 5], looks[:, 1:], n_pairs)
+
+
+class _Composite(torch.autograd.Function):
+    """Front-to-back compositing of the pairs into (colour, depth, silhouette) with a hand-written backward.
+
+    The forward pass is :func:`splat_pairs`'s arithmetic followed by the scatter-adds, op for op, so renders
+    are bit-identical to summing its weights. The backward pass replaces autograd's ~40 per-pair kernels
+    (the cumsum's flips, the offset's scatter, each elementwise step) by the closed form, with w_i = α_i T_i
+    and g_i = ∂L/∂w_i = ⟨∂L/∂colour, c_i⟩ + ∂L/∂depth · z_i + ∂L/∂silhouette at the pair's pixel:
+
+        ∂L/∂α_i = g_i T_i alive_i − (Σ_{j after i in its pixel} g_j w_j) / (1 − α_i),
+
+    then α = min(α_max, o e^{−P/2}) through P = A du² + 2B du dv + C dv² (du = pixel − u), and
+    ∂L/∂z_i = ∂L/∂depth · w_i, ∂L/∂c_i = ∂L/∂colour · w_i. The suffix sums use the forward's device: one
+    float64 cumsum over all pairs, minus each pixel's total. Gradients agree with autograd to rounding
+    (tests/methods/test_gs_raster.py checks both against central differences and each other).
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx,
+        geometry: torch.Tensor,
+        appearance: torch.Tensor,
+        lists: _PairLists,
+        n_pix: int,
+        s: RasterSettings,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        rows = geometry.index_select(0, lists.local)
+        looks = appearance.index_select(0, lists.local)
+        du, dv = lists.pair_u - rows[:, 0], lists.pair_v - rows[:, 1]
+        A, B, C = rows[:, 2], rows[:, 3], rows[:, 4]
+        power = A * du * du + 2 * B * du * dv + C * dv * dv if s.exact_ewa else A * (du * du + dv * dv)
+        raw = looks[:, 0] * torch.exp(-0.5 * power)
+        alpha = torch.clamp(raw, max=s.alpha_max)
+        trans, alive = _transmittance(alpha, lists.seg_start, s.t_min)
+        weight = trans * alpha * alive
+        dtype, device = weight.dtype, weight.device
+        n_ch = appearance.shape[1] - 1
+        color = torch.zeros(n_pix, n_ch, dtype=dtype, device=device)
+        color = color.index_add(0, lists.pixel, weight[:, None] * looks[:, 1:])
+        depth = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, lists.pixel, weight * rows[:, 5])
+        sil = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, lists.pixel, weight)
+        ctx.save_for_backward(rows, looks, du, dv, raw, alpha, trans, alive, weight)
+        ctx.lists, ctx.s, ctx.n_rows = lists, s, geometry.shape[0]
+        return color, depth, sil
+
+    @staticmethod
+    def backward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx,
+        g_color: torch.Tensor,
+        g_depth: torch.Tensor,
+        g_sil: torch.Tensor,
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None, None, None, None]:
+        rows, looks, du, dv, raw, alpha, trans, alive, weight = ctx.saved_tensors
+        lists, s = ctx.lists, ctx.s
+        pixel = lists.pixel
+        # Per pair, the upstream gradients at its pixel: one gather of an (n_pix, C + 2) table.
+        up = torch.cat((g_color, g_depth[:, None], g_sil[:, None]), 1).index_select(0, pixel)
+        g_col, g_z = up[:, :-2], up[:, -2]
+        g_w = (g_col * looks[:, 1:]).sum(1) + g_z * rows[:, 5] + up[:, -1]
+        # Σ over the later pairs of the same pixel of g_j w_j: the pixel's total minus the inclusive prefix.
+        gw = (g_w * weight).to(torch.float64)
+        inclusive = torch.cumsum(gw, 0)
+        start_excl = (inclusive - gw).index_select(0, lists.seg_start)
+        total = torch.zeros(g_sil.shape[0], dtype=torch.float64, device=gw.device).index_add(0, pixel, gw)
+        later = total.index_select(0, pixel) - (inclusive - start_excl)
+        g_alpha = g_w * trans * alive - (later / (1.0 - alpha.to(torch.float64))).to(alpha.dtype)
+        # Through the clamp (no gradient where it binds, as torch.clamp) to the unclamped α = o e^{−P/2}.
+        g_raw = torch.where(raw <= s.alpha_max, g_alpha, torch.zeros_like(g_alpha))
+        ga = g_raw * raw  # ∂L/∂(−P/2) … times −½ below, per conic term
+        A, B, C = rows[:, 2], rows[:, 3], rows[:, 4]
+        zeros = torch.zeros_like(ga)
+        if s.exact_ewa:
+            terms = (ga * (A * du + B * dv), ga * (B * du + C * dv), -0.5 * ga * du * du, -ga * du * dv)
+            terms = (*terms, -0.5 * ga * dv * dv)
+        else:
+            # P = A (du² + dv²): B and C do not enter (project's isotropic conic repeats A in C).
+            terms = (ga * A * du, ga * A * dv, -0.5 * ga * (du * du + dv * dv), zeros, zeros)
+        g_geometry = g_appearance = None
+        if ctx.needs_input_grad[0]:
+            per_pair = torch.stack((*terms, g_z * weight), 1)
+            g_geometry = torch.zeros(ctx.n_rows, 6, dtype=ga.dtype, device=ga.device)
+            g_geometry = g_geometry.index_add(0, lists.local, per_pair)
+        if ctx.needs_input_grad[1]:
+            # ∂α/∂o = e^{−P/2} = raw / o; o > 0 for every kept pair (α ≥ alpha_min > 0).
+            per_pair = torch.cat(((g_raw * raw / looks[:, 0])[:, None], g_col * weight[:, None]), 1)
+            g_appearance = torch.zeros(ctx.n_rows, looks.shape[1], dtype=ga.dtype, device=ga.device)
+            g_appearance = g_appearance.index_add(0, lists.local, per_pair)
+        return g_geometry, g_appearance, None, None, None
 
 
 def _alpha(
@@ -345,12 +479,7 @@ def rasterize(
         :class:`Render` with α_i = min(α_max, o_i exp(power_i)), T_i = Π_{j<i} (1 − α_j) over the pairs of a
         pixel in depth order, and colour/depth/silhouette = Σ (c_i | z_i | 1) α_i T_i.
     """
-    p = splat_pairs(g, K, H, W, T, settings)
-    dtype, device = p.weight.dtype, p.weight.device
-    n_pix = H * W
-    n_ch = g.colors.shape[1]
-    color = torch.zeros(n_pix, n_ch, dtype=dtype, device=device)
-    color = color.index_add(0, p.pixel, p.weight[:, None] * p.color)
-    depth = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, p.pixel, p.weight * p.z)
-    sil = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, p.pixel, p.weight)
-    return Render(color.reshape(H, W, n_ch), depth.reshape(H, W), sil.reshape(H, W), p.n_pairs)
+    s = settings or RasterSettings()
+    lists = _pair_lists(g, K, H, W, T, s)
+    color, depth, sil = _Composite.apply(lists.geometry, lists.appearance, lists, H * W, s)
+    return Render(color.reshape(H, W, -1), depth.reshape(H, W), sil.reshape(H, W), int(lists.point.shape[0]))

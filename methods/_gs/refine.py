@@ -76,9 +76,13 @@ def view_loss(
         valid = valid & mask
     if not bool(valid.any()):
         return torch.zeros((), dtype=render.color.dtype, device=render.color.device)
-    color = (adapt(render.color, alpha, beta) - rgb).abs()[valid].mean()
+    # index_select of the valid pixels rather than boolean-mask indexing: the same elements in the same
+    # order (so the same means), several times faster on the CPU, and a cheaper backward.
+    idx = valid.reshape(-1).nonzero()[:, 0]
+    n_ch = render.color.shape[-1]
+    color = (adapt(render.color, alpha, beta) - rgb).abs().reshape(-1, n_ch).index_select(0, idx).mean()
     rendered = render.depth / render.silhouette.clamp(min=1e-6) if normalize_depth else render.depth
-    return color + (rendered - depth).abs()[valid].mean()
+    return color + (rendered - depth).abs().reshape(-1).index_select(0, idx).mean()
 
 
 @dataclass(frozen=True)

@@ -228,6 +228,46 @@ def test_gradients_match_central_differences(exact_ewa: bool) -> None:
     np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=0)
 
 
+@pytest.mark.parametrize("exact_ewa", [False, True], ids=["isotropic", "exact-ewa"])
+def test_fused_backward_equals_autograd(exact_ewa: bool) -> None:
+    """rasterize's hand-written compositing backward against plain autograd through splat_pairs' weights:
+    the same renders bit for bit, and the same gradients w.r.t. means, colours, opacities and radii to
+    rounding, with opacities up to 1 so that the 0.99 clamp binds for some pairs."""
+    s = RasterSettings(exact_ewa=exact_ewa)
+    rng = np.random.default_rng(11)
+    wc, wd, ws = (torch.tensor(rng.normal(size=shape)) for shape in ((H * W, 3), (H * W,), (H * W,)))
+    for seed in (0, 1):
+        base = random_gaussians(seed, n=300, max_opacity=1.0)
+        results = []
+        for fused in (True, False):
+            leaves = [
+                x.clone().requires_grad_(True) for x in (base.means, base.colors, base.opacities, base.radii)
+            ]
+            g = Gaussians(*leaves)
+            if fused:
+                out = rasterize(g, _k(), H, W, settings=s)
+                color, depth, sil = (
+                    out.color.reshape(-1, 3),
+                    out.depth.reshape(-1),
+                    out.silhouette.reshape(-1),
+                )
+            else:
+                p = splat_pairs(g, _k(), H, W, settings=s)
+                zeros = torch.zeros(H * W, dtype=torch.float64)
+                color = torch.zeros(H * W, 3, dtype=torch.float64).index_add(
+                    0, p.pixel, p.weight[:, None] * p.color
+                )
+                depth = zeros.index_add(0, p.pixel, p.weight * p.z)
+                sil = zeros.index_add(0, p.pixel, p.weight)
+            ((color * wc).sum() + (depth * wd).sum() + (sil * ws).sum()).backward()
+            results.append(([color.detach(), depth.detach(), sil.detach()], [x.grad for x in leaves]))
+        (renders, grads), (renders_ref, grads_ref) = results
+        assert all(torch.equal(a, b) for a, b in zip(renders, renders_ref, strict=True))
+        assert all(float(b.abs().max()) > 0 for b in grads_ref)
+        for a, b in zip(grads, grads_ref, strict=True):
+            np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=0, atol=1e-10 * float(b.abs().max()))
+
+
 def test_gradients_reach_colours_and_means() -> None:
     g = random_gaussians(4, n=50, max_opacity=0.9, near_few=False)
     means = g.means.clone().requires_grad_(True)
