@@ -286,17 +286,19 @@ def _pair_lists(
         del alpha_grid
         flat = keep.reshape(-1).nonzero()[:, 0]
         # index_select rather than advanced indexing (x[idx]) throughout: the same values, 2–3x faster on
-        # the CPU for 1-D gathers.
-        pixel = (pv * W + pu).reshape(-1).index_select(0, flat)
+        # the CPU for 1-D gathers. The kept pairs' columns and rows are gathered first and the pixel index
+        # formed from them, rather than over the whole (N, S) grid.
+        pu_kept, pv_kept = pu.reshape(-1).index_select(0, flat), pv.reshape(-1).index_select(0, flat)
+        pixel = pv_kept * W + pu_kept
         key = pixel.to(torch.int16 if H * W <= 2**15 - 1 else torch.int32)
         order = torch.sort(key, stable=True).indices
         flat, pixel = flat.index_select(0, order), pixel.index_select(0, order)
         # The Gaussian of each pair, in depth order (int32: the grid's entries fit, and divide ~2x faster).
         local = torch.div(flat.to(torch.int32), keep.shape[1], rounding_mode="floor").to(torch.int64)
         point = by_depth.index_select(0, local)
-        # The pair's pixel coordinates straight from the grid (cheaper than pixel % W and pixel // W).
-        pair_u = pu.reshape(-1).index_select(0, flat).to(means.dtype)
-        pair_v = pv.reshape(-1).index_select(0, flat).to(means.dtype)
+        # The pair's pixel coordinates from the same gathers (cheaper than pixel % W and pixel // W).
+        pair_u = pu_kept.index_select(0, order).to(means.dtype)
+        pair_v = pv_kept.index_select(0, order).to(means.dtype)
         # Index of each pair's segment start, for the per-pixel offset of the cumulative sum: the pairs are
         # sorted by pixel, so it is the number of pairs of all lower pixels (cheaper than a segmented scan).
         counts = torch.bincount(pixel, minlength=H * W)
@@ -374,20 +376,22 @@ class _Composite(torch.autograd.Function):
         n_pix: int,
         s: RasterSettings,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        rows = geometry.index_select(0, lists.local)
-        looks = appearance.index_select(0, lists.local)
-        du, dv = lists.pair_u - rows[:, 0], lists.pair_v - rows[:, 1]
-        A, B, C = rows[:, 2], rows[:, 3], rows[:, 4]
+        # Gathered term-major, (6, M) and (1 + C, M): each per-pair term is then a contiguous row, which the
+        # elementwise kernels run faster on than on the strided columns of an (M, 6) gather.
+        rows = geometry.t().contiguous().index_select(1, lists.local)
+        looks = appearance.t().contiguous().index_select(1, lists.local)
+        du, dv = lists.pair_u - rows[0], lists.pair_v - rows[1]
+        A, B, C = rows[2], rows[3], rows[4]
         power = A * du * du + 2 * B * du * dv + C * dv * dv if s.exact_ewa else A * (du * du + dv * dv)
-        raw = looks[:, 0] * torch.exp(-0.5 * power)
+        raw = looks[0] * torch.exp(-0.5 * power)
         alpha = torch.clamp(raw, max=s.alpha_max)
         trans, alive = _transmittance(alpha, lists.seg_start, s.t_min)
         weight = trans * alpha * alive
         dtype, device = weight.dtype, weight.device
         n_ch = appearance.shape[1] - 1
         color = torch.zeros(n_pix, n_ch, dtype=dtype, device=device)
-        color = color.index_add(0, lists.pixel, weight[:, None] * looks[:, 1:])
-        depth = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, lists.pixel, weight * rows[:, 5])
+        color = color.index_add(0, lists.pixel, (weight * looks[1:]).t())
+        depth = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, lists.pixel, weight * rows[5])
         sil = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, lists.pixel, weight)
         ctx.save_for_backward(rows, looks, du, dv, raw, alpha, trans, alive, weight)
         ctx.lists, ctx.s, ctx.n_rows = lists, s, geometry.shape[0]
@@ -406,7 +410,7 @@ class _Composite(torch.autograd.Function):
         # Per pair, the upstream gradients at its pixel: one gather of an (n_pix, C + 2) table.
         up = torch.cat((g_color, g_depth[:, None], g_sil[:, None]), 1).index_select(0, pixel)
         g_col, g_z = up[:, :-2], up[:, -2]
-        g_w = (g_col * looks[:, 1:]).sum(1) + g_z * rows[:, 5] + up[:, -1]
+        g_w = (g_col * looks[1:].t()).sum(1) + g_z * rows[5] + up[:, -1]
         # Σ over the later pairs of the same pixel of g_j w_j: the pixel's total minus the inclusive prefix.
         gw = (g_w * weight).to(torch.float64)
         inclusive = torch.cumsum(gw, 0)
@@ -417,7 +421,7 @@ class _Composite(torch.autograd.Function):
         # Through the clamp (no gradient where it binds, as torch.clamp) to the unclamped α = o e^{−P/2}.
         g_raw = torch.where(raw <= s.alpha_max, g_alpha, torch.zeros_like(g_alpha))
         ga = g_raw * raw  # ∂L/∂(−P/2) … times −½ below, per conic term
-        A, B, C = rows[:, 2], rows[:, 3], rows[:, 4]
+        A, B, C = rows[2], rows[3], rows[4]
         zeros = torch.zeros_like(ga)
         if s.exact_ewa:
             terms = (ga * (A * du + B * dv), ga * (B * du + C * dv), -0.5 * ga * du * du, -ga * du * dv)
@@ -432,8 +436,8 @@ class _Composite(torch.autograd.Function):
             g_geometry = g_geometry.index_add(0, lists.local, per_pair)
         if ctx.needs_input_grad[1]:
             # ∂α/∂o = e^{−P/2} = raw / o; o > 0 for every kept pair (α ≥ alpha_min > 0).
-            per_pair = torch.cat(((g_raw * raw / looks[:, 0])[:, None], g_col * weight[:, None]), 1)
-            g_appearance = torch.zeros(ctx.n_rows, looks.shape[1], dtype=ga.dtype, device=ga.device)
+            per_pair = torch.cat(((g_raw * raw / looks[0])[:, None], g_col * weight[:, None]), 1)
+            g_appearance = torch.zeros(ctx.n_rows, looks.shape[0], dtype=ga.dtype, device=ga.device)
             g_appearance = g_appearance.index_add(0, lists.local, per_pair)
         return g_geometry, g_appearance, None, None, None
 
