@@ -17,6 +17,7 @@ import numpy as np
 import open3d as o3d
 
 from regbench.geometry import nn_tree
+from regbench.methods.ogupcr.fpfh import fpfh_from_neighbours
 
 COLOR_SPACES = ("lab", "hsv")
 #: Colour normalisation before binning: raw (the colour space as it is), per image, or per neighbourhood (each
@@ -81,6 +82,16 @@ def color_bins(rgb: np.ndarray, space: str, bins: int, normalize: str = "raw") -
     return _binned(unit, bins)
 
 
+def neighbourhoods(
+    points: np.ndarray, radius: float, max_nn: int, workers: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dist, nbr), both (N, k) with k = min(max_nn, N): each point's ≤ max_nn nearest neighbours within
+    ``radius`` (itself first), sorted by distance, padded with index N and distance inf."""
+    n = len(points)
+    dist, nbr = nn_tree(points).query(points, k=min(max_nn, n), distance_upper_bound=radius, workers=workers)
+    return dist.reshape(n, -1), nbr.reshape(n, -1)
+
+
 def color_histograms(
     points: np.ndarray,
     rgb: np.ndarray,
@@ -91,18 +102,19 @@ def color_histograms(
     floor: float,
     normalize: str = "raw",
     workers: int = 1,
+    neighbours: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """(N, 3·bins) histograms of the neighbours' colours within ``radius`` (≤ ``max_nn`` nearest).
 
     Each neighbour at distance d adds 1 / max(d, floor) to its bin in each channel (the point itself counts
     at ``floor``). Rows are not normalised. ``normalize``: see :data:`COLOR_NORMALIZE`; ``local``
     standardises each channel over the point's neighbours (std floored at 1e-3 of the channel's range).
+    ``neighbours``: the (dist, nbr) of :func:`neighbourhoods` for these arguments, if already at hand.
     """
     if normalize not in COLOR_NORMALIZE:
         raise ValueError(f"color normalisation must be one of {COLOR_NORMALIZE}, got {normalize!r}")
     n = len(points)
-    dist, nbr = nn_tree(points).query(points, k=min(max_nn, n), distance_upper_bound=radius, workers=workers)
-    dist, nbr = dist.reshape(n, -1), nbr.reshape(n, -1)
+    dist, nbr = neighbours or neighbourhoods(points, radius, max_nn, workers)
     found = nbr < n
     rows = np.broadcast_to(np.arange(n)[:, None], nbr.shape)[found]
     w = 1.0 / np.maximum(dist[found], floor)
@@ -164,10 +176,11 @@ def pixel_descriptors(
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(normal_factor * voxel, normal_max_nn))
     # Camera-facing normals: FPFH depends on the sign, and the camera is the one viewpoint both views share.
     cloud.orient_normals_towards_camera_location(np.zeros(3))
-    fpfh = o3d.pipelines.registration.compute_fpfh_feature(
-        cloud, o3d.geometry.KDTreeSearchParamHybrid(feature_factor * voxel, feature_max_nn)
-    )
-    parts = [_unit_rows(np.asarray(fpfh.data).T)]
+    # One neighbour query serves FPFH and the colour histograms (the same ball, the same cap); FPFH is then
+    # Open3D's arithmetic on those lists (fpfh.py), not Open3D's own two searches.
+    neighbours = neighbourhoods(pts, feature_factor * voxel, feature_max_nn, workers)
+    fpfh = fpfh_from_neighbours(pts, np.asarray(cloud.normals), neighbours[1], neighbours[0])
+    parts = [_unit_rows(fpfh)]
     if color_weight > 0:
         hist = color_histograms(
             pts,
@@ -179,6 +192,7 @@ def pixel_descriptors(
             0.5 * voxel,
             color_normalize,
             workers,
+            neighbours,
         )
         parts.append(color_weight * _unit_rows(hist))
     desc = np.zeros((len(points), sum(p.shape[1] for p in parts)), dtype=np.float32)

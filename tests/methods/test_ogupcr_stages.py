@@ -299,3 +299,58 @@ def test_normalised_colour_histograms_ignore_a_views_gain() -> None:
         # Local standardisation bins every neighbourhood around its own mean: both halves of the range used.
         local = hist(rgb, "local").reshape(400, 3, 8).sum(0)
         assert np.all(local[:, :4].sum(1) > 0) and np.all(local[:, 4:].sum(1) > 0)
+
+
+# -- FPFH from the shared neighbour lists -----------------------------------------------------------------
+
+
+def _open3d_fpfh(
+    points: np.ndarray, normal_radius: float, radius: float, max_nn: int
+) -> tuple[np.ndarray, ...]:
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(normal_radius, 30))
+    cloud.orient_normals_towards_camera_location(np.zeros(3))
+    param = o3d.geometry.KDTreeSearchParamHybrid(radius, max_nn)
+    ref = np.asarray(o3d.pipelines.registration.compute_fpfh_feature(cloud, param).data).T
+    return np.asarray(cloud.normals), ref
+
+
+def test_fpfh_from_neighbours_equals_open3d_on_a_curved_surface() -> None:
+    """Open3D's FPFH, value for value, from scipy's neighbour lists, on a wavy surface seen by a camera
+    (no exactly flat patch, so no pair sits on the swap test's tie, where rounding decides)."""
+    from regbench.methods.ogupcr.descriptors import neighbourhoods
+    from regbench.methods.ogupcr.fpfh import fpfh_from_neighbours
+
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-0.6, 0.6, (2, 3000))
+    z = 2.0 + 0.15 * np.sin(5 * x) * np.cos(4 * y) + 0.1 * x
+    points = np.stack((x, y, z), 1)
+    normals, ref = _open3d_fpfh(points, 0.06, 0.15, 60)
+    dist, nbr = neighbourhoods(points, 0.15, 60)
+    ours = fpfh_from_neighbours(points, normals, nbr, dist)
+    assert (ref.sum(1) > 0).all() and ours.shape == ref.shape
+    np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-9 * float(ref.max()))
+
+
+def test_descriptors_agree_with_open3d_fpfh_on_a_real_frame() -> None:
+    """On a SUN3D frame the descriptors stay those built on Open3D's FPFH: the only differences
+    are pairs on the exact tie of Open3D's swap test (flat, fronto-parallel patches of quantised depth),
+    where the two summation orders round differently."""
+    from regbench.methods.ogupcr.descriptors import _unit_rows, neighbourhoods
+    from regbench.methods.ogupcr.fpfh import fpfh_from_neighbours
+
+    from .ogupcr_frames import sun3d
+
+    frame = sun3d(116, 64)  # 64×64 keeps the test cheap; the same radii as at 128×128
+    points = frame.camera_points()[frame.valid.reshape(-1)]
+    normals, ref = _open3d_fpfh(points, 0.05, 0.125, 100)
+    dist, nbr = neighbourhoods(points, 0.125, 100)
+    ours = fpfh_from_neighbours(points, normals, nbr, dist)
+    lonely = ref.sum(1) == 0  # points without a neighbour: zero in both
+    assert np.array_equal(ours.sum(1) == 0, lonely) and lonely.mean() < 0.05
+    cos = (_unit_rows(ours) * _unit_rows(ref)).sum(1)[~lonely]
+    # Measured at writing (frame 116 at 64×64): 96 % identical, 99.3 % above 0.9999, the lowest 0.981.
+    assert float(np.mean(cos > 1 - 1e-12)) > 0.9
+    assert float(np.mean(cos > 0.9999)) > 0.98 and float(cos.min()) > 0.95
