@@ -9,13 +9,22 @@ beside the repository; folder ``3dmatch-rgbd-sun3d-studyroom-nvblox``) and exits
 are absent. Each pair runs ``--repeats`` times with seeds 0, 1, …; the table lists every run's stage
 seconds (``descriptors``, ``matching``, ``ro``, ``gl``, ``grpa``), its total and its rotation (°) and
 translation (m) errors against the frames' poses, then the median of every column. On a shared, loaded
-machine the times are upper bounds.
+machine the times are upper bounds. ``--clock process`` reports this process's CPU seconds instead: with
+``--threads 1`` on a loaded machine that is closer to what an idle core takes than wall time (it excludes
+the time the process waits for the core), though still inflated by the other jobs' cache and memory
+traffic, so compare variants only within one session, interleaved.
 
 Measured (@full, 128×128, GRPA 25 steps at 64 px), medians over the four pairs in seconds — descriptors,
 matching, ro, gl, grpa, total:
-    idle 2-core machine, --threads 2:   2.04  1.30  0.25  0.02  3.74  7.23
-    the same, --threads 1:              1.95  1.60  0.15  0.02  3.77  7.73
+    idle 2-core machine, --threads 2:   2.04  1.30  0.25  0.02  3.74  7.23   (before the fused backward)
+    the same, --threads 1:              1.95  1.60  0.15  0.02  3.77  7.73   (likewise)
     (earlier, load 3–5, --threads 1:    2.72  6.19  0.33  0.05  9.00  18.23)
+Then the rasteriser's fused compositing backward and FPFH from the shared neighbour query, measured as
+``--threads 1 --clock process`` does (CPU seconds) on a shared 2-core machine, pinned to its busier core, the
+code before and after run back to back in one session (an earlier pair of runs, at higher load, gave
+3.27 2.41 0.29 0.05 6.56 12.47 before and 3.11 2.50 0.30 0.04 5.31 11.30 after):
+    before:                             2.18  1.71  0.14  0.02  3.92  8.00
+    after:                              1.75  1.71  0.15  0.02  3.11  6.77
 The ≤ 5 s bar is not met; see docs/algorithms.md §6.5 for what was changed and what is left.
 """
 
@@ -67,7 +76,16 @@ def main() -> int:
         "--grpa-size", type=int, default=None, help="render GRPA at this size (default: preset's)"
     )
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "process"),
+        default="wall",
+        help="process: CPU seconds of this process instead of wall seconds (see the docstring)",
+    )
     args = parser.parse_args()
+    if args.clock == "process":
+        # The registrar's stage times and the total read time.perf_counter; swap the clock under them.
+        time.perf_counter = time.process_time
     root = shared_root() / FOLDER
     if not root.exists():
         print(f"bench/ogupcr.py: the SUN3D frames are not present at {root} (set REGBENCH_SHARED_DATA)")
@@ -85,7 +103,7 @@ def main() -> int:
     header = f"{'pair':>9} {'seed':>4} " + " ".join(f"{s:>11}" for s in STAGES) + "   total   RRE°    RTE m"
     print(
         f"og-upcr@{args.preset}  {args.size}×{args.size}  grpa {reg.grpa_iterations} iterations at "
-        f"{reg.grpa_size or args.size} px  threads {args.threads}  device {args.device}"
+        f"{reg.grpa_size or args.size} px  threads {args.threads}  device {args.device}  clock {args.clock}"
     )
     print(header)
     rows: list[list[float]] = []
