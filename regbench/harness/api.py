@@ -8,7 +8,8 @@ from __future__ import annotations
 import json
 import logging
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,8 +18,9 @@ import pandas as pd
 
 from regbench import __version__
 from regbench.errors import ConfigError
-from regbench.harness.execute import Outcome, execute
-from regbench.harness.plan import Job, PreparedRun, prepare, setup_registrars
+from regbench.harness.execute import Outcome
+from regbench.harness.executors import Execution, Executor, open_executor
+from regbench.harness.plan import Job, PreparedRun, prepare
 from regbench.harness.provenance import git_commit, machine, package_versions
 from regbench.harness.render import RENDERERS
 from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now
@@ -63,19 +65,34 @@ def run(
     on_start: StartCallback | None = None,
     on_record: RecordCallback | None = None,
     run_dir: Path | None = None,
+    execution: Execution | None = None,
     **fields: Any,
 ) -> RunResult:
     """Run a spec (or RunSpec fields given as keywords) into a fresh run folder under ``out_root`` (or
     into ``run_dir``, an empty folder made by the caller, e.g. a study).
 
-    Everything is validated before the folder is made, so a bad flag leaves nothing behind.
+    ``execution`` says how the jobs run (default: one isolated worker process; see
+    :mod:`regbench.harness.executors`). Everything is validated and every registrar's ``setup`` has run
+    before the folder is made, so a bad flag or a failing setup leaves nothing behind.
     """
     spec = spec or RunSpec(**fields)
-    prepared = prepare(spec)
-    setup_times = setup_registrars(prepared)  # a setup failure leaves no run folder behind
-    run_dir = run_dir or create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
-    info = run_info(prepared, argv)
-    return _execute_in(run_dir, prepared, info, setup_times, on_start=on_start, on_record=on_record)
+    execution = execution or Execution()
+    prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
+    with started(prepared, execution) as executor:
+        run_dir = run_dir or create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
+        info = run_info(prepared, argv, executor, execution)
+        return _execute_in(run_dir, prepared, info, executor, on_start=on_start, on_record=on_record)
+
+
+@contextmanager
+def started(prepared: PreparedRun, execution: Execution) -> Iterator[Executor]:
+    """The executor of ``execution``, started (setups run), closed (workers reaped) however the body ends."""
+    executor = open_executor(prepared, execution)
+    try:
+        executor.start()
+        yield executor
+    finally:
+        executor.close()
 
 
 def resume(
@@ -84,10 +101,12 @@ def resume(
     argv: Sequence[str] | None = None,
     on_start: StartCallback | None = None,
     on_record: RecordCallback | None = None,
+    execution: Execution | None = None,
 ) -> RunResult:
     """Continue an interrupted run: the same spec, only the jobs missing from its store.
 
-    The folder is locked first, so a second resume of the same folder refuses at once.
+    ``execution`` defaults to the run's own (saved in run.json); the folder is locked first, so a second
+    resume of the same folder refuses at once.
     """
     run_dir = Path(run_dir)
     info = read_run_json(run_dir)
@@ -100,19 +119,24 @@ def resume(
     lock = RunLock(run_dir)
     try:
         info = read_run_json(run_dir)  # as the last writer left it
-        prepared = prepare(RunSpec.from_dict(info["spec"]))
+        execution = execution or Execution.from_dict(info.get("execution"))
+        spec = RunSpec.from_dict(info["spec"])
+        prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
         check_resumable(run_dir, prepared, info, cells=True)
-        setup_times = setup_registrars(prepared)
-    except BaseException:
+        with started(prepared, execution) as executor:
+            info.setdefault("resumes", []).append({"argv": list(argv or sys.argv), "at": utc_now()})
+            info["execution"] = execution.to_dict()
+            return _execute_in(
+                run_dir, prepared, info, executor, on_start=on_start, on_record=on_record, lock=lock
+            )
+    finally:
         lock.release()
-        raise
-    info.setdefault("resumes", []).append({"argv": list(argv or sys.argv), "at": utc_now()})
-    return _execute_in(
-        run_dir, prepared, info, setup_times, on_start=on_start, on_record=on_record, lock=lock
-    )
 
 
-def run_info(prepared: PreparedRun, argv: Sequence[str] | None) -> dict[str, Any]:
+def run_info(
+    prepared: PreparedRun, argv: Sequence[str] | None, executor: Executor, execution: Execution
+) -> dict[str, Any]:
+    """run.json of a new run (its executor started: the cores its workers pinned are known)."""
     spec = prepared.spec
     return {
         "schema_version": SCHEMA_VERSION,
@@ -128,11 +152,8 @@ def run_info(prepared: PreparedRun, argv: Sequence[str] | None) -> dict[str, Any
         "repeats": spec.repeats,
         "n_jobs": len(prepared.jobs),
         "threads": prepared.threads,
-        "pinned_cores": (
-            None
-            if prepared.thread_setting is None or prepared.thread_setting.pinned_cores is None
-            else list(prepared.thread_setting.pinned_cores)
-        ),
+        "pinned_cores": executor.pinned_cores,
+        "execution": execution.to_dict(),
         "device": spec.device,
         "devices": prepared.devices,
         "packages": package_versions(),
@@ -152,7 +173,7 @@ def _execute_in(
     run_dir: Path,
     prepared: PreparedRun,
     info: dict[str, Any],
-    setup_times: dict[str, float],
+    executor: Executor,
     *,
     on_start: StartCallback | None,
     on_record: RecordCallback | None,
@@ -168,7 +189,7 @@ def _execute_in(
         done = store.keys()
         if on_start:
             on_start(prepared, sum(job.key not in done for job in prepared.jobs))
-        outcome = execute(prepared, store, setup_times=setup_times, on_record=on_record, stop=session.stop)
+        outcome = executor.run(prepared, store, on_record=on_record, stop=session.stop)
         return RunResult(run_dir, outcome, *_finish(run_dir, store, prepared.criterion))
 
 

@@ -4,7 +4,8 @@ The harness, not the registrar, measures time, catches failures and validates ea
 that raises or returns something that is not a valid :class:`~regbench.types.Result` becomes a ``failed``
 record; a pair that cannot be loaded, or whose cloud is degenerate (fewer than 3 points, or all points
 equal), becomes a ``skipped`` record; the run goes on either way. Jobs run one at a time in this process
-(the ``local`` executor); process isolation and distributed executors plug in at :func:`execute`.
+with ``--in-process`` (:func:`execute`); otherwise in worker processes
+(:mod:`regbench.harness.executors`), which run the same :class:`JobRunner`.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from regbench.harness.plan import NORMALIZERS, Job, PreparedRun
 from regbench.harness.preprocess import Pipeline, object_inliers, relative_outliers
 from regbench.harness.store import RecordStore
 from regbench.metrics import compute_metrics
-from regbench.perturb import job_rng, subsample
+from regbench.perturb import PerturbationSpec, job_rng, subsample
 from regbench.registrar import require_registrable
 from regbench.types import MetricValue, Pair, PointCloud, Record, Result
 
@@ -39,10 +40,11 @@ ProgressCallback = Callable[[Job, Record], None]
 
 @dataclass
 class Outcome:
-    """Counts of what :func:`execute` wrote."""
+    """Counts of what an executor wrote."""
 
     written: int = 0
     failed: int = 0
+    timeouts: int = 0
     skipped_pairs: list[str] = field(default_factory=list)
     stop: threading.Event | None = field(default=None, repr=False)
     warned: set[tuple[Any, ...]] = field(default_factory=set, repr=False)
@@ -62,6 +64,16 @@ def _groups(prepared: PreparedRun, done: set[str]) -> Iterator[tuple[str, list[G
         yield pid, [(cell, r, pres) for (cell, r), pres in cells.items()]
 
 
+def work_units(prepared: PreparedRun, done: set[str]) -> list[list[Job]]:
+    """The jobs still to run as units of one (pair, cell, repeat): a unit's jobs share the loaded,
+    perturbed pair (and each preprocessing of it), so a worker running a unit in order loads it once."""
+    return [
+        [job for jobs in pres.values() for job in jobs]
+        for _, groups in _groups(prepared, done)
+        for _, _, pres in groups
+    ]
+
+
 def execute(
     prepared: PreparedRun,
     store: RecordStore,
@@ -70,64 +82,99 @@ def execute(
     on_record: ProgressCallback | None = None,
     stop: threading.Event | None = None,
 ) -> Outcome:
-    """Run every job whose key is not yet in ``store``; write each record as it finishes.
+    """Run every job whose key is not yet in ``store`` in this process; write each record as it finishes.
 
-    ``stop`` is the run session's Ctrl-C flag (:mod:`regbench.harness.session`): once set, the job in
-    progress is recorded and KeyboardInterrupt is raised between jobs. The store holds every finished job
-    exactly once (one transaction per record), however the process ends.
+    This is the ``--in-process`` executor (no isolation: a registrar that crashes ends the run); the
+    worker processes of :mod:`regbench.harness.executors.local` run the same :class:`JobRunner`, so
+    both give the same records. ``stop`` is the run session's Ctrl-C flag
+    (:mod:`regbench.harness.session`): once set, the job in progress is recorded and KeyboardInterrupt is
+    raised between jobs. The store holds every finished job exactly once (one transaction per record),
+    however the process ends.
     """
-    return _execute(prepared, store, setup_times, on_record, stop)
-
-
-def _execute(
-    prepared: PreparedRun,
-    store: RecordStore,
-    setup_times: dict[str, float],
-    on_record: ProgressCallback | None,
-    stop: threading.Event | None,
-) -> Outcome:
     outcome = Outcome(stop=stop)
-    cells = {c.canonical(): c for c in prepared.cells}
-    pipelines = {p.canonical(): p for p in prepared.pipelines}
-    measure_ro = any(prepared.pipelines)
-    ds, spec = prepared.dataset, prepared.spec
-    default_tau = ds.default_tau()
-    taus = spec.taus or ds.default_taus()
-    if not taus:
-        log.warning("no τ for dataset %s: hit rate and inlier RMSE are left out (pass --tau METRES)", ds.name)
-    for pair_id, groups in _groups(prepared, store.keys()):
-        try:
-            base = ds.load(pair_id)
-        except (PairLoadError, InvalidInputError) as exc:
-            log.warning("pair %s skipped: %s", pair_id, exc)
-            outcome.skipped_pairs.append(pair_id)
-            for _, _, pres in groups:
-                for job in (j for jobs in pres.values() for j in jobs):
-                    _write(store, outcome, _skipped_record(prepared, job, exc), job, on_record)
-            continue
-        for cell, r, pres in groups:
-            rng = job_rng(spec.seed, pair_id, cell, r)
+    runner = JobRunner(prepared, setup_times, outcome.warned)
+    for unit in work_units(prepared, store.keys()):
+        for job in unit:
+            record, pair_skipped = runner.run(job)
+            write_record(store, outcome, record, job, on_record, pair_skipped=pair_skipped)
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
+    return outcome
+
+
+class JobRunner:
+    """Runs single jobs of a prepared run, keeping the last loaded pair and the last prepared
+    (pair, cell, repeat, preprocessing), so that the jobs of a unit, run in order, load, perturb and
+    preprocess their pair once. What it returns depends only on the job, never on what ran before.
+    """
+
+    def __init__(
+        self, prepared: PreparedRun, setup_times: dict[str, float], warned: set[tuple[Any, ...]]
+    ) -> None:
+        self.prepared = prepared
+        self.setup_times = setup_times
+        self.warned = warned
+        self.cells = {c.canonical(): c for c in prepared.cells}
+        self.pipelines = {p.canonical(): p for p in prepared.pipelines}
+        self.measure_ro = any(prepared.pipelines)
+        ds, spec = prepared.dataset, prepared.spec
+        self.default_tau = ds.default_tau()
+        self.taus = spec.taus or ds.default_taus()
+        if not self.taus:
+            log.warning(
+                "no τ for dataset %s: hit rate and inlier RMSE are left out (pass --tau METRES)", ds.name
+            )
+        self._base: tuple[str, Pair | Exception] | None = None
+        self._cell: tuple[tuple[str, str, int], Pair | Exception] | None = None
+        self._ready: tuple[tuple[str, str, int, str], tuple[Pair, _Preprocessed]] | None = None
+
+    def run(self, job: Job, cell: PerturbationSpec | None = None) -> tuple[Record, bool]:
+        """The record of one job, and whether it is the first record of a pair (or a pair's cell) that
+        was skipped (the run's count of skipped pairs). ``cell`` is the job's perturbation cell when the
+        prepared run does not list it (a sweep's later rounds, in a worker started before them)."""
+        prepared = self.prepared
+        if self._base is None or self._base[0] != job.pair_id:
+            try:
+                self._base = (job.pair_id, prepared.dataset.load(job.pair_id))
+            except (PairLoadError, InvalidInputError) as exc:
+                log.warning("pair %s skipped: %s", job.pair_id, exc)
+                self._base = (job.pair_id, exc)
+                self._cell = self._ready = None
+                return _skipped_record(prepared, job, exc), True
+            self._cell = self._ready = None
+        base = self._base[1]
+        if isinstance(base, Exception):
+            return _skipped_record(prepared, job, base), False
+        cell_key = (job.pair_id, job.cell, job.repeat)
+        first_of_cell = self._cell is None or self._cell[0] != cell_key
+        if first_of_cell:
+            rng = job_rng(prepared.spec.seed, job.pair_id, job.cell, job.repeat)
             try:
                 pair = base
-                if spec.points is not None and not ds.samples_points:
-                    pair = subsample(pair, spec.points, rng=rng)
-                pair = cells[cell].apply(pair, rng)
-                _warn_if_fewer_points(pair, outcome)
+                if prepared.spec.points is not None and not prepared.dataset.samples_points:
+                    pair = subsample(pair, prepared.spec.points, rng=rng)
+                pair = (cell or self.cells[job.cell]).apply(pair, rng)
+                _warn_if_fewer_points(pair, self.warned)
                 _check_not_degenerate(pair)
+                self._cell = (cell_key, pair)
             except RegbenchError as exc:  # e.g. overlap cropping on a pair without GT, a degenerate cloud
-                log.warning("pair %s, cell %r skipped: %s", pair_id, cell, exc)
-                outcome.skipped_pairs.append(pair_id)
-                for job in (j for jobs in pres.values() for j in jobs):
-                    _write(store, outcome, _skipped_record(prepared, job, exc), job, on_record)
-                continue
-            for pre, jobs in pres.items():
-                ready, extra = _preprocess(
-                    pair, pipelines[pre], margin=2.0 * (default_tau or 0.05), measure_ro=measure_ro
-                )
-                for job in jobs:
-                    record = _run_job(prepared, job, ready, taus, setup_times[job.label], extra)
-                    _write(store, outcome, record, job, on_record)
-    return outcome
+                log.warning("pair %s, cell %r skipped: %s", job.pair_id, job.cell, exc)
+                self._cell = (cell_key, exc)
+                return _skipped_record(prepared, job, exc), True
+            self._ready = None
+        assert self._cell is not None
+        pair_or_exc = self._cell[1]
+        if isinstance(pair_or_exc, Exception):
+            return _skipped_record(prepared, job, pair_or_exc), False
+        ready_key = (*cell_key, job.preprocess)
+        if self._ready is None or self._ready[0] != ready_key:
+            margin = 2.0 * (self.default_tau or 0.05)
+            ready = _preprocess(
+                pair_or_exc, self.pipelines[job.preprocess], margin=margin, measure_ro=self.measure_ro
+            )
+            self._ready = (ready_key, ready)
+        ready_pair, extra = self._ready[1]
+        return _run_job(prepared, job, ready_pair, self.taus, self.setup_times[job.label], extra), False
 
 
 def _check_not_degenerate(pair: Pair) -> None:
@@ -143,15 +190,15 @@ def _check_not_degenerate(pair: Pair) -> None:
         require_registrable(cloud, f"pair {pair.pair_id}: {side}")
 
 
-def _warn_if_fewer_points(pair: Pair, outcome: Outcome) -> None:
+def _warn_if_fewer_points(pair: Pair, warned: set[tuple[Any, ...]]) -> None:
     """A cloud with fewer points than asked for is used whole (its real count is in the record's
     perturbation values); say so once per pair and request."""
     requested = pair.meta.get("perturb:points")
     for side in ("source", "target"):
         actual = pair.meta.get(f"perturb:points_actual_{side}")
         key = (pair.pair_id, side, requested)
-        if requested is not None and actual is not None and actual < requested and key not in outcome.warned:
-            outcome.warned.add(key)
+        if requested is not None and actual is not None and actual < requested and key not in warned:
+            warned.add(key)
             log.warning(
                 "pair %s: the %s has %s points, fewer than the %s asked for; it is used whole",
                 pair.pair_id,
@@ -167,21 +214,30 @@ KILL_AFTER_ENV = "REGBENCH_TEST_SIGKILL_AFTER_RECORDS"
 _written_here = itertools.count(1)
 
 
-def _write(
-    store: RecordStore, outcome: Outcome, record: Record, job: Job, on_record: ProgressCallback | None
+def write_record(
+    store: RecordStore,
+    outcome: Outcome,
+    record: Record,
+    job: Job,
+    on_record: ProgressCallback | None,
+    *,
+    pair_skipped: bool = False,
 ) -> None:
+    """Store one record (one transaction) and count it; every executor writes through here."""
     store.add(record)
     if (kill_after := os.environ.get(KILL_AFTER_ENV)) and next(_written_here) >= int(kill_after):
         os.kill(os.getpid(), signal.SIGKILL)
     outcome.written += 1
     outcome.failed += record.status == "failed"
+    outcome.timeouts += record.status == "timeout"
+    if pair_skipped:
+        outcome.skipped_pairs.append(job.pair_id)
     if on_record:
         on_record(job, record)
-    if outcome.stop is not None and outcome.stop.is_set():
-        raise KeyboardInterrupt
 
 
-def _base_record(prepared: PreparedRun, job: Job, **fields: Any) -> Record:
+def base_record(prepared: PreparedRun, job: Job, **fields: Any) -> Record:
+    """A record of ``job`` with its keys filled in from the run and ``fields`` (status, error, …)."""
     rs = prepared.registrars[job.label]
     return Record(
         job_key=job.key,
@@ -203,9 +259,7 @@ def _base_record(prepared: PreparedRun, job: Job, **fields: Any) -> Record:
 
 
 def _skipped_record(prepared: PreparedRun, job: Job, exc: Exception) -> Record:
-    return _base_record(
-        prepared, job, status="skipped", error_type=type(exc).__name__, error_message=str(exc)
-    )
+    return base_record(prepared, job, status="skipped", error_type=type(exc).__name__, error_message=str(exc))
 
 
 def _perturbation_values(pair: Pair) -> dict[str, Any]:
@@ -304,7 +358,7 @@ def _run_job(
         )
         exc = InvalidInputError(f"{job.label} needs the pair's RGB-D frames; {why}")
         log.warning("pair %s: %s", job.pair_id, exc)
-        return _base_record(
+        return base_record(
             prepared, job, status="skipped", error_type=type(exc).__name__, error_message=str(exc), **common
         )
     t0 = time.perf_counter()
@@ -323,7 +377,7 @@ def _run_job(
         elapsed = time.perf_counter() - t0
         log.warning("%s on pair %s failed: %s: %s", job.label, job.pair_id, type(exc).__name__, exc)
         log.debug("traceback of %s:\n%s", job.key, traceback.format_exc())
-        return _base_record(
+        return base_record(
             prepared,
             job,
             status="failed",
@@ -336,7 +390,7 @@ def _run_job(
         **{f"preprocess.{k}": v for k, v in extra.stage_times.items()},
         **fields["stage_times"],
     }
-    return _base_record(
+    return base_record(
         prepared,
         job,
         status="ok",

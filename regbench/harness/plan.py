@@ -6,7 +6,7 @@ the dataset opened) and its list of :class:`Job` with stable keys. Nothing runs 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from regbench.dataset import Dataset
@@ -89,13 +89,18 @@ def open_dataset(spec: RunSpec) -> Dataset:
         raise ConfigError(f"dataset {spec.dataset!r}: {exc}") from exc
 
 
-def prepare(spec: RunSpec) -> PreparedRun:
-    """Resolve and validate everything; any problem raises before a single job runs."""
+def prepare(spec: RunSpec, *, concurrency: int = 1, in_process: bool = True) -> PreparedRun:
+    """Resolve and validate everything; any problem raises before a single job runs.
+
+    ``concurrency`` jobs run at once (the default threads per job are the cores divided by it). Unless
+    ``in_process``, the jobs run in worker processes, which pin their own cores (``--pin-cores``): this
+    process then sizes its pools but pins nothing.
+    """
     spec.validate()
     if spec.normalize is not None and spec.normalize not in NORMALIZERS:
         raise ConfigError(f"--normalize {spec.normalize!r}: unknown", hint=f"one of {', '.join(NORMALIZERS)}")
-    threads = spec.resolved_threads()
-    pin = bool(getattr(spec, "pin_cores", False))
+    threads = spec.resolved_threads(concurrency)
+    pin = bool(getattr(spec, "pin_cores", False)) and in_process
     apply_threads(threads, pin_cores=pin)  # before the registrars' libraries start their pools
     _check_device(spec.device)
     labels = list(dict.fromkeys(spec.methods))
@@ -143,6 +148,22 @@ def prepare(spec: RunSpec) -> PreparedRun:
         dataset.input_hash(),
         thread_setting,
     )
+
+
+def for_worker(prepared: PreparedRun) -> PreparedRun:
+    """What a worker process needs of a prepared run, small and picklable: no built registrars, no
+    dataset object, no job list (each worker rebuilds the first two with :func:`rebuild`)."""
+    return replace(prepared, dataset=None, built={}, jobs=[], thread_setting=None)  # type: ignore[arg-type]
+
+
+def rebuild(light: PreparedRun) -> PreparedRun:
+    """In a worker: the prepared run of :func:`for_worker` with its threads set (and cores pinned, with
+    ``--pin-cores``), its registrars built and its dataset opened, as :func:`prepare` did in the parent."""
+    pin = bool(light.spec.pin_cores)
+    apply_threads(light.threads, pin_cores=pin)
+    built = {label: rs.build() for label, rs in light.registrars.items()}
+    setting = apply_threads(light.threads, pin_cores=pin)
+    return replace(light, dataset=open_dataset(light.spec), built=built, thread_setting=setting)
 
 
 def setup_registrars(prepared: PreparedRun) -> dict[str, float]:

@@ -81,14 +81,33 @@ def _is_builtin(entry: PluginEntry) -> bool:
     return entry.distribution.split(" ", 1)[0] == "regbench"
 
 
+#: Entry tables handed down by a parent process (see :func:`adopt_entry_tables`).
+_adopted: dict[str, dict[str, PluginEntry]] = {}
+
+
+def entry_tables() -> dict[str, dict[str, PluginEntry]]:
+    """Both groups' tables as this process finds them (small and picklable: for its worker processes)."""
+    return {group: _lookup(group) for group in (REGISTRAR_GROUP, DATASET_GROUP)}
+
+
+def adopt_entry_tables(tables: dict[str, dict[str, PluginEntry]]) -> None:
+    """In a worker process: use the parent's tables instead of scanning every distribution on sys.path
+    again (0.3–0.7 s per worker, most of a worker's start-up), so both see the same plug-ins."""
+    _adopted.update(tables)
+
+
+def _lookup(group: str) -> dict[str, PluginEntry]:
+    return _adopted[group] if group in _adopted else _entries(group)
+
+
 def registrar_entries() -> dict[str, PluginEntry]:
     """Every registered registrar name → entry, sorted by name."""
-    return _entries(REGISTRAR_GROUP)
+    return _lookup(REGISTRAR_GROUP)
 
 
 def dataset_entries() -> dict[str, PluginEntry]:
     """Every registered dataset name → entry, sorted by name."""
-    return _entries(DATASET_GROUP)
+    return _lookup(DATASET_GROUP)
 
 
 def registrar_class(name: str) -> type[Registrar]:

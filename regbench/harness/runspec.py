@@ -66,10 +66,10 @@ class RunSpec:
     device: str = "cpu"
     label: str | None = None
 
-    def resolved_threads(self) -> int:
-        """The thread count each job runs with: the flag, else every core this process may use (jobs run
-        one at a time)."""
-        return self.threads or usable_cores()
+    def resolved_threads(self, concurrency: int = 1) -> int:
+        """The thread count each job runs with: the flag, else the cores this process may use divided by
+        the jobs that run at once (at least 1)."""
+        return self.threads or max(1, usable_cores() // concurrency)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

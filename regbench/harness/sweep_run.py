@@ -19,9 +19,9 @@ from typing import Any
 import pandas as pd
 
 from regbench.errors import ConfigError
-from regbench.harness.api import run_info, write_records_csv
-from regbench.harness.execute import execute
-from regbench.harness.plan import Job, PreparedRun, job_key, prepare, setup_registrars
+from regbench.harness.api import run_info, started, write_records_csv
+from regbench.harness.executors import Execution, Executor
+from regbench.harness.plan import Job, PreparedRun, job_key, prepare
 from regbench.harness.render import RENDERERS
 from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now
 from regbench.harness.runspec import RunSpec
@@ -139,21 +139,24 @@ def run_sweep(
     on_round: RoundCallback | None = None,
     on_record: Callable[..., None] | None = None,
     run_dir: Path | None = None,
+    execution: Execution | None = None,
 ) -> SweepResult:
     """Run a new sweep into a fresh folder under ``out_root`` (or into ``run_dir``, an empty folder made
-    by the caller); everything is validated before the run folder is made."""
+    by the caller); everything is validated (and the workers started) before the run folder is made.
+    One pool of workers (``execution``) runs every round."""
     spec = replace(spec, perturb=[""])
+    execution = execution or Execution()
     sweep.curves()  # validates axes / vary
     if spec.points is None and sweep.point_counts:
         spec = replace(spec, points=max(sweep.point_counts))
-    prepared = prepare(spec)
+    prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
     for curve in sweep.curves():
         sweep.grid(curve)
-    setup_times = setup_registrars(prepared)
-    run_dir = run_dir or create_run_dir(Path(out_root), spec.label or f"sweep-{prepared.dataset.name}")
-    info = run_info(prepared, argv)
-    info["sweep"] = asdict(sweep)
-    return _loop(run_dir, prepared, sweep, info, setup_times, on_round, on_record)
+    with started(prepared, execution) as executor:
+        run_dir = run_dir or create_run_dir(Path(out_root), spec.label or f"sweep-{prepared.dataset.name}")
+        info = run_info(prepared, argv, executor, execution)
+        info["sweep"] = asdict(sweep)
+        return _loop(run_dir, prepared, sweep, info, executor, on_round, on_record)
 
 
 def resume_sweep(
@@ -164,11 +167,13 @@ def resume_sweep(
     argv: Sequence[str] | None = None,
     on_round: RoundCallback | None = None,
     on_record: Callable[..., None] | None = None,
+    execution: Execution | None = None,
 ) -> SweepResult:
     """Continue a sweep from its store: first the rest of any partly recorded cell, then new rounds.
 
     ``success`` re-plans under another criterion (adding jobs); ``max_jobs`` replaces the saved cap (e.g.
-    raises it to continue a ``capped`` sweep). The folder is locked before it is read.
+    raises it to continue a ``capped`` sweep); ``execution`` defaults to the sweep's own. The folder is
+    locked before it is read.
     """
     run_dir = Path(run_dir)
     info = read_run_json(run_dir)
@@ -181,16 +186,19 @@ def resume_sweep(
         if max_jobs is not None:
             info["sweep"]["max_jobs"] = max_jobs
         sweep = SweepSpec(**info["sweep"])
-        prepared = prepare(replace(spec, perturb=[""]))
+        execution = execution or Execution.from_dict(info.get("execution"))
+        prepared = prepare(
+            replace(spec, perturb=[""]), concurrency=execution.concurrency, in_process=execution.in_process
+        )
         check_resumable(run_dir, prepared, info, cells=False)
-        setup_times = setup_registrars(prepared)
-    except BaseException:
+        with started(prepared, execution) as executor:
+            info["spec"] = spec.to_dict()
+            info["success"], info["success_spec"] = prepared.criterion.describe(), prepared.criterion.name
+            info["execution"] = execution.to_dict()
+            info.setdefault("resumes", []).append({"argv": list(argv or []), "at": utc_now()})
+            return _loop(run_dir, prepared, sweep, info, executor, on_round, on_record, lock=lock)
+    finally:
         lock.release()
-        raise
-    info["spec"] = spec.to_dict()
-    info["success"], info["success_spec"] = prepared.criterion.describe(), prepared.criterion.name
-    info.setdefault("resumes", []).append({"argv": list(argv or []), "at": utc_now()})
-    return _loop(run_dir, prepared, sweep, info, setup_times, on_round, on_record, lock=lock)
 
 
 def resume_command(run_dir: Path) -> str:
@@ -202,7 +210,7 @@ def _loop(
     prepared: PreparedRun,
     sweep: SweepSpec,
     info: dict[str, Any],
-    setup_times: dict[str, float],
+    executor: Executor,
     on_round: RoundCallback | None,
     on_record: Callable[..., None] | None,
     *,
@@ -252,7 +260,7 @@ def _loop(
             if on_round:
                 on_round(round_no, len(jobs))
             step = replace(prepared, cells=list(cells.values()), jobs=jobs)
-            execute(step, store, setup_times=setup_times, on_record=on_record, stop=session.stop)
+            executor.run(step, store, on_record=on_record, stop=session.stop)
             if left_out:
                 break
         if left_out:

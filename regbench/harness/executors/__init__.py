@@ -1,0 +1,160 @@
+"""Executors: what runs the jobs of a run. The parent plans the jobs, hands them to an executor, gets
+records back and is the only writer of the record store (one transaction per record).
+
+* ``in-process`` (:class:`InProcess`, ``--in-process``): the jobs run in this process, one at a time; for
+  debugging (pdb, profilers). A registrar that crashes the interpreter ends the run.
+* ``local`` (:class:`~regbench.harness.executors.local.LocalPool`, the default): ``--jobs N`` worker
+  processes, each isolated, so a crash, a hang (``--timeout``) or a memory blow-up (``--max-memory``) of one
+  job becomes its ``failed`` / ``timeout`` record and the run goes on.
+* ``dask`` (a ``dask.distributed`` cluster) plugs in behind the same :class:`Executor` protocol.
+
+Every executor runs each job through :class:`~regbench.harness.execute.JobRunner`, so records are the same
+whichever ran them (same seed, same threads per job).
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+from regbench.errors import ConfigError
+from regbench.harness.execute import Outcome, ProgressCallback, execute
+from regbench.harness.plan import PreparedRun, setup_registrars
+from regbench.harness.store import RecordStore
+
+
+@dataclass(frozen=True)
+class Execution:
+    """How the jobs of a run are executed (none of it changes what a finished job records).
+
+    Attributes:
+        jobs: worker processes running jobs at once (``--jobs``).
+        timeout: seconds a job may take in its worker (``--timeout``) before the worker is killed and the
+            job recorded as ``timeout``; ``None``: no limit.
+        max_memory: address-space limit of each worker in bytes (``--max-memory 4G``); ``None``: none.
+        in_process: run the jobs in this process (no isolation; ``--in-process``).
+        recycle_workers: replace each worker by a fresh one after this many jobs (``--recycle-workers``).
+    """
+
+    jobs: int = 1
+    timeout: float | None = None
+    max_memory: int | None = None
+    in_process: bool = False
+    recycle_workers: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.jobs < 1:
+            raise ConfigError(f"--jobs must be ≥ 1, got {self.jobs}")
+        if self.timeout is not None and not self.timeout > 0:
+            raise ConfigError(f"--timeout must be a positive number of seconds, got {self.timeout}")
+        if self.max_memory is not None and self.max_memory < 1:
+            raise ConfigError(f"--max-memory must be positive, got {self.max_memory}")
+        if self.recycle_workers is not None and self.recycle_workers < 1:
+            raise ConfigError(f"--recycle-workers must be ≥ 1, got {self.recycle_workers}")
+        if self.in_process and (self.jobs > 1 or self.timeout or self.max_memory or self.recycle_workers):
+            raise ConfigError(
+                "--in-process runs the jobs in this process, one at a time: it cannot take --jobs, "
+                "--timeout, --max-memory or --recycle-workers",
+                hint="drop --in-process (the default runs isolated workers)",
+            )
+
+    @property
+    def concurrency(self) -> int:
+        """Jobs running at once (what the default thread count per job is divided by)."""
+        return 1 if self.in_process else self.jobs
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> Execution:
+        known = set(cls.__dataclass_fields__)
+        return cls(**{k: v for k, v in (data or {}).items() if k in known})
+
+
+_SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([KMGT]?)i?B?\s*$", re.IGNORECASE)
+
+
+def parse_size(text: str, flag: str = "--max-memory") -> int:
+    """Bytes of a size such as ``4G``, ``512M``, ``1.5GiB`` or ``1000000`` (binary multiples)."""
+    match = _SIZE.match(text)
+    if not match:
+        raise ConfigError(f"{flag} {text!r}: expected a size such as 4G, 512M or 2.5G")
+    number, unit = float(match.group(1)), match.group(2).upper()
+    value = int(number * 1024 ** " KMGT".index(unit or " "))
+    if value < 1:
+        raise ConfigError(f"{flag} {text!r}: must be positive")
+    return value
+
+
+def format_size(value: int) -> str:
+    """A byte count as the shortest of ``4G`` / ``512M`` / ``100K`` / bytes that is exact."""
+    for unit, power in (("T", 4), ("G", 3), ("M", 2), ("K", 1)):
+        if value % 1024**power == 0:
+            return f"{value // 1024**power}{unit}"
+    return str(value)
+
+
+class Executor(Protocol):
+    """Runs jobs of a run and hands each record to the parent, which writes it.
+
+    ``start`` gets the executor ready (workers started, each registrar's ``setup`` run) before the run
+    folder exists, so a setup failure leaves nothing behind, and returns setup seconds per label;
+    ``run`` executes the jobs of ``prepared`` not yet in ``store`` (it may be called once per sweep
+    round); ``close`` releases the workers. ``run`` raises KeyboardInterrupt once ``stop`` is set and the
+    jobs in progress are recorded.
+    """
+
+    pinned_cores: list[int] | None
+
+    def start(self) -> dict[str, float]: ...
+
+    def run(
+        self,
+        prepared: PreparedRun,
+        store: RecordStore,
+        *,
+        on_record: ProgressCallback | None,
+        stop: threading.Event | None,
+    ) -> Outcome: ...
+
+    def close(self) -> None: ...
+
+
+class InProcess:
+    """The jobs run in this process (``--in-process``): no isolation, for debugging."""
+
+    def __init__(self, prepared: PreparedRun) -> None:
+        self.prepared = prepared
+        self.setup_times: dict[str, float] = {}
+        setting = prepared.thread_setting
+        cores = None if setting is None else setting.pinned_cores
+        self.pinned_cores = None if cores is None else list(cores)
+
+    def start(self) -> dict[str, float]:
+        self.setup_times = setup_registrars(self.prepared)
+        return self.setup_times
+
+    def run(
+        self,
+        prepared: PreparedRun,
+        store: RecordStore,
+        *,
+        on_record: ProgressCallback | None,
+        stop: threading.Event | None,
+    ) -> Outcome:
+        return execute(prepared, store, setup_times=self.setup_times, on_record=on_record, stop=stop)
+
+    def close(self) -> None:
+        pass
+
+
+def open_executor(prepared: PreparedRun, execution: Execution) -> Executor:
+    """The executor ``execution`` asks for (not yet started)."""
+    if execution.in_process:
+        return InProcess(prepared)
+    from regbench.harness.executors.local import LocalPool
+
+    return LocalPool(prepared, execution)

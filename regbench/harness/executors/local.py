@@ -1,0 +1,344 @@
+"""The ``local`` executor: ``--jobs N`` isolated worker processes on this machine (the parent side; the
+child side is :mod:`regbench.harness.executors.worker`).
+
+The parent hands out work one job at a time, so it always knows which job each worker runs: a job that
+outlives ``--timeout`` is recorded ``timeout`` and its worker killed; a worker that dies (a signal,
+``os._exit``, ``sys.exit``, the ``--max-memory`` limit) has its job recorded ``failed`` with the reason;
+either way the rest of that worker's unit goes back to the front of the queue for a fresh worker, and
+the run goes on. A unit is one (pair, cell, repeat): a worker keeps the pair it loaded, so a unit's jobs
+load and perturb it once, and an idle worker prefers a unit of the pair it holds.
+
+Workers are forked from multiprocessing's fork server (``forkserver``): a fresh, single-threaded
+interpreter started once per parent process that preloads regbench (and Open3D / torch when this process
+uses them), so that later workers start with a fork, not a new interpreter, and no worker is forked from a
+process whose OpenMP / Open3D threads are running.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import sys
+import threading
+import time
+import types
+from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+from regbench.errors import ConfigError
+from regbench.harness.execute import Outcome, ProgressCallback, base_record, work_units, write_record
+from regbench.harness.executors import Execution, format_size
+from regbench.harness.executors.worker import WorkerPlan, describe_exit
+from regbench.harness.plan import Job, PreparedRun, for_worker
+from regbench.harness.registry import entry_tables
+from regbench.harness.store import RecordStore
+from regbench.perturb import PerturbationSpec
+from regbench.types import Record
+
+log = logging.getLogger("regbench")
+
+WORKER_MODULE = "regbench.harness.executors.worker"
+#: Heavy libraries the fork server imports too when this process has them (each worker then has them).
+_PRELOAD_IF_LOADED = ("open3d", "torch")
+#: Longest wait between checks of the deadlines and the stop flag, in seconds.
+_POLL_S = 0.5
+
+
+@dataclass
+class _Worker:
+    """One worker process as the parent sees it."""
+
+    proc: Any  # a multiprocessing ForkServerProcess
+    conn: Connection
+    setup_times: dict[str, float] = field(default_factory=dict)
+    unit: deque[Job] = field(default_factory=deque)  # the rest of its unit, after ``job``
+    job: Job | None = None  # the job it runs now
+    started: float = 0.0  # time.monotonic() when ``job`` was sent
+    pair_id: str | None = None  # the pair it holds loaded
+    done: int = 0  # jobs it has finished
+
+
+def _context() -> Any:
+    """The forkserver context, its preload set to what this process's registrars use."""
+    ctx = multiprocessing.get_context("forkserver")
+    # Only takes effect when the fork server starts (once per process, at the first pool); the built-in
+    # registrar and dataset modules this process has imported come along, so workers need not import them.
+    plugins = [m for m in sys.modules if m.startswith(("regbench.methods.", "regbench.datasets."))]
+    ctx.set_forkserver_preload(
+        [WORKER_MODULE, *(m for m in _PRELOAD_IF_LOADED if m in sys.modules), *sorted(plugins)]
+    )
+    return ctx
+
+
+@contextmanager
+def _without_main() -> Iterator[None]:
+    """Hide this process's ``__main__`` while a worker starts: multiprocessing would otherwise re-run the
+    main script (the console script, pytest) in every worker; a worker runs regbench code only."""
+    main = sys.modules["__main__"]
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
+
+
+class LocalPool:
+    """``execution.jobs`` worker processes running the jobs of one run (or of every round of a sweep)."""
+
+    def __init__(self, prepared: PreparedRun, execution: Execution) -> None:
+        self.prepared = prepared
+        self.execution = execution
+        self.workers: list[_Worker] = []
+        self.pinned_cores: list[int] | None = None
+        limit = execution.max_memory
+        self._memory_note = (
+            ""
+            if limit is None
+            else f" (over --max-memory {format_size(limit)}, the address-space limit of each worker)"
+        )
+        self._plan: WorkerPlan | None = None
+        self._count = 0
+
+    # ---------------------------------------------------------------------------------------------
+    # Workers
+
+    def start(self) -> dict[str, float]:
+        """Start the workers and wait until each has run its registrars' ``setup``; ConfigError naming
+        the registrar when a setup fails. Returns the first worker's setup seconds per label."""
+        self._plan = WorkerPlan(
+            for_worker(self.prepared),
+            dict(os.environ),
+            entry_tables(),
+            self.execution.max_memory,
+            self._memory_note,
+        )
+        try:
+            started = [self._spawn() for _ in range(self.execution.jobs)]
+            for worker in started:
+                self._await_ready(worker)
+                self.workers.append(worker)
+        except BaseException:
+            for worker in started:
+                _kill(worker)
+            self.close()
+            raise
+        return self.workers[0].setup_times
+
+    def _spawn(self) -> _Worker:
+        from regbench.harness.executors.worker import main as worker_main
+
+        ctx = _context()
+        here, there = ctx.Pipe(duplex=True)
+        self._count += 1
+        proc = ctx.Process(
+            target=worker_main, args=(there, self._plan), name=f"regbench-worker-{self._count}", daemon=True
+        )
+        with _without_main():
+            proc.start()
+        there.close()
+        return _Worker(proc, here)
+
+    def _await_ready(self, worker: _Worker) -> None:
+        while True:
+            try:
+                message = worker.conn.recv()
+            except (EOFError, OSError):
+                worker.proc.join(5)
+                raise ConfigError(
+                    f"a worker process ended while starting: {describe_exit(worker.proc.exitcode)}"
+                    f"{self._memory_note if self.execution.max_memory else ''}",
+                    hint="run with --in-process to see the error in this process",
+                ) from None
+            if message[0] == "log":
+                _relog(message)
+            elif message[0] == "setup_failed":
+                raise ConfigError(message[1], hint=message[2])
+            else:  # ready
+                worker.setup_times, cores = message[1], message[2]
+                if cores is not None:
+                    self.pinned_cores = sorted({*(self.pinned_cores or []), *cores})
+                return
+
+    def _drop(self, worker: _Worker, queue: deque[deque[Job]]) -> None:
+        """Drop a worker (dead, killed or retired); the rest of its unit goes back to the queue's front,
+        for the next idle worker (a fresh one is started while there is work)."""
+        if worker.unit:
+            queue.appendleft(worker.unit)
+            worker.unit = deque()
+        self.workers.remove(worker)
+        worker.conn.close()
+
+    def close(self) -> None:
+        """Tell every worker to exit and reap it (killing one that does not exit within 2 s)."""
+        for worker in self.workers:
+            with suppress(OSError):
+                worker.conn.send(("exit",))
+        for worker in self.workers:
+            worker.proc.join(2.0)
+            if worker.proc.is_alive():
+                _kill(worker)
+            worker.conn.close()
+        self.workers = []
+
+    # ---------------------------------------------------------------------------------------------
+    # Jobs
+
+    def run(
+        self,
+        prepared: PreparedRun,
+        store: RecordStore,
+        *,
+        on_record: ProgressCallback | None,
+        stop: threading.Event | None,
+    ) -> Outcome:
+        """Run the jobs of ``prepared`` not yet in ``store``; the parent (this process) writes each record.
+
+        Once ``stop`` is set no job is handed out; the jobs running finish (or time out) and are recorded,
+        then KeyboardInterrupt is raised.
+        """
+        outcome = Outcome(stop=stop)
+        queue: deque[deque[Job]] = deque(deque(unit) for unit in work_units(prepared, store.keys()))
+        cells = {c.canonical(): c for c in prepared.cells}  # a sweep's rounds add cells
+
+        def write(job: Job, record: Record, pair_skipped: bool = False) -> None:
+            write_record(store, outcome, record, job, on_record, pair_skipped=pair_skipped)
+
+        while True:
+            stopping = stop is not None and stop.is_set()
+            if not stopping:
+                self._dispatch(queue, cells)
+            busy = [w for w in self.workers if w.job is not None]
+            if not busy:
+                if stopping and (queue or any(w.unit for w in self.workers)):
+                    raise KeyboardInterrupt
+                if not queue:
+                    return outcome
+                continue
+            self._wait(busy, prepared, queue, write)
+
+    def _dispatch(self, queue: deque[deque[Job]], cells: dict[str, PerturbationSpec]) -> None:
+        """Give every idle worker its next job: the rest of its unit, else a unit of the pair it holds,
+        else the next unit; start workers to replace the ones lost while there is work."""
+        while len(self.workers) < self.execution.jobs and queue:
+            worker = self._spawn()
+            try:
+                self._await_ready(worker)
+            except BaseException:
+                _kill(worker)
+                raise
+            self.workers.append(worker)
+        for worker in list(self.workers):
+            if worker.job is not None:
+                continue
+            if not worker.unit:
+                if not queue:
+                    continue
+                worker.unit = _take(queue, worker.pair_id)
+            job = worker.unit.popleft()
+            try:
+                worker.conn.send(("job", job, cells[job.cell]))
+            except OSError:  # it died while idle (nothing of ours was running): put the job back
+                worker.unit.appendleft(job)
+                worker.proc.join(1.0)
+                self._drop(worker, queue)
+                continue
+            worker.job, worker.started, worker.pair_id = job, time.monotonic(), job.pair_id
+
+    def _wait(self, busy: list[_Worker], prepared: PreparedRun, queue: deque[deque[Job]], write: Any) -> None:
+        """Wait for a record, a worker's death or a deadline, and record what happened."""
+        timeout = self.execution.timeout
+        now = time.monotonic()
+        wake = _POLL_S
+        if timeout is not None:
+            wake = min(wake, max(0.0, min(w.started + timeout for w in busy) - now))
+        ready = set(wait([w.conn for w in busy] + [w.proc.sentinel for w in busy], wake))
+        now = time.monotonic()
+        for worker in busy:
+            job = worker.job
+            assert job is not None
+            if worker.conn in ready and self._receive(worker, write):
+                if worker.job is None:
+                    self._retire_if_due(worker, queue)
+                continue  # its record is written (or it sent log lines only and runs on)
+            if worker.conn in ready or worker.proc.sentinel in ready:  # ended without a record
+                worker.proc.join(5.0)
+                reason = describe_exit(worker.proc.exitcode) + self._memory_note
+                log.warning("%s on pair %s failed: %s", job.label, job.pair_id, reason)
+                write(job, self._error_record(prepared, worker, "failed", "WorkerDied", reason, now))
+            elif timeout is not None and now >= worker.started + timeout:
+                _kill(worker)
+                reason = f"no result within --timeout {timeout:g} s; its worker was killed"
+                log.warning("%s on pair %s: %s", job.label, job.pair_id, reason)
+                write(job, self._error_record(prepared, worker, "timeout", "Timeout", reason, now))
+            else:
+                continue
+            self._drop(worker, queue)
+
+    def _receive(self, worker: _Worker, write: Any) -> bool:
+        """Read what a worker sent; True unless it ended (EOF) before sending its job's record."""
+        try:
+            while worker.conn.poll():
+                message = worker.conn.recv()
+                if message[0] == "log":
+                    _relog(message)
+                    continue
+                _, record, pair_skipped = message
+                job, worker.job = worker.job, None
+                worker.done += 1
+                write(job, record, pair_skipped)
+                return True
+        except (EOFError, OSError):
+            return False
+        return True
+
+    def _retire_if_due(self, worker: _Worker, queue: deque[deque[Job]]) -> None:
+        """``--recycle-workers K``: a worker that has run K jobs exits; a fresh one takes its place."""
+        k = self.execution.recycle_workers
+        if k is None or worker.done < k:
+            return
+        with suppress(OSError):
+            worker.conn.send(("exit",))
+        worker.proc.join(2.0)
+        _kill(worker)
+        self._drop(worker, queue)
+
+    def _error_record(
+        self, prepared: PreparedRun, worker: _Worker, status: str, kind: str, reason: str, now: float
+    ) -> Record:
+        job = worker.job
+        assert job is not None
+        return base_record(
+            prepared,
+            job,
+            status=status,
+            error_type=kind,
+            error_message=reason,
+            time_setup_s=worker.setup_times.get(job.label),
+            time_register_s=now - worker.started,
+        )
+
+
+def _take(queue: deque[deque[Job]], pair_id: str | None) -> deque[Job]:
+    """The first unit of ``pair_id`` in the queue (its pair is loaded already), else the first unit."""
+    if pair_id is not None:
+        for i, unit in enumerate(queue):
+            if unit[0].pair_id == pair_id:
+                del queue[i]
+                return unit
+    return queue.popleft()
+
+
+def _kill(worker: _Worker) -> None:
+    if worker.proc.is_alive():
+        worker.proc.kill()
+    worker.proc.join(5.0)
+
+
+def _relog(message: tuple[Any, ...]) -> None:
+    _, level, name, text = message
+    logging.getLogger(name).log(level, "%s", text)
