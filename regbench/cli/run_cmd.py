@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from regbench.cli.exec_options import InProcess, Jobs, MaxMemory, RecycleWorkers, Timeout
 from regbench.cli.progress import Progress
 
 if TYPE_CHECKING:
@@ -25,6 +26,7 @@ pairs of 5k points (rotation 0–20° about random axes, translation up to 5% of
   regbench run --methods icp --dataset files:pairs.csv --success 3dmatch --tau 0.05
   regbench run --methods icp --param icp.max_correspondence_distance=0.05 --perturb rotate=30
   regbench run --config study.toml --repeats 3
+  regbench run --methods icp,fgr --jobs 2 --threads 1 --timeout 60 --max-memory 4G
   regbench run --resume results/latest
 """
 
@@ -122,13 +124,23 @@ def run_command(
         ),
     ] = False,
     label: Annotated[str | None, typer.Option(help="Run-folder label (default: the dataset name).")] = None,
+    jobs: Jobs = None,
+    timeout: Timeout = None,
+    max_memory: MaxMemory = None,
+    recycle_workers: RecycleWorkers = None,
+    in_process: InProcess = False,
     resume: Annotated[
-        Path | None, typer.Option(help="Continue an interrupted run folder; runs only the missing jobs.")
+        Path | None,
+        typer.Option(
+            help="Continue an interrupted run folder; runs only the missing jobs (the execution flags "
+            "may change)."
+        ),
     ] = None,
     strict: Annotated[bool, typer.Option(help="Exit 1 when any pair was skipped or any job failed.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or chatter.")] = False,
 ) -> None:
     from regbench.cli.checks import check_out_folder, check_run_folder
+    from regbench.cli.exec_options import build_execution, given_flags
     from regbench.cli.tables import print_summary  # pandas: only when a command runs, not for --help
     from regbench.errors import ConfigError
     from regbench.harness import api
@@ -153,6 +165,8 @@ def run_command(
         "config": config,
     }
     progress = Progress(quiet)
+    exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process)
+    execution = build_execution(*exec_flags)
     if resume is not None:
         given = [f"--{k.replace('_', '-')}" for k, v in flags.items() if v is not None]
         if given:
@@ -161,12 +175,23 @@ def run_command(
                 hint="use `regbench report RUN --success ...` to re-score a run",
             )
         check_run_folder(resume)
-        result = api.resume(resume, argv=sys.argv, on_start=progress.start, on_record=progress.advance)
+        result = api.resume(
+            resume,
+            argv=sys.argv,
+            on_start=progress.start,
+            on_record=progress.advance,
+            execution=execution if given_flags(*exec_flags) else None,
+        )
     else:
         spec = build_spec(**flags)
         check_out_folder(out)
         result = api.run(
-            spec, out_root=out, argv=sys.argv, on_start=progress.start, on_record=progress.advance
+            spec,
+            out_root=out,
+            argv=sys.argv,
+            on_start=progress.start,
+            on_record=progress.advance,
+            execution=execution,
         )
     progress.stop()
     print_summary(result.summary, title=f"{result.run_dir.name} — success: {result.criterion.describe()}")
@@ -219,6 +244,8 @@ def _report_outcome(result: Any, *, quiet: bool, strict: bool) -> None:
         problems.append(f"{len(outcome.skipped_pairs)} pair(s) skipped")
     if outcome.failed:
         problems.append(f"{outcome.failed} job(s) failed")
+    if outcome.timeouts:
+        problems.append(f"{outcome.timeouts} job(s) timed out")
     if problems:
         err.print(
             f"[yellow]warning:[/yellow] {', '.join(problems)}; see {result.run_dir / 'run.log'}",

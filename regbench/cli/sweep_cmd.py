@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from regbench.cli.exec_options import InProcess, Jobs, MaxMemory, RecycleWorkers, Timeout
+
 HELP = """Sweep a perturbation until each registrar stops succeeding, and report breakdown values.
 
 Per axis (--axes rx,ry,rz,tx,ty,tz, both signs) or per quantity (--vary rotation|translation|noise|
@@ -64,6 +66,11 @@ def sweep_command(
         bool, typer.Option("--pin-cores", help="Pin to --threads cores no other regbench process holds.")
     ] = False,
     label: Annotated[str | None, typer.Option(help="Run-folder label.")] = None,
+    jobs: Jobs = None,
+    timeout: Timeout = None,
+    max_memory: MaxMemory = None,
+    recycle_workers: RecycleWorkers = None,
+    in_process: InProcess = False,
     out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
     resume: Annotated[Path | None, typer.Option(help="Continue a sweep folder.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress or chatter.")] = False,
@@ -71,6 +78,7 @@ def sweep_command(
     from regbench.cli.checks import check_out_folder, check_run_folder
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
+    from regbench.cli.exec_options import build_execution, given_flags
     from regbench.cli.progress import Progress
     from regbench.cli.run_cmd import build_spec
     from regbench.cli.tables import breakdown_text
@@ -79,6 +87,8 @@ def sweep_command(
     from regbench.harness.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
 
     progress = Progress(quiet)
+    exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process)
+    execution = build_execution(*exec_flags)
 
     def on_round(k: int, n: int) -> None:
         progress.begin(n, f"round {k}: {n} jobs")
@@ -121,6 +131,7 @@ def sweep_command(
             argv=sys.argv,
             on_round=on_round,
             on_record=progress.advance,
+            execution=execution if given_flags(*exec_flags) else None,
         )
     else:
         vary_list = _no_repeats("--vary", split_list(vary))
@@ -157,7 +168,13 @@ def sweep_command(
             **({} if bisections is None else {"bisections": bisections}),
         )
         result = run_sweep(
-            spec, sweep, out_root=out, argv=sys.argv, on_round=on_round, on_record=progress.advance
+            spec,
+            sweep,
+            out_root=out,
+            argv=sys.argv,
+            on_round=on_round,
+            on_record=progress.advance,
+            execution=execution,
         )
     progress.stop()
     stdout.file.write(breakdown_text(result.breakdown))

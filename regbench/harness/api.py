@@ -19,7 +19,7 @@ import pandas as pd
 from regbench import __version__
 from regbench.errors import ConfigError
 from regbench.harness.execute import Outcome
-from regbench.harness.executors import Execution, Executor, open_executor
+from regbench.harness.executors import Execution, Executor, open_executor, warm_up
 from regbench.harness.plan import Job, PreparedRun, prepare
 from regbench.harness.provenance import git_commit, machine, package_versions
 from regbench.harness.render import RENDERERS
@@ -77,6 +77,7 @@ def run(
     """
     spec = spec or RunSpec(**fields)
     execution = execution or Execution()
+    warm_up(execution)
     prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
     with started(prepared, execution) as executor:
         run_dir = run_dir or create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
@@ -120,6 +121,7 @@ def resume(
     try:
         info = read_run_json(run_dir)  # as the last writer left it
         execution = execution or Execution.from_dict(info.get("execution"))
+        warm_up(execution)
         spec = RunSpec.from_dict(info["spec"])
         prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
         check_resumable(run_dir, prepared, info, cells=True)

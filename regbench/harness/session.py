@@ -4,8 +4,9 @@ A :class:`RunSession` holds the folder's lock (``run.lock``), sends the regbench
 keeps ``run.json``'s ``status`` true and opens the record store. The status it leaves:
 
 * ``complete`` (or what the caller set, e.g. ``capped``) when the body ends normally;
-* ``interrupted`` on Ctrl-C: the first SIGINT only sets :attr:`RunSession.stop`, so the job in progress is
-  recorded and the run stops between jobs; :class:`RunInterrupted` then carries the exact resume command;
+* ``interrupted`` on Ctrl-C or SIGTERM: the first only sets :attr:`RunSession.stop`, so the jobs in
+  progress are recorded and the run stops between jobs; :class:`RunInterrupted` then carries the exact
+  resume command;
 * ``failed`` on a :class:`~regbench.errors.RegbenchError` (the user's input);
 * ``crashed`` on anything else (a harness bug): its traceback goes to the folder's ``run.log`` and
   :class:`UnexpectedError` names that file.
@@ -139,6 +140,34 @@ def catch_sigint(stop: threading.Event, resume_command: str) -> Any:
     return signal.signal(signal.SIGINT, handler)
 
 
+def catch_stop_signals(stop: threading.Event, resume_command: str) -> Callable[[], None]:
+    """Like :func:`catch_sigint`, for SIGINT and SIGTERM alike (a cluster scheduler sends SIGTERM, and
+    SIGKILL a grace period later): the first of either sets ``stop``, a second ends the process at once
+    (with it the workers, which die with their fork server). Returns what restores the old handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    signals = (signal.SIGINT, signal.SIGTERM)
+
+    def handler(signum: int, frame: Any) -> None:
+        stop.set()
+        for sig in signals:
+            signal.signal(sig, signal.SIG_DFL)
+        log.warning(
+            "%s: stopping after the jobs in progress (again to stop now; what is recorded is safe, "
+            "continue with: %s)",
+            "interrupt" if signum == signal.SIGINT else signal.Signals(signum).name,
+            resume_command,
+        )
+
+    previous = {sig: signal.signal(sig, handler) for sig in signals}
+
+    def restore() -> None:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+    return restore
+
+
 class RunSession:
     """The life of one process writing one run folder; use it as a context manager (see module doc).
 
@@ -175,7 +204,7 @@ class RunSession:
         self.stop = threading.Event()
         self._store: RecordStore | None = None
         self._handler: logging.Handler | None = None
-        self._previous_sigint: Any = None
+        self._restore_signals: Callable[[], None] | None = None
 
     @property
     def store(self) -> RecordStore:
@@ -205,13 +234,13 @@ class RunSession:
             raise KeyboardInterrupt
 
     def _catch_sigint(self) -> None:
-        self._previous_sigint = catch_sigint(self.stop, self.resume_command)
+        self._restore_signals = catch_stop_signals(self.stop, self.resume_command)
 
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        if self._previous_sigint is not None:
-            signal.signal(signal.SIGINT, self._previous_sigint)
+        if self._restore_signals is not None:
+            self._restore_signals()
         raised: BaseException | None = None
         if exc is None:
             status = self.status

@@ -20,7 +20,7 @@ import pandas as pd
 
 from regbench.errors import ConfigError
 from regbench.harness.api import run_info, started, write_records_csv
-from regbench.harness.executors import Execution, Executor
+from regbench.harness.executors import Execution, Executor, warm_up
 from regbench.harness.plan import Job, PreparedRun, job_key, prepare
 from regbench.harness.render import RENDERERS
 from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now
@@ -146,6 +146,7 @@ def run_sweep(
     One pool of workers (``execution``) runs every round."""
     spec = replace(spec, perturb=[""])
     execution = execution or Execution()
+    warm_up(execution)
     sweep.curves()  # validates axes / vary
     if spec.points is None and sweep.point_counts:
         spec = replace(spec, points=max(sweep.point_counts))
@@ -187,6 +188,7 @@ def resume_sweep(
             info["sweep"]["max_jobs"] = max_jobs
         sweep = SweepSpec(**info["sweep"])
         execution = execution or Execution.from_dict(info.get("execution"))
+        warm_up(execution)
         prepared = prepare(
             replace(spec, perturb=[""]), concurrency=execution.concurrency, in_process=execution.in_process
         )

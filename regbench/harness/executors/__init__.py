@@ -151,6 +151,14 @@ class InProcess:
         pass
 
 
+def warm_up(execution: Execution) -> None:
+    """Start what ``execution`` will need before planning, so the two overlap (the workers' fork server)."""
+    if not execution.in_process:
+        from regbench.harness.executors import forkserver
+
+        forkserver.warm_up()
+
+
 def open_executor(prepared: PreparedRun, execution: Execution) -> Executor:
     """The executor ``execution`` asks for (not yet started)."""
     if execution.in_process:

@@ -8,16 +8,13 @@ either way the rest of that worker's unit goes back to the front of the queue fo
 the run goes on. A unit is one (pair, cell, repeat): a worker keeps the pair it loaded, so a unit's jobs
 load and perturb it once, and an idle worker prefers a unit of the pair it holds.
 
-Workers are forked from multiprocessing's fork server (``forkserver``): a fresh, single-threaded
-interpreter started once per parent process that preloads regbench (and Open3D / torch when this process
-uses them), so that later workers start with a fork, not a new interpreter, and no worker is forked from a
-process whose OpenMP / Open3D threads are running.
+Workers are forked from the fork server of :mod:`regbench.harness.executors.forkserver`, so a worker
+starts with a fork, not a new interpreter, and never from a process whose OpenMP / Open3D threads run.
 """
 
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import os
 import sys
 import threading
@@ -32,7 +29,7 @@ from typing import Any
 
 from regbench.errors import ConfigError
 from regbench.harness.execute import Outcome, ProgressCallback, base_record, work_units, write_record
-from regbench.harness.executors import Execution, format_size
+from regbench.harness.executors import Execution, forkserver, format_size
 from regbench.harness.executors.worker import WorkerPlan, describe_exit
 from regbench.harness.plan import Job, PreparedRun, for_worker
 from regbench.harness.registry import entry_tables
@@ -42,9 +39,6 @@ from regbench.types import Record
 
 log = logging.getLogger("regbench")
 
-WORKER_MODULE = "regbench.harness.executors.worker"
-#: Heavy libraries the fork server imports too when this process has them (each worker then has them).
-_PRELOAD_IF_LOADED = ("open3d", "torch")
 #: Longest wait between checks of the deadlines and the stop flag, in seconds.
 _POLL_S = 0.5
 
@@ -61,18 +55,6 @@ class _Worker:
     started: float = 0.0  # time.monotonic() when ``job`` was sent
     pair_id: str | None = None  # the pair it holds loaded
     done: int = 0  # jobs it has finished
-
-
-def _context() -> Any:
-    """The forkserver context, its preload set to what this process's registrars use."""
-    ctx = multiprocessing.get_context("forkserver")
-    # Only takes effect when the fork server starts (once per process, at the first pool); the built-in
-    # registrar and dataset modules this process has imported come along, so workers need not import them.
-    plugins = [m for m in sys.modules if m.startswith(("regbench.methods.", "regbench.datasets."))]
-    ctx.set_forkserver_preload(
-        [WORKER_MODULE, *(m for m in _PRELOAD_IF_LOADED if m in sys.modules), *sorted(plugins)]
-    )
-    return ctx
 
 
 @contextmanager
@@ -96,11 +78,9 @@ class LocalPool:
         self.workers: list[_Worker] = []
         self.pinned_cores: list[int] | None = None
         limit = execution.max_memory
-        self._memory_note = (
-            ""
-            if limit is None
-            else f" (over --max-memory {format_size(limit)}, the address-space limit of each worker)"
-        )
+        size = "" if limit is None else format_size(limit)
+        self._memory_note = size and f" (over --max-memory {size}, the address-space limit of each worker)"
+        self._death_note = size and f" (with --max-memory {size} in force)"
         self._plan: WorkerPlan | None = None
         self._count = 0
 
@@ -132,7 +112,7 @@ class LocalPool:
     def _spawn(self) -> _Worker:
         from regbench.harness.executors.worker import main as worker_main
 
-        ctx = _context()
+        ctx = forkserver.context()
         here, there = ctx.Pipe(duplex=True)
         self._count += 1
         proc = ctx.Process(
@@ -151,7 +131,7 @@ class LocalPool:
                 worker.proc.join(5)
                 raise ConfigError(
                     f"a worker process ended while starting: {describe_exit(worker.proc.exitcode)}"
-                    f"{self._memory_note if self.execution.max_memory else ''}",
+                    f"{self._death_note}",
                     hint="run with --in-process to see the error in this process",
                 ) from None
             if message[0] == "log":
@@ -267,7 +247,7 @@ class LocalPool:
                 continue  # its record is written (or it sent log lines only and runs on)
             if worker.conn in ready or worker.proc.sentinel in ready:  # ended without a record
                 worker.proc.join(5.0)
-                reason = describe_exit(worker.proc.exitcode) + self._memory_note
+                reason = describe_exit(worker.proc.exitcode) + self._death_note
                 log.warning("%s on pair %s failed: %s", job.label, job.pair_id, reason)
                 write(job, self._error_record(prepared, worker, "failed", "WorkerDied", reason, now))
             elif timeout is not None and now >= worker.started + timeout:
@@ -287,6 +267,9 @@ class LocalPool:
                 if message[0] == "log":
                     _relog(message)
                     continue
+                if message[0] == "error":
+                    log.debug("traceback in the worker process:\n%s", message[2])
+                    raise WorkerError(f"{message[1]} (in a worker process; its traceback is in run.log)")
                 _, record, pair_skipped = message
                 job, worker.job = worker.job, None
                 worker.done += 1
@@ -321,6 +304,11 @@ class LocalPool:
             time_setup_s=worker.setup_times.get(job.label),
             time_register_s=now - worker.started,
         )
+
+
+class WorkerError(Exception):
+    """An error outside any registrar in a worker (a dataset plug-in's bug, a harness bug): it ends the run
+    as ``crashed``, as it would in this process."""
 
 
 def _take(queue: deque[deque[Job]], pair_id: str | None) -> deque[Job]:

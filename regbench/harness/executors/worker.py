@@ -82,7 +82,11 @@ def main(conn: Connection, plan: WorkerPlan) -> None:
         if message[0] == "exit":
             return
         _, job, cell = message
-        record, pair_skipped = runner.run(job, cell)
+        try:
+            record, pair_skipped = runner.run(job, cell)
+        except Exception as exc:  # not a registrar's (those are records): a dataset plug-in's or our bug
+            conn.send(("error", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
+            return
         if record.status == "failed" and record.error_type == "MemoryError" and plan.memory_note:
             record = dataclasses.replace(record, error_message=f"{record.error_message}{plan.memory_note}")
         conn.send(("record", record, pair_skipped))

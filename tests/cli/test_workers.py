@@ -1,0 +1,196 @@
+"""Isolated workers (the ``local`` executor): registrars that raise, crash the interpreter, exit, hang or
+blow their memory become records and the run goes on; Ctrl-C / SIGTERM stop after the jobs in progress.
+
+The bad registrars are a real plug-in distribution (a dist-info with entry points) put on ``sys.path``:
+the workers see the parent's plug-ins (its sys.path and entry tables), so the runs stay in this process,
+on the pytest process's one fork server, and cost no interpreter start-ups.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from regbench.cli.main import main
+from regbench.harness import registry
+from regbench.harness.store import RecordStore
+from regbench.harness.summaries import load_run
+
+from .conftest import run_dirs
+
+PLUGIN = '''
+"""Registrars that misbehave in every way a worker must survive."""
+import ctypes
+import os
+import sys
+import time
+
+import numpy as np
+
+from regbench.registrar import Registrar, RegistrarInfo
+from regbench.types import Result
+
+
+class _Bad(Registrar):
+    info = RegistrarInfo(kind="baseline")
+
+    def register(self, source, target, *, init, rng):
+        self.misbehave()
+        return Result(T=np.array(init, dtype=np.float64))
+
+
+class Raises(_Bad):
+    def misbehave(self):
+        raise RuntimeError("deliberately broken")
+
+
+class Segfaults(_Bad):
+    def misbehave(self):
+        ctypes.string_at(0)
+
+
+class OsExit(_Bad):
+    def misbehave(self):
+        os._exit(1)
+
+
+class SysExit(_Bad):
+    def misbehave(self):
+        sys.exit(3)
+
+
+class Sleeps(_Bad):
+    def misbehave(self):
+        time.sleep(120)
+
+
+class Hog(_Bad):
+    def misbehave(self):
+        bytearray(16 << 30)  # 16 GiB: over any --max-memory below
+'''
+
+ENTRY_POINTS = """
+[regbench.registrars]
+bad-raises = regbench_bad_plugin:Raises
+bad-segfault = regbench_bad_plugin:Segfaults
+bad-os-exit = regbench_bad_plugin:OsExit
+bad-sys-exit = regbench_bad_plugin:SysExit
+bad-sleeps = regbench_bad_plugin:Sleeps
+bad-hog = regbench_bad_plugin:Hog
+"""
+
+#: label → (status, error type, a piece of the reason)
+EXPECTED = {
+    "bad-raises": ("failed", "RuntimeError", "deliberately broken"),
+    "bad-segfault": ("failed", "WorkerDied", "worker died (SIGSEGV)"),
+    "bad-os-exit": ("failed", "WorkerDied", "worker exited with exit code 1"),
+    "bad-sys-exit": ("failed", "WorkerDied", "worker exited with exit code 3"),
+    "bad-sleeps": ("timeout", "Timeout", "no result within --timeout 3 s"),
+    "bad-hog": ("failed", "MemoryError", "over --max-memory 12G"),
+}
+PAIRS = ("--pairs", "2", "--points", "300", "--seed", "3", "--threads", "1", "--quiet")
+
+
+@pytest.fixture
+def bad_plugins(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    site = tmp_path / "site"
+    (site / "regbench_bad_plugin").mkdir(parents=True)
+    (site / "regbench_bad_plugin" / "__init__.py").write_text(textwrap.dedent(PLUGIN))
+    info = site / "regbench_bad_plugin-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: regbench-bad-plugin\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(ENTRY_POINTS)
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.chdir(tmp_path)
+    registry._entries.cache_clear()
+    yield
+    registry._entries.cache_clear()
+    sys.modules.pop("regbench_bad_plugin", None)
+
+
+def _records(run_dir: Path) -> pd.DataFrame:
+    return load_run(run_dir).records.set_index("job_key")
+
+
+def _same_results(a: pd.DataFrame, b: pd.DataFrame, a_dir: Path, b_dir: Path) -> None:
+    """Same jobs, statuses, estimates and metrics (records are the same whichever worker ran them)."""
+    assert sorted(a.index) == sorted(b.index)
+    for key in b.index:
+        assert a.loc[key, "status"] == b.loc[key, "status"], key
+        if b.loc[key, "T_est"] is not None:
+            np.testing.assert_array_equal(a.loc[key, "T_est"], b.loc[key, "T_est"], err_msg=key)
+    ma, mb = (load_run(d).metrics.sort_values(["job_key", "metric", "param"]) for d in (a_dir, b_dir))
+    ma, mb = (m[m["job_key"].isin(b.index)].reset_index(drop=True) for m in (ma, mb))
+    pd.testing.assert_frame_equal(ma, mb)
+
+
+def test_bad_registrars_are_records_and_the_run_goes_on(
+    bad_plugins: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    methods = ",".join(["icp", *EXPECTED])
+    limits = ("--jobs", "2", "--timeout", "3", "--max-memory", "12G")
+    assert main(["run", "--methods", methods, *PAIRS, *limits, "--out", "bad"]) == 0
+    (run_dir,) = run_dirs(tmp_path / "bad")
+    records = _records(run_dir)
+    assert len(records) == 2 * (1 + len(EXPECTED)) and records.index.is_unique
+    for label, (status, error_type, reason) in EXPECTED.items():
+        mine = records[records["registrar_label"] == label]
+        assert len(mine) == 2, label
+        assert (mine["status"] == status).all(), (label, mine["status"].tolist())
+        assert (mine["error_type"] == error_type).all(), (label, mine["error_type"].tolist())
+        assert all(reason in m for m in mine["error_message"]), (label, mine["error_message"].tolist())
+    err = capsys.readouterr().err
+    assert "10 job(s) failed, 2 job(s) timed out" in err
+    info = json.loads((run_dir / "run.json").read_text())
+    assert info["status"] == "complete" and info["n_records"] == 14
+
+    assert main(["run", "--methods", "icp", *PAIRS, "--jobs", "2", "--out", "good"]) == 0
+    (good_dir,) = run_dirs(tmp_path / "good")
+    icp = records[records["registrar_label"] == "icp"]
+    assert (icp["status"] == "ok").all()
+    _same_results(icp, _records(good_dir), run_dir, good_dir)
+
+    before = load_run(run_dir).records
+    assert main(["run", "--resume", str(run_dir), "--quiet"]) == 0  # every job is recorded: runs nothing
+    after = load_run(run_dir).records
+    pd.testing.assert_frame_equal(
+        before.drop(columns=["T_init", "T_est", "T_gt"]), after.drop(columns=["T_init", "T_est", "T_gt"])
+    )
+    assert len(json.loads((run_dir / "run.json").read_text())["resumes"]) == 1
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_stop_signal_lets_the_running_jobs_finish_and_resume_completes(
+    signum: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A real signal to this process after the third record (sent from the store path): no job is
+    handed out after it, the one the other worker runs is recorded, and --resume runs the rest once."""
+    monkeypatch.chdir(tmp_path)
+    calls, add = itertools.count(1), RecordStore.add
+
+    def add_then_signal(self: RecordStore, record) -> None:
+        add(self, record)
+        if next(calls) == 3:
+            os.kill(os.getpid(), signum)
+
+    monkeypatch.setattr(RecordStore, "add", add_then_signal)
+    run = ["run", "--methods", "identity,icp", "--pairs", "4", "--points", "300", "--threads", "1"]
+    assert main([*run, "--jobs", "2", "--quiet", "--out", "results"]) == 130
+    (run_dir,) = run_dirs(tmp_path / "results")
+    assert "continue with: regbench run --resume" in capsys.readouterr().err
+    info = json.loads((run_dir / "run.json").read_text())
+    # The third record, plus the job the other worker had in hand (if its record had not come in yet).
+    assert info["status"] == "interrupted" and info["n_records"] in (3, 4)
+    monkeypatch.setattr(RecordStore, "add", add)
+    assert main(["run", "--resume", str(run_dir), "--quiet"]) == 0
+    keys = load_run(run_dir).records["job_key"]
+    assert keys.is_unique and len(keys) == 8
