@@ -77,7 +77,7 @@ def run(
     """
     spec = spec or RunSpec(**fields)
     execution = execution or Execution()
-    warm_up(execution)
+    warm_up(execution, spec.methods, spec.variants)
     prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
     with started(prepared, execution) as executor:
         run_dir = run_dir or create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
@@ -121,8 +121,8 @@ def resume(
     try:
         info = read_run_json(run_dir)  # as the last writer left it
         execution = execution or Execution.from_dict(info.get("execution"))
-        warm_up(execution)
         spec = RunSpec.from_dict(info["spec"])
+        warm_up(execution, spec.methods, spec.variants)
         prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
         check_resumable(run_dir, prepared, info, cells=True)
         with started(prepared, execution) as executor:

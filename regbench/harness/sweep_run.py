@@ -146,7 +146,7 @@ def run_sweep(
     One pool of workers (``execution``) runs every round."""
     spec = replace(spec, perturb=[""])
     execution = execution or Execution()
-    warm_up(execution)
+    warm_up(execution, spec.methods, spec.variants)
     sweep.curves()  # validates axes / vary
     if spec.points is None and sweep.point_counts:
         spec = replace(spec, points=max(sweep.point_counts))
@@ -188,7 +188,7 @@ def resume_sweep(
             info["sweep"]["max_jobs"] = max_jobs
         sweep = SweepSpec(**info["sweep"])
         execution = execution or Execution.from_dict(info.get("execution"))
-        warm_up(execution)
+        warm_up(execution, spec.methods, spec.variants)
         prepared = prepare(
             replace(spec, perturb=[""]), concurrency=execution.concurrency, in_process=execution.in_process
         )

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import re
 import threading
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -151,12 +152,24 @@ class InProcess:
         pass
 
 
-def warm_up(execution: Execution) -> None:
-    """Start what ``execution`` will need before planning, so the two overlap (the workers' fork server)."""
-    if not execution.in_process:
-        from regbench.harness.executors import forkserver
+def warm_up(execution: Execution, methods: Sequence[str], variants: dict[str, dict[str, Any]]) -> None:
+    """Start what ``execution`` will need before planning, so the two overlap: the workers' fork server,
+    preloading the modules of the registrars named in ``methods`` (labels: ``A+B``, ``NAME@PRESET``,
+    variants)."""
+    if execution.in_process:
+        return
+    from regbench.harness.executors import forkserver
+    from regbench.harness.registry import registrar_entries
 
-        forkserver.warm_up()
+    def name(step: str) -> str:  # a variant's registrar, else the step's own name
+        variant = variants.get(step) if isinstance(variants, dict) else None
+        use = variant.get("use", step) if isinstance(variant, dict) else step
+        return str(use).split("@", 1)[0]
+
+    entries = registrar_entries()
+    labels = [m for m in methods if isinstance(m, str)] if isinstance(methods, list | tuple) else []
+    names = sorted({name(step.split("@", 1)[0]) for label in labels for step in label.split("+")})
+    forkserver.warm_up([entries[n].target.partition(":")[0] for n in names if n in entries])
 
 
 def open_executor(prepared: PreparedRun, execution: Execution) -> Executor:

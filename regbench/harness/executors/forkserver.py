@@ -1,9 +1,9 @@
 """The fork server that worker processes are forked from (multiprocessing's ``forkserver``).
 
 It is a fresh interpreter, exec'd once per parent process, single-threaded, that imports the worker
-module and Open3D (and torch, and the built-in registrar / dataset modules, when this process has them)
-once; every worker is then a fork of it: milliseconds, no second interpreter start-up, and never a fork
-of a process whose OpenMP / Open3D / torch threads are running. It lives as long as this process.
+module and the run's registrar modules (with them Open3D / torch, as they need) once; every worker is then
+a fork of it: milliseconds, no second interpreter start-up, and never a fork of a process whose OpenMP /
+Open3D / torch threads are running. It lives as long as this process.
 
 :func:`warm_up` starts it early, so that its imports overlap this process's own planning. This module
 imports nothing heavy, so calling it costs nothing but the start of that process.
@@ -13,28 +13,32 @@ from __future__ import annotations
 
 import multiprocessing
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 WORKER_MODULE = "regbench.harness.executors.worker"
 
 
-def preload() -> list[str]:
-    """What the fork server imports when it starts: the worker module, Open3D (most registrars use it),
-    torch when this process has it, and the built-in plug-in modules this process has imported."""
+def preload(modules: Sequence[str] = ()) -> list[str]:
+    """What the fork server imports when it starts: the worker module, ``modules`` (the run's registrar
+    modules: they import Open3D / torch themselves), Open3D and torch when this process has them, and the
+    built-in plug-in modules this process has imported. (A module that fails to import is skipped.)"""
+    loaded = [m for m in ("open3d", "torch") if m in sys.modules]
     plugins = sorted(m for m in sys.modules if m.startswith(("regbench.methods.", "regbench.datasets.")))
-    return [WORKER_MODULE, "open3d", *(["torch"] if "torch" in sys.modules else []), *plugins]
+    return list(dict.fromkeys([WORKER_MODULE, *modules, *loaded, *plugins]))
 
 
-def context() -> Any:
+def context(modules: Sequence[str] = ()) -> Any:
     """The forkserver multiprocessing context (its preload set; that takes effect when it starts)."""
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(preload())
+    ctx.set_forkserver_preload(preload(modules))
     return ctx
 
 
-def warm_up() -> None:
-    """Start the fork server now (if it is not running), without waiting for its imports."""
+def warm_up(modules: Sequence[str] = ()) -> None:
+    """Start the fork server now (if it is not running), preloading ``modules`` too; returns at once,
+    without waiting for its imports."""
     from multiprocessing import forkserver
 
-    context()
+    context(modules)
     forkserver.ensure_running()

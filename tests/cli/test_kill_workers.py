@@ -1,0 +1,105 @@
+"""A ``--jobs 2`` run whose parent is SIGKILLed at 10 seeded moments, resumed each time: every job is
+recorded exactly once, the records equal an uninterrupted run's, and no worker outlives its parent.
+
+The kills are real SIGKILLs of real ``regbench`` processes: the test-only hook
+``REGBENCH_TEST_SIGKILL_AFTER_RECORDS=N`` (regbench.harness.execute) makes the parent kill itself right
+after writing its N-th record, while the other worker is still busy. Each process tree carries a marker in
+its environment, so the test finds every process it started (fork server, workers) by pid in /proc.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from regbench.harness import api
+from regbench.harness.execute import KILL_AFTER_ENV
+from regbench.harness.executors import Execution
+from regbench.harness.summaries import load_run
+
+from .conftest import regbench_argv, run_dirs
+
+MARK = "REGBENCH_TEST_PROCESS_MARK"
+# identity: the cheapest registrar (no Open3D in either process); its metrics still depend on each
+# pair's seeded perturbation, so equal records show that re-dispatched units rebuild the same pairs.
+# (That icp's records do not depend on the worker is shown in test_workers.py.)
+SPEC = {"methods": ["identity"], "pairs": 10, "points": 200, "repeats": 2, "seed": 7, "threads": 1}
+RUN = ("run", "--methods", "identity", "--pairs", "10", "--points", "200", "--repeats", "2")
+RUN += ("--seed", "7", "--threads", "1", "--jobs", "2", "--quiet")  # 20 jobs
+
+
+def _regbench(cwd: Path, *args: str, mark: str, kill_after: int | None = None) -> int:
+    """Run regbench with its output in files (not pipes: an orphan would hold a pipe open); exit code."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", KILL_AFTER_ENV)}
+    env[MARK] = mark
+    if kill_after is not None:
+        env[KILL_AFTER_ENV] = str(kill_after)
+    with open(cwd / f"{mark}.log", "w") as log:
+        return subprocess.run(regbench_argv(*args), cwd=cwd, env=env, stdout=log, stderr=log).returncode
+
+
+def _marked(mark: str) -> list[int]:
+    """Live (not zombie) processes whose environment carries ``MARK=mark``."""
+    found = []
+    needle = f"{MARK}={mark}".encode()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if needle in (entry / "environ").read_bytes().split(b"\0"):
+                state = next(
+                    line for line in (entry / "status").read_text().splitlines() if line[:6] == "State:"
+                )
+                if "Z" not in state:
+                    found.append(int(entry.name))
+        except (OSError, StopIteration):  # gone meanwhile, or not ours to read
+            continue
+    return found
+
+
+def _none_left(mark: str, within_s: float = 15.0) -> list[int]:
+    deadline = time.monotonic() + within_s
+    while (left := _marked(mark)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return left
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc (Linux)")
+def test_a_pool_run_killed_ten_times_resumes_to_the_uninterrupted_run(tmp_path: Path) -> None:
+    reference = api.run(**SPEC, out_root=tmp_path / "reference", execution=Execution(jobs=2)).run_dir
+    total = len(load_run(reference).records)
+
+    rng = np.random.default_rng(2026)
+    run_dir, recorded = None, 0
+    for i in range(10):
+        kill_after = int(rng.integers(1, 3))
+        args = (*RUN, "--out", "killed") if run_dir is None else ("run", "--resume", str(run_dir))
+        mark = f"{os.getpid()}-{i}"
+        code = _regbench(tmp_path, *args, mark=mark, kill_after=kill_after)
+        assert code == -signal.SIGKILL, (tmp_path / f"{mark}.log").read_text()
+        (run_dir,) = run_dirs(tmp_path / "killed")
+        records = load_run(run_dir).records
+        assert records["job_key"].is_unique and len(records) == recorded + kill_after
+        recorded = len(records)
+        assert not _none_left(mark), "a worker (or the fork server) outlived its SIGKILLed parent"
+    assert recorded < total
+
+    mark = f"{os.getpid()}-last"
+    assert _regbench(tmp_path, "run", "--resume", str(run_dir), mark=mark) == 0
+    assert not _none_left(mark)
+    a = load_run(run_dir).records.set_index("job_key")
+    b = load_run(reference).records.set_index("job_key")
+    assert a.index.is_unique and sorted(a.index) == sorted(b.index)
+    for key in b.index:
+        assert a.loc[key, "status"] == b.loc[key, "status"] == "ok", key
+        np.testing.assert_array_equal(a.loc[key, "T_est"], b.loc[key, "T_est"], err_msg=key)
+    ma, mb = (load_run(d).metrics.sort_values(["job_key", "metric", "param"]) for d in (run_dir, reference))
+    pd.testing.assert_frame_equal(ma.reset_index(drop=True), mb.reset_index(drop=True))
