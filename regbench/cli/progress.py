@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import Any
+
+#: The record statuses, in the order the bar and the summary line show them.
+STATUSES = ("ok", "failed", "timeout", "skipped")
 
 
 class Progress:
-    """A rich progress bar with ETA on stderr (nothing when quiet or when stderr is not a terminal)."""
+    """One rich progress bar on stderr (nothing when quiet or when stderr is not a terminal): jobs done of
+    the total, the counts of each status so far, the rate and the ETA. Records come from every worker
+    through the parent, so one bar covers the whole pool."""
 
     def __init__(self, quiet: bool) -> None:
         self.quiet = quiet
         self.bar: Any = None
         self.task: Any = None
+        self.counts: Counter[str] = Counter()
 
     def start(self, prepared: Any, todo: int) -> None:
         self.begin(todo, f"{todo} jobs to run ({len(prepared.jobs)} in the run); threads {prepared.threads}")
@@ -30,19 +37,41 @@ class Progress:
             TextColumn("{task.description}"),
             BarColumn(),
             MofNCompleteColumn(),
+            TextColumn("{task.fields[counts]}"),
+            TextColumn("{task.fields[rate]}"),
             TextColumn("ETA"),
             TimeRemainingColumn(),
             console=err,
             transient=True,
         )
         self.bar.start()
-        self.task = self.bar.add_task("registering", total=total)
+        self.task = self.bar.add_task("registering", total=total, counts="", rate="")
 
     def advance(self, job: Any, record: Any) -> None:
+        self.counts[record.status] += 1
         if self.bar is not None:
-            self.bar.update(self.task, advance=1, description=f"{job.label} {job.pair_id}")
+            task = self.bar.tasks[0]
+            rate = task.speed
+            self.bar.update(
+                self.task,
+                advance=1,
+                description=f"{job.label} {job.pair_id}",
+                counts=status_line(self.counts, markup=True),
+                rate="" if not rate else f"{rate:.2f} jobs/s",
+            )
 
     def stop(self) -> None:
         if self.bar is not None:
             self.bar.stop()
             self.bar = None
+
+
+def status_line(counts: Counter[str] | dict[str, int], *, markup: bool = False) -> str:
+    """``12 ok, 2 failed, 1 timeout`` (statuses with a count only, in :data:`STATUSES` order)."""
+    colours = {"ok": "green", "failed": "red", "timeout": "yellow", "skipped": "dim"}
+    parts = []
+    for status in STATUSES:
+        if counts.get(status):
+            text = f"{counts[status]} {status}"
+            parts.append(f"[{colours[status]}]{text}[/{colours[status]}]" if markup else text)
+    return ", ".join(parts)

@@ -238,6 +238,10 @@ def _report_outcome(result: Any, *, quiet: bool, strict: bool) -> None:
 
     outcome = result.outcome
     if not quiet:
+        from regbench.cli.progress import status_line
+
+        ran = status_line(outcome.statuses)
+        err.print(f"{outcome.written} jobs run{': ' + ran if ran else ''}", highlight=False)
         err.print(f"run folder: {result.run_dir}", highlight=False)
     problems = []
     if outcome.skipped_pairs:

@@ -45,6 +45,7 @@ class Outcome:
     written: int = 0
     failed: int = 0
     timeouts: int = 0
+    statuses: dict[str, int] = field(default_factory=dict)  # records written per status
     skipped_pairs: list[str] = field(default_factory=list)
     stop: threading.Event | None = field(default=None, repr=False)
     warned: set[tuple[Any, ...]] = field(default_factory=set, repr=False)
@@ -230,6 +231,7 @@ def write_record(
     outcome.written += 1
     outcome.failed += record.status == "failed"
     outcome.timeouts += record.status == "timeout"
+    outcome.statuses[record.status] = outcome.statuses.get(record.status, 0) + 1
     if pair_skipped:
         outcome.skipped_pairs.append(job.pair_id)
     if on_record:
