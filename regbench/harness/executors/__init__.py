@@ -169,7 +169,9 @@ def warm_up(execution: Execution, methods: Sequence[str], variants: dict[str, di
     entries = registrar_entries()
     labels = [m for m in methods if isinstance(m, str)] if isinstance(methods, list | tuple) else []
     names = sorted({name(step.split("@", 1)[0]) for label in labels for step in label.split("+")})
-    forkserver.warm_up([entries[n].target.partition(":")[0] for n in names if n in entries])
+    modules = [entries[n].target.partition(":")[0] for n in names if n in entries]
+    # Built-in modules only: a third-party plug-in's import could start threads in the fork server.
+    forkserver.warm_up([m for m in modules if m.startswith("regbench.")])
 
 
 def open_executor(prepared: PreparedRun, execution: Execution) -> Executor:

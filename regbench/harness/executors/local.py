@@ -34,6 +34,7 @@ from regbench.harness.executors.worker import WorkerPlan, describe_exit
 from regbench.harness.plan import Job, PreparedRun, for_worker
 from regbench.harness.registry import entry_tables
 from regbench.harness.store import RecordStore
+from regbench.harness.threads import usable_cores
 from regbench.perturb import PerturbationSpec
 from regbench.types import Record
 
@@ -90,6 +91,15 @@ class LocalPool:
     def start(self) -> dict[str, float]:
         """Start the workers and wait until each has run its registrars' ``setup``; ConfigError naming
         the registrar when a setup fails. Returns the first worker's setup seconds per label."""
+        jobs, threads = self.execution.jobs, self.prepared.threads
+        if jobs * threads > len(usable_cores()):
+            log.warning(
+                "--jobs %d × --threads %d is more threads than the %d cores this process may use: the jobs "
+                "share cores (slower, same records)",
+                jobs,
+                threads,
+                len(usable_cores()),
+            )
         self._plan = WorkerPlan(
             for_worker(self.prepared),
             dict(os.environ),
