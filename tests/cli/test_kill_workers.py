@@ -25,6 +25,7 @@ from regbench.harness.executors import Execution
 from regbench.harness.summaries import load_run
 
 from .conftest import regbench_argv, run_dirs
+from .test_workers import write_bad_plugins
 
 MARK = "REGBENCH_TEST_PROCESS_MARK"
 # identity: the cheapest registrar (no Open3D in either process); its metrics still depend on each
@@ -35,12 +36,14 @@ RUN = ("run", "--methods", "identity", "--pairs", "10", "--points", "200", "--re
 RUN += ("--seed", "7", "--threads", "1", "--jobs", "2", "--quiet")  # 20 jobs
 
 
+def _env(mark: str, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", KILL_AFTER_ENV)}
+    return {**env, MARK: mark, **extra}
+
+
 def _regbench(cwd: Path, *args: str, mark: str, kill_after: int | None = None) -> int:
     """Run regbench with its output in files (not pipes: an orphan would hold a pipe open); exit code."""
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", KILL_AFTER_ENV)}
-    env[MARK] = mark
-    if kill_after is not None:
-        env[KILL_AFTER_ENV] = str(kill_after)
+    env = _env(mark, **({} if kill_after is None else {KILL_AFTER_ENV: str(kill_after)}))
     with open(cwd / f"{mark}.log", "w") as log:
         return subprocess.run(regbench_argv(*args), cwd=cwd, env=env, stdout=log, stderr=log).returncode
 
@@ -103,3 +106,25 @@ def test_a_pool_run_killed_ten_times_resumes_to_the_uninterrupted_run(tmp_path: 
         np.testing.assert_array_equal(a.loc[key, "T_est"], b.loc[key, "T_est"], err_msg=key)
     ma, mb = (load_run(d).metrics.sort_values(["job_key", "metric", "param"]) for d in (run_dir, reference))
     pd.testing.assert_frame_equal(ma.reset_index(drop=True), mb.reset_index(drop=True))
+
+
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc (Linux)")
+def test_workers_in_long_jobs_die_with_their_sigkilled_parent(tmp_path: Path) -> None:
+    """Both workers sleep inside a registrar (in C: time.sleep) when the parent is SIGKILLed."""
+    mark = f"{os.getpid()}-sleepers"
+    env = _env(mark, PYTHONPATH=str(write_bad_plugins(tmp_path / "site")))
+    args = ("run", "--methods", "bad-sleeps", "--pairs", "2", "--points", "200", "--jobs", "2", "--quiet")
+    with open(tmp_path / "out.log", "w") as log:
+        parent = subprocess.Popen(regbench_argv(*args), cwd=tmp_path, env=env, stdout=log, stderr=log)
+    try:
+        deadline = time.monotonic() + 120  # a busy machine is slow, not wrong
+        while (
+            len(_marked(mark)) < 5 and time.monotonic() < deadline
+        ):  # parent, fork server, 2 workers, tracker
+            time.sleep(0.2)
+        assert len(_marked(mark)) >= 5, (tmp_path / "out.log").read_text()
+        time.sleep(1.0)  # the workers take their jobs and sleep
+    finally:
+        parent.kill()
+        parent.wait()
+    assert not _none_left(mark), "a worker (or the fork server) outlived its SIGKILLed parent"

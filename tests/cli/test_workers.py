@@ -100,16 +100,20 @@ EXPECTED = {
 PAIRS = ("--pairs", "2", "--points", "300", "--seed", "3", "--threads", "1", "--quiet")
 
 
-@pytest.fixture
-def bad_plugins(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    site = tmp_path / "site"
+def write_bad_plugins(site: Path) -> Path:
+    """The bad registrars as an installed distribution under ``site`` (put it on sys.path)."""
     (site / "regbench_bad_plugin").mkdir(parents=True)
     (site / "regbench_bad_plugin" / "__init__.py").write_text(textwrap.dedent(PLUGIN))
     info = site / "regbench_bad_plugin-0.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: regbench-bad-plugin\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text(ENTRY_POINTS)
-    monkeypatch.syspath_prepend(str(site))
+    return site
+
+
+@pytest.fixture
+def bad_plugins(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.syspath_prepend(str(write_bad_plugins(tmp_path / "site")))
     monkeypatch.chdir(tmp_path)
     registry._entries.cache_clear()
     yield

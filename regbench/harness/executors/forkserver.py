@@ -12,6 +12,7 @@ imports nothing heavy, so calling it costs nothing but the start of that process
 from __future__ import annotations
 
 import multiprocessing
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -35,10 +36,32 @@ def context(modules: Sequence[str] = ()) -> Any:
     return ctx
 
 
-def warm_up(modules: Sequence[str] = ()) -> None:
-    """Start the fork server now (if it is not running), preloading ``modules`` too; returns at once,
-    without waiting for its imports."""
+#: Set in the fork server's environment when it starts: the worker module, imported there, then makes it
+#: ignore SIGTERM (see :func:`ensure_running`).
+FORK_SERVER_ENV = "REGBENCH_FORK_SERVER"
+
+
+def ensure_running() -> None:
+    """Start the fork server if it is not running (returns at once, without waiting for its imports).
+
+    It is started marked (:data:`FORK_SERVER_ENV`) so that it ignores SIGTERM as it ignores SIGINT: a
+    cluster scheduler's SIGTERM or a terminal's Ctrl-C reaches the whole process group, and the fork
+    server must not die of it, for its workers die with it. It ends when this process does.
+    """
     from multiprocessing import forkserver
 
+    previous = os.environ.get(FORK_SERVER_ENV)
+    os.environ[FORK_SERVER_ENV] = "1"
+    try:
+        forkserver.ensure_running()
+    finally:
+        if previous is None:
+            del os.environ[FORK_SERVER_ENV]
+        else:
+            os.environ[FORK_SERVER_ENV] = previous
+
+
+def warm_up(modules: Sequence[str] = ()) -> None:
+    """Start the fork server now (if it is not running), preloading ``modules`` too."""
     context(modules)
-    forkserver.ensure_running()
+    ensure_running()

@@ -123,6 +123,7 @@ class LocalPool:
         from regbench.harness.executors.worker import main as worker_main
 
         ctx = forkserver.context()
+        forkserver.ensure_running()  # (again, if it died): marked, so that it outlives a SIGTERM
         here, there = ctx.Pipe(duplex=True)
         self._count += 1
         proc = ctx.Process(

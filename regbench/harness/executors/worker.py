@@ -28,11 +28,17 @@ from multiprocessing.connection import Connection
 
 from regbench.errors import RegbenchError
 from regbench.harness.execute import JobRunner
+from regbench.harness.executors.forkserver import FORK_SERVER_ENV
 from regbench.harness.plan import PreparedRun, rebuild, setup_registrars
 from regbench.harness.registry import PluginEntry, adopt_entry_tables
 
 #: prctl(2) option that sends the calling process a signal when its parent thread dies (Linux).
 _PR_SET_PDEATHSIG = 1
+
+if os.environ.pop(FORK_SERVER_ENV, None) == "1":
+    # Imported by the fork server as it starts (its preload): it ignores SIGTERM (multiprocessing already
+    # makes it ignore SIGINT), so a signal to the whole process group leaves the decision to the parent.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 @dataclass(frozen=True)
@@ -47,9 +53,18 @@ class WorkerPlan:
 
 
 def main(conn: Connection, plan: WorkerPlan) -> None:
-    """The worker's life: start up, say ready (or why not), then run jobs until told to stop."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the parent decides
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    """The worker's life: start up, say ready (or why not), then run jobs until told to stop (or until
+    the parent is gone: then it just ends)."""
+    with suppress(EOFError, BrokenPipeError, ConnectionResetError):  # the parent is gone: nobody to tell
+        _serve(conn, plan)
+
+
+def _serve(conn: Connection, plan: WorkerPlan) -> None:
+    # Ctrl-C and a scheduler's SIGTERM reach the whole process group: the parent decides (it lets the
+    # jobs running finish, or kills the workers).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _let_fork_server_go()
     _die_with_parent()
     os.environ.clear()
     os.environ.update(plan.env)  # the fork server has the parent's environment of when it started
@@ -75,10 +90,7 @@ def main(conn: Connection, plan: WorkerPlan) -> None:
     conn.send(("ready", setup_times, None if setting is None else setting.pinned_cores))
     runner = JobRunner(prepared, setup_times, set())
     while True:
-        try:
-            message = conn.recv()
-        except EOFError:  # the parent is gone
-            return
+        message = conn.recv()
         if message[0] == "exit":
             return
         _, job, cell = message
@@ -90,6 +102,20 @@ def main(conn: Connection, plan: WorkerPlan) -> None:
         if record.status == "failed" and record.error_type == "MemoryError" and plan.memory_note:
             record = dataclasses.replace(record, error_message=f"{record.error_message}{plan.memory_note}")
         conn.send(("record", record, pair_skipped))
+
+
+def _let_fork_server_go() -> None:
+    """Close our copy of the fork server's "alive" pipe: multiprocessing hands every child the parent's
+    write end (for grandchildren), and the fork server ends only when every copy is closed, so a worker
+    in a long job would keep it, and with it itself, alive after the parent died."""
+    from multiprocessing import forkserver
+
+    server = forkserver._forkserver  # private, but the one handle on it; present since Python 3.4
+    fd = getattr(server, "_forkserver_alive_fd", None)
+    if fd is not None:
+        with suppress(OSError):
+            os.close(fd)
+        server._forkserver_alive_fd = None
 
 
 def _die_with_parent() -> None:
