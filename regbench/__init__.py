@@ -14,7 +14,12 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_LAZY = {"run": "regbench.harness.api", "report": "regbench.harness.api", "resume": "regbench.harness.api"}
+_LAZY = {
+    "run": "regbench.harness.api",
+    "report": "regbench.harness.api",
+    "resume": "regbench.harness.api",
+    "Execution": "regbench.harness.executors",  # how jobs run: regbench.run(..., execution=Execution(jobs=2))
+}
 
 
 def __getattr__(name: str) -> Any:
