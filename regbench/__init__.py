@@ -18,6 +18,8 @@ _LAZY = {
     "run": "regbench.harness.api",
     "report": "regbench.harness.api",
     "resume": "regbench.harness.api",
+    "show_run": "regbench.harness.show",
+    "preview_cloud": "regbench.harness.show",
     "Execution": "regbench.harness.executors",  # how jobs run: regbench.run(..., execution=Execution(jobs=2))
 }
 
