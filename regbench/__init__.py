@@ -20,6 +20,7 @@ _LAZY = {
     "resume": "regbench.harness.api",
     "show_run": "regbench.harness.show",
     "preview_cloud": "regbench.harness.show",
+    "Execution": "regbench.harness.executors",  # how jobs run: regbench.run(..., execution=Execution(jobs=2))
 }
 
 
