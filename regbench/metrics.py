@@ -9,14 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from regbench.geometry import invert, nn_tree, rotation_error_deg, transform_points, translation_error
 from regbench.rgbd import RGBDFrame
 from regbench.types import MetricValue, Pair
+
+if TYPE_CHECKING:  # only an annotation here: `regbench report` never loads scipy.spatial (~0.5 s)
+    from scipy.spatial import cKDTree
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from regbench import __version__
@@ -31,8 +32,8 @@ from regbench.harness.session import (
     check_resumable,
     lock_holder,
 )
-from regbench.harness.store import SCHEMA_VERSION, RecordStore
-from regbench.harness.summaries import combine_runs, load_run, summarize, wide_table
+from regbench.harness.store import JSON_COLUMNS, MATRIX_COLUMNS, SCHEMA_VERSION, RecordStore
+from regbench.harness.summaries import SUMMARY_INPUTS, combine_runs, load_run, summarize, wide_table
 from regbench.success import SuccessCriterion, parse_success
 from regbench.types import Record
 
@@ -175,12 +176,13 @@ def _execute_in(
 def _finish(
     run_dir: Path, store: RecordStore, criterion: SuccessCriterion
 ) -> tuple[pd.DataFrame, SuccessCriterion]:
-    """Export records.csv and summary.{csv,md,tex} from the store."""
-    wide = wide_table(store.records_frame(), store.metrics_frame())
-    if wide.empty:
+    """Export records.csv and summary.{csv,md,tex} from the store (read once for both)."""
+    records, metrics = store.records_frame(decode=False), store.metrics_frame()
+    if records.empty:
         return pd.DataFrame(), criterion
+    wide = wide_table(records, metrics)
     summary = summarize(wide, criterion, strict=False)
-    write_records_csv(run_dir / "records.csv", store)
+    _write_records_csv(run_dir / "records.csv", records, wide)
     for fmt, render in RENDERERS.items():
         (run_dir / f"summary.{fmt}").write_text(render(summary))
     return summary, criterion
@@ -189,15 +191,36 @@ def _finish(
 def write_records_csv(path: Path, store: RecordStore) -> None:
     """One row per record: keys, status, times, every metric; dict columns as JSON, transforms as 16
     comma-separated numbers (row-major)."""
-    records = store.records_frame()
-    wide = wide_table(records, store.metrics_frame())
-    for name in ("registrar_params", "perturbation", "stage_times", "diagnostics", "meta"):
-        wide[name] = wide[name].map(lambda d: json.dumps(d, sort_keys=True, default=str))
-    for name in ("T_init", "T_est", "T_gt"):
-        wide[name] = records[name].map(
-            lambda T: None if T is None else ",".join(f"{v:.17g}" for v in T.ravel())
-        )
+    records = store.records_frame(decode=False)
+    _write_records_csv(path, records, wide_table(records, store.metrics_frame()))
+
+
+def _write_records_csv(path: Path, records: pd.DataFrame, wide: pd.DataFrame) -> None:
+    """records.csv from the undecoded records (``records_frame(decode=False)``) and their wide table.
+
+    Vectorised: dict columns are the stored JSON text as it is (the store writes it with sorted keys;
+    NULL as ``{}``), transforms are parsed in one go and printed with ``%.17g`` (one format call per
+    transform; the printing is most of the export's time: ~1 µs a number).
+    """
+    wide = wide.copy()
+    for name in JSON_COLUMNS:
+        wide[name] = records[name].where(records[name].notna(), "{}")
+    for name in MATRIX_COLUMNS:
+        wide[name] = _matrix_text(records[name])
     wide.to_csv(path, index=False)
+
+
+_MATRIX_FORMAT = ",".join(["%.17g"] * 16)
+
+
+def _matrix_text(column: pd.Series) -> pd.Series:
+    """Stored transforms (JSON, 16 numbers) as ``%.17g`` comma-separated text; None where NULL."""
+    out = pd.Series(None, index=column.index, dtype=object)
+    present = column.notna().to_numpy()
+    if present.any():
+        values = np.array(json.loads("[" + ",".join(column[present]) + "]"), dtype=np.float64)
+        out[present] = [_MATRIX_FORMAT % tuple(row) for row in values.reshape(-1, 16).tolist()]
+    return out
 
 
 def report(
@@ -213,7 +236,7 @@ def report(
         raise ConfigError(f"unknown format {fmt!r}", hint=f"one of {', '.join(RENDERERS)}")
     if not run_dirs:
         raise ConfigError("no run folders given", hint="e.g. regbench report results/latest")
-    runs = [load_run(Path(d)) for d in run_dirs]
+    runs = [load_run(Path(d), SUMMARY_INPUTS) for d in run_dirs]  # a summary reads only these columns
     if success is None:
         unknown = [str(r.run_dir) for r in runs if not r.info]
         if unknown:

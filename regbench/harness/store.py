@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 SCHEMA_VERSION = 1
 
-_RECORD_COLUMNS: dict[str, str] = {
+RECORD_COLUMNS: dict[str, str] = {
     "job_key": "TEXT PRIMARY KEY",
     "registrar_label": "TEXT NOT NULL",
     "registrar_name": "TEXT NOT NULL",
@@ -60,8 +60,8 @@ _RECORD_COLUMNS: dict[str, str] = {
     "device": "TEXT",
     "seq": "INTEGER",
 }
-_JSON_COLUMNS = ("registrar_params", "perturbation", "stage_times", "diagnostics", "meta")
-_MATRIX_COLUMNS = ("T_init", "T_est", "T_gt")
+JSON_COLUMNS = ("registrar_params", "perturbation", "stage_times", "diagnostics", "meta")
+MATRIX_COLUMNS = ("T_init", "T_est", "T_gt")
 
 
 def _json_default(value: Any) -> Any:
@@ -89,6 +89,22 @@ def decode_matrix(text: object) -> np.ndarray | None:
     return np.array(json.loads(text), dtype=np.float64).reshape(4, 4)
 
 
+def _loads_all(texts: pd.Series, missing: Callable[[], Any]) -> list[Any]:
+    """``json.loads`` of each text of a column (``missing()`` where it is NULL), parsed as one JSON
+    array: one C call instead of one Python call per record."""
+    present = [isinstance(t, str) for t in texts]
+    values = iter(json.loads("[" + ",".join(t for t, p in zip(texts, present, strict=True) if p) + "]"))
+    return [next(values) if p else missing() for p in present]
+
+
+def decode_matrices(texts: pd.Series) -> list[np.ndarray | None]:
+    """:func:`decode_matrix` of each text of a column, vectorised (the same float64 values)."""
+    parsed = _loads_all(texts, lambda: None)
+    rows = [v for v in parsed if v is not None]
+    stacked = iter(np.array(rows, dtype=np.float64).reshape(-1, 4, 4)) if rows else iter(())
+    return [None if v is None else next(stacked) for v in parsed]
+
+
 class RecordStore:
     """A run's SQLite store. Safe to reopen: existing records are kept and reported by :meth:`keys`."""
 
@@ -106,7 +122,7 @@ class RecordStore:
     def _open(self) -> None:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
-        cols = ", ".join(f"{name} {decl}" for name, decl in _RECORD_COLUMNS.items())
+        cols = ", ".join(f"{name} {decl}" for name, decl in RECORD_COLUMNS.items())
         with self._transaction():
             self._db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
             self._db.execute(f"CREATE TABLE IF NOT EXISTS records ({cols})")
@@ -115,6 +131,9 @@ class RecordStore:
                 "metric TEXT NOT NULL, value REAL, unit TEXT, param REAL)"
             )
             self._db.execute("CREATE INDEX IF NOT EXISTS metrics_job ON metrics(job_key)")
+            # ``add`` numbers each record MAX(seq) + 1 and every read orders by seq: with this index both
+            # are O(log n) per record (a COUNT(*) per insert made writing 10⁵ records quadratic).
+            self._db.execute("CREATE INDEX IF NOT EXISTS records_seq ON records(seq)")
             self._db.execute(
                 "INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
             )
@@ -142,17 +161,18 @@ class RecordStore:
 
     def add(self, record: Record) -> None:
         """Write one record and its metric rows in one transaction."""
-        row = {name: getattr(record, name, None) for name in _RECORD_COLUMNS if name != "seq"}
-        for name in _JSON_COLUMNS:
+        row = {name: getattr(record, name, None) for name in RECORD_COLUMNS if name != "seq"}
+        for name in JSON_COLUMNS:
             row[name] = json.dumps(row[name], default=_json_default, sort_keys=True)
-        for name in _MATRIX_COLUMNS:
+        for name in MATRIX_COLUMNS:
             row[name] = encode_matrix(row[name])
         if row["converged"] is not None:
             row["converged"] = int(bool(row["converged"]))
         # sqlite3 stores a numpy scalar (np.int64(7)) as an 8-byte BLOB: store the number it holds.
         row = {name: _number(value) for name, value in row.items()}
         names = ", ".join(row) + ", seq"
-        marks = ", ".join("?" for _ in row) + ", (SELECT COUNT(*) FROM records)"
+        # Records are never deleted, so MAX(seq) + 1 is the record count (0, 1, 2, … in write order).
+        marks = ", ".join("?" for _ in row) + ", (SELECT COALESCE(MAX(seq) + 1, 0) FROM records)"
         with self._transaction() as db:
             db.execute(f"INSERT INTO records ({names}) VALUES ({marks})", tuple(row.values()))
             db.executemany(
@@ -163,15 +183,30 @@ class RecordStore:
                 ],
             )
 
-    def records_frame(self) -> pd.DataFrame:
-        """All records as a DataFrame (JSON columns decoded, matrices as 4×4 arrays), in write order."""
+    def records_frame(self, columns: Sequence[str] | None = None, *, decode: bool = True) -> pd.DataFrame:
+        """Records as a DataFrame in write order: every column, or only ``columns`` (names of
+        :data:`RECORD_COLUMNS`; reading fewer is what keeps a report of 10⁵ records fast).
+
+        With ``decode`` (the default) JSON columns become dicts (``{}`` for NULL) and matrices 4×4 float64
+        arrays (None for NULL); without it both stay the stored JSON text.
+        """
         import pandas as pd
 
-        df = pd.read_sql_query("SELECT * FROM records ORDER BY seq", self._db)
-        for name in _JSON_COLUMNS:
-            df[name] = df[name].map(lambda s: json.loads(s) if isinstance(s, str) else {})
-        for name in _MATRIX_COLUMNS:
-            df[name] = df[name].map(decode_matrix)
+        if columns is None:
+            selected = "*"
+        else:
+            unknown = [c for c in columns if c not in RECORD_COLUMNS]
+            if unknown:
+                raise ValueError(f"unknown record column(s): {', '.join(unknown)}")
+            selected = ", ".join(columns)
+        df = pd.read_sql_query(f"SELECT {selected} FROM records ORDER BY seq", self._db)
+        if decode:
+            for name in JSON_COLUMNS:
+                if name in df.columns:
+                    df[name] = pd.Series(_loads_all(df[name], dict), index=df.index, dtype=object)
+            for name in MATRIX_COLUMNS:
+                if name in df.columns:
+                    df[name] = pd.Series(decode_matrices(df[name]), index=df.index, dtype=object)
         return df
 
     def metrics_frame(self) -> pd.DataFrame:

@@ -9,6 +9,8 @@ cannot be evaluated (e.g. no ground truth).
 from __future__ import annotations
 
 import logging
+import operator
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +45,9 @@ GROUP_COLUMNS = ("registrar", "dataset", "cell", "preprocess")
 
 log = logging.getLogger("regbench")
 
+#: The comparison of each rule operator, elementwise on arrays (as :mod:`regbench.success` applies it).
+_OPS = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge}
+
 
 @dataclass
 class RunData:
@@ -54,8 +59,23 @@ class RunData:
     metrics: pd.DataFrame
 
 
-def load_run(run_dir: Path) -> RunData:
-    """Read ``run.json`` and ``records.sqlite`` of a run folder (ConfigError when it is not one)."""
+#: The record columns a summary reads (the metrics come from the long table): a report loads only these.
+SUMMARY_INPUTS = (
+    "job_key",
+    "registrar_label",
+    "dataset",
+    "cell",
+    "preprocess",
+    "status",
+    "n_source",
+    "n_target",
+    "time_register_s",
+)
+
+
+def load_run(run_dir: Path, columns: Sequence[str] | None = None) -> RunData:
+    """Read ``run.json`` and ``records.sqlite`` of a run folder (ConfigError when it is not one);
+    ``columns`` reads only those record columns (e.g. :data:`SUMMARY_INPUTS`), else every one."""
     run_dir = Path(run_dir)
     store_path = run_dir / "records.sqlite"
     if not store_path.is_file():
@@ -66,7 +86,7 @@ def load_run(run_dir: Path) -> RunData:
     info_path = run_dir / "run.json"
     info = read_run_json(run_dir) if info_path.is_file() else {}
     with RecordStore(store_path) as store:
-        return RunData(run_dir, info, store.records_frame(), store.metrics_frame())
+        return RunData(run_dir, info, store.records_frame(columns), store.metrics_frame())
 
 
 def wide_table(records: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
@@ -75,7 +95,12 @@ def wide_table(records: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
     if metrics.empty:
         return base
     m = metrics.copy()
-    m["key"] = [metric_key(name, p) for name, p in zip(m["metric"], m["param"], strict=True)]
+    # One metric_key call per distinct (metric, param), not per metric row (10⁵ records carry ~10⁶ rows).
+    metric_codes, metric_names = pd.factorize(m["metric"])
+    param_codes, params = pd.factorize(m["param"], use_na_sentinel=False)  # NULL is a value of its own
+    distinct, inverse = np.unique(metric_codes * len(params) + param_codes, return_inverse=True)
+    labels = [metric_key(metric_names[c // len(params)], params[c % len(params)]) for c in distinct]
+    m["key"] = np.asarray(labels, dtype=object)[inverse]
     wide = m.pivot_table(index="job_key", columns="key", values="value", aggfunc="first")
     ordered = sorted(wide.columns, key=lambda k: (_metric_order(k), k))
     return base.merge(wide[ordered], left_on="job_key", right_index=True, how="left")
@@ -87,17 +112,29 @@ def _metric_order(key: str) -> int:
 
 
 def success_column(wide: pd.DataFrame, criterion: SuccessCriterion) -> pd.Series:
-    """Per record: True / False, or NaN where it does not count (skipped, or not evaluable)."""
-    values = []
-    for row in wide.to_dict("records"):
-        if row["status"] == "skipped":
-            values.append(np.nan)
-        elif row["status"] != "ok":
-            values.append(False)
+    """Per record: True / False, or NaN where it does not count (skipped, or not evaluable).
+
+    Vectorised :meth:`SuccessCriterion.evaluate`: the rules are read in order and the first one whose
+    value is missing (→ NaN) or that fails (→ False) decides; an ok record that passes all is True.
+    """
+    n = len(wide)
+    status = wide["status"].to_numpy(dtype=object)
+    out = np.full(n, np.nan, dtype=object)
+    out[(status != "ok") & (status != "skipped")] = False
+    undecided = status == "ok"
+    for rule in criterion.rules:
+        if rule.key in wide.columns:
+            values = pd.to_numeric(wide[rule.key], errors="raise").to_numpy(dtype=float, na_value=np.nan)
         else:
-            ok = criterion.evaluate(row)
-            values.append(np.nan if ok is None else ok)
-    return pd.Series(values, index=wide.index, dtype="object")
+            values = np.full(n, np.nan)
+        missing = undecided & np.isnan(values)
+        undecided &= ~missing  # out stays NaN there
+        with np.errstate(invalid="ignore"):
+            failing = undecided & ~_OPS[rule.op](values, rule.threshold)
+        out[failing] = False
+        undecided &= ~failing
+    out[undecided] = True
+    return pd.Series(out, index=wide.index, dtype="object")
 
 
 def summarize(
@@ -139,30 +176,34 @@ def summarize(
             if optional not in df.columns or df[optional].fillna("").nunique() <= 1:
                 keys.remove(optional)
     metric_cols = [c for c in df.columns if c.split("@", 1)[0] in SUMMARY_METRICS]
+    # Every column a group needs, as one array each; a group is then a set of row positions (in write
+    # order, so each mean sums in the same order as over the group's own frame).
+    ok_rows = (df["status"] == "ok").to_numpy()
+    fractions = {c: _fractions(df[c]) for c in ["success", *(c.name for c in accuracies)]}
+    numbers = {c: _floats(df, c) for c in {"n_source", "n_target", "time_register_s", *metric_cols}}
+    numbers.update({c.metric: _floats(df, c.metric) for c in criterion.columns if c.metric})
+    grouped = df.groupby(keys, sort=False, dropna=False)
     rows = []
-    for group, part in df.groupby(keys, sort=False, dropna=False):
+    for group, where in sorted(grouped.indices.items(), key=lambda item: item[1][0]):  # first-seen order
         group = group if isinstance(group, tuple) else (group,)
-        ok = part[part["status"] == "ok"]
-        counted = part["success"].dropna()
+        ok = where[ok_rows[where]]
         row: dict[str, Any] = dict(zip(keys, group, strict=True))
-        row["n"] = len(part)
+        row["n"] = len(where)
         row["n_ok"] = len(ok)
-        row["success"] = float(counted.astype(bool).mean()) if len(counted) else np.nan
+        row["success"] = _fraction(fractions["success"][where])
         for side in ("n_source", "n_target"):  # what the registrars received, after preprocessing
-            counts = part[side].dropna().to_numpy(dtype=float) if side in part.columns else np.empty(0)
-            row[f"{side}_median"] = float(np.median(counts)) if len(counts) else np.nan
+            row[f"{side}_median"] = _stat(numbers[side][where], "median")
         for column in criterion.columns:
             if column.rule is not None:
-                hits = part[column.name].dropna()
-                row[column.name] = float(hits.astype(bool).mean()) if len(hits) else np.nan
+                row[column.name] = _fraction(fractions[column.name][where])
             else:
                 assert column.metric is not None and column.stat is not None
-                row[column.name] = _stat(ok, column.metric, column.stat)
+                row[column.name] = _stat(numbers[column.metric][ok], column.stat)
         for col in metric_cols:
             for stat in _STATS:
-                row.setdefault(f"{col}_{stat}", _stat(ok, col, stat))
-        times = ok["time_register_s"].dropna().to_numpy(dtype=float)
-        row["time_s_median"] = float(np.median(times)) if len(times) else np.nan
+                if f"{col}_{stat}" not in row:
+                    row[f"{col}_{stat}"] = _stat(numbers[col][ok], stat)
+        row["time_s_median"] = _stat(numbers["time_register_s"][ok], "median")
         rows.append(row)
     out = pd.DataFrame(rows)
     if "preprocess" in out.columns:
@@ -172,6 +213,25 @@ def summarize(
     return out
 
 
+def _floats(df: pd.DataFrame, column: str) -> np.ndarray:
+    """A column as float64 (NaN where missing); all NaN when the frame has no such column."""
+    if column not in df.columns:
+        return np.full(len(df), np.nan)
+    return df[column].to_numpy(dtype=float, na_value=np.nan)
+
+
+def _fractions(column: pd.Series) -> np.ndarray:
+    """A True / False / NaN column (:func:`success_column`) as 1.0 / 0.0 / NaN."""
+    values = column.to_numpy(dtype=object)
+    return np.where(pd.isna(values), np.nan, values.astype(bool).astype(float))
+
+
+def _fraction(values: np.ndarray) -> float:
+    """The fraction of 1.0 among the values that count (not NaN); NaN when none counts."""
+    counted = values[~np.isnan(values)]
+    return float(counted.mean()) if len(counted) else np.nan
+
+
 def _p90(values: np.ndarray) -> float:
     return float(np.percentile(values, 90))
 
@@ -179,9 +239,9 @@ def _p90(values: np.ndarray) -> float:
 _STATS = {"mean": np.mean, "median": np.median, "p90": _p90}
 
 
-def _stat(ok: pd.DataFrame, column: str, stat: str) -> float:
-    """``stat`` of a metric column over ok records; NaN when the column is absent or holds no value."""
-    vals = ok[column].dropna().to_numpy(dtype=float) if column in ok.columns else np.empty(0)
+def _stat(values: np.ndarray, stat: str) -> float:
+    """``stat`` of the values that are not NaN; NaN when there is none."""
+    vals = values[~np.isnan(values)]
     return float(_STATS[stat](vals)) if len(vals) else np.nan
 
 
