@@ -209,11 +209,16 @@ class RecordStore:
                     df[name] = pd.Series(decode_matrices(df[name]), index=df.index, dtype=object)
         return df
 
-    def metrics_frame(self) -> pd.DataFrame:
-        """The long metrics table: job_key, metric, value, unit, param."""
+    def metrics_frame(self, columns: Sequence[str] | None = None) -> pd.DataFrame:
+        """The long metrics table: job_key, metric, value, unit, param (or only ``columns`` of them)."""
         import pandas as pd
 
-        return pd.read_sql_query("SELECT * FROM metrics", self._db)
+        names = ("job_key", "metric", "value", "unit", "param")
+        unknown = [c for c in columns or () if c not in names]
+        if unknown:
+            raise ValueError(f"unknown metric column(s): {', '.join(unknown)}")
+        selected = "*" if columns is None else ", ".join(columns)
+        return pd.read_sql_query(f"SELECT {selected} FROM metrics", self._db)
 
     def close(self) -> None:
         self._db.close()

@@ -75,7 +75,8 @@ SUMMARY_INPUTS = (
 
 def load_run(run_dir: Path, columns: Sequence[str] | None = None) -> RunData:
     """Read ``run.json`` and ``records.sqlite`` of a run folder (ConfigError when it is not one);
-    ``columns`` reads only those record columns (e.g. :data:`SUMMARY_INPUTS`), else every one."""
+    ``columns`` reads only those record columns (e.g. :data:`SUMMARY_INPUTS`) and the metric columns a
+    wide table needs (no units), else every column."""
     run_dir = Path(run_dir)
     store_path = run_dir / "records.sqlite"
     if not store_path.is_file():
@@ -86,24 +87,37 @@ def load_run(run_dir: Path, columns: Sequence[str] | None = None) -> RunData:
     info_path = run_dir / "run.json"
     info = read_run_json(run_dir) if info_path.is_file() else {}
     with RecordStore(store_path) as store:
-        return RunData(run_dir, info, store.records_frame(columns), store.metrics_frame())
+        metrics = store.metrics_frame(None if columns is None else ("job_key", "metric", "value", "param"))
+        return RunData(run_dir, info, store.records_frame(columns), metrics)
 
 
 def wide_table(records: pd.DataFrame, metrics: pd.DataFrame) -> pd.DataFrame:
-    """One row per record with a column per metric (``name`` or ``name@param``), in write order."""
+    """One row per record with a column per metric (``name`` or ``name@param``), in write order.
+
+    A record's value of a metric is its first non-NULL one; a metric with no value in any row is no
+    column. Built with numpy (a row and a column code per metric row), not a pandas pivot: at 10⁵
+    records the long table has ~10⁶ rows.
+    """
     base = records.drop(columns=["T_init", "T_est", "T_gt"], errors="ignore").copy()
     if metrics.empty:
         return base
-    m = metrics.copy()
-    # One metric_key call per distinct (metric, param), not per metric row (10⁵ records carry ~10⁶ rows).
-    metric_codes, metric_names = pd.factorize(m["metric"])
-    param_codes, params = pd.factorize(m["param"], use_na_sentinel=False)  # NULL is a value of its own
-    distinct, inverse = np.unique(metric_codes * len(params) + param_codes, return_inverse=True)
-    labels = [metric_key(metric_names[c // len(params)], params[c % len(params)]) for c in distinct]
-    m["key"] = np.asarray(labels, dtype=object)[inverse]
-    wide = m.pivot_table(index="job_key", columns="key", values="value", aggfunc="first")
-    ordered = sorted(wide.columns, key=lambda k: (_metric_order(k), k))
-    return base.merge(wide[ordered], left_on="job_key", right_index=True, how="left")
+    # One metric_key call per distinct (metric, param), not per metric row.
+    metric_codes, metric_names = pd.factorize(metrics["metric"])
+    param_codes, params = pd.factorize(metrics["param"], use_na_sentinel=False)  # NULL: a value too
+    distinct, key_codes = np.unique(metric_codes * len(params) + param_codes, return_inverse=True)
+    keys = [metric_key(metric_names[c // len(params)], params[c % len(params)]) for c in distinct]
+    values = metrics["value"].to_numpy(dtype=float, na_value=np.nan)
+    rows = pd.Index(base["job_key"]).get_indexer(metrics["job_key"])  # -1: not a record of this frame
+    present = ~np.isnan(values)
+    shown = np.unique(key_codes[present])  # keys with at least one value
+    ordered = sorted(shown, key=lambda c: (_metric_order(keys[c]), keys[c]))
+    column_of = np.full(len(keys), -1)
+    column_of[ordered] = np.arange(len(ordered))
+    use = np.flatnonzero(present & (rows >= 0))[::-1]  # reversed: the first value is the one kept
+    table = np.full((len(base), len(ordered)), np.nan)
+    table[rows[use], column_of[key_codes[use]]] = values[use]
+    wide = pd.DataFrame(table, index=base.index, columns=[keys[c] for c in ordered])
+    return pd.concat([base, wide], axis=1)
 
 
 def _metric_order(key: str) -> int:

@@ -38,7 +38,8 @@ CRITERIA = ("synthetic", "urr", "hit_rate@0.05>0.5,rre_deg<5")
 
 
 def make_records(seed: int) -> list[Record]:
-    """~130 records of a made-up run, in a seeded random write order."""
+    """96 records of a made-up run (4 label × pipeline, 4 pairs, 3 cells, 2 repeats), in a seeded random
+    write order."""
     rng = np.random.default_rng(seed)
     records = []
     for label, pre in [("a", ""), ("a", "sor"), ("b", ""), ("c+d", "")]:
@@ -266,3 +267,34 @@ def test_records_csv_equals_a_per_record_export(tmp_path: Path) -> None:
             if T is not None:  # and the text reads back to the exact matrix
                 np.testing.assert_array_equal(np.array(got[name].split(","), dtype=float), T.ravel())
     assert any(r["T_est"] == "" for r in rows) and any(r["T_est"] for r in rows)
+
+
+def test_wide_table_keeps_the_first_value_and_drops_metrics_without_any() -> None:
+    """A repeated metric row: the first non-NULL value counts; a metric NULL everywhere is no column; a
+    record without metric rows is all NaN; metric rows of another record are left out."""
+    records = pd.DataFrame({"job_key": ["j0", "j1", "j2"], "status": ["ok", "ok", "failed"]})
+    metrics = pd.DataFrame(
+        [
+            ("j0", "rre_deg", None, None),
+            ("j0", "rre_deg", 2.0, None),
+            ("j0", "rre_deg", 3.0, None),
+            ("j1", "hit_rate", 0.5, 0.1),
+            ("j1", "hit_rate", 0.7, 0.05),
+            ("j1", "rre_deg", 4.0, None),
+            ("j1", "rmse_gt_m", None, None),
+            ("other", "chamfer_m", 1.0, None),
+        ],
+        columns=["job_key", "metric", "value", "param"],
+    )
+    wide = wide_table(records, metrics)
+    assert list(wide.columns) == [
+        "job_key",
+        "status",
+        "rre_deg",
+        "chamfer_m",
+        "hit_rate@0.05",
+        "hit_rate@0.1",
+    ]
+    np.testing.assert_array_equal(wide["rre_deg"], [2.0, 4.0, np.nan])
+    np.testing.assert_array_equal(wide["hit_rate@0.1"], [np.nan, 0.5, np.nan])
+    assert wide["chamfer_m"].isna().all()  # only the other record has it
