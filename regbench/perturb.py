@@ -258,6 +258,13 @@ def _outlier_cloud(cloud: PointCloud, count: int, rng: np.random.Generator) -> P
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     colors = None if cloud.colors is None else rng.uniform(0.0, 1.0, size=(count, 3))
     labels = None if cloud.labels is None else np.full(count, -1, dtype=np.int64)
+    # Attributes: outliers get the column median (a neutral value) or −1 for integer columns (no class).
+    extra = {
+        name: np.full(
+            (count, *v.shape[1:]), -1 if v.dtype.kind == "i" or not len(v) else np.median(v, axis=0), v.dtype
+        )
+        for name, v in cloud.attributes.items()
+    }
 
     def cat(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
         return None if a is None or b is None else np.concatenate([a, b])
@@ -267,6 +274,7 @@ def _outlier_cloud(cloud: PointCloud, count: int, rng: np.random.Generator) -> P
         cat(cloud.normals, normals),
         cat(cloud.colors, colors),
         cat(cloud.labels, labels),
+        {name: np.concatenate([v, extra[name]]) for name, v in cloud.attributes.items()},
     )
 
 

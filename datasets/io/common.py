@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +26,14 @@ _COUNT = re.compile(r"[0-9]+")
 
 @dataclass
 class Columns:
-    """What a format reader extracts: (N,3) points in file units, optional (N,3) normals, colours in [0,1]."""
+    """What a format reader extracts: (N,3) points in file units, optional (N,3) normals, colours in [0,1],
+    and per-point attributes (name → (N,) or (N,k); ``length_attributes`` name those in file units)."""
 
     points: np.ndarray
     normals: np.ndarray | None = None
     colors: np.ndarray | None = None
+    attributes: dict[str, np.ndarray] = field(default_factory=dict)
+    length_attributes: tuple[str, ...] = ()
 
 
 def fail(path: Path, message: str) -> PairLoadError:
@@ -179,7 +182,8 @@ def to_cloud(path: Path, cols: Columns, unit_scale: float) -> PointCloud:
         bad = int(np.count_nonzero(~np.isfinite(cols.normals).all(axis=1)))
         if bad:
             raise fail(path, f"{bad} of {len(points)} normals have NaN or infinite values")
+    attributes = {k: v * unit_scale if k in cols.length_attributes else v for k, v in cols.attributes.items()}
     try:
-        return PointCloud(points * unit_scale, cols.normals, cols.colors)
+        return PointCloud(points * unit_scale, cols.normals, cols.colors, attributes=attributes)
     except InvalidInputError as exc:
         raise fail(path, exc.message) from exc

@@ -25,6 +25,7 @@ from regbench.datasets.io.common import (
     read_header,
     text_table,
 )
+from regbench.gaussians import F_DC, F_REST, GS_CLASS, OPACITY, ROTATION, SCALE, dc_color, sigmoid
 
 _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -247,7 +248,52 @@ def ply_columns(path: Path, table: Table) -> Columns:
     colors = None
     if all(k in table for k in ("red", "green", "blue")):
         colors = colors_from_channels(table["red"][0], table["green"][0], table["blue"][0], table["red"][1])
-    return Columns(points, normals, colors)
+    attributes = gaussian_attributes(path, table)
+    if colors is None and F_DC in attributes:
+        colors = dc_color(attributes[F_DC])
+    if normals is not None and not np.any(normals):  # 3DGS exports write nx = ny = nz = 0
+        normals = None
+    return Columns(points, normals, colors, attributes, length_attributes=(SCALE,))
+
+
+def _numbered(table: Table, prefix: str) -> list[str]:
+    """``prefix0``, ``prefix1``, … as far as the table has them (in order)."""
+    names = []
+    while f"{prefix}{len(names)}" in table:
+        names.append(f"{prefix}{len(names)}")
+    return names
+
+
+def gaussian_attributes(path: Path, table: Table) -> dict[str, np.ndarray]:
+    """The 3DGS properties of a vertex table, converted (regbench.gaussians): ``opacity`` = sigmoid of the
+    stored logit, ``scale`` = exp of the stored log scales (file units), ``rotation`` = the normalised
+    ``rot_0..3`` quaternion (w first), ``f_dc`` and ``f_rest``; an integer ``gs_class`` column is kept.
+    A plain cloud has none of them and gets an empty table."""
+    out: dict[str, np.ndarray] = {}
+    if "opacity" in table:
+        out[OPACITY] = sigmoid(table["opacity"][0])
+    scales = _numbered(table, "scale_")
+    if len(scales) == 3:
+        out[SCALE] = np.exp(np.clip(np.stack([table[k][0] for k in scales], 1), -700, 700))
+    rot = _numbered(table, "rot_")
+    if len(rot) == 4:
+        q = np.stack([table[k][0] for k in rot], 1)
+        norm = np.linalg.norm(q, axis=1, keepdims=True)
+        if np.any(norm == 0):
+            raise fail(path, f"{int(np.count_nonzero(norm == 0))} Gaussians have an all-zero rotation")
+        out[ROTATION] = q / norm
+    dc = _numbered(table, "f_dc_")
+    if len(dc) == 3:
+        out[F_DC] = np.stack([table[k][0] for k in dc], 1)
+    rest = _numbered(table, "f_rest_")
+    if rest:
+        out[F_REST] = np.stack([table[k][0] for k in rest], 1)
+    if GS_CLASS in table:
+        out[GS_CLASS] = table[GS_CLASS][0].astype(np.int64)
+    for name, values in out.items():
+        if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+            raise fail(path, f"3DGS attribute {name!r} holds NaN or infinite values")
+    return out
 
 
 # --------------------------------------------------------------------------------------------------------

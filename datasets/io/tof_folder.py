@@ -125,7 +125,7 @@ class ToFFolder:
             cloud, index = read_cloud(frame.path, unit_scale=self.unit_scale), None
         labels = self._read_labels(frame, len(cloud), index)
         if labels is not None:
-            cloud = PointCloud(cloud.points, cloud.normals, cloud.colors, labels)
+            cloud = PointCloud(cloud.points, cloud.normals, cloud.colors, labels, cloud.attributes)
         meta = {"frame": frame.name, "fps": frame.fps, "kind": "depth" if frame.is_depth else "cloud"}
         if labels is not None:
             meta["n_object"] = int(np.count_nonzero(labels == LABEL_OBJECT))

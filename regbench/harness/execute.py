@@ -311,7 +311,7 @@ def _normalized(pair: Pair, name: str) -> tuple[Pair, Normalizer]:
     norm = NORMALIZERS[name](pair.target.points)
 
     def move(cloud: PointCloud) -> PointCloud:
-        return PointCloud(norm.points(cloud.points), cloud.normals, cloud.colors, cloud.labels)
+        return cloud.with_points(norm.points(cloud.points))
 
     T_gt = None if pair.T_gt is None else norm.transform(pair.T_gt)
     return pair.replace(

@@ -103,14 +103,22 @@ def voxel_downsample(cloud: PointCloud, *, size: float = 0.01) -> PointCloud:
     if cloud.normals is not None:
         n = mean(cloud.normals)
         normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    labels = None
-    if cloud.labels is not None:
-        pairs, pair_counts = np.unique(np.stack([inverse, cloud.labels], 1), axis=0, return_counts=True)
-        order = np.lexsort((-pair_counts, pairs[:, 0]))  # per voxel, the most frequent label first
+    def mode(values: np.ndarray) -> np.ndarray:
+        pairs, pair_counts = np.unique(np.stack([inverse, values], 1), axis=0, return_counts=True)
+        order = np.lexsort((-pair_counts, pairs[:, 0]))  # per voxel, the most frequent value first
         first = np.unique(pairs[order, 0], return_index=True)[1]
-        labels = pairs[order[first], 1]
+        return pairs[order[first], 1]
+
+    labels = None if cloud.labels is None else mode(cloud.labels)
     colors = None if cloud.colors is None else np.clip(mean(cloud.colors), 0.0, 1.0)
-    return PointCloud(mean(cloud.points), normals, colors, labels)
+    # Attributes: float columns averaged, integer ones (classes) the most common value per voxel.
+    attributes = {}
+    for name, values in cloud.attributes.items():
+        if values.dtype.kind == "f":
+            attributes[name] = mean(values.reshape(len(cloud), -1)).reshape(len(counts), *values.shape[1:])
+        elif values.ndim == 1:
+            attributes[name] = mode(values)
+    return PointCloud(mean(cloud.points), normals, colors, labels, attributes)
 
 
 def estimate_normals(cloud: PointCloud, *, k: int = 30, orient: str = "sensor") -> PointCloud:
@@ -129,7 +137,7 @@ def estimate_normals(cloud: PointCloud, *, k: int = 30, orient: str = "sensor") 
         toward = -cloud.points if orient == "sensor" else np.array([0.0, 0.0, 1.0])
         flip = np.einsum("ij,ij->i", normals, np.broadcast_to(toward, normals.shape)) < 0
         normals[flip] *= -1
-    return PointCloud(cloud.points, normals, cloud.colors, cloud.labels)
+    return PointCloud(cloud.points, normals, cloud.colors, cloud.labels, cloud.attributes)
 
 
 @dataclass(frozen=True)
