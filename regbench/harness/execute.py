@@ -171,7 +171,11 @@ class JobRunner:
         if self._ready is None or self._ready[0] != ready_key:
             margin = 2.0 * (self.default_tau or 0.05)
             ready = _preprocess(
-                pair_or_exc, self.pipelines[job.preprocess], margin=margin, measure_ro=self.measure_ro
+                pair_or_exc,
+                self.pipelines[job.preprocess],
+                margin=margin,
+                measure_ro=self.measure_ro,
+                seed=prepared.spec.seed,
             )
             self._ready = (ready_key, ready)
         ready_pair, extra = self._ready[1]
@@ -277,8 +281,15 @@ class _Preprocessed:
     metrics: list[MetricValue] = field(default_factory=list)
 
 
+def _value_unit(name: str) -> str:
+    """The unit of a stage-reported value: seconds for ``*time*``, points for counts, else 1."""
+    if "_time_" in name:
+        return "s"
+    return "points" if "_n_" in name or name.startswith("n_") else "1"
+
+
 def _preprocess(
-    pair: Pair, pipeline: Pipeline, *, margin: float, measure_ro: bool
+    pair: Pair, pipeline: Pipeline, *, margin: float, measure_ro: bool, seed: int = 0
 ) -> tuple[Pair, _Preprocessed]:
     """Apply a pipeline (timed apart) and measure relative outliers of the source before and after.
 
@@ -291,14 +302,15 @@ def _preprocess(
     ready = pair
     if pipeline:
         t0 = time.perf_counter()
-        ready, extra.stage_times = pipeline.apply(pair)
+        ready, extra.stage_times, values = pipeline.run(pair, seed=seed)
         extra.seconds = time.perf_counter() - t0
+        extra.metrics = [MetricValue(name, v, _value_unit(name)) for name, v in values.items()]
     if measure_ro or pair.source.labels is not None:
         before = object_inliers(pair, pair.source, margin=margin)
         after = object_inliers(ready, ready.source, margin=margin)
         if before is not None and after is not None:
             ro_in, ro_out = relative_outliers(before), relative_outliers(after)
-            extra.metrics = [
+            extra.metrics += [
                 MetricValue("ro_in", ro_in, "1"),
                 MetricValue("ro_out", ro_out, "1"),
                 MetricValue("delta_ro", ro_in - ro_out, "1"),

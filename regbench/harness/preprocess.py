@@ -22,18 +22,30 @@ from __future__ import annotations
 import inspect
 import math
 import time
+import zlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from regbench.errors import ConfigError
 from regbench.geometry import nn_tree, transform_points
+from regbench.harness.gsfilter_stage import gsfilter_stage
 from regbench.suggest import did_you_mean
 from regbench.types import Pair, PointCloud
 
-StageFn = Callable[..., PointCloud]
+StageFn = Callable[..., Any]
+
+
+@dataclass(frozen=True)
+class StageContext:
+    """What a contextual stage (``StageDef.contextual``) gets besides its cloud: the side it cleans, the
+    pair's camera centres on that side ((C,3) or None) and a random stream of its own."""
+
+    side: str
+    cameras: np.ndarray | None
+    rng: np.random.Generator
 
 
 def statistical_outlier_removal(
@@ -147,6 +159,9 @@ class StageDef:
     fn: StageFn
     doc: str
     default_on: str
+    #: Contextual stages are called ``fn(cloud, context=StageContext, **params)`` and return
+    #: ``(cloud, values)``, values a dict of floats each record stores as metrics ``NAME_SIDE``.
+    contextual: bool = False
 
 
 STAGES: dict[str, StageDef] = {
@@ -157,6 +172,12 @@ STAGES: dict[str, StageDef] = {
     "crop": StageDef(crop_box, "crop to a box (xmin … zmax, metres)", "source"),
     "voxel": StageDef(voxel_downsample, "voxel downsampling (size m)", "both"),
     "normals": StageDef(estimate_normals, "PCA normals (k, orient = sensor | +z | none)", "both"),
+    "gsfilter": StageDef(
+        gsfilter_stage,
+        "3DGS/SfM cleaning, seed 002 (switches ground, labels, mlp, connect, ceil = 0|1; features = auto|7|5)",
+        "both",
+        contextual=True,
+    ),
 }
 _ON = ("source", "target", "both")
 
@@ -180,7 +201,18 @@ class Stage:
         return ":".join([self.name, *items, f"on={self.on}"])
 
     def apply(self, cloud: PointCloud) -> PointCloud:
-        return STAGES[self.name].fn(cloud, **dict(self.params))
+        return self.apply_with_values(cloud, None)[0]
+
+    def apply_with_values(
+        self, cloud: PointCloud, context: StageContext | None
+    ) -> tuple[PointCloud, dict[str, float]]:
+        """The stage's cloud and the values it reports (contextual stages only; others report none)."""
+        definition = STAGES[self.name]
+        if not definition.contextual:
+            return definition.fn(cloud, **dict(self.params)), {}
+        if context is None:
+            context = StageContext("source", None, np.random.default_rng(0))
+        return definition.fn(cloud, context=context, **dict(self.params))
 
 
 def _fmt(v: Any) -> str:
@@ -192,6 +224,10 @@ def _fmt(v: Any) -> str:
 def _parse_value(stage: str, key: str, text: str, default: Any) -> Any:
     if isinstance(default, str):
         return text
+    if isinstance(default, bool):
+        if text.lower() not in ("0", "1", "true", "false"):
+            raise ConfigError(f"preprocessing stage {stage}: {key} must be 0 or 1, got {text!r}")
+        return text.lower() in ("1", "true")
     try:
         value = float(text)
     except ValueError:
@@ -201,6 +237,8 @@ def _parse_value(stage: str, key: str, text: str, default: Any) -> Any:
             raise ConfigError(f"preprocessing stage {stage}: {key} must be an integer, got {text!r}")
         value = int(value)
     is_bound = key in ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")  # box bounds may be any number
+    if key == "min_ratio" and value == 0:  # gsfilter: 0 keeps the largest component only
+        return value
     if not is_bound and not value > 0:
         raise ConfigError(f"preprocessing stage {stage}: {key} must be positive, got {text!r}")
     return value
@@ -255,16 +293,40 @@ class Pipeline:
 
     def apply(self, pair: Pair) -> tuple[Pair, dict[str, float]]:
         """The preprocessed pair and the seconds each stage took (``{"0:sor": …}``)."""
+        ready, times, _ = self.run(pair)
+        return ready, times
+
+    def run(self, pair: Pair, *, seed: int = 0) -> tuple[Pair, dict[str, float], dict[str, float]]:
+        """The preprocessed pair, the seconds each stage took, and the values contextual stages report,
+        keyed ``NAME_SIDE`` (e.g. ``gs_iou_source``; a later stage's value replaces an earlier one's).
+
+        A contextual stage's random stream depends on ``seed``, the pair id, the stage's position and the
+        side only, so a record never depends on what ran before it.
+        """
         times: dict[str, float] = {}
-        source, target = pair.source, pair.target
+        values: dict[str, float] = {}
+        clouds = {"source": pair.source, "target": pair.target}
+        pair_key = zlib.crc32(pair.pair_id.encode())
         for k, stage in enumerate(self.stages):
             t0 = time.perf_counter()
-            if stage.on in ("source", "both"):
-                source = stage.apply(source)
-            if stage.on in ("target", "both"):
-                target = stage.apply(target)
+            for side_index, side in enumerate(("source", "target")):
+                if stage.on not in (side, "both"):
+                    continue
+                rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(pair_key, k, side_index)))
+                context = StageContext(side, _camera_centres(pair, side), rng)
+                clouds[side], reported = stage.apply_with_values(clouds[side], context)
+                values |= {f"{name}_{side}": float(v) for name, v in reported.items()}
             times[f"{k}:{stage.name}"] = time.perf_counter() - t0
-        return pair.replace(source=source, target=target), times
+        return pair.replace(source=clouds["source"], target=clouds["target"]), times, values
+
+
+def _camera_centres(pair: Pair, side: str) -> np.ndarray | None:
+    """(C,3) camera positions of one side from ``extras[f"{side}_cameras"]`` (dicts with ``position``)."""
+    cams = pair.extras.get(f"{side}_cameras")
+    try:
+        return np.array([c["position"] for c in cams], dtype=np.float64).reshape(-1, 3) if cams else None
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def oriented_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

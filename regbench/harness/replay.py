@@ -49,7 +49,7 @@ def rebuild_pair(
     pair = PerturbationSpec.parse(cell).apply(pair, rng)
     pipeline = Pipeline.parse(preprocess)
     if pipeline:
-        pair, _ = pipeline.apply(pair)
+        pair, _, _ = pipeline.run(pair, seed=spec.seed)
     return pair
 
 

@@ -53,7 +53,14 @@ from regbench.errors import ConfigError
 from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now, write_run_json
 from regbench.harness.runspec import RunSpec, config_fields, read_toml
 from regbench.harness.session import RunLock, RunSession
-from regbench.harness.summaries import SUMMARY_METRICS, column_direction, load_run, summarize, wide_table
+from regbench.harness.summaries import (
+    GSFILTER_METRICS,
+    SUMMARY_METRICS,
+    column_direction,
+    load_run,
+    summarize,
+    wide_table,
+)
 from regbench.harness.sweep_run import SweepSpec
 from regbench.metrics import METRICS
 from regbench.success import PRESETS, SuccessCriterion
@@ -170,7 +177,7 @@ _RECORD_VALUES = {
 
 
 #: Every metric a record can hold: the registration metrics and the preprocessing ones (ro_in, …).
-_METRIC_NAMES = tuple(dict.fromkeys([*METRICS, *SUMMARY_METRICS]))
+_METRIC_NAMES = tuple(dict.fromkeys([*METRICS, *SUMMARY_METRICS, *GSFILTER_METRICS]))
 
 
 def _check_table(spec: TableSpec, path: Path) -> None:

@@ -41,6 +41,16 @@ SUMMARY_METRICS = (
     "delta_ro",
 )
 GROUP_COLUMNS = ("registrar", "dataset", "cell", "preprocess")
+#: What the ``gsfilter`` stage records per side (``gs_NAME_source`` / ``gs_NAME_target``): study tables may
+#: pivot them; run summaries leave them out (records.csv and the store hold them).
+GSFILTER_METRICS = tuple(
+    f"gs_{name}_{side}"
+    for side in ("source", "target")
+    for name in (
+        "kept", "iou", "precision", "recall", "noise_kept", "noise_raw", "noise_removal", "time",
+        "features", "spacing", "ground_inliers", "ambiguous", "ceiling_found", "n_train", "batch", "epochs",
+    )
+)  # fmt: skip
 
 
 log = logging.getLogger("regbench")
