@@ -14,8 +14,8 @@ Each epoch k of the ``sfm-epochs`` site (same seed, site and edits) becomes one 
   subject" the seed strips; through the strands it belongs to the scene's connected component.
 
 Per class the Gaussians get their own opacity (Beta: primary mean 0.8, isolated floaters 0.23, clumped
-ones 0.62, sky 0.44, ceiling 0.55), scale (log-normal around the point spacing: primary flat, floaters isotropic, sky ~8×, ceiling 3×
-and flat), a random rotation, an SH colour (``f_dc``, degree-1 ``f_rest``). Attributes follow
+ones 0.62, sky 0.44, ceiling 0.55), scale (log-normal around the point spacing: primary flat, floaters
+isotropic, sky ~8×, ceiling 3× and flat), a random rotation, an SH colour (``f_dc``, degree-1 ``f_rest``). Attributes follow
 :mod:`regbench.gaussians`; ``gs_class`` holds the class, and ``labels`` is 1 primary / −1 noise (so the
 relative-outlier metrics count all noise). ``plain=true`` drops every 3DGS attribute but ``gs_class``: a
 plain SfM cloud for the 5-feature variant.

@@ -92,7 +92,9 @@ def _frozen_attributes(value: Mapping[str, Any] | None, rows: int) -> Mapping[st
         if raw.ndim not in (1, 2):
             raise InvalidInputError(f"attributes[{name!r}]: has shape {raw.shape}, expected (N,) or (N, k)")
         if len(raw) != rows:
-            raise InvalidInputError(f"attributes[{name!r}]: has {len(raw)} rows, but the cloud has {rows} points")
+            raise InvalidInputError(
+                f"attributes[{name!r}]: has {len(raw)} rows, but the cloud has {rows} points"
+            )
         if isinstance(arr, np.ndarray) and not arr.flags.writeable and arr.dtype == dtype:
             out[name] = arr  # already frozen (another cloud's, or a fresh selection): share, do not copy
             continue

@@ -9,6 +9,7 @@ network; no global torch random state is touched.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -40,7 +41,7 @@ class MLP(torch.nn.Module):
         super().__init__()
         sizes = [d, 32, 16, 1]
         self.layers = torch.nn.ModuleList(
-            torch.nn.Linear(a, b) for a, b in zip(sizes, sizes[1:], strict=False)
+            torch.nn.Linear(a, b) for a, b in itertools.pairwise(sizes)
         )
         with torch.no_grad():
             for layer in self.layers:  # PyTorch's default uniform(±1/√fan_in), from our own generator

@@ -116,7 +116,7 @@ def refine_plane(points: np.ndarray, inliers: np.ndarray, normal: np.ndarray) ->
 def _up_sign(
     points: np.ndarray, normal: np.ndarray, offset: float, threshold: float, camera_centres: np.ndarray | None
 ) -> float:
-    """+1 if ``normal`` points to the sky: toward the cameras when known, else toward most off-plane points."""
+    """+1 if ``normal`` points to the sky: toward the cameras when known, else to most off-plane points."""
     if camera_centres is not None and len(camera_centres):
         return 1.0 if float(np.mean(camera_centres @ normal + offset)) >= 0 else -1.0
     d = points @ normal + offset

@@ -285,6 +285,8 @@ def _value_unit(name: str) -> str:
     """The unit of a stage-reported value: seconds for ``*time*``, points for counts, else 1."""
     if "_time_" in name:
         return "s"
+    if "_spacing_" in name:
+        return "m"
     return "points" if "_n_" in name or name.startswith("n_") else "1"
 
 

@@ -24,7 +24,7 @@ import math
 import time
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -174,7 +174,7 @@ STAGES: dict[str, StageDef] = {
     "normals": StageDef(estimate_normals, "PCA normals (k, orient = sensor | +z | none)", "both"),
     "gsfilter": StageDef(
         gsfilter_stage,
-        "3DGS/SfM cleaning, seed 002 (switches ground, labels, mlp, connect, ceil = 0|1; features = auto|7|5)",
+        "3DGS/SfM cleaning of seed 002 (switches ground, labels, mlp, connect, ceil = 0|1; features)",
         "both",
         contextual=True,
     ),
@@ -216,6 +216,8 @@ class Stage:
 
 
 def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return str(int(v))
     if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
         return str(int(v))
     return str(v)

@@ -88,6 +88,22 @@ def test_plugins_import_core_but_never_each_other_or_the_harness(folder: str, ot
     assert not {k: v for k, v in bad.items() if v}
 
 
+def cleaning_allowed(name: str) -> bool:
+    """regbench/cleaning/ is core-level with torch: the core's imports, torch and itself."""
+    top = name.split(".")
+    return core_allowed(name) or top[0] == "torch" or top[:2] == ["regbench", "cleaning"]
+
+
+def test_cleaning_imports_only_the_core_numpy_scipy_and_torch() -> None:
+    files = module_files("regbench/cleaning")
+    assert files
+    bad = {str(p.relative_to(ROOT)): floor_violations(p, cleaning_allowed) for p in files}
+    assert not {k: v for k, v in bad.items() if v}
+    offender = ROOT / "regbench" / "cleaning" / "ground.py"
+    assert cleaning_allowed("regbench.types") and not cleaning_allowed("regbench.harness.store")
+    assert offender.is_file()
+
+
 def test_harness_names_no_concrete_plugin_and_never_the_cli() -> None:
     bad = {str(p.relative_to(ROOT)): floor_violations(p, harness_allowed) for p in HARNESS_FILES}
     assert not {k: v for k, v in bad.items() if v}
