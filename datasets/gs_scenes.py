@@ -15,10 +15,10 @@ Each epoch k of the ``sfm-epochs`` site (same seed, site and edits) becomes one 
 
 Per class the Gaussians get their own opacity (Beta: primary mean 0.8, isolated floaters 0.23, clumped
 ones 0.62, sky 0.44, ceiling 0.55), scale (log-normal around the point spacing: primary flat, floaters
-isotropic, sky ~8×, ceiling 3× and flat), a random rotation, an SH colour (``f_dc``, degree-1 ``f_rest``). Attributes follow
-:mod:`regbench.gaussians`; ``gs_class`` holds the class, and ``labels`` is 1 primary / −1 noise (so the
-relative-outlier metrics count all noise). ``plain=true`` drops every 3DGS attribute but ``gs_class``: a
-plain SfM cloud for the 5-feature variant.
+isotropic, sky ~8×, ceiling 3× and flat), a random rotation, an SH colour (``f_dc``, degree-1
+``f_rest``). Attributes follow :mod:`regbench.gaussians`; ``gs_class`` holds the class, and ``labels``
+is 1 primary / −1 noise (so the relative-outlier metrics count all noise). ``plain=true`` drops every
+3DGS attribute but ``gs_class``: a plain SfM cloud for the 5-feature variant.
 
 Frames: an unreferenced reconstruction's "up" is only roughly z, so each epoch's frame is the
 ``sfm-epochs`` epoch frame turned by ``tilt`` degrees about a random horizontal axis through the site
