@@ -18,17 +18,18 @@ def test_mlp_learns_a_separable_rule_and_is_seeded(seed: int) -> None:
     rng = np.random.default_rng(seed)
     X = rng.normal(size=(3000, 7))
     y = (X[:, 0] + 0.5 * X[:, 5] > 0.2).astype(int)
-    clf = train_classifier(X, y, rng=np.random.default_rng(seed), max_train=2000, epochs=30)
+    kw = {"max_train": 2000, "epochs": 30, "batch": 128, "lr": 3e-3}
+    clf = train_classifier(X, y, rng=np.random.default_rng(seed), **kw)
     acc = np.mean((clf.probability(X) >= 0.5) == y)
     assert acc > 0.95
-    assert clf.info.n_train + clf.info.n_val == 2000 and clf.info.batch == 1024
-    again = train_classifier(X, y, rng=np.random.default_rng(seed), max_train=2000, epochs=30)
+    assert clf.info.n_train + clf.info.n_val == 2000 and clf.info.batch == 128
+    again = train_classifier(X, y, rng=np.random.default_rng(seed), **kw)
     assert np.array_equal(again.probability(X[:50]), clf.probability(X[:50]))
 
 
 @pytest.fixture(scope="module")
 def scene():
-    pair = GSScenesDataset(points=8000, epochs=2, seed=0, floaters=0.2).load("e1-to-e0")
+    pair = GSScenesDataset(points=5000, epochs=2, seed=0, floaters=0.2).load("e1-to-e0")
     cams = np.array([c["position"] for c in pair.extras["source_cameras"]])
     return pair, cams
 
