@@ -1,5 +1,6 @@
 """The execution flags shared by ``run`` and ``sweep`` (``--jobs``, ``--timeout``, ``--max-memory``,
-``--recycle-workers``, ``--in-process``): how jobs run, never what a finished job records."""
+``--recycle-workers``, ``--in-process``, ``--executor``, ``--scheduler``): how jobs run, never what a
+finished job records."""
 
 from __future__ import annotations
 
@@ -40,6 +41,19 @@ InProcess = Annotated[
     ),
 ]
 
+ExecutorName = Annotated[
+    str | None,
+    typer.Option(
+        "--executor",
+        help="local (worker processes on this machine, the default) or dask (a dask.distributed cluster: "
+        "--scheduler ADDR, else a LocalCluster of --jobs workers).",
+    ),
+]
+Scheduler = Annotated[
+    str | None,
+    typer.Option(help="Address of a running dask scheduler, e.g. tcp://10.0.0.5:8786 (--executor dask)."),
+]
+
 
 def given_flags(
     jobs: int | None,
@@ -47,9 +61,12 @@ def given_flags(
     max_memory: str | None,
     recycle_workers: int | None,
     in_process: bool,
+    executor: str | None = None,
+    scheduler: str | None = None,
 ) -> bool:
     """Whether any execution flag was given (``--resume`` then replaces the run's saved execution)."""
-    return any(v is not None for v in (jobs, timeout, max_memory, recycle_workers)) or in_process
+    flags = (jobs, timeout, max_memory, recycle_workers, executor, scheduler)
+    return any(v is not None for v in flags) or in_process
 
 
 def build_execution(
@@ -58,6 +75,8 @@ def build_execution(
     max_memory: str | None,
     recycle_workers: int | None,
     in_process: bool,
+    executor: str | None = None,
+    scheduler: str | None = None,
 ) -> Execution:
     """The :class:`~regbench.harness.executors.Execution` of the flags (ConfigError naming a bad one)."""
     from regbench.harness.executors import Execution, parse_size
@@ -68,4 +87,6 @@ def build_execution(
         max_memory=None if max_memory is None else parse_size(max_memory),
         in_process=in_process,
         recycle_workers=recycle_workers,
+        executor=executor or "local",
+        scheduler=scheduler,
     )

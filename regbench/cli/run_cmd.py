@@ -8,7 +8,15 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from regbench.cli.exec_options import InProcess, Jobs, MaxMemory, RecycleWorkers, Timeout
+from regbench.cli.exec_options import (
+    ExecutorName,
+    InProcess,
+    Jobs,
+    MaxMemory,
+    RecycleWorkers,
+    Scheduler,
+    Timeout,
+)
 from regbench.cli.progress import Progress
 
 if TYPE_CHECKING:
@@ -129,6 +137,8 @@ def run_command(
     max_memory: MaxMemory = None,
     recycle_workers: RecycleWorkers = None,
     in_process: InProcess = False,
+    executor: ExecutorName = None,
+    scheduler: Scheduler = None,
     resume: Annotated[
         Path | None,
         typer.Option(
@@ -165,7 +175,7 @@ def run_command(
         "config": config,
     }
     progress = Progress(quiet)
-    exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process)
+    exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process, executor, scheduler)
     execution = build_execution(*exec_flags)
     if resume is not None:
         given = [f"--{k.replace('_', '-')}" for k, v in flags.items() if v is not None]

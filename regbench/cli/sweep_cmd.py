@@ -8,7 +8,15 @@ from typing import Annotated
 
 import typer
 
-from regbench.cli.exec_options import InProcess, Jobs, MaxMemory, RecycleWorkers, Timeout
+from regbench.cli.exec_options import (
+    ExecutorName,
+    InProcess,
+    Jobs,
+    MaxMemory,
+    RecycleWorkers,
+    Scheduler,
+    Timeout,
+)
 
 HELP = """Sweep a perturbation until each registrar stops succeeding, and report breakdown values.
 
@@ -71,6 +79,8 @@ def sweep_command(
     max_memory: MaxMemory = None,
     recycle_workers: RecycleWorkers = None,
     in_process: InProcess = False,
+    executor: ExecutorName = None,
+    scheduler: Scheduler = None,
     out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
     resume: Annotated[Path | None, typer.Option(help="Continue a sweep folder.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress or chatter.")] = False,
@@ -87,7 +97,7 @@ def sweep_command(
     from regbench.harness.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
 
     progress = Progress(quiet)
-    exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process)
+    exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process, executor, scheduler)
     execution = build_execution(*exec_flags)
 
     def on_round(k: int, n: int) -> None:

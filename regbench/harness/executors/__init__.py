@@ -6,7 +6,9 @@ records back and is the only writer of the record store (one transaction per rec
 * ``local`` (:class:`~regbench.harness.executors.local.LocalPool`, the default): ``--jobs N`` worker
   processes, each isolated, so a crash, a hang (``--timeout``) or a memory blow-up (``--max-memory``) of one
   job becomes its ``failed`` / ``timeout`` record and the run goes on.
-* ``dask`` (a ``dask.distributed`` cluster) plugs in behind the same :class:`Executor` protocol.
+* ``dask`` (:class:`~regbench.harness.executors.dask.DaskExecutor`, ``--executor dask``): the jobs as
+  tasks of a ``dask.distributed`` cluster (``--scheduler ADDR``, else a ``LocalCluster`` of ``--jobs``
+  workers); on each worker they run in the ``local`` executor's isolated processes.
 
 Every executor runs each job through :class:`~regbench.harness.execute.JobRunner`, so records are the same
 whichever ran them (same seed, same threads per job).
@@ -36,6 +38,9 @@ class Execution:
         max_memory: address-space limit of each worker in bytes (``--max-memory 4G``); ``None``: none.
         in_process: run the jobs in this process (no isolation; ``--in-process``).
         recycle_workers: replace each worker by a fresh one after this many jobs (``--recycle-workers``).
+        executor: ``local`` or ``dask`` (``--executor``).
+        scheduler: the dask scheduler's address (``--scheduler tcp://HOST:PORT``); ``None`` with
+            ``dask``: a LocalCluster of ``jobs`` workers on this machine.
     """
 
     jobs: int = 1
@@ -43,8 +48,19 @@ class Execution:
     max_memory: int | None = None
     in_process: bool = False
     recycle_workers: int | None = None
+    executor: str = "local"
+    scheduler: str | None = None
 
     def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise ConfigError(f"--executor {self.executor!r}: unknown", hint=f"one of {', '.join(EXECUTORS)}")
+        if self.scheduler is not None and self.executor != "dask":
+            raise ConfigError("--scheduler is the address of a dask scheduler", hint="add --executor dask")
+        if self.executor == "dask" and (self.in_process or (self.scheduler is not None and self.jobs > 1)):
+            raise ConfigError(
+                "--executor dask takes neither --in-process nor, with --scheduler, --jobs",
+                hint="with --scheduler, the workers' --nthreads decide how many jobs run at once",
+            )
         if self.jobs < 1:
             raise ConfigError(f"--jobs must be ≥ 1, got {self.jobs}")
         if self.timeout is not None and not self.timeout > 0:
@@ -73,6 +89,9 @@ class Execution:
         known = set(cls.__dataclass_fields__)
         return cls(**{k: v for k, v in (data or {}).items() if k in known})
 
+
+#: The executors ``--executor`` names (``--in-process`` is the local one without worker processes).
+EXECUTORS = ("local", "dask")
 
 _SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([KMGT]?)i?B?\s*$", re.IGNORECASE)
 
@@ -153,7 +172,7 @@ class InProcess:
 
 def warm_up(execution: Execution) -> None:
     """Start what ``execution`` will need before planning, so the two overlap (the workers' fork server)."""
-    if not execution.in_process:
+    if not execution.in_process and execution.executor == "local":
         from regbench.harness.executors import forkserver
 
         forkserver.warm_up()
@@ -163,6 +182,10 @@ def open_executor(prepared: PreparedRun, execution: Execution) -> Executor:
     """The executor ``execution`` asks for (not yet started)."""
     if execution.in_process:
         return InProcess(prepared)
+    if execution.executor == "dask":
+        from regbench.harness.executors.dask import DaskExecutor
+
+        return DaskExecutor(prepared, execution)
     from regbench.harness.executors.local import LocalPool
 
     return LocalPool(prepared, execution)

@@ -1,0 +1,219 @@
+"""The ``dask`` executor on a real ``LocalCluster(n_workers=2, processes=True)``: records equal to the
+``local`` executor's, a dask worker killed mid-run (its task re-run by the scheduler, each job recorded
+once), a ``--timeout`` record, and the one-line errors (no scheduler, no dask, a failing setup).
+
+One cluster serves the module (``--scheduler ADDR``: its start is most of what these tests cost); one
+test starts its own (``--executor dask`` alone). The misbehaving registrars are a real plug-in
+distribution on ``sys.path`` before the cluster starts, so its spawned workers (and the ones its nannies
+restart) import it as the parent does.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import textwrap
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import psutil
+import pytest
+
+from regbench.cli.main import main
+from regbench.harness import registry
+from regbench.harness.summaries import load_run
+
+from .conftest import run_dirs
+
+distributed = pytest.importorskip("distributed")
+
+PLUGIN = '''
+"""Registrars for the dask executor's tests."""
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+from regbench.registrar import Registrar, RegistrarInfo
+from regbench.types import Result
+
+
+class _Init(Registrar):
+    info = RegistrarInfo(kind="baseline")
+
+    def register(self, source, target, *, init, rng):
+        self.misbehave()
+        return Result(T=np.array(init, dtype=np.float64))
+
+
+class KillsItsDaskWorker(_Init):
+    """Once (a marker file says when it has): SIGKILL the dask worker running this job.
+
+    This runs in a pool process forked from the dask worker's fork server: the worker is its
+    grandparent. Anywhere else (no spawned grandparent) it refuses, so it never kills a test process.
+    """
+
+    def misbehave(self):
+        marker = Path(os.environ["REGBENCH_TEST_DASK_KILL_MARKER"])
+        if marker.exists():
+            return
+        worker = psutil.Process(os.getppid()).parent()
+        if "spawn_main" not in " ".join(worker.cmdline()):
+            raise RuntimeError("not in a dask worker's pool process")
+        marker.write_text(str(worker.pid))
+        os.kill(worker.pid, signal.SIGKILL)
+        time.sleep(60)  # the kernel kills this process with its fork server
+
+
+class Sleeps(_Init):
+    def misbehave(self):
+        time.sleep(60)
+
+
+class BrokenSetup(_Init):
+    def setup(self, device="cpu"):
+        raise RuntimeError("weights file is corrupt")
+
+    def misbehave(self):
+        pass
+'''
+
+ENTRY_POINTS = """
+[regbench.registrars]
+kills-dask-worker = regbench_dask_test_plugin:KillsItsDaskWorker
+sleeps = regbench_dask_test_plugin:Sleeps
+broken-setup = regbench_dask_test_plugin:BrokenSetup
+"""
+
+PAIRS = ("--pairs", "2", "--points", "200", "--seed", "5", "--threads", "1", "--quiet")
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
+    """A LocalCluster of 2 single-threaded worker processes with the test plug-in importable (and the
+    kill marker's path in their environment): its address and the marker path."""
+    site = tmp_path_factory.mktemp("site")
+    (site / "regbench_dask_test_plugin").mkdir()
+    (site / "regbench_dask_test_plugin" / "__init__.py").write_text(textwrap.dedent(PLUGIN))
+    info = site / "regbench_dask_test_plugin-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: regbench-dask-test-plugin\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(ENTRY_POINTS)
+    marker = site / "killed-worker.pid"
+    with pytest.MonkeyPatch.context() as m:
+        m.syspath_prepend(str(site))
+        m.setenv("REGBENCH_TEST_DASK_KILL_MARKER", str(marker))
+        registry._entries.cache_clear()
+        with distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, memory_limit=0
+        ) as local:
+            yield local.scheduler_address, marker
+        registry._entries.cache_clear()
+        sys.modules.pop("regbench_dask_test_plugin", None)
+
+
+def _records(run_dir: Path) -> pd.DataFrame:
+    return load_run(run_dir).records.set_index("job_key")
+
+
+def _run(tmp_path: Path, out: str, *args: str) -> tuple[int, Path | None]:
+    code = main(["run", *args, "--out", str(tmp_path / out)])
+    dirs = run_dirs(tmp_path / out) if (tmp_path / out).exists() else []
+    return code, (dirs[0] if dirs else None)
+
+
+def test_records_equal_the_local_executors(cluster: tuple[str, Path], tmp_path: Path) -> None:
+    address, _ = cluster
+    methods = ("--methods", "identity,icp")
+    code, local_dir = _run(tmp_path, "local", *methods, *PAIRS, "--jobs", "2")
+    assert code == 0 and local_dir is not None
+    code, dask_dir = _run(tmp_path, "dask", *methods, *PAIRS, "--executor", "dask", "--scheduler", address)
+    assert code == 0 and dask_dir is not None
+    a, b = _records(local_dir), _records(dask_dir)
+    assert sorted(a.index) == sorted(b.index) and len(b) == 4 and b.index.is_unique
+    assert (b["status"] == "ok").all()
+    for key in a.index:
+        np.testing.assert_array_equal(a.loc[key, "T_est"], b.loc[key, "T_est"], err_msg=key)
+        assert a.loc[key, "threads"] == b.loc[key, "threads"] == 1
+    ma, mb = (load_run(d).metrics.sort_values(["job_key", "metric", "param"]) for d in (local_dir, dask_dir))
+    pd.testing.assert_frame_equal(ma.reset_index(drop=True), mb.reset_index(drop=True))
+    info = json.loads((dask_dir / "run.json").read_text())
+    assert info["execution"]["executor"] == "dask" and info["execution"]["scheduler"] == address
+    assert info["status"] == "complete"
+
+
+def test_a_killed_worker_has_its_jobs_rerun_and_recorded_once(
+    cluster: tuple[str, Path], tmp_path: Path
+) -> None:
+    address, marker = cluster
+    methods = ("--methods", "identity,kills-dask-worker")
+    code, run_dir = _run(tmp_path, "kill", *methods, *PAIRS, "--executor", "dask", "--scheduler", address)
+    assert code == 0 and run_dir is not None
+    killed = int(marker.read_text())  # the registrar ran once with no marker: it killed that worker
+    assert not _alive(killed), "the dask worker the registrar killed is still running"
+    records = _records(run_dir)
+    assert len(records) == 4 and records.index.is_unique
+    assert (records["status"] == "ok").all(), records[["status", "error_message"]]
+    info = json.loads((run_dir / "run.json").read_text())
+    assert info["status"] == "complete" and info["n_records"] == 4
+
+
+def test_a_job_past_the_timeout_is_a_timeout_record(cluster: tuple[str, Path], tmp_path: Path) -> None:
+    address, _ = cluster
+    args = ("--methods", "sleeps,identity", "--pairs", "1", *PAIRS[2:], "--timeout", "2")
+    code, run_dir = _run(tmp_path, "timeout", *args, "--executor", "dask", "--scheduler", address)
+    assert code == 0 and run_dir is not None
+    records = _records(run_dir).set_index("registrar_label")
+    assert records.loc["sleeps", "status"] == "timeout"
+    assert records.loc["sleeps", "error_message"] == "no result within --timeout 2 s; its worker was killed"
+    assert records.loc["identity", "status"] == "ok"  # the unit went on in a fresh pool process
+
+
+def test_a_failing_setup_is_one_line_and_leaves_no_folder(
+    cluster: tuple[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    address, _ = cluster
+    code, run_dir = _run(tmp_path, "setup", "--methods", "broken-setup", *PAIRS, "--scheduler", address)
+    assert code == 1 and "--executor dask" in capsys.readouterr().err  # --scheduler alone says what to add
+    args = ("--methods", "broken-setup", *PAIRS, "--executor", "dask", "--scheduler", address)
+    code, run_dir = _run(tmp_path, "setup", *args)
+    err = capsys.readouterr().err
+    assert code == 1 and run_dir is None
+    assert "broken-setup: setup failed: RuntimeError: weights file is corrupt" in err
+
+
+def test_no_scheduler_at_the_address_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import dask
+
+    address = "tcp://127.0.0.1:9"  # the discard port: nothing listens there
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        code, run_dir = _run(
+            tmp_path, "none", "--methods", "identity", *PAIRS, "--executor", "dask", "--scheduler", address
+        )
+    err = capsys.readouterr().err
+    assert code == 1 and run_dir is None
+    (line,) = [ln for ln in err.splitlines() if address in ln]
+    assert "no dask scheduler answered" in line and "dask scheduler" in line
+
+
+def test_without_dask_installed_the_error_says_how_to_install_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # what `import distributed` meets without it
+    code, run_dir = _run(tmp_path, "nodask", "--methods", "identity", *PAIRS, "--executor", "dask")
+    err = capsys.readouterr().err
+    assert code == 1 and run_dir is None
+    assert "dask.distributed, which is not installed" in err and 'pip install "regbench[dask]"' in err
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped by its nanny, does not)."""
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
