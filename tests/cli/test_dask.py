@@ -14,11 +14,11 @@ import json
 import sys
 import textwrap
 from collections.abc import Iterator
+from contextlib import suppress
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import psutil
 import pytest
 
 from regbench.cli.main import main
@@ -28,13 +28,13 @@ from regbench.harness.summaries import load_run
 from .conftest import run_dirs
 
 distributed = pytest.importorskip("distributed")
+psutil = pytest.importorskip("psutil")  # a dependency of distributed
 
 PLUGIN = '''
 """Registrars for the dask executor's tests."""
 import os
 import signal
 import time
-from pathlib import Path
 
 import numpy as np
 import psutil
@@ -59,13 +59,15 @@ class KillsItsDaskWorker(_Init):
     """
 
     def misbehave(self):
-        marker = Path(os.environ["REGBENCH_TEST_DASK_KILL_MARKER"])
-        if marker.exists():
-            return
         worker = psutil.Process(os.getppid()).parent()
         if "spawn_main" not in " ".join(worker.cmdline()):
             raise RuntimeError("not in a dask worker's pool process")
-        marker.write_text(str(worker.pid))
+        try:  # created atomically: of two such jobs running at once, one kills
+            fd = os.open(os.environ["REGBENCH_TEST_DASK_KILL_MARKER"], os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            return
+        os.write(fd, str(worker.pid).encode())
+        os.close(fd)
         os.kill(worker.pid, signal.SIGKILL)
         time.sleep(60)  # the kernel kills this process with its fork server
 
@@ -110,7 +112,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Pat
         m.setenv("REGBENCH_TEST_DASK_KILL_MARKER", str(marker))
         registry._entries.cache_clear()
         with distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, memory_limit=0
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", memory_limit=0
         ) as local:
             yield local.scheduler_address, marker
         registry._entries.cache_clear()
@@ -127,53 +129,59 @@ def _run(tmp_path: Path, out: str, *args: str) -> tuple[int, Path | None]:
     return code, (dirs[0] if dirs else None)
 
 
-def test_records_equal_the_local_executors(cluster: tuple[str, Path], tmp_path: Path) -> None:
-    address, _ = cluster
-    methods = ("--methods", "identity,icp")
-    code, local_dir = _run(tmp_path, "local", *methods, *PAIRS, "--jobs", "2")
-    assert code == 0 and local_dir is not None
-    code, dask_dir = _run(tmp_path, "dask", *methods, *PAIRS, "--executor", "dask", "--scheduler", address)
-    assert code == 0 and dask_dir is not None
-    a, b = _records(local_dir), _records(dask_dir)
-    assert sorted(a.index) == sorted(b.index) and len(b) == 4 and b.index.is_unique
-    assert (b["status"] == "ok").all()
-    for key in a.index:
-        np.testing.assert_array_equal(a.loc[key, "T_est"], b.loc[key, "T_est"], err_msg=key)
-        assert a.loc[key, "threads"] == b.loc[key, "threads"] == 1
-    ma, mb = (load_run(d).metrics.sort_values(["job_key", "metric", "param"]) for d in (local_dir, dask_dir))
-    pd.testing.assert_frame_equal(ma.reset_index(drop=True), mb.reset_index(drop=True))
-    info = json.loads((dask_dir / "run.json").read_text())
-    assert info["execution"]["executor"] == "dask" and info["execution"]["scheduler"] == address
-    assert info["status"] == "complete"
-
-
-def test_a_killed_worker_has_its_jobs_rerun_and_recorded_once(
+@pytest.mark.slow
+def test_records_equal_local_a_killed_worker_reruns_and_a_timeout_is_recorded(
     cluster: tuple[str, Path], tmp_path: Path
 ) -> None:
+    """One dask run (one cluster start is most of what it costs) shows the three: its identity / icp
+    records equal those of a ``--executor local`` run of the same spec; the dask worker killed in the
+    middle of a unit had that unit re-run elsewhere, each job recorded once; a job past ``--timeout`` is
+    a ``timeout`` record and the unit goes on."""
     address, marker = cluster
-    methods = ("--methods", "identity,kills-dask-worker")
-    code, run_dir = _run(tmp_path, "kill", *methods, *PAIRS, "--executor", "dask", "--scheduler", address)
-    assert code == 0 and run_dir is not None
-    killed = int(marker.read_text())  # the registrar ran once with no marker: it killed that worker
+    code, local_dir = _run(tmp_path, "local", "--methods", "identity,icp", *PAIRS, "--jobs", "2")
+    assert code == 0 and local_dir is not None
+    # The killer first in each unit: its unit is re-run before the sleeper's 3 s are spent on it.
+    methods = ("--methods", "kills-dask-worker,identity,icp,sleeps", "--timeout", "3")
+    code, dask_dir = _run(tmp_path, "dask", *methods, *PAIRS, "--executor", "dask", "--scheduler", address)
+    assert code == 0 and dask_dir is not None
+    records = _records(dask_dir)
+    assert len(records) == 8 and records.index.is_unique  # 2 pairs × 4 registrars, each once
+    info = json.loads((dask_dir / "run.json").read_text())
+    assert info["status"] == "complete" and info["n_records"] == 8
+    assert info["execution"]["executor"] == "dask" and info["execution"]["scheduler"] == address
+
+    killed = int(marker.read_text())  # the killer ran once without the marker: it killed that worker
     assert not _alive(killed), "the dask worker the registrar killed is still running"
-    records = _records(run_dir)
-    assert len(records) == 4 and records.index.is_unique
-    assert (records["status"] == "ok").all(), records[["status", "error_message"]]
-    info = json.loads((run_dir / "run.json").read_text())
-    assert info["status"] == "complete" and info["n_records"] == 4
+    by_label = records.groupby("registrar_label")["status"].agg(set).to_dict()
+    assert by_label == {"kills-dask-worker": {"ok"}, "identity": {"ok"}, "icp": {"ok"}, "sleeps": {"timeout"}}
+    sleeps = records[records["registrar_label"] == "sleeps"]
+    assert (sleeps["error_message"] == "no result within --timeout 3 s; its worker was killed").all()
+
+    local = _records(local_dir)
+    mine = records[records["registrar_label"].isin(["identity", "icp"])]
+    assert sorted(mine.index) == sorted(local.index)
+    for key in local.index:
+        np.testing.assert_array_equal(local.loc[key, "T_est"], mine.loc[key, "T_est"], err_msg=key)
+        assert local.loc[key, "threads"] == mine.loc[key, "threads"] == 1
+    ma, mb = (load_run(d).metrics for d in (local_dir, dask_dir))
+    mb = mb[mb["job_key"].isin(local.index)]
+    ma, mb = (m.sort_values(["job_key", "metric", "param"]).reset_index(drop=True) for m in (ma, mb))
+    pd.testing.assert_frame_equal(ma, mb)
 
 
-def test_a_job_past_the_timeout_is_a_timeout_record(cluster: tuple[str, Path], tmp_path: Path) -> None:
-    address, _ = cluster
-    args = ("--methods", "sleeps,identity", "--pairs", "1", *PAIRS[2:], "--timeout", "2")
-    code, run_dir = _run(tmp_path, "timeout", *args, "--executor", "dask", "--scheduler", address)
+@pytest.mark.slow
+def test_executor_dask_alone_starts_a_local_cluster_and_closes_it(tmp_path: Path) -> None:
+    before = _dask_workers()
+    code, run_dir = _run(tmp_path, "own", "--methods", "identity", *PAIRS, "--executor", "dask")
     assert code == 0 and run_dir is not None
-    records = _records(run_dir).set_index("registrar_label")
-    assert records.loc["sleeps", "status"] == "timeout"
-    assert records.loc["sleeps", "error_message"] == "no result within --timeout 2 s; its worker was killed"
-    assert records.loc["identity", "status"] == "ok"  # the unit went on in a fresh pool process
+    records = _records(run_dir)
+    assert len(records) == 2 and (records["status"] == "ok").all()
+    info = json.loads((run_dir / "run.json").read_text())
+    assert info["execution"]["executor"] == "dask" and info["execution"]["scheduler"] is None
+    assert _dask_workers() <= before, "the run's LocalCluster left worker processes behind"
 
 
+@pytest.mark.slow
 def test_a_failing_setup_is_one_line_and_leaves_no_folder(
     cluster: tuple[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -209,6 +217,16 @@ def test_without_dask_installed_the_error_says_how_to_install_it(
     err = capsys.readouterr().err
     assert code == 1 and run_dir is None
     assert "dask.distributed, which is not installed" in err and 'pip install "regbench[dask]"' in err
+
+
+def _dask_workers() -> set[int]:
+    """The running spawned child processes of this process (LocalCluster workers are such)."""
+    found = set()
+    for child in psutil.Process().children(recursive=True):
+        with suppress(psutil.Error):
+            if child.status() != psutil.STATUS_ZOMBIE and "spawn_main" in " ".join(child.cmdline()):
+                found.add(child.pid)
+    return found
 
 
 def _alive(pid: int) -> bool:

@@ -42,8 +42,8 @@ log = logging.getLogger("regbench")
 ALLOWED_FAILURES = 3
 #: Tasks in flight per worker thread (one running, one ready, so a worker never waits on the parent).
 TASKS_PER_THREAD = 2
-#: Seconds to wait for the first worker of a scheduler that has none.
-WAIT_FOR_WORKERS_S = 30.0
+#: Seconds to wait for a worker when the cluster has none (at the start, or all lost during a run).
+WAIT_FOR_WORKERS_S = 60.0
 #: Longest wait for a result between checks of the stop flag, in seconds.
 _POLL_S = 0.5
 
@@ -124,7 +124,7 @@ class DaskExecutor:
                     n_workers=self.execution.jobs,
                     threads_per_worker=1,
                     processes=True,
-                    dashboard_address=None,
+                    dashboard_address=":0",  # a free port: never the 8787 of another cluster
                     memory_limit=0,  # --max-memory is the limit; the nanny must not restart workers itself
                 )
             self.client = distributed.Client(self.cluster)
@@ -188,6 +188,7 @@ class DaskExecutor:
         cells = {c.canonical(): c for c in prepared.cells}  # a sweep's rounds add cells
         results: queue.Queue[Any] = queue.Queue()
         window, checked = self._window(), time.monotonic()
+        idle_since: float | None = None  # since when the cluster has had no worker
         cancelled = False
 
         def write(job: Job, record: Any, pair_skipped: bool = False) -> None:
@@ -204,7 +205,14 @@ class DaskExecutor:
             if not stopping:
                 if time.monotonic() - checked > 2.0:  # workers come and go
                     window, checked = self._window(), time.monotonic()
-                while units and len(self._inflight) < window:
+                    idle_since = None if window else (idle_since or checked)
+                    if idle_since is not None and checked - idle_since > WAIT_FOR_WORKERS_S:
+                        raise RegbenchError(
+                            f"the dask cluster at {self.address} has had no worker for "
+                            f"{WAIT_FOR_WORKERS_S:g} s",
+                            hint="start workers (dask worker ADDR --nthreads 1), then --resume the run",
+                        )
+                while units and len(self._inflight) < max(1, window):
                     unit = units.popleft()
                     needed = [cells[c] for c in dict.fromkeys(job.cell for job in unit)]
                     future = self.client.submit(run_unit, self.digest, unit, needed, pure=False)
@@ -231,10 +239,11 @@ class DaskExecutor:
                     write(job, record)
 
     def _window(self) -> int:
+        """Tasks to keep in flight: :data:`TASKS_PER_THREAD` per worker thread (0: no worker now)."""
         threads = sum(self.client.nthreads().values())
         if threads == 0:
-            log.warning("the dask cluster at %s has no workers now; waiting for one", self.address)
-        return max(1, TASKS_PER_THREAD * threads)
+            log.warning("the dask cluster at %s has no worker now; waiting for one", self.address)
+        return TASKS_PER_THREAD * threads
 
     def _cancel_queued(self) -> bool:
         """Cancel the tasks in flight that no worker has started (their jobs stay for --resume)."""
