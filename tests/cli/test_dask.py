@@ -10,7 +10,10 @@ restart) import it as the parent does.
 
 from __future__ import annotations
 
+import itertools
 import json
+import os
+import signal
 import sys
 import textwrap
 from collections.abc import Iterator
@@ -23,6 +26,7 @@ import pytest
 
 from regbench.cli.main import main
 from regbench.harness import registry
+from regbench.harness.store import RecordStore
 from regbench.harness.summaries import load_run
 
 from .conftest import run_dirs
@@ -167,6 +171,32 @@ def test_records_equal_local_a_killed_worker_reruns_and_a_timeout_is_recorded(
     mb = mb[mb["job_key"].isin(local.index)]
     ma, mb = (m.sort_values(["job_key", "metric", "param"]).reset_index(drop=True) for m in (ma, mb))
     pd.testing.assert_frame_equal(ma, mb)
+
+
+@pytest.mark.slow
+def test_ctrl_c_records_the_running_tasks_and_resume_runs_the_rest_once(
+    cluster: tuple[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A real SIGINT after the first record: the tasks not started are cancelled, the running ones
+    recorded; ``--resume`` (the saved executor and scheduler) runs each missing job once."""
+    address, _ = cluster
+    calls, add = itertools.count(1), RecordStore.add
+
+    def add_then_interrupt(self: RecordStore, record: object) -> None:
+        add(self, record)
+        if next(calls) == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(RecordStore, "add", add_then_interrupt)
+    args = ("--methods", "identity", "--pairs", "6", *PAIRS[2:], "--executor", "dask", "--scheduler", address)
+    code, run_dir = _run(tmp_path, "stop", *args)
+    assert code == 130 and run_dir is not None
+    info = json.loads((run_dir / "run.json").read_text())
+    assert info["status"] == "interrupted" and 1 <= info["n_records"] < 6
+    monkeypatch.setattr(RecordStore, "add", add)
+    assert main(["run", "--resume", str(run_dir), "--quiet"]) == 0
+    keys = load_run(run_dir).records["job_key"]
+    assert keys.is_unique and len(keys) == 6
 
 
 @pytest.mark.slow
