@@ -57,10 +57,12 @@ class Execution:
             raise ConfigError(f"--executor {self.executor!r}: unknown", hint=f"one of {', '.join(EXECUTORS)}")
         if self.scheduler is not None and self.executor != "dask":
             raise ConfigError("--scheduler is the address of a dask scheduler", hint="add --executor dask")
-        if self.executor == "dask" and (self.in_process or (self.scheduler is not None and self.jobs > 1)):
+        if self.executor == "dask" and self.in_process:
+            raise ConfigError("--in-process runs the jobs in this process: it cannot take --executor dask")
+        if self.scheduler is not None and self.jobs > 1:
             raise ConfigError(
-                "--executor dask takes neither --in-process nor, with --scheduler, --jobs",
-                hint="with --scheduler, the workers' --nthreads decide how many jobs run at once",
+                "--jobs sizes the LocalCluster of --executor dask; with --scheduler it cannot be given",
+                hint="the cluster's workers decide how many jobs run at once (dask worker --nworkers N)",
             )
         if self.jobs < 1:
             raise ConfigError(f"--jobs must be ≥ 1, got {self.jobs}")
