@@ -137,29 +137,38 @@ def _run(tmp_path: Path, out: str, *args: str) -> tuple[int, Path | None]:
 def test_records_equal_local_a_killed_worker_reruns_and_a_timeout_is_recorded(
     cluster: tuple[str, Path], tmp_path: Path
 ) -> None:
-    """One dask run (one cluster start is most of what it costs) shows the three: its identity / icp
-    records equal those of a ``--executor local`` run of the same spec; the dask worker killed in the
-    middle of a unit had that unit re-run elsewhere, each job recorded once; a job past ``--timeout`` is
-    a ``timeout`` record and the unit goes on."""
+    """On one cluster (its start is most of what this costs): a dask run's identity / icp records equal
+    those of a ``--executor local`` run of the same spec; the dask worker killed in the middle of a unit
+    had that unit re-run elsewhere, each job recorded once; a job past ``--timeout`` is a ``timeout``
+    record and the run goes on.
+
+    The jobs that must succeed run with no ``--timeout``, and the sleeper in a run of its own: a busy
+    machine can make a pool's first jobs take seconds, which a timeout test must not turn into a failure.
+    """
     address, marker = cluster
     code, local_dir = _run(tmp_path, "local", "--methods", "identity,icp", *PAIRS, "--jobs", "2")
     assert code == 0 and local_dir is not None
-    # The killer first in each unit: its unit is re-run before the sleeper's 3 s are spent on it.
-    methods = ("--methods", "kills-dask-worker,identity,icp,sleeps", "--timeout", "3")
+    methods = ("--methods", "kills-dask-worker,identity,icp")  # the killer first: its unit is re-run
     code, dask_dir = _run(tmp_path, "dask", *methods, *PAIRS, "--executor", "dask", "--scheduler", address)
     assert code == 0 and dask_dir is not None
     records = _records(dask_dir)
-    assert len(records) == 8 and records.index.is_unique  # 2 pairs × 4 registrars, each once
+    assert len(records) == 6 and records.index.is_unique  # 2 pairs × 3 registrars, each once
     info = json.loads((dask_dir / "run.json").read_text())
-    assert info["status"] == "complete" and info["n_records"] == 8
+    assert info["status"] == "complete" and info["n_records"] == 6
     assert info["execution"]["executor"] == "dask" and info["execution"]["scheduler"] == address
 
     killed = int(marker.read_text())  # the killer ran once without the marker: it killed that worker
     assert not _alive(killed), "the dask worker the registrar killed is still running"
-    by_label = records.groupby("registrar_label")["status"].agg(set).to_dict()
-    assert by_label == {"kills-dask-worker": {"ok"}, "identity": {"ok"}, "icp": {"ok"}, "sleeps": {"timeout"}}
-    sleeps = records[records["registrar_label"] == "sleeps"]
-    assert (sleeps["error_message"] == "no result within --timeout 3 s; its worker was killed").all()
+    assert (records["status"] == "ok").all(), records[["registrar_label", "status", "error_message"]]
+
+    slow = ("--methods", "sleeps,identity", *PAIRS, "--timeout", "2", "--executor", "dask")
+    code, slow_dir = _run(tmp_path, "slow", *slow, "--scheduler", address)
+    assert code == 0 and slow_dir is not None
+    slow_records = _records(slow_dir)
+    assert len(slow_records) == 4 and slow_records.index.is_unique
+    sleeps = slow_records[slow_records["registrar_label"] == "sleeps"]
+    assert (sleeps["status"] == "timeout").all() and len(sleeps) == 2
+    assert (sleeps["error_message"] == "no result within --timeout 2 s; its worker was killed").all()
 
     local = _records(local_dir)
     mine = records[records["registrar_label"].isin(["identity", "icp"])]
