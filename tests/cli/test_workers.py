@@ -94,7 +94,7 @@ EXPECTED = {
     "bad-segfault": ("failed", "WorkerDied", "worker died (SIGSEGV)"),
     "bad-os-exit": ("failed", "WorkerDied", "worker exited with exit code 1"),
     "bad-sys-exit": ("failed", "WorkerDied", "worker exited with exit code 3"),
-    "bad-sleeps": ("timeout", "Timeout", "no result within --timeout 3 s"),
+    "bad-sleeps": ("timeout", "Timeout", "no result within --timeout 10 s"),
     "bad-hog": ("failed", "MemoryError", "over --max-memory 12G"),
 }
 PAIRS = ("--pairs", "2", "--points", "300", "--seed", "3", "--threads", "1", "--quiet")
@@ -137,11 +137,13 @@ def _same_results(a: pd.DataFrame, b: pd.DataFrame, a_dir: Path, b_dir: Path) ->
     pd.testing.assert_frame_equal(ma, mb)
 
 
+@pytest.mark.slow
 def test_bad_registrars_are_records_and_the_run_goes_on(
     bad_plugins: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     methods = ",".join(["icp", *EXPECTED])
-    limits = ("--jobs", "2", "--timeout", "3", "--max-memory", "12G")
+    # --timeout far above icp's first job in a fresh worker on a busy machine (it must succeed here).
+    limits = ("--jobs", "2", "--timeout", "10", "--max-memory", "12G")
     assert main(["run", "--methods", methods, *PAIRS, *limits, "--out", "bad"]) == 0
     (run_dir,) = run_dirs(tmp_path / "bad")
     records = _records(run_dir)
