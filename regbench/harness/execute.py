@@ -128,6 +128,9 @@ class JobRunner:
         self._base: tuple[str, Pair | Exception] | None = None
         self._cell: tuple[tuple[str, str, int], Pair | Exception] | None = None
         self._ready: tuple[tuple[str, str, int, str], tuple[Pair, _Preprocessed]] | None = None
+        #: Called with a job's pair fields (T_init, T_gt, sizes, …) just before its registrar runs: a
+        #: worker process sends them ahead, so a job that kills its worker still has them in its record.
+        self.on_start: Callable[[dict[str, Any]], None] | None = None
 
     def run(self, job: Job, cell: PerturbationSpec | None = None) -> tuple[Record, bool]:
         """The record of one job, and whether it is the first record of a pair (or a pair's cell) that
@@ -175,7 +178,8 @@ class JobRunner:
             )
             self._ready = (ready_key, ready)
         ready_pair, extra = self._ready[1]
-        return _run_job(prepared, job, ready_pair, self.taus, self.setup_times[job.label], extra), False
+        setup_s = self.setup_times[job.label]
+        return _run_job(prepared, job, ready_pair, self.taus, setup_s, extra, self.on_start), False
 
 
 def _check_not_degenerate(pair: Pair) -> None:
@@ -327,7 +331,13 @@ def _normalized(pair: Pair, name: str) -> tuple[Pair, Normalizer]:
 
 
 def _run_job(
-    prepared: PreparedRun, job: Job, pair: Pair, taus: list[float], setup_s: float, extra: _Preprocessed
+    prepared: PreparedRun,
+    job: Job,
+    pair: Pair,
+    taus: list[float],
+    setup_s: float,
+    extra: _Preprocessed,
+    on_start: Callable[[dict[str, Any]], None] | None = None,
 ) -> Record:
     """Register one pair, validate the output and score it (in metres, whatever the registrar saw)."""
     registrar = prepared.built[job.label]
@@ -363,6 +373,8 @@ def _run_job(
         return base_record(
             prepared, job, status="skipped", error_type=type(exc).__name__, error_message=str(exc), **common
         )
+    if on_start is not None:
+        on_start(common)
     t0 = time.perf_counter()
     try:
         if registrar.info.needs_rgbd:

@@ -154,6 +154,15 @@ def test_bad_registrars_are_records_and_the_run_goes_on(
         assert (mine["status"] == status).all(), (label, mine["status"].tolist())
         assert (mine["error_type"] == error_type).all(), (label, mine["error_type"].tolist())
         assert all(reason in m for m in mine["error_message"]), (label, mine["error_message"].tolist())
+    # A job that took its worker down still has its pair's fields (sent ahead of the registrar's call).
+    icp_by_pair = records[records["registrar_label"] == "icp"].set_index("pair_id")
+    lost = records[records["registrar_label"] != "icp"]
+    assert len(lost) == 12
+    for _, rec in lost.iterrows():
+        ok = icp_by_pair.loc[rec["pair_id"]]
+        for column in ("T_init", "T_gt"):
+            np.testing.assert_array_equal(rec[column], ok[column], err_msg=(rec["registrar_label"], column))
+        assert rec["n_source"] == ok["n_source"] and rec["n_target"] == ok["n_target"]
     err = capsys.readouterr().err
     assert "10 job(s) failed, 2 job(s) timed out" in err
     info = json.loads((run_dir / "run.json").read_text())

@@ -54,6 +54,7 @@ class _Worker:
     unit: deque[Job] = field(default_factory=deque)  # the rest of its unit, after ``job``
     job: Job | None = None  # the job it runs now
     started: float = 0.0  # time.monotonic() when ``job`` was sent
+    pair_fields: dict[str, Any] = field(default_factory=dict)  # what the worker said of the job's pair
     pair_id: str | None = None  # the pair it holds loaded
     done: int = 0  # jobs it has finished
 
@@ -239,6 +240,7 @@ class LocalPool:
                 self._drop(worker, queue)
                 continue
             worker.job, worker.started, worker.pair_id = job, time.monotonic(), job.pair_id
+            worker.pair_fields = {}
 
     def _wait(self, busy: list[_Worker], prepared: PreparedRun, queue: deque[deque[Job]], write: Any) -> None:
         """Wait for a record, a worker's death or a deadline, and record what happened."""
@@ -278,6 +280,9 @@ class LocalPool:
                 if message[0] == "log":
                     _relog(message)
                     continue
+                if message[0] == "started":  # its registrar runs now: keep the pair's fields for a death
+                    worker.pair_fields = message[1]
+                    continue
                 if message[0] == "error":
                     log.debug("traceback in the worker process:\n%s", message[2])
                     raise WorkerError(f"{message[1]} (in a worker process; its traceback is in run.log)")
@@ -306,15 +311,12 @@ class LocalPool:
     ) -> Record:
         job = worker.job
         assert job is not None
-        return base_record(
-            prepared,
-            job,
-            status=status,
-            error_type=kind,
-            error_message=reason,
-            time_setup_s=worker.setup_times.get(job.label),
-            time_register_s=now - worker.started,
-        )
+        fields = {
+            **worker.pair_fields,  # T_init, T_gt, sizes… when the worker got as far as the registrar
+            "time_setup_s": worker.setup_times.get(job.label),
+            "time_register_s": now - worker.started,
+        }
+        return base_record(prepared, job, status=status, error_type=kind, error_message=reason, **fields)
 
 
 class WorkerError(Exception):

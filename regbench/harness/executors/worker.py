@@ -89,6 +89,7 @@ def _serve(conn: Connection, plan: WorkerPlan) -> None:
     setting = prepared.thread_setting
     conn.send(("ready", setup_times, None if setting is None else setting.pinned_cores))
     runner = JobRunner(prepared, setup_times, set())
+    runner.on_start = lambda fields: conn.send(("started", fields))
     while True:
         message = conn.recv()
         if message[0] == "exit":
