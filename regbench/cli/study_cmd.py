@@ -8,6 +8,16 @@ from typing import Annotated, Any
 
 import typer
 
+from regbench.cli.exec_options import (
+    ExecutorName,
+    InProcess,
+    Jobs,
+    MaxMemory,
+    RecycleWorkers,
+    Scheduler,
+    Timeout,
+)
+
 HELP = """Run a study (several runs plus paper-style tables) from a TOML file.
 
 Each run becomes an ordinary run folder inside the study folder (so `regbench report` and
@@ -19,6 +29,11 @@ Each run becomes an ordinary run folder inside the study folder (so `regbench re
   regbench study studies/tof.toml --quick
   regbench study studies/tof.toml --out paper-results
   regbench study studies/tof.toml --quick --resume results/latest  # continue an interrupted study
+  regbench study studies/tof.toml --jobs 2 --threads 1 --timeout 600  # two isolated jobs at once
+
+The execution flags (--jobs, --timeout, --max-memory, --recycle-workers, --in-process, --executor,
+--scheduler) apply to every run of the study, as with `regbench run`; they never change what a job
+records. With --resume they replace each unfinished run's saved execution.
 """
 
 
@@ -30,10 +45,18 @@ def study_command(
         Path | None, typer.Option(help="Continue this study folder (same FILE and --quick).")
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or chatter.")] = False,
+    jobs: Jobs = None,
+    timeout: Timeout = None,
+    max_memory: MaxMemory = None,
+    recycle_workers: RecycleWorkers = None,
+    in_process: InProcess = False,
+    executor: ExecutorName = None,
+    scheduler: Scheduler = None,
 ) -> None:
     from regbench.cli.checks import check_out_folder, check_study_file
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
+    from regbench.cli.exec_options import build_execution, given_flags
     from regbench.cli.progress import Progress
     from regbench.harness import api
     from regbench.harness.study import run_study
@@ -54,10 +77,19 @@ def study_command(
     def resume_one(run_dir: Path, **kwargs: Any) -> Any:
         return with_progress(f"resume {run_dir.name}", api.resume, run_dir, **kwargs)
 
+    exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process, executor, scheduler)
+    execution = build_execution(*exec_flags) if given_flags(*exec_flags) else None
     check_study_file(file)
     check_out_folder(out)
     result = run_study(
-        file, quick=quick, out_root=out, argv=sys.argv, run_one=run_one, resume_one=resume_one, resume=resume
+        file,
+        quick=quick,
+        out_root=out,
+        argv=sys.argv,
+        run_one=run_one,
+        resume_one=resume_one,
+        resume=resume,
+        execution=execution,
     )
     for text in result.tables.values():
         stdout.file.write(text + "\n")

@@ -44,7 +44,7 @@ import re
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -57,6 +57,9 @@ from regbench.harness.summaries import SUMMARY_METRICS, column_direction, load_r
 from regbench.harness.sweep_run import SweepSpec
 from regbench.metrics import METRICS
 from regbench.success import PRESETS, SuccessCriterion
+
+if TYPE_CHECKING:
+    from regbench.harness.executors import Execution
 
 _RUN_KEYS = {"name", "quick", "methods", "params", "registrars", "dataset", "run"}
 _STATS: dict[str, Callable[[pd.Series], float]] = {
@@ -512,6 +515,7 @@ def run_study(
     run_one: Callable[..., Any] | None = None,
     resume_one: Callable[..., Any] | None = None,
     resume: Path | str | None = None,
+    execution: Execution | None = None,
 ) -> StudyResult:
     """Run every run of a study into one study folder, then build its tables from the stores.
 
@@ -519,7 +523,9 @@ def run_study(
     first run starts. With ``resume`` (a study folder of the same file and profile), complete runs are
     kept, unfinished ones continued and missing ones started; the tables are then built from all of them.
     ``run_one`` is :func:`regbench.harness.api.run` or a caller's wrapper of it (the CLI adds progress
-    bars), ``resume_one`` the same for :func:`regbench.harness.api.resume`.
+    bars), ``resume_one`` the same for :func:`regbench.harness.api.resume`. ``execution`` says how every
+    run's jobs run (default: a new run's default, a resumed run's own saved execution); it never changes
+    what a job records.
     """
     from regbench.harness import api
     from regbench.harness.plan import prepare
@@ -578,15 +584,12 @@ def run_study(
                 run_dir = create_run_dir(study_dir, spec.label or name)
                 info["runs"][name] = run_dir.name
                 write_run_json(study_dir, info)
+            how = {"argv": argv, "execution": execution}
             if sweep is None:
-                result = (
-                    resume_one(run_dir, argv=argv) if status else run_one(spec, run_dir=run_dir, argv=argv)
-                )
+                result = resume_one(run_dir, **how) if status else run_one(spec, run_dir=run_dir, **how)
             else:
                 result = (
-                    resume_sweep(run_dir, argv=argv)
-                    if status
-                    else run_sweep(spec, sweep, run_dir=run_dir, argv=argv)
+                    resume_sweep(run_dir, **how) if status else run_sweep(spec, sweep, run_dir=run_dir, **how)
                 )
             run_dirs[name] = result.run_dir
         tables = {}

@@ -303,3 +303,27 @@ def test_ogupcr_study_full_profile_selects_the_shared_frame_pairs() -> None:
         if shared(root.name).resolve() != root.resolve():
             pytest.skip(f"the shared data ({shared()}) is not the study file's ../../shared/data")
         assert list(open_dataset(runs[name]).pair_ids()) == pair_ids, name
+
+
+@pytest.mark.slow
+def test_execution_flags_reach_every_run_of_a_study(tmp_path: Path) -> None:
+    """``regbench study --jobs 2 --timeout 60``: each run of the study ran (and saved) that execution."""
+    from regbench.cli.main import main
+
+    study = tmp_path / "s.toml"
+    study.write_text(
+        '[[runs]]\nname = "a"\nmethods = ["identity"]\n[runs.dataset]\nname = "synthetic"\npairs = 2\n'
+        'points = 200\n[[runs]]\nname = "b"\nmethods = ["icp"]\n[runs.dataset]\nname = "synthetic"\n'
+        'pairs = 2\npoints = 200\n'
+        '[[tables]]\nname = "t"\nrun = "a"\nrows = ["registrar"]\nvalues = ["rre_deg"]\n'
+    )
+    out = tmp_path / "results"
+    args = ["study", str(study), "--jobs", "2", "--timeout", "60", "--quiet", "--out", str(out)]
+    assert main(args) == 0
+    (study_dir,) = run_dirs(out)
+    runs = json.loads((study_dir / "run.json").read_text())["runs"]
+    assert sorted(runs) == ["a", "b"]
+    for name in runs.values():
+        info = json.loads((study_dir / name / "run.json").read_text())
+        assert info["status"] == "complete" and info["n_records"] == 2
+        assert info["execution"]["jobs"] == 2 and info["execution"]["timeout"] == 60
