@@ -23,10 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from regbench.dataset import Dataset
 from regbench.errors import InvalidInputError, PairLoadError, RegbenchError
 from regbench.geometry import Normalizer, rigid_defect
 from regbench.harness.plan import NORMALIZERS, Job, PreparedRun
 from regbench.harness.preprocess import Pipeline, object_inliers, relative_outliers
+from regbench.harness.runspec import RunSpec
 from regbench.harness.store import RecordStore
 from regbench.metrics import compute_metrics
 from regbench.perturb import PerturbationSpec, job_rng, subsample
@@ -152,12 +154,9 @@ class JobRunner:
         cell_key = (job.pair_id, job.cell, job.repeat)
         first_of_cell = self._cell is None or self._cell[0] != cell_key
         if first_of_cell:
-            rng = job_rng(prepared.spec.seed, job.pair_id, job.cell, job.repeat)
             try:
-                pair = base
-                if prepared.spec.points is not None and not prepared.dataset.samples_points:
-                    pair = subsample(pair, prepared.spec.points, rng=rng)
-                pair = (cell or self.cells[job.cell]).apply(pair, rng)
+                perturbation = cell or self.cells[job.cell]
+                pair = job_pair(base, prepared.spec, prepared.dataset, perturbation, cell_key)
                 _warn_if_fewer_points(pair, self.warned)
                 _check_not_degenerate(pair)
                 self._cell = (cell_key, pair)
@@ -180,6 +179,20 @@ class JobRunner:
         ready_pair, extra = self._ready[1]
         setup_s = self.setup_times[job.label]
         return _run_job(prepared, job, ready_pair, self.taus, setup_s, extra, self.on_start), False
+
+
+def job_pair(
+    base: Pair, spec: RunSpec, dataset: Dataset, cell: PerturbationSpec, key: tuple[str, str, int]
+) -> Pair:
+    """A loaded pair as the registrar of a job ``key = (pair_id, cell label, repeat)`` gets it, before
+    preprocessing: subsampled to ``--points`` (datasets that do not sample themselves), then perturbed
+    by ``cell``, on the job's own random stream. The one place these steps are written (``regbench show``
+    rebuilds a recorded pair with it)."""
+    rng = job_rng(spec.seed, *key)
+    pair = base
+    if spec.points is not None and not dataset.samples_points:
+        pair = subsample(pair, spec.points, rng=rng)
+    return cell.apply(pair, rng)
 
 
 def _check_not_degenerate(pair: Pair) -> None:

@@ -1,10 +1,10 @@
 """A record's pair rebuilt from its run folder, as the registrar received it.
 
 A record stores transforms and metrics, not clouds. The clouds are regenerated: the run's dataset is
-reopened from the spec in ``run.json``, the pair loaded, then the job's steps are repeated in the order
-:mod:`regbench.harness.execute` takes them, on the same random stream (``job_rng(seed, pair, cell,
-repeat)``): the subsample to ``--points`` (datasets that do not sample themselves), the perturbation cell,
-then the record's preprocessing pipeline. The record's own ``T_init``, ``T_gt`` and point counts are
+reopened from the spec in ``run.json``, the pair loaded, then the job's steps are repeated by the
+function :mod:`regbench.harness.execute` runs them with (:func:`~regbench.harness.execute.job_pair`: the
+subsample to ``--points``, the perturbation cell, on the job's random stream), then the record's
+preprocessing pipeline. The record's own ``T_init``, ``T_gt`` and point counts are
 compared with the rebuilt pair's, so a pair that no longer comes out the same (the data or the code
 changed since the run) is an error, never a silently different picture.
 """
@@ -18,10 +18,11 @@ import numpy as np
 
 from regbench.dataset import Dataset
 from regbench.errors import ConfigError
+from regbench.harness.execute import job_pair
 from regbench.harness.plan import open_dataset
 from regbench.harness.preprocess import Pipeline
 from regbench.harness.runspec import RunSpec
-from regbench.perturb import PerturbationSpec, job_rng, subsample
+from regbench.perturb import PerturbationSpec
 from regbench.types import Pair
 
 #: Transforms of the rebuilt pair may differ from the stored ones by float round-off only.
@@ -42,11 +43,8 @@ def rebuild_pair(
 ) -> Pair:
     """The pair of one job (``pair_id``, perturbation ``cell``, ``repeat``, ``preprocess`` label) exactly
     as its registrar got it; see the module doc for the steps."""
-    rng = job_rng(spec.seed, pair_id, cell, repeat)
-    pair = dataset.load(pair_id)
-    if spec.points is not None and not dataset.samples_points:
-        pair = subsample(pair, spec.points, rng=rng)
-    pair = PerturbationSpec.parse(cell).apply(pair, rng)
+    base = dataset.load(pair_id)
+    pair = job_pair(base, spec, dataset, PerturbationSpec.parse(cell), (pair_id, cell, repeat))
     pipeline = Pipeline.parse(preprocess)
     if pipeline:
         pair, _ = pipeline.apply(pair)
