@@ -128,3 +128,88 @@ def test_workers_in_long_jobs_die_with_their_sigkilled_parent(tmp_path: Path) ->
         parent.kill()
         parent.wait()
     assert not _none_left(mark), "a worker (or the fork server) outlived its SIGKILLed parent"
+
+
+SLEEPER = '''
+"""A registrar that, in a process told to sleep, says so (a file per pair) and sleeps; else returns."""
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from regbench.registrar import Registrar, RegistrarInfo
+from regbench.types import Result
+
+
+class SleepsOnce(Registrar):
+    info = RegistrarInfo(kind="baseline")
+
+    def register(self, source, target, *, init, rng):
+        said = Path(os.environ["REGBENCH_TEST_SLEEP_DIR"]) / f"{len(source)}-{float(source.points.sum())!r}"
+        if os.environ.get("REGBENCH_TEST_SLEEP") == "1":
+            said.write_text(str(os.getpid()))
+            time.sleep(600)
+        return Result(T=np.array(init, dtype=np.float64))
+'''
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc (Linux)")
+def test_a_second_ctrl_c_ends_the_run_and_its_workers_and_resume_runs_each_job_once(
+    tmp_path: Path,
+) -> None:
+    """Both workers are inside a long registrar call: the first SIGINT stops dispatching (and says how to
+    stop now), the second ends the parent at once, the workers with it; --resume records every job once."""
+    site = tmp_path / "site"
+    (site / "regbench_sleeper").mkdir(parents=True)
+    (site / "regbench_sleeper" / "__init__.py").write_text(SLEEPER)
+    (site / "regbench_sleeper-0.1.dist-info").mkdir()
+    (site / "regbench_sleeper-0.1.dist-info" / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: regbench-sleeper\nVersion: 0.1\n"
+    )
+    (site / "regbench_sleeper-0.1.dist-info" / "entry_points.txt").write_text(
+        "[regbench.registrars]\nsleeps-once = regbench_sleeper:SleepsOnce\n"
+    )
+    said = tmp_path / "said"
+    said.mkdir()
+    mark = f"{os.getpid()}-second-ctrl-c"
+    env = _env(mark, PYTHONPATH=str(site), REGBENCH_TEST_SLEEP_DIR=str(said), REGBENCH_TEST_SLEEP="1")
+    args = ("run", "--methods", "sleeps-once", "--pairs", "3", "--points", "200", "--threads", "1")
+    args += ("--jobs", "2", "--out", "stopped")  # not --quiet: the first Ctrl-C's warning is awaited
+    log_path = tmp_path / "out.log"
+    with open(log_path, "w") as log:
+        parent = subprocess.Popen(regbench_argv(*args), cwd=tmp_path, env=env, stdout=log, stderr=log)
+    try:
+        deadline = time.monotonic() + 120  # a busy machine is slow, not wrong
+        while len(list(said.iterdir())) < 2 and time.monotonic() < deadline and parent.poll() is None:
+            time.sleep(0.1)
+        assert len(list(said.iterdir())) == 2, log_path.read_text()  # both workers sleep in a job
+        parent.send_signal(signal.SIGINT)
+        while "again to stop now" not in log_path.read_text() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert parent.poll() is None, log_path.read_text()  # the first Ctrl-C waits for the running jobs
+        parent.send_signal(signal.SIGINT)
+        assert parent.wait(timeout=60) == -signal.SIGINT  # not the 600 s the jobs would have taken
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+    assert not _none_left(mark), "a worker (or the fork server) outlived the second Ctrl-C"
+    (run_dir,) = run_dirs(tmp_path / "stopped")
+    assert len(load_run(run_dir).records) == 0  # both jobs were cut off; the third never started
+
+    mark = f"{os.getpid()}-second-ctrl-c-resume"
+    env = _env(mark, PYTHONPATH=str(site), REGBENCH_TEST_SLEEP_DIR=str(said))
+    with open(tmp_path / "resume.log", "w") as log:
+        resumed = subprocess.run(
+            regbench_argv("run", "--resume", str(run_dir), "--quiet"),
+            cwd=tmp_path,
+            env=env,
+            stdout=log,
+            stderr=log,
+        )
+    assert resumed.returncode == 0, (tmp_path / "resume.log").read_text()
+    assert not _none_left(mark)
+    records = load_run(run_dir).records
+    assert records["job_key"].is_unique and len(records) == 3 and (records["status"] == "ok").all()
