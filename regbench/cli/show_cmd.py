@@ -18,6 +18,12 @@ give the pair, registrar, status and the record's RRE / RTE. --color-by error co
 distance to the nearest target point (metres, one colour bar for all rows; on sparse clouds the sample
 spacing sets the floor, which the ground-truth row shows). Written to RUN/show/ unless --out.
 
+SfM pairs (the sfm and sfm-epochs datasets; any pair with --ortho, none with --no-ortho) also get
+NAME_ortho.png (1700×1100 px): orthophotos of the target, the source unregistered (T_init) and
+registered (T_est) on one grid of the target's ground frame (z up), over the height differences
+h(source) − h(target) at T_gt, T_init and T_est (metres, one diverging colour bar). Clouds without
+colours are coloured by height.
+
 [bold]A cloud file[/bold] (.ply, .pcd, .xyz, .txt, .pts, .npy): the cloud in the three views (its own
 colours when it has them); --preprocess SPEC (the syntax of `regbench run --preprocess`) adds a row
 after the pipeline, with the count kept. Written to the current folder (or --out) as NAME.png.
@@ -50,6 +56,14 @@ def show_command(
     preprocess: Annotated[
         str | None, typer.Option(help="A cloud file only: also show it after this pipeline.")
     ] = None,
+    ortho: Annotated[
+        bool | None,
+        typer.Option(
+            "--ortho/--no-ortho",
+            help="Orthophoto figure of a run's pair: always / never (default: SfM pairs only).",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     from regbench.cli.checks import check_out_folder
     from regbench.cli.console import err
@@ -65,9 +79,11 @@ def show_command(
             )
         from regbench.harness.show import show_run
 
-        paths = show_run(target, pair, registrar=registrar, out=out, color_by=color_by, max_points=max_points)
+        paths = show_run(
+            target, pair, registrar=registrar, out=out, color_by=color_by, max_points=max_points, ortho=ortho
+        )
     elif target.is_file():
-        for flag, value in (("--pair", pair), ("--registrar", registrar)):
+        for flag, value in (("--pair", pair), ("--registrar", registrar), ("--ortho/--no-ortho", ortho)):
             if value is not None:
                 raise ConfigError(f"{flag} names a record of a run folder, but {target} is a file")
         if color_by != "cloud":

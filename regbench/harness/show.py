@@ -76,10 +76,12 @@ class ShowCase:
 
 @dataclass(frozen=True)
 class ShowOptions:
-    """How cases are drawn: ``color_by`` one of :data:`COLOR_BY`, at most ``max_points`` per cloud."""
+    """How cases are drawn: ``color_by`` one of :data:`COLOR_BY`, at most ``max_points`` per cloud;
+    ``ortho`` True / False draws the orthophoto figure always / never, None (auto) for SfM pairs only."""
 
     color_by: str = "cloud"
     max_points: int = DEFAULT_MAX_POINTS
+    ortho: bool | None = None
 
     def check(self) -> None:
         if self.color_by not in COLOR_BY:
@@ -132,11 +134,69 @@ def draw_pair_views(case: ShowCase, options: ShowOptions, out_dir: Path, stem: s
     return [path]
 
 
-#: The panel sets each case is drawn with, in order. The orthophoto grid of SfM / 3DGS pairs (target,
-#: source and registered source on one ground-frame grid, plus the height-difference map) is meant to be
-#: one more entry: a function that returns [] unless ``case.run_modality`` is ``sfm`` (or the pair carries
-#: 3DGS attributes).
-PANEL_SETS: dict[str, PanelSet] = {"views": draw_pair_views}
+#: Run modalities whose pairs get the orthophoto figure unless ``--no-ortho``: aerial reconstructions of
+#: a site with z up (the ``sfm`` and ``sfm-epochs`` datasets).
+ORTHO_MODALITIES = ("sfm",)
+
+
+def draw_pair_orthophotos(case: ShowCase, options: ShowOptions, out_dir: Path, stem: str) -> list[Path]:
+    """The orthophoto figure ``<stem>_ortho.png`` of an SfM pair (or any pair under ``--ortho``): target,
+    source at ``T_init`` and at ``T_est`` on one ground grid of the target, over the height differences
+    h(source) − h(target) at ``T_gt``, ``T_init`` and ``T_est`` (:mod:`regbench.harness.orthoviews`);
+    [] for other pairs."""
+    wanted = case.run_modality in ORTHO_MODALITIES if options.ortho is None else options.ortho
+    pair = case.pair
+    if not wanted or not len(pair.source) or not len(pair.target):
+        return []
+    from regbench.harness.orthoviews import Panel, diff_limit, draw_orthophotos, pair_orthophotos
+
+    keep_s = subsample_points(pair.source.points, options.max_points)
+    keep_t = subsample_points(pair.target.points, options.max_points)
+    colours = pair.source.colors is not None and pair.target.colors is not None
+    poses = {"initial": pair.T_init, "registered": case.T_est, "truth": pair.T_gt}
+    ortho = pair_orthophotos(
+        pair.source.points[keep_s],
+        pair.target.points[keep_t],
+        poses,
+        source_colors=pair.source.colors[keep_s] if colours else None,
+        target_colors=pair.target.colors[keep_t] if colours else None,
+    )
+    missing = {
+        "initial": "",
+        "registered": f"{case.status}: no estimate\n{_wrap(case.error or '')}",
+        "truth": "the pair has no ground truth",
+    }
+
+    def image(name: str, label: str) -> Panel:
+        moved = ortho.source[name]
+        return Panel(label, ortho=moved) if moved is not None else Panel(label, note=missing[name])
+
+    def diff(name: str, label: str) -> Panel:
+        d = ortho.height_difference(name)
+        return Panel(label, diff=d) if d is not None else Panel(label, note=missing[name])
+
+    rows = [
+        [Panel("target", ortho=ortho.target), image("initial", "source (T_init)"),
+         image("registered", "source registered (T_est)")],
+        [diff("truth", "Δh at ground truth (T_gt)"), diff("initial", "Δh unregistered (T_init)"),
+         diff("registered", "Δh registered (T_est)")],
+    ]  # fmt: skip
+    limit = diff_limit([ortho.height_difference(n) for n in ("registered", "truth", "initial")])
+    colour_note = "colour: height (the clouds have none)" if ortho.pseudo else "colour: the clouds' own"
+    path = out_dir / f"{stem}_ortho.png"
+    draw_orthophotos(
+        rows,
+        ["orthophotos", "h(source) − h(target)"],
+        ortho.grid,
+        path,
+        title=f"{_case_title(case)} · orthophotos at {ortho.grid.gsd:.3g} m/px, {colour_note}",
+        diff_range=limit,
+    )
+    return [path]
+
+
+#: The panel sets each case is drawn with, in order; each returns [] for a case it does not apply to.
+PANEL_SETS: dict[str, PanelSet] = {"views": draw_pair_views, "ortho": draw_pair_orthophotos}
 
 
 def show_run(
@@ -147,15 +207,17 @@ def show_run(
     out: Path | str | None = None,
     color_by: str = "cloud",
     max_points: int = DEFAULT_MAX_POINTS,
+    ortho: bool | None = None,
 ) -> list[Path]:
     """Draw one pair of a finished run, one figure per record of it (each registrar label, and each cell,
     repeat and preprocessing the run has), into ``out`` (default ``RUN/show``); returns the PNG paths.
+    SfM pairs (``ortho`` None), or every pair (``ortho`` True), also get an orthophoto figure per record.
 
     Raises:
         ConfigError: ``run_dir`` is not a run folder, or has no run.json; ``pair_id`` is None, or it or
             ``registrar`` has no record in it; the rebuilt pair is not the recorded one; bad options.
     """
-    options = ShowOptions(color_by, max_points)
+    options = ShowOptions(color_by, max_points, ortho)
     options.check()
     run_dir = Path(run_dir)
     data = load_run(run_dir)

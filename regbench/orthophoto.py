@@ -1,0 +1,295 @@
+"""Orthophotos of coloured point clouds by depth-aware soft rasterisation on a ground frame (seed 002 §5).
+
+Input: points (N,3) in metres in any world frame, their colours (N,3) in [0, 1], and the 4×4
+``T_ground_world`` that maps world coordinates into a ground frame: z up, so local (x, y) are the map
+coordinates and local z = h is the height above the ground plane. This module does not estimate the
+frame (a ground-plane estimator provides it).
+
+Steps (docs/algorithms.md §9.5):
+
+1. **Grid** (:class:`OrthoGrid`): square pixels of ``gsd`` metres, row 0 at the largest y (north up),
+   column 0 at the smallest x. GSD defaults to the mean 1-NN spacing; the extent to the points' bounding
+   box. Several clouds share one grid by passing the same ``grid``.
+2. **Weights**: h_norm = clip(h / h_max, 0, 1) with h_max the 99.5th height percentile (a few floaters do
+   not set it), w = exp(−β h_norm): near-ground points count fully, high floaters hardly.
+3. **Splatting**: each point adds b·w·c and b·w to the 4 pixels around it (bilinear b); a pass's image
+   is Σ b w c / Σ b w.
+4. **Multi-jitter**: ``passes`` passes, each with the grid shifted by a random sub-pixel offset in
+   [−0.5, 0.5]² px (one pass: no shift). The per-pixel median of the passes is the *teacher*, their mean
+   the *student*.
+5. **Confidence fusion**: the confidence is the weight sum W (mean per pass), divided by its 95th
+   percentile over covered pixels, clipped to 1 and Gaussian-smoothed (σ = 1 px). Below the 10 % quantile
+   of W the teacher is used; above it, confidence·student + (1 − confidence)·teacher.
+6. **Holes**: the footprint is the covered pixels closed morphologically (a disc of ``close_px``);
+   uncovered pixels inside it are filled by Telea inpainting (:func:`regbench.inpaint.inpaint_telea`,
+   radius 3 px).
+7. **Sharpening**: unsharp masking, I + 0.5 (I − G_σ=1px * I), the blur normalised over the footprint.
+
+Seed step 6 (Hann-window blending of tiles for rasters too large for memory) is not implemented: the raster
+is rendered whole, and :data:`MAX_PIXELS` bounds it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import binary_closing, gaussian_filter
+
+from regbench.errors import ConfigError
+from regbench.geometry import nn_tree, transform_points
+from regbench.inpaint import inpaint_telea
+
+#: Largest raster rendered (pixels): 8 passes of 3 channels in float32 take ~1 GB at this size.
+MAX_PIXELS = 10_000_000
+#: Height percentile used as the scene maximum (h_max) when normalising heights.
+H_MAX_PERCENTILE = 99.5
+#: Quantile of the weight sum below which the teacher alone is used.
+LOW_CONFIDENCE_QUANTILE = 0.10
+#: Percentile of the weight sum that maps to full confidence.
+FULL_CONFIDENCE_PERCENTILE = 95.0
+INPAINT_RADIUS_PX = 3.0
+SHARPEN_SIGMA_PX = 1.0
+SHARPEN_AMOUNT = 0.5
+
+
+@dataclass(frozen=True)
+class OrthoGrid:
+    """A raster on the ground frame: ``width`` × ``height`` square pixels of ``gsd`` m; the top-left
+    corner of pixel (row 0, col 0) lies at ground (x0, y1); rows run towards −y (north up)."""
+
+    x0: float
+    y1: float
+    gsd: float
+    width: int
+    height: int
+
+    @classmethod
+    def covering(cls, xy: np.ndarray, gsd: float, *, margin_px: int = 1) -> OrthoGrid:
+        """The smallest grid holding every (N,2) ground position, plus ``margin_px`` pixels each side.
+
+        Raises:
+            ConfigError: ``gsd`` is not a positive number, or the raster would exceed :data:`MAX_PIXELS`.
+        """
+        if not (math.isfinite(gsd) and gsd > 0):
+            raise ConfigError(f"orthophoto: gsd must be a positive number of metres, got {gsd!r}")
+        lo, hi = xy.min(axis=0), xy.max(axis=0)
+        width = int(np.ceil((hi[0] - lo[0]) / gsd)) + 1 + 2 * margin_px
+        height = int(np.ceil((hi[1] - lo[1]) / gsd)) + 1 + 2 * margin_px
+        if width * height > MAX_PIXELS:
+            raise ConfigError(
+                f"orthophoto: {width}×{height} px at gsd {gsd:g} m exceeds {MAX_PIXELS} pixels",
+                hint="use a larger gsd",
+            )
+        return cls(
+            float(lo[0] - margin_px * gsd), float(hi[1] + margin_px * gsd + gsd), float(gsd), width, height
+        )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, columns)."""
+        return self.height, self.width
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) in metres: matplotlib ``imshow``'s ``extent``."""
+        return self.x0, self.x0 + self.width * self.gsd, self.y1 - self.height * self.gsd, self.y1
+
+    def to_pixels(self, xy: np.ndarray) -> np.ndarray:
+        """(N,2) continuous (col, row) of (N,2) ground positions; pixel centres at integers."""
+        col = (xy[:, 0] - self.x0) / self.gsd - 0.5
+        row = (self.y1 - xy[:, 1]) / self.gsd - 0.5
+        return np.column_stack([col, row])
+
+    def centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """(H,W) ground x and y of every pixel centre."""
+        cols = self.x0 + (np.arange(self.width) + 0.5) * self.gsd
+        rows = self.y1 - (np.arange(self.height) + 0.5) * self.gsd
+        return np.meshgrid(cols, rows)
+
+
+@dataclass(frozen=True)
+class Orthophoto:
+    """A rendered orthophoto.
+
+    Attributes:
+        image: (H,W,3) colours in [0, 1]; 0 outside ``mask``.
+        weight: (H,W) Σ b·w per pass (mean over passes): the coverage the confidence comes from.
+        height: (H,W) height h (m, ground frame) of the covered pixels (the median over passes of
+            Σ b w h / Σ b w); NaN where no point fell (holes are not filled with made-up heights).
+        covered: (H,W) bool, some point fell in the pixel in some pass.
+        mask: (H,W) bool, the footprint: ``covered`` plus the inpainted holes.
+        grid: the raster's :class:`OrthoGrid`.
+    """
+
+    image: np.ndarray
+    weight: np.ndarray
+    height: np.ndarray
+    covered: np.ndarray
+    mask: np.ndarray
+    grid: OrthoGrid
+
+
+def mean_spacing(points: np.ndarray) -> float:
+    """Mean distance (m) from each of (N,3) points to its nearest other point."""
+    if len(points) < 2:
+        raise ConfigError("orthophoto: at least 2 points are needed to measure the point spacing")
+    d, _ = nn_tree(points).query(points, k=2)
+    return float(d[:, 1].mean())
+
+
+def ground_coordinates(points: np.ndarray, T_ground_world: np.ndarray) -> np.ndarray:
+    """(N,3) ground-frame coordinates (x, y, h) of (N,3) world points."""
+    T = np.asarray(T_ground_world, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ConfigError(f"orthophoto: T_ground_world must be 4×4, got {T.shape}")
+    return transform_points(T, np.asarray(points, dtype=np.float64))
+
+
+def splat(
+    uv: np.ndarray, values: np.ndarray, weights: np.ndarray, shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear splatting: (H,W,C) Σ b·w·value and (H,W) Σ b·w of points at (N,2) continuous (col, row)
+    pixel positions, (N,C) ``values``, (N,) ``weights``. Corners outside the raster are dropped."""
+    H, W = shape
+    c0 = np.floor(uv).astype(np.int64)
+    frac = uv - c0
+    num = np.zeros((H * W, values.shape[1]))
+    den = np.zeros(H * W)
+    for dc in (0, 1):
+        for dr in (0, 1):
+            col, row = c0[:, 0] + dc, c0[:, 1] + dr
+            b = (frac[:, 0] if dc else 1 - frac[:, 0]) * (frac[:, 1] if dr else 1 - frac[:, 1])
+            ok = (col >= 0) & (col < W) & (row >= 0) & (row < H)
+            index, bw = row[ok] * W + col[ok], (b * weights)[ok]
+            den += np.bincount(index, bw, minlength=H * W)
+            for k in range(values.shape[1]):
+                num[:, k] += np.bincount(index, bw * values[ok, k], minlength=H * W)
+    return num.reshape(H, W, -1), den.reshape(H, W)
+
+
+def height_weights(h: np.ndarray, beta: float, h_max: float | None = None) -> np.ndarray:
+    """(N,) w = exp(−β clip(h / h_max, 0, 1)); h_max defaults to the 99.5th percentile of ``h``."""
+    top = float(np.percentile(h, H_MAX_PERCENTILE)) if h_max is None else float(h_max)
+    if top <= 0:  # everything on or under the plane: every point is ground
+        return np.ones(len(h))
+    return np.exp(-beta * np.clip(h / top, 0.0, 1.0))
+
+
+def _disc(radius: int) -> np.ndarray:
+    y, x = np.mgrid[-radius : radius + 1, -radius : radius + 1]
+    return x**2 + y**2 <= radius**2
+
+
+def unsharp(image: np.ndarray, mask: np.ndarray, sigma: float, amount: float) -> np.ndarray:
+    """I + amount·(I − blur(I)) inside ``mask``, the Gaussian blur normalised over the mask so the
+    empty outside does not darken the edge; clipped to [0, 1]."""
+    m = mask.astype(np.float64)
+    blur = gaussian_filter(image * m[..., None], (sigma, sigma, 0))
+    norm = gaussian_filter(m, sigma)[..., None]
+    blur = np.where(norm > 1e-9, blur / np.maximum(norm, 1e-9), image)
+    return np.where(mask[..., None], np.clip(image + amount * (image - blur), 0.0, 1.0), 0.0)
+
+
+def orthophoto(
+    points: np.ndarray,
+    colors: np.ndarray,
+    T_ground_world: np.ndarray,
+    *,
+    gsd: float | None = None,
+    grid: OrthoGrid | None = None,
+    beta: float = 6.0,
+    passes: int = 8,
+    rng: np.random.Generator | int | None = 0,
+    inpaint: bool = True,
+    sharpen: bool = True,
+    h_max: float | None = None,
+    close_px: int = 3,
+) -> Orthophoto:
+    """The orthophoto of (N,3) world ``points`` with (N,3) ``colors`` in [0, 1] (module docstring).
+
+    Args:
+        T_ground_world: 4×4 world → ground frame (z up; local z is the height h in metres).
+        gsd: metres per pixel (default: the mean 1-NN spacing); ignored when ``grid`` is given.
+        grid: the raster to draw into (share one between clouds to compare them pixel for pixel).
+        beta: the height prior's strength; 0 weights every point alike.
+        passes: jittered passes (1: a single pass without jitter, no median).
+        rng: the jitter's generator or seed.
+        inpaint, sharpen: steps 6 and 7 on or off.
+        h_max: the height (m) that maps to h_norm = 1 (default: the cloud's 99.5th percentile); pass the
+            same value to clouds that should be weighted alike.
+        close_px: radius (px) of the closing that turns the covered pixels into the footprint.
+
+    Raises:
+        ConfigError: shapes or options out of range (the message names the argument).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    col = np.asarray(colors, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ConfigError(f"orthophoto: points must be a non-empty (N,3) array, got {pts.shape}")
+    if col.shape != pts.shape:
+        raise ConfigError(f"orthophoto: colors must be (N,3) like points {pts.shape}, got {col.shape}")
+    if passes < 1:
+        raise ConfigError(f"orthophoto: passes must be ≥ 1, got {passes}")
+    if beta < 0:
+        raise ConfigError(f"orthophoto: beta must be ≥ 0, got {beta}")
+    local = ground_coordinates(pts, T_ground_world)
+    if grid is None:
+        grid = OrthoGrid.covering(local[:, :2], mean_spacing(pts) if gsd is None else float(gsd))
+    generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    w = height_weights(local[:, 2], beta, h_max)
+    uv = grid.to_pixels(local[:, :2])
+    offsets = np.zeros((1, 2)) if passes == 1 else generator.uniform(-0.5, 0.5, (passes, 2))
+    values = np.column_stack([col, local[:, 2]])  # colour and height splatted alike
+    stack = np.full((passes, *grid.shape, 4), np.nan, dtype=np.float32)
+    weight = np.zeros(grid.shape)
+    for p, offset in enumerate(offsets):
+        num, den = splat(uv + offset, values, w, grid.shape)
+        hit = den > 1e-12
+        stack[p][hit] = num[hit] / den[hit, None]
+        weight += den / passes
+    covered = weight > 1e-12
+    teacher, student = median_and_mean(stack)
+    height = np.where(covered, teacher[..., 3], np.nan)
+    image = _fuse(teacher[..., :3], student[..., :3], weight, covered)
+    mask = (covered | binary_closing(covered, _disc(close_px))) if close_px > 0 else covered.copy()
+    if inpaint:
+        holes = mask & ~covered
+        image = inpaint_telea(image, holes, radius=INPAINT_RADIUS_PX)
+    else:
+        mask = covered.copy()
+    image = np.where(mask[..., None], np.clip(image, 0.0, 1.0), 0.0)
+    if sharpen:
+        image = unsharp(image, mask, SHARPEN_SIGMA_PX, SHARPEN_AMOUNT)
+    return Orthophoto(image, weight, height, covered, mask, grid)
+
+
+def median_and_mean(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel median and mean (float64) over axis 0 of ``stack`` (P, ...), NaN entries left out; NaN
+    where all P are. (np.nanmedian does the same some 20× slower.)"""
+    ordered = np.sort(stack, axis=0)  # NaNs sort last; the k valid entries take indices 0 … k − 1
+    count = np.sum(~np.isnan(stack), axis=0)
+    lo = np.take_along_axis(ordered, np.maximum((count - 1) // 2, 0)[None], axis=0)[0]
+    hi = np.take_along_axis(ordered, (count // 2)[None], axis=0)[0]
+    median = (lo.astype(np.float64) + hi) / 2.0
+    total = np.where(np.isnan(stack), 0.0, stack).sum(axis=0, dtype=np.float64)
+    empty = count == 0
+    mean = total / np.maximum(count, 1)
+    median[empty], mean[empty] = np.nan, np.nan
+    return median, mean
+
+
+def _fuse(teacher: np.ndarray, student: np.ndarray, weight: np.ndarray, covered: np.ndarray) -> np.ndarray:
+    """Confidence fusion (module docstring, step 5) on the covered pixels; 0 elsewhere."""
+    out = np.zeros_like(teacher)
+    if not covered.any():
+        return out
+    w = weight[covered]
+    full = float(np.percentile(w, FULL_CONFIDENCE_PERCENTILE))
+    confidence = gaussian_filter(np.clip(weight / max(full, 1e-12), 0.0, 1.0), 1.0)
+    low = covered & (weight < float(np.quantile(w, LOW_CONFIDENCE_QUANTILE)))
+    c = confidence[..., None]
+    blend = c * student + (1.0 - c) * teacher
+    out[covered] = np.where(low[covered][:, None], teacher[covered], blend[covered])
+    return out
