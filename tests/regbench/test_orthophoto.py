@@ -66,7 +66,7 @@ def test_a_textured_plane_seen_from_above_matches_its_texture() -> None:
 
 
 def test_jitter_and_median_beat_a_single_pass_on_a_sparse_cloud() -> None:
-    """At the default GSD a uniform cloud puts ~0.25 points in a pixel: one pass leaves a third of the
+    """At the default GSD a uniform cloud puts ~0.25 points in a pixel: one pass leaves ~40 % of the
     pixels empty (inpainted), 8 jittered passes cover most and average the rest. Over 4 seeds the fused
     image's PSNR is better by a margin every time (its SSIM stays about the same)."""
     gains, coverage = [], []
