@@ -83,9 +83,11 @@ def show_command(
             target, pair, registrar=registrar, out=out, color_by=color_by, max_points=max_points, ortho=ortho
         )
     elif target.is_file():
-        for flag, value in (("--pair", pair), ("--registrar", registrar), ("--ortho/--no-ortho", ortho)):
+        for flag, value in (("--pair", pair), ("--registrar", registrar)):
             if value is not None:
                 raise ConfigError(f"{flag} names a record of a run folder, but {target} is a file")
+        if ortho is not None:
+            raise ConfigError(f"--ortho/--no-ortho draws a run's pair, but {target} is a file")
         if color_by != "cloud":
             raise ConfigError(
                 f"--color-by {color_by}: a file preview has no target to measure distances to",

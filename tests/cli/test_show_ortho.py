@@ -105,3 +105,11 @@ def test_registration_shrinks_the_height_differences(sfm_run: Path) -> None:
     }
     assert med["registered"] < 0.5 * med["initial"], med
     assert med["registered"] < 2.0 * med["truth"] + 0.05, med
+
+
+def test_ortho_flags_on_a_cloud_file_are_one_error_line(cli: RunCli, tmp_path: Path) -> None:
+    (tmp_path / "scan.xyz").write_text("0 0 0\n1 0 0\n0 1 0\n")
+    res = cli("show", "scan.xyz", "--ortho")
+    assert res.returncode == 1
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith("error:") and "--ortho" in line and "scan.xyz" in line
