@@ -236,7 +236,11 @@ def orthophoto(
         raise ConfigError(f"orthophoto: beta must be ≥ 0, got {beta}")
     local = ground_coordinates(pts, T_ground_world)
     if grid is None:
-        grid = OrthoGrid.covering(local[:, :2], mean_spacing(pts) if gsd is None else float(gsd))
+        if gsd is None:
+            gsd = mean_spacing(pts)
+            if gsd == 0:
+                raise ConfigError("orthophoto: the mean point spacing is 0 (duplicate points); pass gsd")
+        grid = OrthoGrid.covering(local[:, :2], float(gsd))
     generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     w = height_weights(local[:, 2], beta, h_max)
     uv = grid.to_pixels(local[:, :2])

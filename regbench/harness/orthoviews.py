@@ -24,6 +24,7 @@ import numpy as np
 from regbench.geometry import transform_points
 from regbench.harness.plots import _pyplot
 from regbench.harness.views import CELL_PX, DPI, FOOTER_PX, HEADER_PX, LEFT_PX, RIGHT_PX, nice_length
+from regbench.imagequality import psnr, ssim
 from regbench.orthophoto import H_MAX_PERCENTILE, OrthoGrid, Orthophoto, mean_spacing, orthophoto
 
 #: Fraction of the points, lowest along the up axis, that the stand-in ground plane is fitted to.
@@ -79,6 +80,18 @@ class PairOrthophotos:
     source: Mapping[str, Orthophoto | None]
     grid: OrthoGrid
     pseudo: bool
+
+    def similarity(self, pose: str) -> tuple[float, float] | None:
+        """(PSNR dB, SSIM) of the source's orthophoto at ``pose`` against the target's, over the pixels
+        both footprints hold: a qualitative aid (seed 002 reports them between orthophotos)."""
+        moved = self.source.get(pose)
+        if moved is None:
+            return None
+        both = moved.mask & self.target.mask
+        if not both.any():
+            return None
+        a, b = moved.image, self.target.image
+        return psnr(a, b, mask=both), ssim(a, b, mask=both)
 
     def height_difference(self, pose: str) -> np.ndarray | None:
         """(H,W) h(source at ``pose``) − h(target) in metres; NaN where either is not covered."""

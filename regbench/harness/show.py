@@ -169,7 +169,12 @@ def draw_pair_orthophotos(case: ShowCase, options: ShowOptions, out_dir: Path, s
 
     def image(name: str, label: str) -> Panel:
         moved = ortho.source[name]
-        return Panel(label, ortho=moved) if moved is not None else Panel(label, note=missing[name])
+        if moved is None:
+            return Panel(label, note=missing[name])
+        score = ortho.similarity(name)
+        if score is not None:
+            label += f" · PSNR {score[0]:.1f} dB, SSIM {score[1]:.2f}"
+        return Panel(label, ortho=moved)
 
     def diff(name: str, label: str) -> Panel:
         d = ortho.height_difference(name)
