@@ -31,7 +31,7 @@ def sfm_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         dataset="sfm-epochs",
         methods=["icp"],
         pairs=1,
-        points=4000,
+        points=2500,
         threads=1,
         out_root=root,
         argv=[],
@@ -50,7 +50,7 @@ def panel(path: Path, row: int, col: int) -> np.ndarray:
 
 @pytest.mark.slow
 def test_show_writes_the_orthophoto_figure_of_an_sfm_pair(cli: RunCli, sfm_run: Path, tmp_path: Path) -> None:
-    res = cli("show", str(sfm_run), "--pair", PAIR, "--out", "figs")
+    res = cli("show", str(sfm_run), "--pair", PAIR, "--out", "figs", "--max-points", "2000")
     assert res.returncode == 0, res.stderr
     paths = [Path(line) for line in res.stdout.split()]
     assert paths == [Path("figs") / f"{PAIR}_icp.png", Path("figs") / f"{PAIR}_icp_ortho.png"]
@@ -71,13 +71,13 @@ def test_show_writes_the_orthophoto_figure_of_an_sfm_pair(cli: RunCli, sfm_run: 
 
 
 @pytest.mark.parametrize(
-    "modality,ortho,drawn", [("sfm", None, True), ("sfm", False, False), ("synthetic", None, False),
-                             ("synthetic", True, True)],
-)  # fmt: skip
+    "modality,ortho,drawn", [("sfm", False, False), ("synthetic", None, False), ("synthetic", True, True)]
+)
 def test_the_orthophoto_panel_set_draws_sfm_pairs_unless_told(
     tmp_path: Path, modality: str, ortho: bool | None, drawn: bool
 ) -> None:
-    """Auto (None): SfM runs only; ``--ortho`` / ``--no-ortho`` force it on or off."""
+    """Auto (None): SfM runs only (the CLI test above draws one); ``--ortho`` / ``--no-ortho`` force it
+    on or off."""
     rng = np.random.default_rng(0)
     ground = np.column_stack([rng.uniform(0, 20, (600, 2)), rng.normal(0, 0.05, 600)])
     pair = Pair("p", PointCloud(ground), PointCloud(ground), T_gt=np.eye(4))
