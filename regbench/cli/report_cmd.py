@@ -26,6 +26,11 @@ curve whose crossing under the new criterion needs magnitudes that were never ru
   regbench report RUN_A RUN_B --format tex > table.tex
   regbench report results/latest --out paper/  # writes summary.{csv,md,tex}
   regbench report SWEEP_RUN --success "rre_deg<2,rte_norm<0.01" --out strict/  # breakdown + curves under it
+  regbench report results/latest --html page/  # page/index.html: open it in a browser, no server needed
+
+--html DIR writes one static page, DIR/index.html, with its pictures under DIR/img/: provenance, the
+summary tables (click a column to sort), a sweep's breakdown table, curves and bars, the per-pair records
+with a filter, and the `regbench show` renders the run folder holds (RUN/show/).
 """
 
 
@@ -43,6 +48,10 @@ def report_command(
     out: Annotated[
         Path | None, typer.Option(help="Also write summary.{csv,md,tex} into this folder.")
     ] = None,
+    html: Annotated[
+        Path | None,
+        typer.Option(help="Also write a static HTML page into this folder (index.html and img/)."),
+    ] = None,
 ) -> None:
     from regbench.cli.checks import check_out_folder
     from regbench.cli.console import err
@@ -54,6 +63,8 @@ def report_command(
 
     if out is not None:
         check_out_folder(out)
+    if html is not None:
+        check_out_folder(html, "--html")
     text, summary = api.report(runs, success=success, fmt=fmt or "md")
     for run in runs:  # on top of the table, on stderr so that --format output stays one table
         state = api.run_state(run) if (run / "run.json").is_file() else None
@@ -80,6 +91,11 @@ def report_command(
                 + "` runs the magnitudes they need",
                 highlight=False,
             )
+    if html is not None:
+        from regbench.harness.html_report import write_html_report
+
+        page = write_html_report(runs, html, success=success)
+        err.print(f"html report: {page}", highlight=False)
 
 
 def _escape(text: str) -> str:

@@ -76,6 +76,87 @@ def plot_success_curves(curves: pd.DataFrame, out_dir: Path, *, title: str = "")
     return paths
 
 
+def plot_breakdown_bars(breakdown: pd.DataFrame, curves: pd.DataFrame, out_dir: Path) -> list[Path]:
+    """Breakdown magnitude per curve as grouped bars: one panel per unit, one bar per registrar.
+
+    ``breakdown`` is :func:`regbench.harness.sweep.breakdown_rows`' table (registrar, axis, breakdown,
+    unit, finished); ``curves`` its curves (the magnitudes run). A finished curve that never fell below
+    50% is drawn hatched up to the largest magnitude run (its breakdown lies beyond it); an unfinished
+    curve gets no bar, only a "?" (its crossing is not known yet).
+    """
+    plt = _pyplot()
+    units = list(dict.fromkeys(breakdown["unit"]))
+    per_panel = max(4.2, 1.5 + 0.9 * breakdown["axis"].nunique() / len(units))
+    fig, axes = plt.subplots(1, len(units), figsize=(per_panel * len(units), 3.4), squeeze=False)
+    labels = list(dict.fromkeys(breakdown["registrar"]))
+    colors = {r: f"C{k}" for k, r in enumerate(labels)}
+    width = 0.8 / max(1, len(labels))
+    reached = curves.groupby(["registrar", "axis"])["magnitude"].max() if not curves.empty else {}
+    for ax, unit in zip(axes.ravel(), units, strict=True):
+        part = breakdown[breakdown["unit"] == unit]
+        names = list(dict.fromkeys(part["axis"]))
+        for k, reg in enumerate(labels):
+            for j, name in enumerate(names):
+                row = part[(part["registrar"] == reg) & (part["axis"] == name)]
+                if row.empty:
+                    continue
+                x = j + (k - (len(labels) - 1) / 2) * width
+                value, finished = float(row["breakdown"].iloc[0]), bool(row["finished"].iloc[0])
+                if finished and value == value:  # a crossing found
+                    ax.bar(x, value, width, color=colors[reg], label=reg if j == 0 else None)
+                elif finished:  # never failed within the grid: beyond the largest magnitude run
+                    top = float(reached.get((reg, name), 0.0)) if len(reached) else 0.0
+                    ax.bar(
+                        x,
+                        top,
+                        width,
+                        color="none",
+                        edgecolor=colors[reg],
+                        hatch="//",
+                        label=reg if j == 0 else None,
+                    )
+                    ax.text(x, top, "≥", ha="center", va="bottom", fontsize=7)
+                else:
+                    ax.text(x, 0, "?", ha="center", va="bottom", fontsize=8, color=colors[reg])
+        ax.set_xticks(range(len(names)), names)
+        ax.set_ylabel(f"breakdown ({unit})")
+        ax.set_title(f"50% breakdown ({unit})", fontsize=9)
+        ax.grid(True, axis="y", lw=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths = _save(fig, out_dir, "breakdown_bars")
+    plt.close(fig)
+    return paths
+
+
+def plot_success_bars(summary: pd.DataFrame, out_dir: Path, *, title: str = "") -> list[Path]:
+    """Success rate per summary row as horizontal bars (row label: the key columns that vary), with
+    the interval as whiskers where the summary has ``success_lo`` / ``success_hi``."""
+    plt = _pyplot()
+    keys = [c for c in ("run", "registrar", "dataset", "cell", "preprocess") if c in summary.columns]
+    keys = [c for c in keys if summary[c].nunique() > 1] or keys[:1]
+    names = [" / ".join(str(v) for v in row) for row in summary[keys].itertuples(index=False)]
+    values = 100 * pd.to_numeric(summary["success"], errors="coerce").fillna(0.0).to_numpy()
+    fig, ax = plt.subplots(figsize=(7, 0.9 + 0.32 * len(names)))
+    y = list(range(len(names)))[::-1]
+    error = None
+    if {"success_lo", "success_hi"} <= set(summary.columns):
+        lo = 100 * pd.to_numeric(summary["success_lo"], errors="coerce").to_numpy()
+        hi = 100 * pd.to_numeric(summary["success_hi"], errors="coerce").to_numpy()
+        error = [(values - lo).clip(min=0), (hi - values).clip(min=0)]
+    ax.barh(y, values, xerr=error, color="C0", capsize=3)
+    ax.set_yticks(y, names, fontsize=8)
+    ax.set_xlim(0, 105)
+    ax.set_xlabel("success (%)")
+    ax.grid(True, axis="x", lw=0.3)
+    if title:
+        ax.set_title(f"success: {title}", fontsize=9)
+    fig.tight_layout()
+    paths = _save(fig, out_dir, "success_bars")
+    plt.close(fig)
+    return paths
+
+
 def plot_point_counts(wide: pd.DataFrame, out_dir: Path) -> list[Path]:
     """Median registration time and rotation error vs point count, log-log, one line per registrar."""
     plt = _pyplot()

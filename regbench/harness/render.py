@@ -119,3 +119,6 @@ def to_latex(summary: pd.DataFrame) -> str:
 
 
 RENDERERS = {"csv": to_csv, "md": to_markdown, "tex": to_latex}
+
+#: The bold marks of the tables, for renderers elsewhere (the HTML report).
+best_rows = _best_rows
