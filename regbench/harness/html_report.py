@@ -276,20 +276,25 @@ def _page(combined: pd.DataFrame | None, sections: list[RunSection], success: st
 
 def _section_html(s: RunSection) -> str:
     e = html.escape
-    parts = [f"<section class='run' id='{s.anchor}'><h2>{e(s.run_dir.name)}</h2>"]
+    real = s.run_dir.resolve().name  # results/latest: the folder it points to
+    title = (
+        e(real) if real == s.run_dir.name else f"{e(real)} <span class='note'>({e(str(s.run_dir))})</span>"
+    )
+    parts = [f"<section class='run' id='{s.anchor}'><h2>{title}</h2>"]
     if s.state:
         parts.append(f"<p class='warn'>{e(s.state)}</p>")
     parts += ["<h3>Provenance</h3>", _provenance(s.info, s.run_dir)]
-    parts += [
-        "<h3>Summary</h3>",
+    summary = (
         _table(s.summary, f"summary-{s.anchor}")
         if not s.summary.empty
-        else "<p class='note'>no records yet</p>",
-    ]
-    if s.breakdown is not None and not s.breakdown.empty:
-        parts += ["<h3>Breakdown</h3>", _table(s.breakdown, f"breakdown-{s.anchor}")]
-    if s.plots:
-        parts += ["<h3>Plots</h3>", "".join(_figure(f, "plot") for f in s.plots)]
+        else "<p class='note'>no records yet</p>"
+    )
+    plots = ["<h3>Plots</h3>", "".join(_figure(f, "plot") for f in s.plots)] if s.plots else []
+    if s.breakdown is not None:  # a sweep: its breakdown first; its summary has a row per magnitude
+        parts += ["<h3>Breakdown</h3>", _table(s.breakdown, f"breakdown-{s.anchor}"), *plots]
+        parts += ["<h3>Summary per magnitude</h3>", summary]
+    else:
+        parts += ["<h3>Summary</h3>", summary, *plots]
     parts += ["<h3>Records</h3>", _records_html(s)]
     if s.renders:
         parts += ["<h3>Renders (regbench show)</h3>", "".join(_figure(f, "render") for f in s.renders)]
@@ -321,7 +326,7 @@ def _records_html(s: RunSection) -> str:
         f"<section class='records' id='records-{s.anchor}'>{note}"
         "<div class='filter'><input type='search' placeholder='filter: words that every row shown contains "
         "(pair, registrar, status, cell…)' aria-label='filter records'> <span class='count'></span></div>"
-        "<div class='scroll'><table class='records-table'></table></div>"
+        "<div class='scroll tall'><table class='records-table'></table></div>"
         f"<script type='application/json'>{payload}</script></section>"
     )
 
@@ -356,7 +361,8 @@ def _table(frame: pd.DataFrame, table_id: str) -> str:
             cells.append(f"<td{cls} data-v='{e(str(_sort_key(key)))}'>{text}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
     return (
-        f"<div class='scroll'><table class='sortable' id='{e(table_id)}'><thead><tr>{head}</tr></thead>"
+        f"<div class='scroll{' tall' if len(frame) > 15 else ''}'>"
+        f"<table class='sortable' id='{e(table_id)}'><thead><tr>{head}</tr></thead>"
         f"<tbody>{''.join(body)}</tbody></table></div>"
     )
 

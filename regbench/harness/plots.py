@@ -119,6 +119,8 @@ def plot_breakdown_bars(breakdown: pd.DataFrame, curves: pd.DataFrame, out_dir: 
                 else:
                     ax.text(x, 0, "?", ha="center", va="bottom", fontsize=8, color=colors[reg])
         ax.set_xticks(range(len(names)), names)
+        ax.set_ylim(0, None)
+        ax.margins(y=0.12)  # room for the "≥" marks above the tallest bar
         ax.set_ylabel(f"breakdown ({unit})")
         ax.set_title(f"50% breakdown ({unit})", fontsize=9)
         ax.grid(True, axis="y", lw=0.3)

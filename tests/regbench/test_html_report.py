@@ -15,7 +15,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from regbench.harness import api
+from regbench.harness import api, html_report
 from regbench.harness.executors import Execution
 from regbench.harness.html_report import _table, write_html_report
 from regbench.harness.runspec import RunSpec
@@ -26,7 +26,7 @@ from regbench.harness.sweep_run import SweepSpec, run_sweep
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A small default-suite-like run (identity and icp, 4 pairs) with one ``regbench show`` render, and
-    a small sweep (icp on rx, 2 pairs, one bisection step); both in-process (fast)."""
+    a small sweep (icp on rx, 2 pairs, no bisection); both in-process (fast)."""
     root = tmp_path_factory.mktemp("html-runs")
     inline = Execution(in_process=True)
     plain = api.run(
@@ -40,7 +40,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     show_run(plain, "0001-furniture", registrar="icp")
     sweep = run_sweep(
         RunSpec(methods=["icp"], pairs=2, points=300),
-        SweepSpec(axes=["rx"], bisections=1),
+        SweepSpec(axes=["rx"], bisections=0),
         out_root=root,
         execution=inline,
     ).run_dir
@@ -59,13 +59,15 @@ class _Page(HTMLParser):
     def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
         self.tags.append((tag, dict(attrs)))
         self._in_json = tag == "script" and dict(attrs).get("type") == "application/json"
+        if self._in_json:
+            self.json.append("")
 
     def handle_endtag(self, tag: str) -> None:
         self._in_json = False
 
     def handle_data(self, data: str) -> None:
         if self._in_json:
-            self.json.append(data)
+            self.json[-1] += data
 
 
 def test_page_is_self_contained_and_holds_every_part(runs: dict[str, Path], tmp_path: Path) -> None:
@@ -100,6 +102,18 @@ def test_page_is_self_contained_and_holds_every_part(runs: dict[str, Path], tmp_
     ]
     # Provenance from run.json.
     assert "regbench run --pairs 4" in text and "Provenance" in text
+
+
+def test_records_beyond_the_cap_are_left_out_with_a_note(
+    runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(html_report, "MAX_EMBEDDED_RECORDS", 3)
+    text = write_html_report([runs["plain"]], tmp_path / "page").read_text()
+    parsed = _Page()
+    parsed.feed(text)
+    payload = json.loads(parsed.json[0])
+    assert len(payload["rows"]) == 3 and payload["total"] == 8 and payload["left_out"] == 5
+    assert "the first 3 of 8 records are embedded" in text
 
 
 def test_sweep_page_has_breakdown_table_curves_and_bars(runs: dict[str, Path], tmp_path: Path) -> None:
