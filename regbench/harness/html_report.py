@@ -30,7 +30,7 @@ import pandas as pd
 from regbench.harness.api import report, run_state
 from regbench.harness.render import best_rows, format_value
 from regbench.harness.summaries import SUMMARY_METRICS, load_run, success_column, wide_table
-from regbench.success import parse_success
+from regbench.success import SuccessCriterion, parse_success
 
 #: The record columns the records table reads (besides the metrics).
 RECORD_INPUTS = (
@@ -95,7 +95,9 @@ def write_html_report(run_dirs: list[Path], out: Path | str, *, success: str | N
     sections = []
     for k, run_dir in enumerate(run_dirs):
         run_dir = Path(run_dir)
-        own = summary[summary["run"] == run_dir.name] if "run" in summary.columns else summary
+        own = summary
+        if "run" in summary.columns:  # the combined table: this run's rows, without the run column
+            own = summary[summary["run"] == run_dir.name].drop(columns="run")
         sections.append(_section(k, run_dir, own.reset_index(drop=True), criterion, spec, img, out))
     page = _page(summary if len(run_dirs) > 1 else None, sections, criterion.describe())
     out.mkdir(parents=True, exist_ok=True)
@@ -111,7 +113,13 @@ def _info(run_dir: Path) -> dict[str, Any]:
 
 
 def _section(
-    k: int, run_dir: Path, summary: pd.DataFrame, criterion: Any, spec: str, img: Path, out: Path
+    k: int,
+    run_dir: Path,
+    summary: pd.DataFrame,
+    criterion: SuccessCriterion,
+    spec: str,
+    img: Path,
+    out: Path,
 ) -> RunSection:
     from regbench.harness import plots
     from regbench.harness.sweep_run import is_sweep_folder, rescore_sweep
@@ -178,7 +186,9 @@ def _copy_renders(run_dir: Path, dest: Path, out: Path) -> list[tuple[Figure, st
     return copied
 
 
-def _records(wide: pd.DataFrame, criterion: Any, renders: list[tuple[Figure, str]]) -> dict[str, Any]:
+def _records(
+    wide: pd.DataFrame, criterion: SuccessCriterion, renders: list[tuple[Figure, str]]
+) -> dict[str, Any]:
     """The records table as ``{"columns": [...], "rows": [[...], ...], "total": N, "cap": ROWS_DRAWN}``.
 
     Columns: pair, registrar, cell / preprocess / repeat where they vary, status, success under the

@@ -24,27 +24,30 @@ from regbench.harness.sweep_run import SweepSpec, run_sweep
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """A small default-suite-like run (identity and icp, 4 pairs) with one ``regbench show`` render, and
-    a small sweep (icp on rx, 2 pairs, no bisection); both in-process (fast)."""
-    root = tmp_path_factory.mktemp("html-runs")
-    inline = Execution(in_process=True)
-    plain = api.run(
+def plain_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small default-suite-like run (identity and icp, 4 pairs, in-process) with one ``regbench show``
+    render."""
+    run_dir = api.run(
         methods=["identity", "icp"],
         pairs=4,
         points=400,
-        out_root=root,
-        execution=inline,
+        out_root=tmp_path_factory.mktemp("html-plain"),
+        execution=Execution(in_process=True),
         argv=["regbench", "run", "--pairs", "4"],
     ).run_dir
-    show_run(plain, "0001-furniture", registrar="icp")
-    sweep = run_sweep(
+    show_run(run_dir, "0001-furniture", registrar="icp")
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def sweep_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small sweep: icp on rx (both signs), 2 pairs, no bisection, in-process."""
+    return run_sweep(
         RunSpec(methods=["icp"], pairs=2, points=300),
         SweepSpec(axes=["rx"], bisections=0),
-        out_root=root,
-        execution=inline,
+        out_root=tmp_path_factory.mktemp("html-sweep"),
+        execution=Execution(in_process=True),
     ).run_dir
-    return {"plain": plain, "sweep": sweep}
 
 
 class _Page(HTMLParser):
@@ -70,8 +73,8 @@ class _Page(HTMLParser):
             self.json[-1] += data
 
 
-def test_page_is_self_contained_and_holds_every_part(runs: dict[str, Path], tmp_path: Path) -> None:
-    page = write_html_report([runs["plain"]], tmp_path / "page")
+def test_page_is_self_contained_and_holds_every_part(plain_run: Path, tmp_path: Path) -> None:
+    page = write_html_report([plain_run], tmp_path / "page")
     text = page.read_text()
     assert not re.search(r"https?://", text), "the page must not reach the network"
     parsed = _Page()
@@ -86,7 +89,7 @@ def test_page_is_self_contained_and_holds_every_part(runs: dict[str, Path], tmp_
     imgs = [a["src"] for t, a in parsed.tags if t == "img"]
     assert any("success_bars" in s for s in imgs) and any("/show/" in s for s in imgs), imgs
     # The summary table: every column of the run's summary frame, one row per summary row.
-    _, summary = api.report([runs["plain"]])
+    _, summary = api.report([plain_run])
     assert f"<th scope='col'>{summary.columns[0]}</th>" in text
     for col in summary.columns:
         assert f">{col}</th>" in text, col
@@ -105,10 +108,10 @@ def test_page_is_self_contained_and_holds_every_part(runs: dict[str, Path], tmp_
 
 
 def test_records_beyond_the_cap_are_left_out_with_a_note(
-    runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    plain_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(html_report, "MAX_EMBEDDED_RECORDS", 3)
-    text = write_html_report([runs["plain"]], tmp_path / "page").read_text()
+    text = write_html_report([plain_run], tmp_path / "page").read_text()
     parsed = _Page()
     parsed.feed(text)
     payload = json.loads(parsed.json[0])
@@ -116,18 +119,18 @@ def test_records_beyond_the_cap_are_left_out_with_a_note(
     assert "the first 3 of 8 records are embedded" in text
 
 
-def test_sweep_page_has_breakdown_table_curves_and_bars(runs: dict[str, Path], tmp_path: Path) -> None:
-    page = write_html_report([runs["sweep"]], tmp_path / "page")
+def test_sweep_page_has_breakdown_table_curves_and_bars(sweep_run: Path, tmp_path: Path) -> None:
+    page = write_html_report([sweep_run], tmp_path / "page")
     text = page.read_text()
     assert "<h3>Breakdown</h3>" in text and ">rx+</td>" in text and ">rx-</td>" in text
     assert "success_vs_magnitude.png" in text and "breakdown_bars.png" in text
     for name in ("success_vs_magnitude.png", "breakdown_bars.png"):
         assert (page.parent / "img" / "run0" / name).stat().st_size > 1000
-    assert not (runs["sweep"] / "index.html").exists()  # the run folder is not written to
+    assert not (sweep_run / "index.html").exists()  # the run folder is not written to
 
 
-def test_two_runs_get_a_combined_table_and_a_section_each(runs: dict[str, Path], tmp_path: Path) -> None:
-    text = write_html_report([runs["plain"], runs["plain"]], tmp_path / "page").read_text()
+def test_two_runs_get_a_combined_table_and_a_section_each(plain_run: Path, tmp_path: Path) -> None:
+    text = write_html_report([plain_run, plain_run], tmp_path / "page").read_text()
     assert "id='summary-all'" in text and "id='run0'" in text and "id='run1'" in text
     assert ">run</th>" in text  # the combined table names the run of each row
 
@@ -150,13 +153,13 @@ def test_interval_columns_become_the_cell_of_their_statistic() -> None:
     assert "class='num best' data-v='1.0'>100.0%" in text  # the best success in bold
 
 
-def test_report_cli_html_writes_the_page_and_refuses_a_file(runs: dict[str, Path], tmp_path: Path) -> None:
+def test_report_cli_html_writes_the_page_and_refuses_a_file(plain_run: Path, tmp_path: Path) -> None:
     from regbench.cli.main import main
 
-    assert main(["report", str(runs["plain"]), "--html", str(tmp_path / "page")]) == 0
+    assert main(["report", str(plain_run), "--html", str(tmp_path / "page")]) == 0
     assert (tmp_path / "page" / "index.html").is_file()
     (tmp_path / "taken").write_text("x")
-    assert main(["report", str(runs["plain"]), "--html", str(tmp_path / "taken")]) == 1
+    assert main(["report", str(plain_run), "--html", str(tmp_path / "taken")]) == 1
 
 
 # --------------------------------------------------------------------------------- in a real browser
@@ -185,14 +188,14 @@ def chromium_executable() -> str:
 
 
 @pytest.mark.slow
-def test_page_in_headless_chromium(runs: dict[str, Path], tmp_path: Path) -> None:
+def test_page_in_headless_chromium(plain_run: Path, sweep_run: Path, tmp_path: Path) -> None:
     executable = chromium_executable()
     sync_api = pytest.importorskip(
         "playwright.sync_api", reason="playwright is not installed (the test extra)"
     )
-    plain = write_html_report([runs["plain"]], tmp_path / "plain")
-    sweep = write_html_report([runs["sweep"]], tmp_path / "sweep")
-    _, summary = api.report([runs["plain"]])
+    plain = write_html_report([plain_run], tmp_path / "plain")
+    sweep = write_html_report([sweep_run], tmp_path / "sweep")
+    _, summary = api.report([plain_run])
     with sync_api.sync_playwright() as pw:
         context = pw.chromium.launch_persistent_context(
             str(tmp_path / "profile"), executable_path=executable, headless=True, args=CHROMIUM_FLAGS
