@@ -114,6 +114,15 @@ class Registrar:
         """The hyper-parameters this instance was built with, read back from its attributes."""
         return {name: getattr(self, name) for name in self.param_defaults()}
 
+    @classmethod
+    def unavailable(cls) -> str | None:
+        """Why this registrar cannot run here (e.g. its optional library is not installed), else ``None``.
+
+        ``regbench list`` shows the reason, and a run that names the registrar stops with it as a one-line
+        error before any job starts. Override in wrappers of optional peer libraries; default: available.
+        """
+        return None
+
     def check_params(self) -> None:
         """Raise :class:`~regbench.errors.ConfigError` for out-of-range params (override to add checks)."""
 

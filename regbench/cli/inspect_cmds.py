@@ -92,11 +92,14 @@ def _registrar_summary(name: str) -> tuple[str, str]:
         cls = registrar_class(name)
     except ConfigError as exc:
         return "[red]broken[/red]", escape(exc.message[:60])
+    reason = cls.unavailable()
+    if reason:  # an optional peer library is missing: say so instead of the presets
+        return "[yellow]unavailable[/yellow]", escape(reason)
     return str(cls.info.kind), ", ".join(cls.presets) or "–"
 
 
 def info_command(name: Annotated[str, typer.Argument(help="A registrar or dataset name.")]) -> None:
-    from regbench.cli.console import out
+    from regbench.cli.console import escape, out
     from regbench.errors import UnknownNameError
     from regbench.harness.registry import dataset_class, dataset_entries, registrar_class, registrar_entries
     from regbench.suggest import did_you_mean
@@ -107,6 +110,9 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
         out.print(
             f"[bold]{name}[/bold]  registrar ({cls.info.kind}) from {entry.distribution}, {entry.target}"
         )
+        reason = cls.unavailable()
+        if reason:
+            out.print(f"[yellow]unavailable here[/yellow]: {escape(reason)}")
         out.print(inspect.cleandoc(cls.__doc__ or ""))
         flags = {k: v for k, v in vars(cls.info).items() if k != "kind"}
         out.print("info: " + ", ".join(f"{k}={v}" for k, v in flags.items()))

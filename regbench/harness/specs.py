@@ -148,6 +148,9 @@ def _parse_step(
         return _resolve_variant(token, variants, depth + 1)
     name, _, preset = token.partition("@")
     cls = registrar_class(name)
+    reason = cls.unavailable()
+    if reason:
+        raise ConfigError(f"registrar {name!r} is unavailable: {reason}")
     params = cls.param_defaults()
     if preset:
         if preset not in cls.presets:
