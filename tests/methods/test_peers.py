@@ -45,7 +45,7 @@ if HAS_KISS:
 CHECKS = parametrize_checks(FACTORIES)
 # A peer that is not installed shows as one skipped item with the reason, never as silence.
 MISSING_PEERS = [
-    pytest.param(f"{label}:*", None, marks=pytest.mark.skip(reason=f"{dist} is not installed"), id=f"{label}:*")
+    pytest.param(label, None, marks=pytest.mark.skip(reason=f"{dist} is not installed"), id=f"{label}:*")
     for label, dist, present in (
         ("gicp", "small_gicp", HAS_SMALL_GICP),
         ("vgicp", "small_gicp", HAS_SMALL_GICP),
