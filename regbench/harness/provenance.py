@@ -9,7 +9,11 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-_PACKAGES = ("regbench", "numpy", "scipy", "open3d", "pandas", "torch", "typer", "rich", "matplotlib")
+# The optional peer libraries too: a gicp or kiss-icp record must say which version produced it.
+_PACKAGES = (
+    "regbench", "numpy", "scipy", "open3d", "pandas", "torch", "typer", "rich", "matplotlib",
+    "small_gicp", "kiss-icp",
+)  # fmt: skip
 
 
 def package_versions() -> dict[str, str | None]:
