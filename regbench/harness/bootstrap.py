@@ -223,7 +223,7 @@ def bootstrap_many(
         bad = np.isnan(shifted).any(axis=1)
         levels = np.where(bad[:, None], levels, shifted)
         used[bad] = "percentile"
-    bounds = _column_quantiles(boot, levels)
+    bounds = column_quantiles(boot, levels)
     defined = ~np.isnan(estimate)
     lo[defined], hi[defined] = bounds[defined, 0], bounds[defined, 1]
     return Intervals(estimate, lo, hi, used, level, k)
@@ -242,7 +242,7 @@ def bootstrap(
     return bootstrap_many(stat, k, level=level, n_resamples=n_resamples, seed=seed, method=method)[0]
 
 
-def _column_quantiles(boot: np.ndarray, levels: np.ndarray) -> np.ndarray:
+def column_quantiles(boot: np.ndarray, levels: np.ndarray) -> np.ndarray:
     """Per column j of ``boot`` (R, D), its quantiles at ``levels[j]`` (D, 2) over the non-NaN values
     (linear interpolation, as ``np.quantile``); NaN where a column holds no value."""
     ordered = np.sort(boot, axis=0)  # NaN last
@@ -256,6 +256,47 @@ def _column_quantiles(boot: np.ndarray, levels: np.ndarray) -> np.ndarray:
     return np.where(valid[:, None] > 0, out, np.nan)
 
 
+def bias(boot: np.ndarray, estimate: np.ndarray) -> np.ndarray:
+    """BCa's bias z₀ (D,) of each column of ``boot`` (R, D): Φ⁻¹ of the share of its (non-NaN) resamples
+    below the estimate, ties counted half; NaN where every resample lies on one side."""
+    valid = (~np.isnan(boot)).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = (np.sum(boot < estimate, axis=0) + 0.5 * np.sum(boot == estimate, axis=0)) / valid
+        return np.where((share > 0) & (share < 1), ndtri(share.clip(1e-300, 1 - 1e-16)), np.nan)
+
+
+def acceleration(jack: np.ndarray, owner: np.ndarray | None = None, n_owners: int = 1) -> np.ndarray:
+    """BCa's acceleration from jackknife values ``jack`` (K, D) (NaN left out): (D,), or with ``owner``
+    (K,) saying which of ``n_owners`` groups each jackknife row belongs to, (n_owners, D) per group."""
+    if owner is None:
+        owner, single = np.zeros(len(jack), dtype=np.intp), True
+    else:
+        single = False
+    d = jack.shape[1]
+
+    def per_owner(values: np.ndarray) -> np.ndarray:  # (K, D) → (n_owners, D) sums
+        out = np.zeros((n_owners, d))
+        np.add.at(out, owner, values)
+        return out
+
+    valid = ~np.isnan(jack)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        centre = per_owner(np.where(valid, jack, 0.0)) / per_owner(valid.astype(float))
+        dev = np.where(valid, centre[owner] - jack, 0.0)
+        denom = 6.0 * per_owner(dev**2) ** 1.5
+        accel = np.where(denom > 0, per_owner(dev**3) / denom, 0.0)
+    return accel[0] if single else accel
+
+
+def bca_levels(z0: np.ndarray, accel: np.ndarray, levels: np.ndarray) -> np.ndarray:
+    """The BCa quantile levels (D, 2) for the two-sided ``levels`` (2,), from z₀ (D,) and the
+    acceleration (D,); a row of NaN where z₀ is NaN."""
+    z = ndtri(levels)[None, :]  # (1, 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shifted = z0[:, None] + (z0[:, None] + z) / (1 - accel[:, None] * (z0[:, None] + z))
+    return ndtr(shifted)
+
+
 def _bca_levels(
     stat: Statistic, k: int, estimate: np.ndarray, boot: np.ndarray, levels: np.ndarray
 ) -> np.ndarray:
@@ -263,21 +304,11 @@ def _bca_levels(
     d = len(estimate)
     if k < 3:
         return np.full((d, 2), np.nan)
-    valid = (~np.isnan(boot)).sum(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        share = (np.sum(boot < estimate, axis=0) + 0.5 * np.sum(boot == estimate, axis=0)) / valid
-        z0 = np.where((share > 0) & (share < 1), ndtri(share.clip(1e-300, 1 - 1e-16)), np.nan)
     rows = max(1, _CHUNK_CELLS // k)
     jack = np.concatenate(
         [stat(_leave_one_out(k, s, min(s + rows, k))).reshape(-1, d) for s in range(0, k, rows)]
     )
-    with np.errstate(invalid="ignore", divide="ignore"):
-        dev = np.nansum(jack, axis=0) / (~np.isnan(jack)).sum(axis=0) - jack
-        denom = 6.0 * np.nansum(dev**2, axis=0) ** 1.5
-        accel = np.where(denom > 0, np.nansum(dev**3, axis=0) / denom, 0.0)
-        z = ndtri(levels)[None, :]  # (1, 2)
-        shifted = z0[:, None] + (z0[:, None] + z) / (1 - accel[:, None] * (z0[:, None] + z))
-    return ndtr(shifted)
+    return bca_levels(bias(boot, estimate), acceleration(jack), levels)
 
 
 def _leave_one_out(k: int, start: int, stop: int) -> np.ndarray:
