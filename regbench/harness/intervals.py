@@ -352,24 +352,27 @@ class _MedianColumn:
         window ``before`` (G, r) and its weighted total ``total`` (G, r)."""
         g, r = total.shape
         out = np.full((g, r), np.nan)
-        w = len(self.window)
-        filled = np.flatnonzero(self.length)  # groups with a window: their rows start the reduceat
-        if w == 0:
-            return out
         before, total = before.astype(np.int64), total.astype(np.int64)
-        running = np.zeros((w + 1, r), dtype=np.int64 if w * r > 2**31 else np.int32)
-        np.cumsum(counts[self.window_clusters], axis=0, out=running[1:])
-        start = running[self.window_begins]  # (G, r): the running sum where each window starts
-        middle, outside = [], np.zeros((g, r), dtype=bool)
-        for pos in ((total - 1) // 2, total // 2):
-            # The element at position pos is the first whose sum (before + running − start) exceeds pos.
-            target = start + pos - before  # (G, r), in running-sum terms
-            wanted = target[self.sorted_groups[self.window]] if len(filled) > 1 else target[filled]
-            ahead = np.add.reduceat(running[1:] <= wanted, self.window_begins[filled], axis=0, dtype=np.int64)
-            outside[filled] |= (pos[filled] < before[filled]) | (ahead >= self.length[filled, None])
-            at = self.begins[filled, None] + self.first[filled, None] + ahead
-            middle.append(self.sorted_values[at.clip(0, len(self.sorted_values) - 1)])
-        out[filled] = 0.5 * (middle[0] + middle[1])
+        filled = np.flatnonzero(self.length)  # groups with a window: their rows start the reduceat
+        outside = np.ones((g, r), dtype=bool)  # crossings not (yet) found inside a window
+        if len(filled):
+            outside[filled] = False
+            w = len(self.window)
+            running = np.zeros((w + 1, r), dtype=np.int64 if w * r > 2**31 else np.int32)
+            np.cumsum(counts[self.window_clusters], axis=0, out=running[1:])
+            start = running[self.window_begins]  # (G, r): the running sum where each window starts
+            middle = []
+            for pos in ((total - 1) // 2, total // 2):
+                # Position pos holds the first record whose sum (before + running − start) exceeds pos.
+                target = start + pos - before  # (G, r), in running-sum terms
+                wanted = target[self.sorted_groups[self.window]] if len(filled) > 1 else target[filled]
+                ahead = np.add.reduceat(
+                    running[1:] <= wanted, self.window_begins[filled], axis=0, dtype=np.int64
+                )
+                outside[filled] |= (pos[filled] < before[filled]) | (ahead >= self.length[filled, None])
+                at = self.begins[filled, None] + self.first[filled, None] + ahead
+                middle.append(self.sorted_values[at.clip(0, len(self.sorted_values) - 1)])
+            out[filled] = 0.5 * (middle[0] + middle[1])
         empty = total <= 0
         outside &= ~empty
         if outside.any():  # a crossing outside its window: that resample, over the whole group
