@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from regbench.cli.ci_options import Ci, CiMethod
+
 HELP = """Re-render the summary of one or more run folders from their stores.
 
 A run that is not complete (interrupted, crashed, capped, killed) is said so above the table, with its
@@ -23,6 +25,7 @@ curve whose crossing under the new criterion needs magnitudes that were never ru
 
   regbench report results/latest
   regbench report results/latest --success 3dmatch
+  regbench report results/latest --ci 0         # no intervals
   regbench report RUN_A RUN_B --format tex > table.tex
   regbench report results/latest --out paper/  # writes summary.{csv,md,tex}
   regbench report SWEEP_RUN --success "rre_deg<2,rte_norm<0.01" --out strict/  # breakdown + curves under it
@@ -43,8 +46,11 @@ def report_command(
     out: Annotated[
         Path | None, typer.Option(help="Also write summary.{csv,md,tex} into this folder.")
     ] = None,
+    ci: Ci = None,
+    ci_method: CiMethod = None,
 ) -> None:
     from regbench.cli.checks import check_out_folder
+    from regbench.cli.ci_options import check_ci
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
     from regbench.cli.tables import breakdown_text, print_summary
@@ -52,9 +58,10 @@ def report_command(
     from regbench.harness.render import RENDERERS
     from regbench.harness.sweep_run import is_sweep_folder, rescore_sweep
 
+    check_ci(ci, ci_method)
     if out is not None:
         check_out_folder(out)
-    text, summary = api.report(runs, success=success, fmt=fmt or "md")
+    text, summary = api.report(runs, success=success, fmt=fmt or "md", ci=ci, ci_method=ci_method)
     for run in runs:  # on top of the table, on stderr so that --format output stays one table
         state = api.run_state(run) if (run / "run.json").is_file() else None
         if state:
@@ -68,7 +75,7 @@ def report_command(
     else:
         stdout.file.write(text)
     if len(runs) == 1 and is_sweep_folder(runs[0]):
-        result = rescore_sweep(runs[0], success=success, out=out)
+        result = rescore_sweep(runs[0], success=success, out=out, ci=ci, ci_method=ci_method)
         if fmt is None:  # a machine-readable format stays one table; the files hold the breakdown
             stdout.file.write(breakdown_text(result.breakdown))
         unfinished = int((~result.breakdown["finished"]).sum()) if not result.breakdown.empty else 0

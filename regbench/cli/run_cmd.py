@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from regbench.cli.ci_options import Ci, CiMethod
 from regbench.cli.exec_options import InProcess, Jobs, MaxMemory, RecycleWorkers, Timeout
 from regbench.cli.progress import Progress
 
@@ -28,6 +29,7 @@ pairs of 5k points (rotation 0–20° about random axes, translation up to 5% of
   regbench run --config study.toml --repeats 3
   regbench run --methods icp,fgr --jobs 2 --threads 1 --timeout 60 --max-memory 4G
   regbench run --resume results/latest
+  regbench run --methods icp --ci 0.9 --ci-method percentile   # intervals on every rate and median
 """
 
 _SPEC_FLAGS = (
@@ -137,9 +139,12 @@ def run_command(
         ),
     ] = None,
     strict: Annotated[bool, typer.Option(help="Exit 1 when any pair was skipped or any job failed.")] = False,
+    ci: Ci = None,
+    ci_method: CiMethod = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or chatter.")] = False,
 ) -> None:
     from regbench.cli.checks import check_out_folder, check_run_folder
+    from regbench.cli.ci_options import check_ci
     from regbench.cli.exec_options import build_execution, given_flags
     from regbench.cli.tables import print_summary  # pandas: only when a command runs, not for --help
     from regbench.errors import ConfigError
@@ -164,6 +169,7 @@ def run_command(
         "param": param,
         "config": config,
     }
+    check_ci(ci, ci_method)
     progress = Progress(quiet)
     exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process)
     execution = build_execution(*exec_flags)
@@ -181,6 +187,8 @@ def run_command(
             on_start=progress.start,
             on_record=progress.advance,
             execution=execution if given_flags(*exec_flags) else None,
+            ci=ci,
+            ci_method=ci_method,
         )
     else:
         spec = build_spec(**flags)
@@ -192,6 +200,8 @@ def run_command(
             on_start=progress.start,
             on_record=progress.advance,
             execution=execution,
+            ci=0.95 if ci is None else ci,
+            ci_method=ci_method or "bca",
         )
     progress.stop()
     print_summary(result.summary, title=f"{result.run_dir.name} — success: {result.criterion.describe()}")

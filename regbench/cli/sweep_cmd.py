@@ -8,13 +8,15 @@ from typing import Annotated
 
 import typer
 
+from regbench.cli.ci_options import Ci, CiMethod
 from regbench.cli.exec_options import InProcess, Jobs, MaxMemory, RecycleWorkers, Timeout
 
 HELP = """Sweep a perturbation until each registrar stops succeeding, and report breakdown values.
 
 Per axis (--axes rx,ry,rz,tx,ty,tz, both signs) or per quantity (--vary rotation|translation|noise|
 outliers|points|overlap): a coarse doubling grid with early stop, then 6 bisection steps at the 50%
-success crossing, over K pairs × S repeats per magnitude. Writes breakdown.csv, curves.csv and plots/
+success crossing, over K pairs × S repeats per magnitude; each breakdown value gets a bootstrap interval
+over the pairs (--ci, 0 for none). Writes breakdown.csv, curves.csv and plots/
 into the run folder; --resume continues (or re-plans under another --success, or goes on under a
 larger --max-jobs).
 
@@ -73,9 +75,12 @@ def sweep_command(
     in_process: InProcess = False,
     out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
     resume: Annotated[Path | None, typer.Option(help="Continue a sweep folder.")] = None,
+    ci: Ci = None,
+    ci_method: CiMethod = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress or chatter.")] = False,
 ) -> None:
     from regbench.cli.checks import check_out_folder, check_run_folder
+    from regbench.cli.ci_options import check_ci
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
     from regbench.cli.exec_options import build_execution, given_flags
@@ -86,6 +91,7 @@ def sweep_command(
     from regbench.harness.runspec import split_list
     from regbench.harness.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
 
+    check_ci(ci, ci_method)
     progress = Progress(quiet)
     exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process)
     execution = build_execution(*exec_flags)
@@ -132,6 +138,8 @@ def sweep_command(
             on_round=on_round,
             on_record=progress.advance,
             execution=execution if given_flags(*exec_flags) else None,
+            ci=ci,
+            ci_method=ci_method,
         )
     else:
         vary_list = _no_repeats("--vary", split_list(vary))
@@ -175,6 +183,8 @@ def sweep_command(
             on_round=on_round,
             on_record=progress.advance,
             execution=execution,
+            ci=0.95 if ci is None else ci,
+            ci_method=ci_method or "bca",
         )
     progress.stop()
     stdout.file.write(breakdown_text(result.breakdown))

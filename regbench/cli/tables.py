@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pandas as pd
 from rich.table import Table
+from rich.text import Text
 
-from regbench.harness.render import format_value
+from regbench.harness.render import format_bounds, format_value, interval_columns
 
 #: Summary columns shown on the console, when present.
 CONSOLE_COLUMNS = (
@@ -29,7 +30,7 @@ CONSOLE_COLUMNS = (
 
 def summary_table(summary: pd.DataFrame, *, title: str | None = None) -> Table:
     """The console table of a summary DataFrame; a criterion's own columns (``urr``'s accuracies and
-    errors) follow ``success``."""
+    errors) follow ``success``; a value with an interval has it on a second line, ``[70.8, 91.7]``."""
     extra = [c for c in summary.attrs.get("criterion_columns", ()) if c in summary.columns]
     shown = [c for c in CONSOLE_COLUMNS if c not in extra]
     at = shown.index("success") + 1
@@ -39,9 +40,23 @@ def summary_table(summary: pd.DataFrame, *, title: str | None = None) -> Table:
         table.add_column(
             c, justify="left" if c in ("run", "registrar", "dataset", "cell", "preprocess") else "right"
         )
-    for row in summary[cols].itertuples(index=False):
-        table.add_row(*(format_value(v, c) for c, v in zip(cols, row, strict=True)))
+    folded = set(interval_columns(summary))
+    for _, row in summary.iterrows():
+        table.add_row(*(_cell(row, c, folded) for c in cols))
+    if folded and summary.attrs.get("ci"):
+        table.caption = Text(f"[lo, hi] under each value: {summary.attrs['ci']}")
+        table.caption_justify = "left"
     return table
+
+
+def _cell(row: pd.Series, column: str, folded: set[str]) -> Text:
+    """The value, and under it its interval (dim, 2 significant digits) where it has one."""
+    text = Text(format_value(row[column], column))
+    folds = column in folded
+    bounds = format_bounds(row[f"{column}_lo"], row[f"{column}_hi"], column, digits=2) if folds else ""
+    if bounds:
+        text.append("\n" + bounds, style="dim")
+    return text
 
 
 def print_summary(summary: pd.DataFrame, *, title: str | None = None) -> None:
@@ -52,7 +67,7 @@ def print_summary(summary: pd.DataFrame, *, title: str | None = None) -> None:
         err.print("no records to summarise")
         return
     if not out.is_terminal:  # piped or captured: don't squeeze the table into 80 columns
-        out.width = max(out.width, 160)
+        out.width = max(out.width, 200 if interval_columns(summary) else 160)
     out.print(summary_table(summary, title=title))
 
 
@@ -60,6 +75,7 @@ BREAKDOWN_COLUMNS = (
     "registrar",
     "axis",
     "breakdown",
+    "breakdown_ci",
     "unit",
     "finished",
     "monotone",
@@ -73,5 +89,11 @@ def breakdown_text(breakdown: pd.DataFrame) -> str:
     """The breakdown table of a sweep as plain text (one row per registrar and curve)."""
     if breakdown.empty:
         return "no breakdown rows (the sweep has no records yet)\n"
-    shown = breakdown[list(BREAKDOWN_COLUMNS)]
+    shown = breakdown.copy()
+    if "breakdown_lo" in shown.columns:  # the interval as one compact column, [lo, hi]
+        shown["breakdown_ci"] = [
+            format_bounds(lo, hi, "breakdown") or "–"
+            for lo, hi in zip(shown["breakdown_lo"], shown["breakdown_hi"], strict=True)
+        ]
+    shown = shown[[c for c in BREAKDOWN_COLUMNS if c in shown.columns]]
     return shown.to_string(index=False, float_format=lambda v: f"{v:.4g}") + "\n"

@@ -21,6 +21,7 @@ from regbench import __version__
 from regbench.errors import ConfigError
 from regbench.harness.execute import Outcome
 from regbench.harness.executors import Execution, Executor, open_executor, warm_up
+from regbench.harness.intervals import CiSpec, ci_spec, saved_ci
 from regbench.harness.plan import Job, PreparedRun, prepare
 from regbench.harness.provenance import git_commit, machine, package_versions
 from regbench.harness.render import RENDERERS
@@ -67,23 +68,31 @@ def run(
     on_record: RecordCallback | None = None,
     run_dir: Path | None = None,
     execution: Execution | None = None,
+    ci: float = 0.95,
+    ci_method: str = "bca",
     **fields: Any,
 ) -> RunResult:
     """Run a spec (or RunSpec fields given as keywords) into a fresh run folder under ``out_root`` (or
     into ``run_dir``, an empty folder made by the caller, e.g. a study).
+
+    ``ci`` is the level of the summary's bootstrap intervals (0: none) and ``ci_method`` their method
+    (bca | percentile); they are seeded with the run's seed and recorded in run.json (``ci``).
 
     ``execution`` says how the jobs run (default: one isolated worker process; see
     :mod:`regbench.harness.executors`). Everything is validated and every registrar's ``setup`` has run
     before the folder is made, so a bad flag or a failing setup leaves nothing behind.
     """
     spec = spec or RunSpec(**fields)
+    intervals = ci_spec(ci, ci_method, seed=spec.seed)
     execution = execution or Execution()
     warm_up(execution, spec.methods, spec.variants)
     prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
     with started(prepared, execution) as executor:
         run_dir = run_dir or create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
-        info = run_info(prepared, argv, executor, execution)
-        return _execute_in(run_dir, prepared, info, executor, on_start=on_start, on_record=on_record)
+        info = run_info(prepared, argv, executor, execution, intervals)
+        return _execute_in(
+            run_dir, prepared, info, executor, on_start=on_start, on_record=on_record, ci=intervals
+        )
 
 
 @contextmanager
@@ -104,11 +113,14 @@ def resume(
     on_start: StartCallback | None = None,
     on_record: RecordCallback | None = None,
     execution: Execution | None = None,
+    ci: float | None = None,
+    ci_method: str | None = None,
 ) -> RunResult:
     """Continue an interrupted run: the same spec, only the jobs missing from its store.
 
-    ``execution`` defaults to the run's own (saved in run.json); the folder is locked first, so a second
-    resume of the same folder refuses at once.
+    ``execution`` defaults to the run's own (saved in run.json), and so do the summary's intervals
+    (``ci``, ``ci_method``); the folder is locked first, so a second resume of the same folder refuses
+    at once.
     """
     run_dir = Path(run_dir)
     info = read_run_json(run_dir)
@@ -126,20 +138,34 @@ def resume(
         warm_up(execution, spec.methods, spec.variants)
         prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
         check_resumable(run_dir, prepared, info, cells=True)
+        intervals = saved_ci(info, ci, ci_method)
         with started(prepared, execution) as executor:
             info.setdefault("resumes", []).append({"argv": list(argv or sys.argv), "at": utc_now()})
             info["execution"] = execution.to_dict()
+            info["ci"] = intervals.to_dict() if intervals else None
             return _execute_in(
-                run_dir, prepared, info, executor, on_start=on_start, on_record=on_record, lock=lock
+                run_dir,
+                prepared,
+                info,
+                executor,
+                on_start=on_start,
+                on_record=on_record,
+                lock=lock,
+                ci=intervals,
             )
     finally:
         lock.release()
 
 
 def run_info(
-    prepared: PreparedRun, argv: Sequence[str] | None, executor: Executor, execution: Execution
+    prepared: PreparedRun,
+    argv: Sequence[str] | None,
+    executor: Executor,
+    execution: Execution,
+    ci: CiSpec | None = None,
 ) -> dict[str, Any]:
-    """run.json of a new run (its executor started: the cores its workers pinned are known)."""
+    """run.json of a new run (its executor started: the cores its workers pinned are known); ``ci``: how
+    its summary's intervals are computed (None: none)."""
     spec = prepared.spec
     return {
         "schema_version": SCHEMA_VERSION,
@@ -152,6 +178,7 @@ def run_info(
         "success": prepared.criterion.describe(),
         "success_spec": prepared.criterion.name,
         "seed": spec.seed,
+        "ci": ci.to_dict() if ci else None,
         "repeats": spec.repeats,
         "n_jobs": len(prepared.jobs),
         "threads": prepared.threads,
@@ -181,9 +208,10 @@ def _execute_in(
     on_start: StartCallback | None,
     on_record: RecordCallback | None,
     lock: RunLock | None = None,
+    ci: CiSpec | None = None,
 ) -> RunResult:
     def exports(session: RunSession) -> None:
-        _finish(run_dir, session.store, prepared.criterion)
+        _finish(run_dir, session.store, prepared.criterion, ci)
 
     session = RunSession(run_dir, info, resume_command=resume_command(run_dir), exports=exports, lock=lock)
     with session:
@@ -193,18 +221,18 @@ def _execute_in(
         if on_start:
             on_start(prepared, sum(job.key not in done for job in prepared.jobs))
         outcome = executor.run(prepared, store, on_record=on_record, stop=session.stop)
-        return RunResult(run_dir, outcome, *_finish(run_dir, store, prepared.criterion))
+        return RunResult(run_dir, outcome, *_finish(run_dir, store, prepared.criterion, ci))
 
 
 def _finish(
-    run_dir: Path, store: RecordStore, criterion: SuccessCriterion
+    run_dir: Path, store: RecordStore, criterion: SuccessCriterion, ci: CiSpec | None
 ) -> tuple[pd.DataFrame, SuccessCriterion]:
     """Export records.csv and summary.{csv,md,tex} from the store (read once for both)."""
     records, metrics = store.records_frame(decode=False), store.metrics_frame()
     if records.empty:
         return pd.DataFrame(), criterion
     wide = wide_table(records, metrics)
-    summary = summarize(wide, criterion, strict=False)
+    summary = summarize(wide, criterion, strict=False, ci=ci)
     _write_records_csv(run_dir / "records.csv", records, wide)
     for fmt, render in RENDERERS.items():
         (run_dir / f"summary.{fmt}").write_text(render(summary))
@@ -247,12 +275,19 @@ def _matrix_text(column: pd.Series) -> pd.Series:
 
 
 def report(
-    run_dirs: Sequence[Path | str], *, success: str | None = None, fmt: str = "md"
+    run_dirs: Sequence[Path | str],
+    *,
+    success: str | None = None,
+    fmt: str = "md",
+    ci: float | None = None,
+    ci_method: str | None = None,
 ) -> tuple[str, pd.DataFrame]:
     """Re-render the summary of one or more runs from their stores, never re-running anything.
 
     ``success`` re-derives success under another preset or rule string; by default each run's own
     criterion is used (runs compared side by side must agree on it, else pass ``success``).
+    ``ci`` / ``ci_method``: the intervals' level (0: none) and method; by default the (first) run's
+    recorded ones, else 0.95 and bca; seeded with its seed, so a report repeats the run's own summary.
     Returns the rendered table and the summary DataFrame.
     """
     if fmt not in RENDERERS:
@@ -276,11 +311,12 @@ def report(
             )
         success = own.pop()
     criterion = parse_success(success)
+    intervals = saved_ci(runs[0].info, ci, ci_method)
     if len(runs) == 1:
         wide = wide_table(runs[0].records, runs[0].metrics)
-        summary = summarize(wide, criterion) if not wide.empty else pd.DataFrame()
+        summary = summarize(wide, criterion, ci=intervals) if not wide.empty else pd.DataFrame()
     else:
-        summary = summarize(combine_runs(runs), criterion, by_run=True)
+        summary = summarize(combine_runs(runs), criterion, by_run=True, ci=intervals)
     return RENDERERS[fmt](summary), summary
 
 

@@ -59,7 +59,8 @@ class CiSpec:
     def describe(self) -> str:
         """E.g. ``95% BCa bootstrap over pairs (1000 resamples, seed 0)``."""
         name = "BCa" if self.method == "bca" else self.method
-        return f"{100 * self.level:g}% {name} bootstrap over pairs ({self.resamples} resamples, seed {self.seed})"
+        runs = f"{self.resamples} resamples, seed {self.seed}"
+        return f"{100 * self.level:g}% {name} bootstrap over pairs ({runs})"
 
     def to_dict(self) -> dict[str, Any]:
         return {"level": self.level, "method": self.method, "resamples": self.resamples, "seed": self.seed}
@@ -77,16 +78,18 @@ def ci_spec(
     if level == 0:
         return None
     if not 0 < level < 1:
-        raise ConfigError(f"--ci {level:g} is not a confidence level in (0, 1)", hint="e.g. 0.95, or 0 for none")
+        raise ConfigError(
+            f"--ci {level:g} is not a confidence level in (0, 1)", hint="e.g. 0.95, or 0 for none"
+        )
     return CiSpec(level, method, int(resamples), int(seed))
 
 
 def saved_ci(info: dict[str, Any], level: float | None, method: str | None) -> CiSpec | None:
     """The CiSpec for a run folder's summary: the flags where given, else what its run.json recorded
     (``ci``: its settings, or null for none), else the defaults; seeded with the run's seed."""
-    saved = info.get("ci", {}) if "ci" in info else {}
     if level is None and "ci" in info and info["ci"] is None:
         return None
+    saved = info.get("ci") or {}
     return ci_spec(
         saved.get("level") if level is None else level,
         method or saved.get("method"),
@@ -401,7 +404,9 @@ class _MedianColumn:
         if m:
             by_cluster = np.argsort(self.sorted_clusters, kind="stable")
             slot = np.arange(m) - (np.cumsum(per_cluster) - per_cluster)[self.sorted_clusters[by_cluster]]
-            removed[self.sorted_clusters[by_cluster], slot] = by_cluster - self.begins[self.sorted_groups[by_cluster]]
+            removed[self.sorted_clusters[by_cluster], slot] = (
+                by_cluster - self.begins[self.sorted_groups[by_cluster]]
+            )
         defined = remaining > 0
         if not defined.any():
             return out

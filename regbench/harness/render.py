@@ -1,7 +1,9 @@
-"""Render summary tables as CSV (full precision, for papers' own plotting), Markdown and LaTeX.
+r"""Render summary tables as CSV (full precision, for papers' own plotting), Markdown and LaTeX.
 
 Markdown and LaTeX mark the best value of each metric column in bold (lowest error, highest success);
-LaTeX uses booktabs rules.
+LaTeX uses booktabs rules. A column ``c`` with interval bounds ``c_lo`` / ``c_hi`` keeps them as columns
+in CSV; Markdown, LaTeX and the console fold them into ``c``'s cell, ``83.3% [70.8, 91.7]`` (LaTeX sets
+the bounds in ``\scriptsize``), and name the interval method under the table.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from regbench.harness.summaries import column_direction
@@ -34,6 +37,35 @@ def format_value(value: Any, column: str) -> str:
     return str(value)
 
 
+def interval_columns(summary: pd.DataFrame) -> list[str]:
+    """The columns ``c`` that have both ``c_lo`` and ``c_hi``."""
+    names = set(summary.columns)
+    return [c for c in summary.columns if f"{c}_lo" in names and f"{c}_hi" in names]
+
+
+def shown_columns(summary: pd.DataFrame) -> list[str]:
+    """The columns of a folded table: all but the bounds of :func:`interval_columns`."""
+    bounds = {f"{c}_{end}" for c in interval_columns(summary) for end in ("lo", "hi")}
+    return [c for c in summary.columns if c not in bounds]
+
+
+def format_bounds(lo: Any, hi: Any, column: str, digits: int = 3) -> str:
+    """An interval as compact text, ``[70.8, 91.7]`` (fractions in percent, without the sign) or
+    ``[0.0318, 1200]`` (``digits`` significant digits, no exponent); empty when a bound is missing."""
+    if any(v is None or (isinstance(v, float) and math.isnan(v)) for v in (lo, hi)):
+        return ""
+    if column == "success" or column.startswith("acc_"):
+        return f"[{100 * lo:.1f}, {100 * hi:.1f}]"
+    return f"[{_short(lo, digits)}, {_short(hi, digits)}]"
+
+
+def _short(value: float, digits: int) -> str:
+    """``digits`` significant digits, positional (``1000``, ``0.000324``), exponent only far from 1."""
+    if not math.isfinite(value) or value == 0 or 1e-5 <= abs(value) < 1e7:
+        return np.format_float_positional(value, precision=digits, fractional=False, trim="-")
+    return f"{value:.{digits}g}"
+
+
 def _best_rows(summary: pd.DataFrame) -> dict[str, set[int]]:
     """Column → row positions holding its best value (only when there is more than one row)."""
     best: dict[str, set[int]] = {}
@@ -54,26 +86,53 @@ def _best_rows(summary: pd.DataFrame) -> dict[str, set[int]]:
 
 
 def _cells(summary: pd.DataFrame) -> list[list[str]]:
+    """Each row's values of :func:`shown_columns` as text (bounds apart: :func:`_bounds`)."""
+    cols = shown_columns(summary)
     return [
-        [format_value(v, c) for c, v in zip(summary.columns, row, strict=True)]
-        for row in summary.itertuples(index=False)
+        [format_value(v, c) for c, v in zip(cols, row, strict=True)]
+        for row in summary[cols].itertuples(index=False)
     ]
 
 
+def _bounds(summary: pd.DataFrame) -> list[list[str]]:
+    """Each row's interval text per column of :func:`shown_columns` (empty where it has none)."""
+    folded = set(interval_columns(summary))
+    return [
+        [
+            format_bounds(row[f"{c}_lo"], row[f"{c}_hi"], c) if c in folded else ""
+            for c in shown_columns(summary)
+        ]
+        for _, row in summary.iterrows()
+    ]
+
+
+def interval_note(summary: pd.DataFrame) -> str | None:
+    """``Intervals: 95% BCa bootstrap over pairs (…).`` when the table has intervals."""
+    described = summary.attrs.get("ci")
+    if not described or not interval_columns(summary):
+        return None
+    return f"Intervals: {described}, as [lo, hi] after each value."
+
+
 def to_markdown(summary: pd.DataFrame) -> str:
-    """A GitHub-flavoured Markdown table; best values in **bold**; the success criterion as a caption."""
-    cols = list(summary.columns)
+    """A GitHub-flavoured Markdown table; best values in **bold**, each followed by its interval where
+    it has one; the success criterion and the interval method as a caption."""
+    cols = shown_columns(summary)
     best = _best_rows(summary)
     lines = [
         "| " + " | ".join(cols) + " |",
         "| " + " | ".join("---:" if c not in _KEY_COLUMNS[:5] else "---" for c in cols) + " |",
     ]
-    for i, cells in enumerate(_cells(summary)):
+    for i, (cells, bounds) in enumerate(zip(_cells(summary), _bounds(summary), strict=True)):
         shown = [f"**{v}**" if i in best.get(c, ()) else v for c, v in zip(cols, cells, strict=True)]
+        shown = [f"{v} {b}" if b else v for v, b in zip(shown, bounds, strict=True)]
         lines.append("| " + " | ".join(shown) + " |")
     caption = summary.attrs.get("success")
     if caption:
         lines += ["", f"Success: {caption}."]
+    note = interval_note(summary)
+    if note:
+        lines += ["", note]
     return "\n".join(lines) + "\n"
 
 
@@ -97,8 +156,9 @@ def tex_escape(text: str) -> str:
 
 
 def to_latex(summary: pd.DataFrame) -> str:
-    """A booktabs ``tabular`` (best values in \\textbf); needs ``\\usepackage{booktabs}``."""
-    cols = list(summary.columns)
+    """A booktabs ``tabular`` (best values in \\textbf, intervals in \\scriptsize after them); needs
+    ``\\usepackage{booktabs}``."""
+    cols = shown_columns(summary)
     best = _best_rows(summary)
     align = "".join("l" if c in _KEY_COLUMNS[:5] else "r" for c in cols)
     lines = [
@@ -107,15 +167,23 @@ def to_latex(summary: pd.DataFrame) -> str:
         " & ".join(tex_escape(c) for c in cols) + r" \\",
         "\\midrule",
     ]
-    for i, cells in enumerate(_cells(summary)):
+    for i, (cells, bounds) in enumerate(zip(_cells(summary), _bounds(summary), strict=True)):
         shown = [tex_escape(v.replace("–", "--")) for v in cells]
         shown = [f"\\textbf{{{v}}}" if i in best.get(c, ()) else v for c, v in zip(cols, shown, strict=True)]
+        shown = [_tex_with_bounds(v, b) for v, b in zip(shown, bounds, strict=True)]
         lines.append(" & ".join(shown) + r" \\")
     lines += ["\\bottomrule", "\\end{tabular}"]
+    note = interval_note(summary)
+    if note:
+        lines.insert(0, f"% {note}")
     caption = summary.attrs.get("success")
     if caption:
         lines.insert(0, f"% success: {caption}")
     return "\n".join(lines) + "\n"
+
+
+def _tex_with_bounds(value: str, bounds: str) -> str:
+    return f"{value} {{\\scriptsize {tex_escape(bounds)}}}" if bounds else value
 
 
 RENDERERS = {"csv": to_csv, "md": to_markdown, "tex": to_latex}

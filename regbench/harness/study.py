@@ -155,7 +155,14 @@ def load_study(path: Path, *, quick: bool = False) -> Study:
 _SWEEP_KEYS = {"axes", "vary", "point_counts", "max_jobs", "bisections"}
 #: The columns of a sweep's breakdown.csv (regbench.harness.sweep.breakdown_rows), numeric ones apart.
 _BREAKDOWN_COLUMNS = {"registrar", "axis", "sign", "unit", "finished", "monotone", "first_failure_per_pair"}
-_BREAKDOWN_VALUES = {"breakdown", "n_magnitudes", "first_failure_median", "first_failure_iqr"}
+_BREAKDOWN_VALUES = {
+    "breakdown",
+    "breakdown_lo",
+    "breakdown_hi",
+    "n_magnitudes",
+    "first_failure_median",
+    "first_failure_iqr",
+}
 #: Numeric record columns a run table may aggregate besides the metrics.
 _RECORD_VALUES = {
     "time_setup_s",

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
+from regbench.harness.intervals import CiSpec, Kind, group_intervals
 from regbench.harness.runfolder import read_run_json
 from regbench.harness.store import RecordStore
 from regbench.metrics import METRICS, metric_key
@@ -64,6 +65,7 @@ SUMMARY_INPUTS = (
     "job_key",
     "registrar_label",
     "dataset",
+    "pair_id",
     "cell",
     "preprocess",
     "status",
@@ -158,6 +160,7 @@ def summarize(
     by_run: bool = False,
     strict: bool = True,
     keys: list[str] | None = None,
+    ci: CiSpec | None = None,
 ) -> pd.DataFrame:
     """The summary table: one row per registrar label × dataset (× cell, × run), or per ``keys``.
 
@@ -168,6 +171,10 @@ def summarize(
     registration time in seconds. The cell column is kept only when cells differ. ``keys`` replaces
     the grouping columns (``registrar`` names the label; others are columns of ``wide``, e.g. meta keys).
     A criterion on a metric the records do not hold raises ConfigError (``strict``) or warns.
+
+    With ``ci``, each success / accuracy fraction and each mean and median column ``c`` is followed by
+    ``c_lo`` and ``c_hi``: its bootstrap interval over the group's pairs (``dataset`` × ``pair_id``;
+    :mod:`regbench.harness.intervals`), NaN for a group of fewer than 2 pairs.
     """
     df = wide.copy()
     missing = [r.key for r in criterion.rules if r.key not in df.columns]
@@ -198,8 +205,12 @@ def summarize(
     numbers.update({c.metric: _floats(df, c.metric) for c in criterion.columns if c.metric})
     grouped = df.groupby(keys, sort=False, dropna=False)
     rows = []
+    group_keys: list[tuple[Any, ...]] = []
+    group_of = np.empty(len(df), dtype=np.intp)  # each record's row in the summary
     for group, where in sorted(grouped.indices.items(), key=lambda item: item[1][0]):  # first-seen order
         group = group if isinstance(group, tuple) else (group,)
+        group_of[where] = len(group_keys)
+        group_keys.append(group)
         ok = where[ok_rows[where]]
         row: dict[str, Any] = dict(zip(keys, group, strict=True))
         row["n"] = len(where)
@@ -220,10 +231,64 @@ def summarize(
         row["time_s_median"] = _stat(numbers["time_register_s"][ok], "median")
         rows.append(row)
     out = pd.DataFrame(rows)
+    if ci is not None and len(out):
+        ci_columns = _interval_columns(criterion, metric_cols, fractions, numbers, ok_rows)
+        out = _with_intervals(out, df, ci_columns, group_of, group_keys, ci)
     if "preprocess" in out.columns:
         out["preprocess"] = out["preprocess"].replace("", "none")
     out.attrs["success"] = criterion.describe()
     out.attrs["criterion_columns"] = [c.name for c in criterion.columns]
+    return out
+
+
+def _interval_columns(
+    criterion: SuccessCriterion,
+    metric_cols: list[str],
+    fractions: dict[str, np.ndarray],
+    numbers: dict[str, np.ndarray],
+    ok_rows: np.ndarray,
+) -> dict[str, tuple[np.ndarray, Kind]]:
+    """Summary column → (record values (N,), NaN where a record does not count; its statistic): the
+    fractions, and every mean and median, counted over the records the summary counts them over."""
+    def ok_only(values: np.ndarray) -> np.ndarray:
+        return np.where(ok_rows, values, np.nan)
+
+    out: dict[str, tuple[np.ndarray, Kind]] = {"success": (fractions["success"], "mean")}
+    for side in ("n_source", "n_target"):
+        out[f"{side}_median"] = (numbers[side], "median")
+    for column in criterion.columns:
+        if column.rule is not None:
+            out[column.name] = (fractions[column.name], "mean")
+        elif column.metric is not None and column.stat in ("mean", "median"):
+            out[column.name] = (ok_only(numbers[column.metric]), column.stat)  # type: ignore[assignment]
+    for col in metric_cols:
+        for stat in ("mean", "median"):
+            out.setdefault(f"{col}_{stat}", (ok_only(numbers[col]), stat))  # type: ignore[arg-type]
+    out["time_s_median"] = (ok_only(numbers["time_register_s"]), "median")
+    return out
+
+
+def _with_intervals(
+    summary: pd.DataFrame,
+    df: pd.DataFrame,
+    columns: dict[str, tuple[np.ndarray, Kind]],
+    group_of: np.ndarray,
+    group_keys: list[tuple[Any, ...]],
+    ci: CiSpec,
+) -> pd.DataFrame:
+    """``summary`` with ``c_lo``, ``c_hi`` after each column ``c`` of ``columns`` (pairs resampled)."""
+    if "pair_id" not in df.columns:
+        raise ConfigError("intervals need each record's pair_id, which these records do not hold")
+    dataset = df["dataset"].astype(str) if "dataset" in df.columns else ""
+    pairs = (dataset + "\x1f" + df["pair_id"].astype(str)).to_numpy()
+    names = [c for c in columns if c in summary.columns]
+    bounds = group_intervals([columns[c] for c in names], group_of, pairs, group_keys, ci)
+    extra = {}
+    for j, name in enumerate(names):
+        extra[f"{name}_lo"], extra[f"{name}_hi"] = bounds.lo[j], bounds.hi[j]
+    order = [x for c in summary.columns for x in (c, *([f"{c}_lo", f"{c}_hi"] if c in names else []))]
+    out = pd.concat([summary, pd.DataFrame(extra, index=summary.index)], axis=1)[order]
+    out.attrs["ci"] = ci.describe()
     return out
 
 
@@ -261,6 +326,8 @@ def _stat(values: np.ndarray, stat: str) -> float:
 
 def column_direction(column: str) -> str | None:
     """``lower`` / ``higher`` is better for a summary column, or None for counts and keys."""
+    if column.endswith(("_lo", "_hi")):
+        return None  # an interval bound, not a value to rank
     if column == "success" or column.startswith("acc_"):
         return "higher"
     if column.startswith("time_s"):

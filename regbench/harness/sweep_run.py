@@ -21,6 +21,7 @@ import pandas as pd
 from regbench.errors import ConfigError
 from regbench.harness.api import run_info, started, write_records_csv
 from regbench.harness.executors import Execution, Executor, warm_up
+from regbench.harness.intervals import CiSpec, ci_spec, saved_ci
 from regbench.harness.plan import Job, PreparedRun, job_key, prepare
 from regbench.harness.render import RENDERERS
 from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now
@@ -140,11 +141,15 @@ def run_sweep(
     on_record: Callable[..., None] | None = None,
     run_dir: Path | None = None,
     execution: Execution | None = None,
+    ci: float = 0.95,
+    ci_method: str = "bca",
 ) -> SweepResult:
     """Run a new sweep into a fresh folder under ``out_root`` (or into ``run_dir``, an empty folder made
     by the caller); everything is validated (and the workers started) before the run folder is made.
-    One pool of workers (``execution``) runs every round."""
+    One pool of workers (``execution``) runs every round. ``ci`` (0: none) and ``ci_method``: the
+    intervals of the breakdown values and the summary, seeded with the run's seed."""
     spec = replace(spec, perturb=[""])
+    intervals = ci_spec(ci, ci_method, seed=spec.seed)
     execution = execution or Execution()
     warm_up(execution, spec.methods, spec.variants)
     sweep.curves()  # validates axes / vary
@@ -155,9 +160,9 @@ def run_sweep(
         sweep.grid(curve)
     with started(prepared, execution) as executor:
         run_dir = run_dir or create_run_dir(Path(out_root), spec.label or f"sweep-{prepared.dataset.name}")
-        info = run_info(prepared, argv, executor, execution)
+        info = run_info(prepared, argv, executor, execution, intervals)
         info["sweep"] = asdict(sweep)
-        return _loop(run_dir, prepared, sweep, info, executor, on_round, on_record)
+        return _loop(run_dir, prepared, sweep, info, executor, on_round, on_record, ci=intervals)
 
 
 def resume_sweep(
@@ -169,12 +174,14 @@ def resume_sweep(
     on_round: RoundCallback | None = None,
     on_record: Callable[..., None] | None = None,
     execution: Execution | None = None,
+    ci: float | None = None,
+    ci_method: str | None = None,
 ) -> SweepResult:
     """Continue a sweep from its store: first the rest of any partly recorded cell, then new rounds.
 
     ``success`` re-plans under another criterion (adding jobs); ``max_jobs`` replaces the saved cap (e.g.
-    raises it to continue a ``capped`` sweep); ``execution`` defaults to the sweep's own. The folder is
-    locked before it is read.
+    raises it to continue a ``capped`` sweep); ``execution`` and the intervals (``ci``, ``ci_method``)
+    default to the sweep's own. The folder is locked before it is read.
     """
     run_dir = Path(run_dir)
     info = read_run_json(run_dir)
@@ -193,12 +200,16 @@ def resume_sweep(
             replace(spec, perturb=[""]), concurrency=execution.concurrency, in_process=execution.in_process
         )
         check_resumable(run_dir, prepared, info, cells=False)
+        intervals = saved_ci(info, ci, ci_method)
         with started(prepared, execution) as executor:
             info["spec"] = spec.to_dict()
+            info["ci"] = intervals.to_dict() if intervals else None
             info["success"], info["success_spec"] = prepared.criterion.describe(), prepared.criterion.name
             info["execution"] = execution.to_dict()
             info.setdefault("resumes", []).append({"argv": list(argv or []), "at": utc_now()})
-            return _loop(run_dir, prepared, sweep, info, executor, on_round, on_record, lock=lock)
+            return _loop(
+                run_dir, prepared, sweep, info, executor, on_round, on_record, lock=lock, ci=intervals
+            )
     finally:
         lock.release()
 
@@ -217,12 +228,13 @@ def _loop(
     on_record: Callable[..., None] | None,
     *,
     lock: RunLock | None = None,
+    ci: CiSpec | None = None,
 ) -> SweepResult:
     cells: dict[str, PerturbationSpec] = {}
     left_out = 0
 
     def exports(session: RunSession) -> None:
-        _outputs(run_dir, session.store, prepared, sweep, left_out)
+        _outputs(run_dir, session.store, prepared, sweep, left_out, ci)
 
     def on_close(session: RunSession) -> None:
         records = session.store.records_frame()
@@ -273,11 +285,16 @@ def _loop(
                 left_out,
             )
         session.status = "complete" if not left_out else "capped"
-        return _outputs(run_dir, store, prepared, sweep, left_out)
+        return _outputs(run_dir, store, prepared, sweep, left_out, ci)
 
 
 def _outputs(
-    run_dir: Path, store: RecordStore, prepared: PreparedRun, sweep: SweepSpec, left_out: int
+    run_dir: Path,
+    store: RecordStore,
+    prepared: PreparedRun,
+    sweep: SweepSpec,
+    left_out: int,
+    ci: CiSpec | None,
 ) -> SweepResult:
     """breakdown.csv, curves.csv, the ordinary summaries and the plots."""
     from regbench.harness.plots import plot_point_counts, plot_success_curves
@@ -285,11 +302,11 @@ def _outputs(
     wide = wide_table(store.records_frame(), store.metrics_frame())
     table = success_table(wide, prepared.criterion)
     breakdown, curves = breakdown_rows(
-        table, list(prepared.registrars), sweep.curves(), sweep.grid, sweep.adaptive, sweep.bisections
+        table, list(prepared.registrars), sweep.curves(), sweep.grid, sweep.adaptive, sweep.bisections, ci
     )
     breakdown.to_csv(run_dir / "breakdown.csv", index=False, float_format="%.10g")
     curves.to_csv(run_dir / "curves.csv", index=False, float_format="%.10g")
-    summary = summarize(wide, prepared.criterion, strict=False)
+    summary = summarize(wide, prepared.criterion, strict=False, ci=ci)
     for fmt, render in RENDERERS.items():
         (run_dir / f"summary.{fmt}").write_text(render(summary))
     write_records_csv(run_dir / "records.csv", store)
@@ -308,14 +325,20 @@ def is_sweep_folder(run_dir: Path | str) -> bool:
 
 
 def rescore_sweep(
-    run_dir: Path | str, *, success: str | None = None, out: Path | str | None = None
+    run_dir: Path | str,
+    *,
+    success: str | None = None,
+    out: Path | str | None = None,
+    ci: float | None = None,
+    ci_method: str | None = None,
 ) -> SweepResult:
     """Breakdown values and curves of a sweep folder under ``success`` (default: its own criterion), from
     its store alone: nothing runs and the folder is not changed.
 
     Under another criterion a curve's 50% crossing may lie between magnitudes that were never run; such a
     curve is reported unfinished (blank breakdown) — ``regbench sweep --resume RUN_DIR --success …`` runs
-    what it needs. With ``out``, writes breakdown.csv, curves.csv and plots/ there.
+    what it needs. With ``out``, writes breakdown.csv, curves.csv and plots/ there. The breakdown
+    intervals follow ``ci`` / ``ci_method``, by default the sweep's own.
     """
     from regbench.harness.plots import plot_point_counts, plot_success_curves
     from regbench.harness.summaries import load_run
@@ -329,8 +352,9 @@ def rescore_sweep(
     wide = wide_table(run.records, run.metrics)
     labels = list(run.info.get("registrars") or dict.fromkeys(run.records["registrar_label"]))
     table = success_table(wide, criterion) if not wide.empty else wide
+    intervals = saved_ci(run.info, ci, ci_method)
     breakdown, curves = breakdown_rows(
-        table, labels, sweep.curves(), sweep.grid, sweep.adaptive, sweep.bisections
+        table, labels, sweep.curves(), sweep.grid, sweep.adaptive, sweep.bisections, intervals
     )
     if out is not None:
         out = Path(out)
