@@ -258,10 +258,14 @@ def column_quantiles(boot: np.ndarray, levels: np.ndarray) -> np.ndarray:
 
 def bias(boot: np.ndarray, estimate: np.ndarray) -> np.ndarray:
     """BCa's bias z₀ (D,) of each column of ``boot`` (R, D): Φ⁻¹ of the share of its (non-NaN) resamples
-    below the estimate, ties counted half; NaN where every resample lies on one side."""
+    below the estimate, ties counted half; NaN where every resample lies on one side.
+
+    A tie is equality to 12 significant digits: a resample that holds other records with the same mean
+    (common with rounded values) equals the estimate, whatever order its sums were added in."""
     valid = (~np.isnan(boot)).sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        share = (np.sum(boot < estimate, axis=0) + 0.5 * np.sum(boot == estimate, axis=0)) / valid
+        tie = np.abs(boot - estimate) <= 1e-12 * np.abs(estimate)
+        share = (np.sum((boot < estimate) & ~tie, axis=0) + 0.5 * np.sum(tie, axis=0)) / valid
         return np.where((share > 0) & (share < 1), ndtri(share.clip(1e-300, 1 - 1e-16)), np.nan)
 
 

@@ -36,8 +36,8 @@ Kind = Literal["mean", "median"]
 #: seeds, far less than the interval's width.
 DEFAULT_RESAMPLES = 1000
 DEFAULT_METHOD = "bca"
-#: (resamples × clusters) or (resamples × records) cells evaluated at a time, bounding memory (~16 MB).
-_CELLS = 2_000_000
+#: (resamples × clusters) or (resamples × records) cells evaluated at a time, bounding memory (~100 MB).
+_CELLS = 4_000_000
 #: Groups evaluated together: at most this many clusters (and groups) per batch.
 _BATCH_CLUSTERS = 20_000
 _BATCH_GROUPS = 256
@@ -253,13 +253,20 @@ class _Batch:
         g, d, c = len(self.sizes), len(self.columns), self.n_clusters
         rngs = [np.random.default_rng(s) for s in seeds]
         step = max(1, _CELLS // max(c, len(self.values), 1))
+        # Each group's own stream, as a bootstrap of it alone draws; a small group's resamples are
+        # drawn at once (the stream is the same drawn in blocks or whole), a large one's per block.
+        small = [
+            bs.resample_weights(int(k), ci.resamples, rng).T if k * ci.resamples <= _CELLS // 8 else None
+            for k, rng in zip(self.sizes, rngs, strict=True)
+        ]
         boot = np.empty((ci.resamples, d, g))
         for start in range(0, ci.resamples, step):
             r = min(step, ci.resamples - start)
             weights = np.empty((c, r))
-            for i, rng in enumerate(rngs):  # each group's own stream, as a bootstrap of it alone draws
-                at = self.starts[i]
-                weights[at : at + self.sizes[i]] = bs.resample_weights(int(self.sizes[i]), r, rng).T
+            for i, (rng, drawn) in enumerate(zip(rngs, small, strict=True)):
+                at, k = self.starts[i], int(self.sizes[i])
+                block = drawn[:, start : start + r] if drawn is not None else None
+                weights[at : at + k] = block if block is not None else bs.resample_weights(k, r, rng).T
             boot[start : start + r] = self.evaluate(weights)
         estimate = self.evaluate(np.ones((c, 1)))[0].ravel()  # (D·G,)
         flat = boot.reshape(ci.resamples, d * g)
@@ -361,17 +368,22 @@ class _MedianColumn:
         if len(filled):
             outside[filled] = False
             w = len(self.window)
-            running = np.zeros((w + 1, r), dtype=np.int64 if w * r > 2**31 else np.int32)
+            wide = np.int64 if (w + 1) * r > 2**31 // max(int(total.max(initial=0)), 1) else np.int32
+            running = np.zeros((w + 1, r), dtype=wide)
             np.cumsum(counts[self.window_clusters], axis=0, out=running[1:])
             start = running[self.window_begins]  # (G, r): the running sum where each window starts
+            # Each resample's running sums as one row, the rows made one non-decreasing sequence by
+            # starting each above the end of the one before: one binary search finds every crossing.
+            span = int(running[-1].max()) + 1
+            offset = np.arange(r, dtype=np.int64) * span
+            flat = (running.T + offset[:, None].astype(wide)).ravel()
+            base = np.arange(r)[:, None] * (w + 1)
             middle = []
             for pos in ((total - 1) // 2, total // 2):
                 # Position pos holds the first record whose sum (before + running − start) exceeds pos.
-                target = start + pos - before  # (G, r), in running-sum terms
-                wanted = target[self.sorted_groups[self.window]] if len(filled) > 1 else target[filled]
-                ahead = np.add.reduceat(
-                    running[1:] <= wanted, self.window_begins[filled], axis=0, dtype=np.int64
-                )
+                target = (start + pos - before).T + offset[:, None]  # (r, G), in running-sum terms
+                found = np.searchsorted(flat, target.ravel(), side="right").reshape(r, g) - base
+                ahead = (found - 1 - self.window_begins).T[filled]  # window records before it
                 outside[filled] |= (pos[filled] < before[filled]) | (ahead >= self.length[filled, None])
                 at = self.begins[filled, None] + self.first[filled, None] + ahead
                 middle.append(self.sorted_values[at.clip(0, len(self.sorted_values) - 1)])

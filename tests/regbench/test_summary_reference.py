@@ -212,6 +212,11 @@ def test_report_summary_equals_the_per_record_reference(tmp_path: Path, seed: in
     assert statuses == {"ok", "failed", "timeout", "skipped"}  # the draw covers every status
     for spec in CRITERIA:
         _, got = api.report([run], success=spec, fmt="csv")
+        # The interval bounds (on by default; tests/regbench/test_intervals.py checks them) sit beside
+        # the values they bound; the values themselves are what the reference computes.
+        bounds = [c for c in got.columns if c.endswith(("_lo", "_hi"))]
+        assert "success_lo" in bounds and "rre_deg_median_hi" in bounds
+        got = got.drop(columns=bounds)
         expected = reference_summary(rows, spec)
         assert list(got.columns) == list(expected.columns), spec
         assert len(got) == len(expected) == 4 * 3  # (label, pipeline) × cell
