@@ -9,7 +9,8 @@
 2. **write**: the run's records copied one by one through ``RecordStore.add`` (one transaction per
    record, as a run writes them) into a fresh store: the store's own write rate, records/s.
 3. **report**: ``regbench report RUN`` as a process (start-up and imports included), the median of 3;
-   and ``api.report`` inside this process (no start-up).
+   and ``api.report`` inside this process (no start-up), with its default intervals (``--ci 0.95``) and
+   without (``--ci 0``): the difference is what the intervals cost.
 4. ``--synth M``: a store of M records *synthesised* from the run's records through ``RecordStore.add``
    (each real record copied under new pair ids and 4 registrar labels; running M jobs would take hours),
    then steps 2–3 on it.
@@ -120,10 +121,12 @@ def write_store(
     return n, seconds
 
 
-def time_report(run_dir: Path, repeats: int = 3) -> tuple[tuple[float, float], tuple[float, float]]:
-    """Median (wall, CPU) of ``regbench report RUN`` as a process, and (wall, CPU) of ``api.report``
-    in this process."""
-    exe = [REGBENCH, "report", str(run_dir)]
+def time_report(
+    run_dir: Path, repeats: int = 3, ci: float | None = None
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Median (wall, CPU) of ``regbench report RUN [--ci CI]`` as a process, and (wall, CPU) of
+    ``api.report`` in this process."""
+    exe = [REGBENCH, "report", str(run_dir), *([] if ci is None else ["--ci", str(ci)])]
     walls, cpus = [], []
     for _ in range(repeats):
         clock = Clock()
@@ -132,7 +135,7 @@ def time_report(run_dir: Path, repeats: int = 3) -> tuple[tuple[float, float], t
         walls.append(wall)
         cpus.append(cpu)
     clock = Clock()
-    api.report([run_dir])
+    api.report([run_dir], ci=ci)
     return (statistics.median(walls), statistics.median(cpus)), clock.read()
 
 
@@ -145,11 +148,13 @@ def measure(run_dir: Path, label: str) -> None:
     with RecordStore(run_dir / "records.sqlite") as store:
         n = len(store)
     size = (run_dir / "records.sqlite").stat().st_size / 2**20
-    (cli, cli_cpu), (inproc, inproc_cpu) = time_report(run_dir)
-    print(
-        f"{label}: {n} records, store {size:.0f} MiB; `regbench report` {cli:.2f} s wall "
-        f"({cli_cpu:.2f} s CPU), api.report {inproc:.2f} s wall ({inproc_cpu:.2f} s CPU)"
-    )
+    for ci in (None, 0.0):
+        (cli, cli_cpu), (inproc, inproc_cpu) = time_report(run_dir, ci=ci)
+        flag = " --ci 0" if ci == 0 else ""
+        print(
+            f"{label}: {n} records, store {size:.0f} MiB; `regbench report{flag}` {cli:.2f} s wall "
+            f"({cli_cpu:.2f} s CPU), api.report {inproc:.2f} s wall ({inproc_cpu:.2f} s CPU)"
+        )
 
 
 def main() -> None:

@@ -84,6 +84,30 @@ def test_run_folder_holds_every_file_and_report_rerenders(cli: RunCli, tmp_path:
         assert again.returncode == 0, again.stderr
         assert again.stdout == (run_dir / f"summary.{fmt}").read_text(), fmt
 
+    # Intervals: on by default (seeded with the run's seed, recorded), off with --ci 0.
+    assert info["ci"] == {"level": 0.95, "method": "bca", "resamples": 1000, "seed": info["seed"]}
+    own = summary_rows(run_dir)
+    assert {"success_lo", "success_hi", "rre_deg_median_lo", "rre_deg_median_hi"} <= set(own.columns)
+    assert (own["success_lo"] <= own["success"]).all() and (own["success"] <= own["success_hi"]).all()
+    bare = cli("report", str(run_dir), "--format", "csv", "--ci", "0")
+    assert bare.returncode == 0, bare.stderr
+    bare_table = pd.read_csv(__import__("io").StringIO(bare.stdout))
+    assert not [c for c in bare_table.columns if c.endswith(("_lo", "_hi"))]
+    assert list(bare_table.columns) == [
+        c for c in own.reset_index().columns if not c.endswith(("_lo", "_hi"))
+    ]
+    narrow = cli("report", str(run_dir), "--format", "csv", "--ci", "0.5", "--ci-method", "percentile")
+    assert narrow.returncode == 0, narrow.stderr
+    half = pd.read_csv(__import__("io").StringIO(narrow.stdout)).set_index("registrar")
+    assert (
+        half["rre_deg_median_hi"] - half["rre_deg_median_lo"]
+        < own["rre_deg_median_hi"] - own["rre_deg_median_lo"]
+    ).all()
+    console = cli("report", str(run_dir))
+    assert "[lo, hi] under each value: 95% BCa bootstrap over pairs" in console.stdout
+    bad = cli("report", str(run_dir), "--ci", "95")
+    assert bad.returncode == 1 and "error: --ci 95 is not a confidence level" in bad.stderr
+
     rescored = cli("report", str(run_dir), "--success", "3dmatch", "--format", "csv")
     assert rescored.returncode == 0, rescored.stderr
     table = pd.read_csv(__import__("io").StringIO(rescored.stdout)).set_index("registrar")
@@ -223,9 +247,11 @@ def test_report_rescores_a_sweep_folder(cli: RunCli, tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr
     (sweep_dir,) = run_dirs(tmp_path / "results")
     own = pd.read_csv(sweep_dir / "breakdown.csv")
+    assert list(own.columns[3:6]) == ["breakdown", "breakdown_lo", "breakdown_hi"]
     res = cli("report", str(sweep_dir))
     assert res.returncode == 0, res.stderr
     assert "breakdown" in res.stdout and "first_failure_median" in res.stdout
+    assert "breakdown_ci" in res.stdout  # the interval as one [lo, hi] column
     assert f"{own.loc[0, 'breakdown']:.4g}" in res.stdout
     res = cli("report", str(sweep_dir), "--success", "rre_deg<0", "--out", "strict")
     assert res.returncode == 0, res.stderr
