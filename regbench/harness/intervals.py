@@ -372,17 +372,16 @@ class _MedianColumn:
             running = np.zeros((w + 1, r), dtype=wide)
             np.cumsum(counts[self.window_clusters], axis=0, out=running[1:])
             start = running[self.window_begins]  # (G, r): the running sum where each window starts
-            # Each resample's running sums as one row, the rows made one non-decreasing sequence by
-            # starting each above the end of the one before: one binary search finds every crossing.
-            span = int(running[-1].max()) + 1
-            offset = np.arange(r, dtype=np.int64) * span
-            flat = (running.T + offset[:, None].astype(wide)).ravel()
-            base = np.arange(r)[:, None] * (w + 1)
+            rows = np.ascontiguousarray(running.T)  # each resample's running sums, contiguous
             middle = []
             for pos in ((total - 1) // 2, total // 2):
-                # Position pos holds the first record whose sum (before + running − start) exceeds pos.
-                target = (start + pos - before).T + offset[:, None]  # (r, G), in running-sum terms
-                found = np.searchsorted(flat, target.ravel(), side="right").reshape(r, g) - base
+                # Position pos holds the first record whose sum (before + running − start) exceeds pos;
+                # one binary search per resample over its own row (which stays in cache) finds it for
+                # every group at once, since the row is non-decreasing across the groups.
+                target = np.ascontiguousarray((start + pos - before).T)  # (r, G), in running-sum terms
+                found = np.empty((r, g), dtype=np.intp)
+                for i in range(r):
+                    found[i] = np.searchsorted(rows[i], target[i], side="right")
                 ahead = (found - 1 - self.window_begins).T[filled]  # window records before it
                 outside[filled] |= (pos[filled] < before[filled]) | (ahead >= self.length[filled, None])
                 at = self.begins[filled, None] + self.first[filled, None] + ahead

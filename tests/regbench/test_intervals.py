@@ -190,6 +190,7 @@ def test_renderings_carry_the_bounds() -> None:
     assert "Intervals" not in plain and " [" not in plain
 
 
+@pytest.mark.slow  # ~2 s of CPU (400 rows × 1000 resamples); more wall time on a busy machine
 def test_summary_interval_covers_p_at_its_level() -> None:
     """Must-show, through summarize itself: 400 seeded repetitions, each a registrar of 40 pairs × 3
     repeats that succeeds with probability p = 0.8 by construction (hard pairs stay hard: each pair's
