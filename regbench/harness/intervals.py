@@ -231,21 +231,44 @@ class _Batch:
             _MeanColumn(values[:, j], self) if kind == "mean" else _MedianColumn(values[:, j], self)
             for j, kind in enumerate(kinds)
         ]
-        # Every linear part of every column side by side (C, 2·D): a mean's cluster sums and counts, a
-        # median's records before its window and its valid records. One product per group gives all.
-        self.parts = np.column_stack([part for c in self.columns for part in c.parts()])
+        # Every linear part of every column: a mean's cluster sums and counts, a median's records before
+        # its window and its valid records. Each is a per-group product with the weights; identical
+        # parts (many columns count the same records) are computed once, and the parts that are counts
+        # in float32 (integers below 2²⁴ add exactly in any order), the value sums in float64.
+        parts = [part for c in self.columns for part in c.parts()]
+        counted = [isinstance(c, _MedianColumn) or i == 1 for c in self.columns for i in range(2)]
+        self.tables: list[tuple[np.ndarray, np.ndarray]] = []  # (unique parts (C, U), their dtype)
+        self.where: list[tuple[int, int]] = [(0, 0)] * len(parts)  # part → (table, column)
+        for t, (kind, dtype) in enumerate(((False, np.float64), (True, np.float32))):
+            mine = [i for i, c in enumerate(counted) if c is kind]
+            if not mine:
+                self.tables.append((np.zeros((self.n_clusters, 0), dtype=dtype), np.dtype(dtype)))
+                continue
+            seen: dict[bytes, int] = {}  # a part's bytes → its column in the table
+            kept = []
+            for i in mine:
+                column = seen.setdefault(parts[i].tobytes(), len(seen))
+                if column == len(kept):
+                    kept.append(parts[i])
+                self.where[i] = (t, column)
+            self.tables.append((np.column_stack(kept).astype(dtype), np.dtype(dtype)))
 
     def evaluate(self, weights: np.ndarray) -> np.ndarray:
         """(C, r) cluster weights (one column per resample) → (r, D, G): every statistic of every group
         under each resample."""
         r, g = weights.shape[1], len(self.sizes)
-        sums = np.empty((self.parts.shape[1], g, r))
-        for i, (at, k) in enumerate(zip(self.starts, self.sizes, strict=True)):
-            sums[:, i] = self.parts[at : at + k].T @ weights[at : at + k]
+        sums = []
+        for table, dtype in self.tables:
+            w = weights.astype(dtype, copy=False)
+            found = np.empty((table.shape[1], g, r))
+            for i, (at, k) in enumerate(zip(self.starts, self.sizes, strict=True)):
+                found[:, i] = table[at : at + k].T @ w[at : at + k]
+            sums.append(found)
         counts = weights.astype(np.int32)  # integer draws: exact running sums, half the memory
         out = np.empty((r, len(self.columns), g))
         for j, column in enumerate(self.columns):
-            out[:, j] = column.evaluate(counts, sums[2 * j], sums[2 * j + 1]).T
+            (ta, ca), (tb, cb) = self.where[2 * j], self.where[2 * j + 1]
+            out[:, j] = column.evaluate(counts, sums[ta][ca], sums[tb][cb]).T
         return out
 
     def intervals(self, seeds: Sequence[int], ci: CiSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
