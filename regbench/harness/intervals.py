@@ -6,11 +6,12 @@ resampled exactly as :func:`regbench.harness.bootstrap.bootstrap_many` would res
 own K_g pairs drawn with replacement, from its own seeded stream — but all groups and all statistics are
 evaluated together, vectorised over resamples, groups and records:
 
-- a **mean** (success rates are means of 0/1 values) is a ratio of per-group sums of cluster sums,
-  taken with ``np.add.reduceat`` over the clusters, which are numbered group by group;
-- a **median** sorts each column's records once by (group, value); a resample gathers its weights in
-  that order, takes one running sum over all groups and finds every group's two middle positions by a
-  single binary search;
+- a **mean** (success rates are means of 0/1 values) is a ratio of two weighted sums over the group's
+  pairs (the pairs' value sums and counts), one matrix product per group for every column at once;
+- a **median** sorts each column's records once by (group, value); a resample's median is where the
+  running sum of its weights, in that order, crosses half the group's total, found by one binary search
+  per resample for all groups; only a window around each group's middle is summed (the weight before
+  the window is one more linear sum), and a crossing outside it is recomputed over the whole group;
 - BCa's leave-one-pair-out jackknife is closed form for both: a mean subtracts the pair's sums, and a
   median finds the order statistics that remain once the pair's few records are taken out.
 
@@ -32,8 +33,8 @@ from regbench.errors import ConfigError
 from regbench.harness import bootstrap as bs
 
 Kind = Literal["mean", "median"]
-#: Resamples per group; the percentile bounds of 1000 resamples move by ~0.2 of a standard error between
-#: seeds, far less than the interval's width.
+#: Resamples per group. Measured on 24 pairs × 3 repeats, 30 seeds: the bounds of 1000 resamples vary
+#: between seeds by 1–4% of the interval's width (success, median and mean of a skewed error).
 DEFAULT_RESAMPLES = 1000
 DEFAULT_METHOD = "bca"
 #: (resamples × clusters) or (resamples × records) cells evaluated at a time, bounding memory (~100 MB).
