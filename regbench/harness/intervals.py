@@ -174,7 +174,9 @@ def _solve(
         target[:, batch] = part
 
 
-def _cluster_codes(groups: np.ndarray, clusters: Sequence[object] | np.ndarray, n_groups: int):
+def _cluster_codes(
+    groups: np.ndarray, clusters: Sequence[object] | np.ndarray, n_groups: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Each record's cluster index within its group (numbered by first appearance, as
     :func:`regbench.harness.bootstrap.cluster_codes` numbers them) and each group's cluster count K_g."""
     pair, _ = _factorize(clusters)
@@ -238,9 +240,12 @@ class _Batch:
         # in float32 (integers below 2²⁴ add exactly in any order), the value sums in float64.
         parts = [part for c in self.columns for part in c.parts()]
         counted = [isinstance(c, _MedianColumn) or i == 1 for c in self.columns for i in range(2)]
-        self.tables: list[tuple[np.ndarray, np.ndarray]] = []  # (unique parts (C, U), their dtype)
+        self.tables: list[tuple[np.ndarray, np.dtype]] = []  # (distinct parts (C, U), their dtype)
         self.where: list[tuple[int, int]] = [(0, 0)] * len(parts)  # part → (table, column)
-        for t, (kind, dtype) in enumerate(((False, np.float64), (True, np.float32))):
+        largest = max((float(parts[i].max(initial=0)) for i, c in enumerate(counted) if c), default=0.0)
+        exact32 = largest * float(sizes.max(initial=0)) < 2**24  # every weighted count stays below 2²⁴
+        count_type = np.float32 if exact32 else np.float64
+        for t, (kind, dtype) in enumerate(((False, np.float64), (True, count_type))):
             mine = [i for i, c in enumerate(counted) if c is kind]
             if not mine:
                 self.tables.append((np.zeros((self.n_clusters, 0), dtype=dtype), np.dtype(dtype)))
