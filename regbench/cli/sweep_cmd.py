@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from regbench.cli.ci_options import Ci, CiMethod
 from regbench.cli.exec_options import (
     ExecutorName,
     InProcess,
@@ -22,7 +23,8 @@ HELP = """Sweep a perturbation until each registrar stops succeeding, and report
 
 Per axis (--axes rx,ry,rz,tx,ty,tz, both signs) or per quantity (--vary rotation|translation|noise|
 outliers|points|overlap): a coarse doubling grid with early stop, then 6 bisection steps at the 50%
-success crossing, over K pairs × S repeats per magnitude. Writes breakdown.csv, curves.csv and plots/
+success crossing, over K pairs × S repeats per magnitude; each breakdown value gets a bootstrap interval
+over the pairs (--ci, 0 for none). Writes breakdown.csv, curves.csv and plots/
 into the run folder; --resume continues (or re-plans under another --success, or goes on under a
 larger --max-jobs).
 
@@ -83,9 +85,12 @@ def sweep_command(
     scheduler: Scheduler = None,
     out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
     resume: Annotated[Path | None, typer.Option(help="Continue a sweep folder.")] = None,
+    ci: Ci = None,
+    ci_method: CiMethod = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress or chatter.")] = False,
 ) -> None:
     from regbench.cli.checks import check_out_folder, check_run_folder
+    from regbench.cli.ci_options import check_ci
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
     from regbench.cli.exec_options import build_execution, given_flags
@@ -96,6 +101,7 @@ def sweep_command(
     from regbench.harness.runspec import split_list
     from regbench.harness.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
 
+    check_ci(ci, ci_method)
     progress = Progress(quiet)
     exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process, executor, scheduler)
     execution = build_execution(*exec_flags)
@@ -142,6 +148,8 @@ def sweep_command(
             on_round=on_round,
             on_record=progress.advance,
             execution=execution if given_flags(*exec_flags) else None,
+            ci=ci,
+            ci_method=ci_method,
         )
     else:
         vary_list = _no_repeats("--vary", split_list(vary))
@@ -185,6 +193,8 @@ def sweep_command(
             on_round=on_round,
             on_record=progress.advance,
             execution=execution,
+            ci=0.95 if ci is None else ci,
+            ci_method=ci_method or "bca",
         )
     progress.stop()
     stdout.file.write(breakdown_text(result.breakdown))

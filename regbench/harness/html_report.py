@@ -80,15 +80,23 @@ class RunSection:
     renders: list[Figure] = field(default_factory=list)
 
 
-def write_html_report(run_dirs: list[Path], out: Path | str, *, success: str | None = None) -> Path:
+def write_html_report(
+    run_dirs: list[Path],
+    out: Path | str,
+    *,
+    success: str | None = None,
+    ci: float | None = None,
+    ci_method: str | None = None,
+) -> Path:
     """Write ``out/index.html`` (and ``out/img/``) for ``run_dirs`` scored under ``success`` (default:
-    the runs' own criterion, as :func:`regbench.harness.api.report`); returns the page's path.
+    the runs' own criterion, as :func:`regbench.harness.api.report`), with the summaries' intervals at
+    level ``ci`` by ``ci_method`` (default: the run's recorded ones); returns the page's path.
 
     Raises:
         ConfigError: a folder is not a run folder, the runs disagree on their criterion, bad ``success``.
     """
     out = Path(out)
-    _, summary = report(run_dirs, success=success)  # validates the folders and the criterion
+    _, summary = report(run_dirs, success=success, ci=ci, ci_method=ci_method)  # validates them too
     spec = success or str(_info(run_dirs[0]).get("success_spec") or "synthetic")
     criterion = parse_success(spec)
     img = out / "img"
