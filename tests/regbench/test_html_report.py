@@ -88,11 +88,18 @@ def test_page_is_self_contained_and_holds_every_part(plain_run: Path, tmp_path: 
         assert (page.parent / ref).is_file(), ref
     imgs = [a["src"] for t, a in parsed.tags if t == "img"]
     assert any("success_bars" in s for s in imgs) and any("/show/" in s for s in imgs), imgs
-    # The summary table: every column of the run's summary frame, one row per summary row.
+    # The summary table: every column of the run's summary frame, one row per summary row; the run's
+    # --ci bounds X_lo / X_hi are no columns of their own but the interval in X's cells.
     _, summary = api.report([plain_run])
     assert f"<th scope='col'>{summary.columns[0]}</th>" in text
+    bounded = [c for c in summary.columns if f"{c}_lo" in summary.columns and f"{c}_hi" in summary.columns]
+    assert "success" in bounded
     for col in summary.columns:
-        assert f">{col}</th>" in text, col
+        if col.endswith(("_lo", "_hi")) and col[:-3] in bounded:
+            assert f">{col}</th>" not in text, col
+        else:
+            assert f">{col}</th>" in text, col
+    assert text.count("<span class='ci'>[") >= len(bounded) * len(summary)
     # The records payload: one row per record, the render linked from the icp record of pair 0001.
     payload = json.loads(parsed.json[0])
     assert payload["total"] == len(payload["rows"]) == 8
