@@ -23,10 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from regbench.dataset import Dataset
 from regbench.errors import InvalidInputError, PairLoadError, RegbenchError
 from regbench.geometry import Normalizer, rigid_defect
 from regbench.harness.plan import NORMALIZERS, Job, PreparedRun
 from regbench.harness.preprocess import Pipeline, object_inliers, relative_outliers
+from regbench.harness.runspec import RunSpec
 from regbench.harness.store import RecordStore
 from regbench.metrics import compute_metrics
 from regbench.perturb import PerturbationSpec, job_rng, subsample
@@ -128,6 +130,9 @@ class JobRunner:
         self._base: tuple[str, Pair | Exception] | None = None
         self._cell: tuple[tuple[str, str, int], Pair | Exception] | None = None
         self._ready: tuple[tuple[str, str, int, str], tuple[Pair, _Preprocessed]] | None = None
+        #: Called with a job's pair fields (T_init, T_gt, sizes, …) just before its registrar runs: a
+        #: worker process sends them ahead, so a job that kills its worker still has them in its record.
+        self.on_start: Callable[[dict[str, Any]], None] | None = None
 
     def run(self, job: Job, cell: PerturbationSpec | None = None) -> tuple[Record, bool]:
         """The record of one job, and whether it is the first record of a pair (or a pair's cell) that
@@ -149,12 +154,9 @@ class JobRunner:
         cell_key = (job.pair_id, job.cell, job.repeat)
         first_of_cell = self._cell is None or self._cell[0] != cell_key
         if first_of_cell:
-            rng = job_rng(prepared.spec.seed, job.pair_id, job.cell, job.repeat)
             try:
-                pair = base
-                if prepared.spec.points is not None and not prepared.dataset.samples_points:
-                    pair = subsample(pair, prepared.spec.points, rng=rng)
-                pair = (cell or self.cells[job.cell]).apply(pair, rng)
+                perturbation = cell or self.cells[job.cell]
+                pair = job_pair(base, prepared.spec, prepared.dataset, perturbation, cell_key)
                 _warn_if_fewer_points(pair, self.warned)
                 _check_not_degenerate(pair)
                 self._cell = (cell_key, pair)
@@ -179,7 +181,22 @@ class JobRunner:
             )
             self._ready = (ready_key, ready)
         ready_pair, extra = self._ready[1]
-        return _run_job(prepared, job, ready_pair, self.taus, self.setup_times[job.label], extra), False
+        setup_s = self.setup_times[job.label]
+        return _run_job(prepared, job, ready_pair, self.taus, setup_s, extra, self.on_start), False
+
+
+def job_pair(
+    base: Pair, spec: RunSpec, dataset: Dataset, cell: PerturbationSpec, key: tuple[str, str, int]
+) -> Pair:
+    """A loaded pair as the registrar of a job ``key = (pair_id, cell label, repeat)`` gets it, before
+    preprocessing: subsampled to ``--points`` (datasets that do not sample themselves), then perturbed
+    by ``cell``, on the job's own random stream. The one place these steps are written (``regbench show``
+    rebuilds a recorded pair with it)."""
+    rng = job_rng(spec.seed, *key)
+    pair = base
+    if spec.points is not None and not dataset.samples_points:
+        pair = subsample(pair, spec.points, rng=rng)
+    return cell.apply(pair, rng)
 
 
 def _check_not_degenerate(pair: Pair) -> None:
@@ -341,7 +358,13 @@ def _normalized(pair: Pair, name: str) -> tuple[Pair, Normalizer]:
 
 
 def _run_job(
-    prepared: PreparedRun, job: Job, pair: Pair, taus: list[float], setup_s: float, extra: _Preprocessed
+    prepared: PreparedRun,
+    job: Job,
+    pair: Pair,
+    taus: list[float],
+    setup_s: float,
+    extra: _Preprocessed,
+    on_start: Callable[[dict[str, Any]], None] | None = None,
 ) -> Record:
     """Register one pair, validate the output and score it (in metres, whatever the registrar saw)."""
     registrar = prepared.built[job.label]
@@ -377,6 +400,8 @@ def _run_job(
         return base_record(
             prepared, job, status="skipped", error_type=type(exc).__name__, error_message=str(exc), **common
         )
+    if on_start is not None:
+        on_start(common)
     t0 = time.perf_counter()
     try:
         if registrar.info.needs_rgbd:

@@ -94,7 +94,7 @@ EXPECTED = {
     "bad-segfault": ("failed", "WorkerDied", "worker died (SIGSEGV)"),
     "bad-os-exit": ("failed", "WorkerDied", "worker exited with exit code 1"),
     "bad-sys-exit": ("failed", "WorkerDied", "worker exited with exit code 3"),
-    "bad-sleeps": ("timeout", "Timeout", "no result within --timeout 3 s"),
+    "bad-sleeps": ("timeout", "Timeout", "no result within --timeout 10 s"),
     "bad-hog": ("failed", "MemoryError", "over --max-memory 12G"),
 }
 PAIRS = ("--pairs", "2", "--points", "300", "--seed", "3", "--threads", "1", "--quiet")
@@ -137,11 +137,13 @@ def _same_results(a: pd.DataFrame, b: pd.DataFrame, a_dir: Path, b_dir: Path) ->
     pd.testing.assert_frame_equal(ma, mb)
 
 
+@pytest.mark.slow
 def test_bad_registrars_are_records_and_the_run_goes_on(
     bad_plugins: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     methods = ",".join(["icp", *EXPECTED])
-    limits = ("--jobs", "2", "--timeout", "3", "--max-memory", "12G")
+    # --timeout far above icp's first job in a fresh worker on a busy machine (it must succeed here).
+    limits = ("--jobs", "2", "--timeout", "10", "--max-memory", "12G")
     assert main(["run", "--methods", methods, *PAIRS, *limits, "--out", "bad"]) == 0
     (run_dir,) = run_dirs(tmp_path / "bad")
     records = _records(run_dir)
@@ -152,6 +154,15 @@ def test_bad_registrars_are_records_and_the_run_goes_on(
         assert (mine["status"] == status).all(), (label, mine["status"].tolist())
         assert (mine["error_type"] == error_type).all(), (label, mine["error_type"].tolist())
         assert all(reason in m for m in mine["error_message"]), (label, mine["error_message"].tolist())
+    # A job that took its worker down still has its pair's fields (sent ahead of the registrar's call).
+    icp_by_pair = records[records["registrar_label"] == "icp"].set_index("pair_id")
+    lost = records[records["registrar_label"] != "icp"]
+    assert len(lost) == 12
+    for _, rec in lost.iterrows():
+        ok = icp_by_pair.loc[rec["pair_id"]]
+        for column in ("T_init", "T_gt"):
+            np.testing.assert_array_equal(rec[column], ok[column], err_msg=(rec["registrar_label"], column))
+        assert rec["n_source"] == ok["n_source"] and rec["n_target"] == ok["n_target"]
     err = capsys.readouterr().err
     assert "10 job(s) failed, 2 job(s) timed out" in err
     info = json.loads((run_dir / "run.json").read_text())

@@ -6,7 +6,9 @@ records back and is the only writer of the record store (one transaction per rec
 * ``local`` (:class:`~regbench.harness.executors.local.LocalPool`, the default): ``--jobs N`` worker
   processes, each isolated, so a crash, a hang (``--timeout``) or a memory blow-up (``--max-memory``) of one
   job becomes its ``failed`` / ``timeout`` record and the run goes on.
-* ``dask`` (a ``dask.distributed`` cluster) plugs in behind the same :class:`Executor` protocol.
+* ``dask`` (:class:`~regbench.harness.executors.dask.DaskExecutor`, ``--executor dask``): the jobs as
+  tasks of a ``dask.distributed`` cluster (``--scheduler ADDR``, else a ``LocalCluster`` of ``--jobs``
+  workers); on each worker they run in the ``local`` executor's isolated processes.
 
 Every executor runs each job through :class:`~regbench.harness.execute.JobRunner`, so records are the same
 whichever ran them (same seed, same threads per job).
@@ -37,6 +39,9 @@ class Execution:
         max_memory: address-space limit of each worker in bytes (``--max-memory 4G``); ``None``: none.
         in_process: run the jobs in this process (no isolation; ``--in-process``).
         recycle_workers: replace each worker by a fresh one after this many jobs (``--recycle-workers``).
+        executor: ``local`` or ``dask`` (``--executor``).
+        scheduler: the dask scheduler's address (``--scheduler tcp://HOST:PORT``); ``None`` with
+            ``dask``: a LocalCluster of ``jobs`` workers on this machine.
     """
 
     jobs: int = 1
@@ -44,8 +49,21 @@ class Execution:
     max_memory: int | None = None
     in_process: bool = False
     recycle_workers: int | None = None
+    executor: str = "local"
+    scheduler: str | None = None
 
     def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise ConfigError(f"--executor {self.executor!r}: unknown", hint=f"one of {', '.join(EXECUTORS)}")
+        if self.scheduler is not None and self.executor != "dask":
+            raise ConfigError("--scheduler is the address of a dask scheduler", hint="add --executor dask")
+        if self.executor == "dask" and self.in_process:
+            raise ConfigError("--in-process runs the jobs in this process: it cannot take --executor dask")
+        if self.scheduler is not None and self.jobs > 1:
+            raise ConfigError(
+                "--jobs sizes the LocalCluster of --executor dask; with --scheduler it cannot be given",
+                hint="the cluster's workers decide how many jobs run at once (dask worker --nworkers N)",
+            )
         if self.jobs < 1:
             raise ConfigError(f"--jobs must be ≥ 1, got {self.jobs}")
         if self.timeout is not None and not self.timeout > 0:
@@ -74,6 +92,9 @@ class Execution:
         known = set(cls.__dataclass_fields__)
         return cls(**{k: v for k, v in (data or {}).items() if k in known})
 
+
+#: The executors ``--executor`` names (``--in-process`` is the local one without worker processes).
+EXECUTORS = ("local", "dask")
 
 _SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([KMGT]?)i?B?\s*$", re.IGNORECASE)
 
@@ -156,7 +177,7 @@ def warm_up(execution: Execution, methods: Sequence[str], variants: dict[str, di
     """Start what ``execution`` will need before planning, so the two overlap: the workers' fork server,
     preloading the modules of the registrars named in ``methods`` (labels: ``A+B``, ``NAME@PRESET``,
     variants)."""
-    if execution.in_process:
+    if execution.in_process or execution.executor != "local":  # dask: the fork servers are the workers'
         return
     from regbench.harness.executors import forkserver
     from regbench.harness.registry import registrar_entries
@@ -178,6 +199,10 @@ def open_executor(prepared: PreparedRun, execution: Execution) -> Executor:
     """The executor ``execution`` asks for (not yet started)."""
     if execution.in_process:
         return InProcess(prepared)
+    if execution.executor == "dask":
+        from regbench.harness.executors.dask import DaskExecutor
+
+        return DaskExecutor(prepared, execution)
     from regbench.harness.executors.local import LocalPool
 
     return LocalPool(prepared, execution)
