@@ -8,8 +8,10 @@ holds the orthophotos (target, source unregistered, source registered), the bott
 difference h(source) − h(target) at ground truth, unregistered and registered, on one diverging colour
 scale in metres. The figure's pixel size is fixed (:func:`ortho_figure_pixels`).
 
-The ground frame comes from :func:`provisional_ground_frame`, a stand-in until the RANSAC ground-plane
-estimator of seed 002 §4.2 exists: it is the one function to swap for it.
+The ground frame is :func:`map_ground_frame`: seed 002's ground plane (RANSAC + PCA refinement,
+:func:`regbench.cleaning.ground_frame`) with the map kept north-up (x = world x on the plane, not the
+seed's horizontal principal axis, which is arbitrary on a square site); where no plane is found it falls
+back to :func:`provisional_ground_frame` (a PCA plane of the lowest points along world z).
 """
 
 from __future__ import annotations
@@ -71,6 +73,28 @@ def provisional_ground_frame(points: np.ndarray, up: Sequence[float] = (0.0, 0.0
     return T
 
 
+def map_ground_frame(points: np.ndarray, *, seed: int = 0) -> np.ndarray:
+    """A 4×4 world → ground transform for the (N,3) ``points`` (metres): the plane and upward normal of
+    :func:`regbench.cleaning.ground_frame` (seeded, so a figure repeats), x = world x projected onto the
+    plane (world y if x is nearly normal to it), y = z × x, origin the centroid projected onto the plane."""
+    from regbench.cleaning import ground_frame
+
+    pts = np.asarray(points, dtype=np.float64)
+    frame = ground_frame(pts, rng=np.random.default_rng(seed))
+    if not frame.fitted:
+        return provisional_ground_frame(pts)
+    z = np.asarray(frame.normal, dtype=np.float64)
+    axis = np.eye(3)[0] if abs(z[0]) < 0.9 else np.eye(3)[1]
+    x = axis - (axis @ z) * z
+    x /= np.linalg.norm(x)
+    R = np.vstack([x, np.cross(z, x), z])
+    centroid = pts.mean(axis=0)
+    origin = centroid - (centroid @ z + frame.offset) * z  # n·p + d = 0 on the plane
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, -R @ origin
+    return T
+
+
 @dataclass(frozen=True)
 class PairOrthophotos:
     """The target's orthophoto and the source's at each pose name (None where the pose is missing), on
@@ -110,14 +134,14 @@ def pair_orthophotos(
     passes: int = 8,
 ) -> PairOrthophotos:
     """Orthophotos of (M,3) ``target`` and of (N,3) ``source`` moved by each 4×4 pose (target ← source)
-    on one grid of the target's ground frame (default: :func:`provisional_ground_frame` of the target).
+    on one grid of the target's ground frame (default: :func:`map_ground_frame` of the target).
 
     Both clouds' colours (N,3) / (M,3) in [0, 1] are used when both are given; otherwise every cloud is
     pseudo-coloured by its height in the target's ground frame (:data:`HEIGHT_CMAP`, one range taken from
     the target), so misplaced heights show in the pictures too. The grid covers every cloud drawn, at the
     target's mean point spacing or coarser (at most :data:`MAX_RASTER_PX` pixels a side).
     """
-    T = provisional_ground_frame(target) if T_ground_world is None else T_ground_world
+    T = map_ground_frame(target) if T_ground_world is None else T_ground_world
     moved = {name: None if P is None else transform_points(P, source) for name, P in poses.items()}
     local_t = transform_points(T, target)
     locals_s = {name: None if p is None else transform_points(T, p) for name, p in moved.items()}

@@ -113,3 +113,23 @@ def test_ortho_flags_on_a_cloud_file_are_one_error_line(cli: RunCli, tmp_path: P
     assert res.returncode == 1
     (line,) = res.stderr.strip().splitlines()
     assert line.startswith("error:") and "--ortho" in line and "scan.xyz" in line
+
+
+def test_map_ground_frame_finds_a_tilted_ground_and_keeps_the_map_north_up() -> None:
+    """Ground tilted 10° about world y under a box: the frame's z is the ground's normal, ground points
+    sit at height 0, the box above it, and x is world x on the plane (north-up)."""
+    from regbench.harness.orthoviews import map_ground_frame
+
+    rng = np.random.default_rng(4)
+    a = np.deg2rad(10.0)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    ground = np.column_stack([rng.uniform(-10, 10, (6000, 2)), np.zeros(6000)])
+    box = rng.uniform([-2, -2, 0.5], [2, 2, 3.0], (1500, 3))
+    pts = np.vstack([ground, box]) @ R.T + [3.0, -1.0, 5.0]
+    T = map_ground_frame(pts)
+    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(T[2, :3], R[:, 2], atol=1e-3)  # z: the tilted ground's upward normal
+    h = pts @ T[2, :3] + T[2, 3]
+    assert np.abs(h[:6000]).max() < 1e-3 and (h[6000:] > 0.4).all()
+    x = T[0, :3]
+    assert x[1] == pytest.approx(0.0, abs=1e-12) and x[0] > 0.98  # world x on the plane: north-up
