@@ -327,3 +327,24 @@ def test_execution_flags_reach_every_run_of_a_study(tmp_path: Path) -> None:
         info = json.loads((study_dir / name / "run.json").read_text())
         assert info["status"] == "complete" and info["n_records"] == 2
         assert info["execution"]["jobs"] == 2 and info["execution"]["timeout"] == 60
+
+
+@pytest.mark.slow
+def test_gsfilter_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
+    res = cli("study", str(STUDIES / "gsfilter.toml"), "--quick")
+    assert res.returncode == 0, res.stderr
+    (study_dir,) = run_dirs(tmp_path / "results")
+    info = json.loads((study_dir / "run.json").read_text())
+    assert set(info["runs"]) == {"ablation-3dgs", "ablation-sfm", "registration"}
+    tables = study_dir / "tables"
+    for variant in ("3dgs", "sfm"):
+        table = pd.read_csv(tables / f"ablation_{variant}.csv", index_col=0)
+        assert len(table) == 6  # the full filter and each of the five switches off
+        scores = table[["gs_iou_source", "gs_precision_source", "gs_recall_source", "gs_noise_kept_source"]]
+        assert ((scores >= 0) & (scores <= 1)).all().all()
+        # Off switches change what is kept: the six rows are not all one result.
+        assert table["gs_iou_source"].nunique() > 1
+    errors = pd.read_csv(tables / "registration_errors.csv", index_col=0)
+    assert set(errors.index) == {"icp", "cpd"}
+    assert {"rre_deg / none", "rre_deg / gsfilter:on=both"} <= set(errors.columns)
+    assert "with and without gsfilter" in res.stdout
