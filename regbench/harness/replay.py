@@ -47,7 +47,7 @@ def rebuild_pair(
     pair = job_pair(base, spec, dataset, PerturbationSpec.parse(cell), (pair_id, cell, repeat))
     pipeline = Pipeline.parse(preprocess)
     if pipeline:
-        pair, _ = pipeline.apply(pair)
+        pair, _, _ = pipeline.run(pair, seed=spec.seed)
     return pair
 
 
