@@ -1,6 +1,6 @@
 """Throughput of the ``local`` executor: ``--jobs 2 --threads 1`` against ``--jobs 1 --threads 1``.
 
-    python bench/parallel.py                        # icp,fgr on 12 generated pairs of 5000 points, 3 repeats
+    python bench/parallel.py                        # icp,fgr on 40 generated pairs of 5000 points, 3 repeats
     python bench/parallel.py --pairs 4 --points 500 --repeats 1     # a quick check that it works
 
 A method-bound run (``icp,fgr`` on generated 5k-point pairs, default perturbation) through the library
@@ -78,7 +78,9 @@ def metric_seconds(spec: RunSpec, run_dir: Path) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--methods", default="icp,fgr")
-    parser.add_argument("--pairs", type=int, default=12)
+    # 40 pairs: with a dozen, the last pair's two jobs are a tenth of the --jobs 2 phase (measured: ratio
+    # 1.72 at 12 pairs, 1.96 at 40, on the same idle 2-core machine).
+    parser.add_argument("--pairs", type=int, default=40)
     parser.add_argument("--points", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()

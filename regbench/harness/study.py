@@ -93,6 +93,9 @@ class TableSpec:
     #: Values are summary columns (regbench.harness.summaries.summarize) per rows × columns group, under
     #: the run's success criterion, instead of a ``stat`` of record columns; rows keep the run's order.
     summary: bool = False
+    #: Values are orthophoto similarities of the run's ok records (regbench.harness.orthoscores: PSNR and
+    #: SSIM between the target's orthophoto and the source's at T_init / T_est / T_gt), rebuilt per record.
+    ortho: bool = False
 
 
 @dataclass
@@ -209,6 +212,18 @@ def _check_table(spec: TableSpec, path: Path) -> None:
                 f"{where}: no breakdown column {', '.join(map(repr, bad))}",
                 hint=f"values: {', '.join(sorted(_BREAKDOWN_VALUES))}; rows/columns: "
                 f"{', '.join(sorted(_BREAKDOWN_COLUMNS))}",
+            )
+        return
+    if spec.ortho:
+        from regbench.harness.orthoscores import SCORE_COLUMNS
+
+        if spec.summary:
+            raise ConfigError(f"{where}: ortho and summary tables are two kinds; pick one")
+        bad = [v for v in spec.values if v not in SCORE_COLUMNS]
+        if bad:
+            raise ConfigError(
+                f"{where}: no orthophoto score {', '.join(map(repr, bad))}",
+                hint=f"one of {', '.join(SCORE_COLUMNS)}",
             )
         return
     if spec.summary:
@@ -610,6 +625,10 @@ def run_study(
         for spec in study.tables:
             if spec.sweep:
                 source = pd.read_csv(run_dirs[spec.sweep] / "breakdown.csv").assign(status="ok")
+            elif spec.ortho:
+                from regbench.harness.orthoscores import ortho_scores
+
+                source = ortho_scores(run_dirs[spec.run])
             else:
                 source = record_table(run_dirs[spec.run])
             table = build_table(source, spec, criteria.get(spec.run))

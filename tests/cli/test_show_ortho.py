@@ -133,3 +133,18 @@ def test_map_ground_frame_finds_a_tilted_ground_and_keeps_the_map_north_up() -> 
     assert np.abs(h[:6000]).max() < 1e-3 and (h[6000:] > 0.4).all()
     x = T[0, :3]
     assert x[1] == pytest.approx(0.0, abs=1e-12) and x[0] > 0.98  # world x on the plane: north-up
+
+
+def test_ortho_scores_rate_the_registered_source_above_the_unregistered_one(sfm_run: Path) -> None:
+    """The study's orthophoto table on the icp run: one row per ok record, the registered (est) and
+    ground-truth orthophotos closer to the target's than the unregistered one, on the rebuilt pair."""
+    from regbench.harness.orthoscores import SCORE_COLUMNS, ortho_scores
+
+    scores = ortho_scores(sfm_run)
+    assert len(scores) == len(load_run(sfm_run).records) == 1
+    row = scores.iloc[0]
+    assert row["registrar"] == "icp" and row["pair_id"] == PAIR
+    assert np.isfinite(row[list(SCORE_COLUMNS)].astype(float)).all()
+    assert row["ortho_psnr_gt"] > row["ortho_psnr_init"] and row["ortho_psnr_est"] > row["ortho_psnr_init"]
+    assert row["ortho_ssim_gt"] > row["ortho_ssim_init"]
+    assert all(-1.0 <= row[f"ortho_ssim_{p}"] <= 1.0 for p in ("init", "est", "gt"))

@@ -348,3 +348,13 @@ def test_gsfilter_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Pat
     assert set(errors.index) == {"icp", "cpd"}
     assert {"rre_deg / none", "rre_deg / gsfilter:on=both"} <= set(errors.columns)
     assert "with and without gsfilter" in res.stdout
+
+
+def test_an_ortho_table_names_only_orthophoto_scores(tmp_path: Path) -> None:
+    study = tmp_path / "s.toml"
+    study.write_text(
+        '[[runs]]\nname = "a"\nmethods = ["icp"]\n[[tables]]\nname = "t"\nrun = "a"\northo = true\n'
+        'rows = ["registrar"]\nvalues = ["ortho_psnr_est", "rre_deg"]\n'
+    )
+    with pytest.raises(ConfigError, match="no orthophoto score 'rre_deg'"):
+        load_study(study)

@@ -64,3 +64,11 @@ def test_bad_sizes_and_settings_are_one_line_errors() -> None:
             Execution(**bad)
     with pytest.raises(ConfigError, match="--in-process"):
         Execution(in_process=True, jobs=2)
+
+
+def test_the_fork_server_preloads_what_every_job_imports() -> None:
+    """scipy.spatial (every job's metrics) is imported once in the fork server, not in each worker's first
+    job (~0.3 s each; measured in bench/parallel.py as harness cost per job)."""
+    from regbench.harness.executors import forkserver
+
+    assert "scipy.spatial" in forkserver.preload()

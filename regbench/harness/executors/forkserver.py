@@ -22,11 +22,18 @@ WORKER_MODULE = "regbench.harness.executors.worker"
 
 def preload(modules: Sequence[str] = ()) -> list[str]:
     """What the fork server imports when it starts: the worker module, ``modules`` (the run's registrar
-    modules: they import Open3D / torch themselves), Open3D and torch when this process has them, and the
-    built-in plug-in modules this process has imported. (A module that fails to import is skipped.)"""
+    modules: they import Open3D / torch themselves), Open3D and torch when this process has them, the
+    built-in plug-in modules this process has imported, and what every job's metrics import
+    (:data:`_JOB_MODULES`). (A module that fails to import is skipped.)"""
     loaded = [m for m in ("open3d", "torch") if m in sys.modules]
     plugins = sorted(m for m in sys.modules if m.startswith(("regbench.methods.", "regbench.datasets.")))
-    return list(dict.fromkeys([WORKER_MODULE, *modules, *loaded, *plugins]))
+    # Every job's metrics need scipy.spatial, which regbench imports lazily (a light CLI start): imported
+    # here once, not in each fresh worker's first job (~0.3 s each, inside the run).
+    return list(dict.fromkeys([WORKER_MODULE, *modules, *loaded, *plugins, *_JOB_MODULES]))
+
+
+#: Modules every job imports (lazily in regbench), preloaded so that no worker's first job pays for them.
+_JOB_MODULES = ("scipy.spatial",)
 
 
 def context(modules: Sequence[str] = ()) -> Any:

@@ -1,0 +1,90 @@
+"""Orthophoto similarity of a run's records: PSNR and SSIM between the target's orthophoto and the source's
+at the initial, estimated and ground-truth poses (seed 002 reports such numbers between orthophotos).
+
+A record stores transforms, not clouds, so each record's pair is rebuilt from its run folder exactly as its
+registrar got it (:mod:`regbench.harness.replay`, preprocessing included), then the three orthophotos of
+the source and the target's are rendered on one ground grid (:func:`regbench.harness.orthoviews.
+pair_orthophotos`). The scores are a qualitative aid, as the seed uses them: PSNR in dB and SSIM over the
+pixels both footprints hold, on the clouds' colours where both have them, else on their height
+pseudo-colour (which makes a height error visible as a colour error).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from regbench.errors import ConfigError, RegbenchError
+from regbench.harness.orthoviews import pair_orthophotos
+from regbench.harness.replay import check_rebuilt, open_run_dataset, rebuild_pair
+from regbench.harness.summaries import load_run
+from regbench.types import Pair
+
+#: Pose names of the score columns (``ortho_psnr_<pose>`` / ``ortho_ssim_<pose>``) and their record field.
+POSES: dict[str, str] = {"init": "T_init", "est": "T_est", "gt": "T_gt"}
+SCORE_COLUMNS: tuple[str, ...] = tuple(f"ortho_{m}_{p}" for m in ("psnr", "ssim") for p in POSES)
+
+
+def ortho_scores(run_dir: Path | str, *, passes: int = 8) -> pd.DataFrame:
+    """One row per ``ok`` record of the run in ``run_dir``: its keys (``registrar``, ``preprocess``,
+    ``pair_id``, ``cell``, ``repeat``) and :data:`SCORE_COLUMNS` (PSNR dB, SSIM in [−1, 1]; NaN where a
+    pose is missing or the footprints do not overlap).
+
+    Raises:
+        ConfigError: the folder has no run.json, or a pair no longer rebuilds as recorded.
+    """
+    run_dir = Path(run_dir)
+    data = load_run(run_dir)
+    if not data.info:
+        raise ConfigError(f"{run_dir} has no run.json, so its pairs cannot be rebuilt for orthophotos")
+    spec, dataset = open_run_dataset(data.info, str(run_dir))
+    records = data.records[data.records["status"] == "ok"]
+    rebuilt: dict[tuple[str, str, int, str], Pair] = {}
+    rows = []
+    for row in records.to_dict("records"):
+        key = (str(row["pair_id"]), str(row["cell"]), int(row["repeat"]), str(row["preprocess"] or ""))
+        where = f"{run_dir}: pair {key[0]}, registrar {row['registrar_label']}"
+        if key not in rebuilt:
+            try:
+                rebuilt[key] = rebuild_pair(spec, dataset, *key)
+            except RegbenchError as exc:
+                message = f"{where}: the pair cannot be rebuilt for its orthophotos: {exc.message}"
+                raise ConfigError(message) from exc
+        pair = rebuilt[key]
+        check_rebuilt(pair, row, where)
+        poses = {name: _pose(row.get(field)) for name, field in POSES.items()}
+        both_coloured = pair.source.colors is not None and pair.target.colors is not None
+        ortho = pair_orthophotos(
+            pair.source.points,
+            pair.target.points,
+            poses,
+            source_colors=pair.source.colors if both_coloured else None,
+            target_colors=pair.target.colors if both_coloured else None,
+            passes=passes,
+        )
+        scores = {}
+        for name in POSES:
+            similarity = ortho.similarity(name)
+            psnr, ssim = similarity if similarity is not None else (np.nan, np.nan)
+            scores[f"ortho_psnr_{name}"], scores[f"ortho_ssim_{name}"] = psnr, ssim
+        rows.append(
+            {
+                "registrar": row["registrar_label"],
+                "preprocess": row["preprocess"] or "none",
+                "pair_id": key[0],
+                "cell": key[1],
+                "repeat": key[2],
+                "status": "ok",
+                **scores,
+            }
+        )
+    columns = ["registrar", "preprocess", "pair_id", "cell", "repeat", "status", *SCORE_COLUMNS]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def _pose(value: object) -> np.ndarray | None:
+    if value is None or (isinstance(value, float) and np.isnan(value)):
+        return None
+    return np.asarray(value, dtype=np.float64).reshape(4, 4)
