@@ -348,6 +348,15 @@ def test_gsfilter_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Pat
     assert set(errors.index) == {"icp", "cpd"}
     assert {"rre_deg / none", "rre_deg / gsfilter:on=both"} <= set(errors.columns)
     assert "with and without gsfilter" in res.stdout
+    ortho = pd.read_csv(tables / "orthophoto_similarity.csv", index_col=0)
+    assert set(ortho.index) == {"icp", "cpd"}
+    # On cleaned clouds the registered and ground-truth orthophotos are closer to the target's than the
+    # unregistered one. (On the raw floater-heavy clouds the random floater colours dominate PSNR: there the
+    # ground truth scored below the initial pose in this profile, so nothing is asserted of them.)
+    cleaned = "gsfilter:on=both"
+    for pose in ("est", "gt"):
+        gain = ortho[f"ortho_psnr_{pose} / {cleaned}"] - ortho[f"ortho_psnr_init / {cleaned}"]
+        assert (gain > 1.0).all(), ortho
 
 
 def test_an_ortho_table_names_only_orthophoto_scores(tmp_path: Path) -> None:
