@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import torch
 
-from regbench.methods._gs.adam import Adam
 from regbench.methods._gs.gaussians import Gaussians, from_rgbd
 from regbench.methods._gs.raster import RasterSettings, Render, rasterize
 from regbench.methods._lk.se3 import se3_exp
+from regbench.torchops import Adam
 
 
 def adapt(image: torch.Tensor, alpha: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from regbench.torchops import Adam
+
 
 @dataclass(frozen=True)
 class TrainInfo:
@@ -117,7 +119,7 @@ def train_classifier(
     n_pos = float(yt.sum())
     pos_weight = (len(train) - n_pos) / max(n_pos, 1.0)
     loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=torch.tensor(pos_weight, device=device))
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    opt = Adam([(list(model.parameters()), lr)])  # torch.optim.Adam's update, without its 2 s import
     best_loss, best_epoch, best_state, epoch, stale = float("inf"), 0, None, 0, 0
     for epoch in range(1, epochs + 1):
         model.train()

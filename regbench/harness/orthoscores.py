@@ -20,7 +20,6 @@ from regbench.errors import ConfigError, RegbenchError
 from regbench.harness.orthoviews import pair_orthophotos
 from regbench.harness.replay import check_rebuilt, open_run_dataset, rebuild_pair
 from regbench.harness.summaries import load_run
-from regbench.types import Pair
 
 #: Pose names of the score columns (``ortho_psnr_<pose>`` / ``ortho_ssim_<pose>``) and their record field.
 POSES: dict[str, str] = {"init": "T_init", "est": "T_est", "gt": "T_gt"}
@@ -41,20 +40,23 @@ def ortho_scores(run_dir: Path | str, *, passes: int = 8) -> pd.DataFrame:
         raise ConfigError(f"{run_dir} has no run.json, so its pairs cannot be rebuilt for orthophotos")
     spec, dataset = open_run_dataset(data.info, str(run_dir))
     records = data.records[data.records["status"] == "ok"]
-    rebuilt: dict[tuple[str, str, int, str], Pair] = {}
     rows = []
-    for row in records.to_dict("records"):
-        key = (str(row["pair_id"]), str(row["cell"]), int(row["repeat"]), str(row["preprocess"] or ""))
-        where = f"{run_dir}: pair {key[0]}, registrar {row['registrar_label']}"
-        if key not in rebuilt:
-            try:
-                rebuilt[key] = rebuild_pair(spec, dataset, *key)
-            except RegbenchError as exc:
-                message = f"{where}: the pair cannot be rebuilt for its orthophotos: {exc.message}"
-                raise ConfigError(message) from exc
-        pair = rebuilt[key]
-        check_rebuilt(pair, row, where)
-        poses = {name: _pose(row.get(field)) for name, field in POSES.items()}
+    # The records of one (pair, cell, repeat, pipeline) share its clouds, T_init and T_gt: one call
+    # renders the target and those two poses once, and each registrar's estimate beside them.
+    keys = ["pair_id", "cell", "repeat", "preprocess"]
+    for key_values, group in records.groupby(keys, sort=False, dropna=False):
+        key = (str(key_values[0]), str(key_values[1]), int(key_values[2]), str(key_values[3] or ""))
+        first = group.iloc[0].to_dict()
+        where = f"{run_dir}: pair {key[0]}"
+        try:
+            pair = rebuild_pair(spec, dataset, *key)
+        except RegbenchError as exc:
+            message = f"{where}: the pair cannot be rebuilt for its orthophotos: {exc.message}"
+            raise ConfigError(message) from exc
+        check_rebuilt(pair, first, where)
+        labels = [str(label) for label in group["registrar_label"]]
+        poses = {"init": _pose(first.get("T_init")), "gt": _pose(first.get("T_gt"))}
+        poses |= {f"est:{label}": _pose(T) for label, T in zip(labels, group["T_est"], strict=True)}
         both_coloured = pair.source.colors is not None and pair.target.colors is not None
         ortho = pair_orthophotos(
             pair.source.points,
@@ -64,22 +66,23 @@ def ortho_scores(run_dir: Path | str, *, passes: int = 8) -> pd.DataFrame:
             target_colors=pair.target.colors if both_coloured else None,
             passes=passes,
         )
-        scores = {}
-        for name in POSES:
-            similarity = ortho.similarity(name)
-            psnr, ssim = similarity if similarity is not None else (np.nan, np.nan)
-            scores[f"ortho_psnr_{name}"], scores[f"ortho_ssim_{name}"] = psnr, ssim
-        rows.append(
-            {
-                "registrar": row["registrar_label"],
-                "preprocess": row["preprocess"] or "none",
-                "pair_id": key[0],
-                "cell": key[1],
-                "repeat": key[2],
-                "status": "ok",
-                **scores,
-            }
-        )
+        shared = {pose: ortho.similarity(pose) for pose in ("init", "gt")}
+        for label in labels:
+            scores = {}
+            for name, similarity in (*shared.items(), ("est", ortho.similarity(f"est:{label}"))):
+                psnr, ssim = similarity if similarity is not None else (np.nan, np.nan)
+                scores[f"ortho_psnr_{name}"], scores[f"ortho_ssim_{name}"] = psnr, ssim
+            rows.append(
+                {
+                    "registrar": label,
+                    "preprocess": key[3] or "none",
+                    "pair_id": key[0],
+                    "cell": key[1],
+                    "repeat": key[2],
+                    "status": "ok",
+                    **scores,
+                }
+            )
     columns = ["registrar", "preprocess", "pair_id", "cell", "repeat", "status", *SCORE_COLUMNS]
     return pd.DataFrame(rows, columns=columns)
 

@@ -250,8 +250,13 @@ def test_outlier_weight_absorbs_outliers() -> None:
 
 
 def test_fast_agrees_with_exact() -> None:
-    """4000 points (over the coarse size, so fast runs both stages): the two estimates within 0.05°."""
-    source, target, T = _pair(4000, seed=0)
+    """3000 points (over the 2000-point coarse size, so fast runs both stages): the two estimates within
+    0.05°, on two draws."""
+    for seed in (0, 1):
+        _fast_agrees_with_exact(*_pair(3000, seed=seed))
+
+
+def _fast_agrees_with_exact(source: PointCloud, target: PointCloud, T: np.ndarray) -> None:
     exact = RigidCPD(mode="exact").register(source, target, init=np.eye(4), rng=RNG)
     fast = RigidCPD().register(source, target, init=np.eye(4), rng=RNG)
     d = fast.diagnostics

@@ -466,7 +466,7 @@ def test_cuda_matches_cpu() -> None:
 def test_grpa_adam_follows_torch_adam() -> None:
     """GRPA's own Adam (no torch.optim: its first use imports torch._dynamo, seconds per process) takes
     the steps torch.optim.Adam takes, over parameter groups with their own learning rates."""
-    from regbench.methods._gs.adam import Adam
+    from regbench.torchops import Adam
 
     target = torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64)
 

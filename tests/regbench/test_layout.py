@@ -61,7 +61,7 @@ def plugin_allowed(folder: str, other: str):
             return True
         if top[1] in (other, "harness", "cli"):
             return False
-        return top[1] == folder or top[1] not in SUBPACKAGES
+        return top[1] in (folder, "torchops") or top[1] not in SUBPACKAGES  # torchops: core-level torch
 
     return allowed
 
@@ -89,9 +89,10 @@ def test_plugins_import_core_but_never_each_other_or_the_harness(folder: str, ot
 
 
 def cleaning_allowed(name: str) -> bool:
-    """regbench/cleaning/ is core-level with torch: the core's imports, torch and itself."""
+    """regbench/cleaning/ is core-level with torch: the core's imports, torch, torchops and itself."""
     top = name.split(".")
-    return core_allowed(name) or top[0] == "torch" or top[:2] == ["regbench", "cleaning"]
+    own = top[:2] in (["regbench", "cleaning"], ["regbench", "torchops"])
+    return core_allowed(name) or top[0] == "torch" or own
 
 
 def test_cleaning_imports_only_the_core_numpy_scipy_and_torch() -> None:
@@ -162,3 +163,15 @@ def test_top_level_methods_and_datasets_are_not_importable(tmp_path) -> None:
     res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr + res.stdout
     assert res.stdout.strip() == "ok"
+
+
+def test_torchops_imports_only_the_core_numpy_scipy_and_torch() -> None:
+    """regbench/torchops/ (the torch helpers plug-ins and regbench.cleaning share) is core-level too."""
+
+    def allowed(name: str) -> bool:
+        return core_allowed(name) or name.split(".")[0] == "torch" or name.startswith("regbench.torchops")
+
+    files = module_files("regbench/torchops")
+    assert files
+    bad = {str(p.relative_to(ROOT)): floor_violations(p, allowed) for p in files}
+    assert not {k: v for k, v in bad.items() if v}

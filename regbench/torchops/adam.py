@@ -1,8 +1,9 @@
-"""A minimal Adam for GRPA's ten parameters, the update of ``torch.optim.Adam`` (default betas and ε).
+"""A minimal Adam (OG-UPCR's GRPA, the gsfilter MLP), the update of ``torch.optim.Adam`` (default betas
+and ε).
 
 Why not ``torch.optim.Adam``: in torch 2.13 the first optimiser constructed in a process imports
-``torch._dynamo`` (its ``__init__`` is wrapped by ``torch._disable_dynamo``), 3–5 s of one core that every
-fresh regbench process running og-upcr paid on its first pair. The arithmetic below is PyTorch's
+``torch._dynamo`` (its ``__init__`` is wrapped by ``torch._disable_dynamo``), 2–5 s of one core that every
+fresh regbench worker running og-upcr or gsfilter paid on its first pair. The arithmetic below is PyTorch's
 single-tensor path, in its order of operations, so the iterates agree to rounding
 (tests/methods/test_gs_raster.py checks it against ``torch.optim.Adam``).
 """
