@@ -19,7 +19,13 @@ import numpy as np
 from regbench.errors import ConfigError, InvalidInputError
 from regbench.geometry import as_rigid_transform
 from regbench.methods._optional import optional_import, require_library, run_threads
-from regbench.registrar import Registrar, RegistrarInfo, require_positive, require_registrable
+from regbench.registrar import (
+    Registrar,
+    RegistrarInfo,
+    require_finite,
+    require_positive,
+    require_registrable,
+)
 from regbench.types import PointCloud, Result
 
 small_gicp, MISSING = optional_import("small_gicp", "small_gicp")
@@ -27,8 +33,7 @@ small_gicp, MISSING = optional_import("small_gicp", "small_gicp")
 
 def _require_finite_positive(value: Any, name: str, *, allow_none: bool = False) -> None:
     require_positive(value, name, allow_none=allow_none)
-    if value is not None and not math.isfinite(value):
-        raise ConfigError(f"parameter {name}: expected a finite number, got {value!r}")
+    require_finite(value, name)
 
 
 class _SmallGICP(Registrar):

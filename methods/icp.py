@@ -7,7 +7,7 @@ our convention (its ``transformation`` maps source → target), so no conversion
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import open3d as o3d
@@ -15,27 +15,17 @@ import open3d as o3d
 from regbench.errors import ConfigError
 from regbench.geometry import as_rigid_transform, transform_points
 from regbench.methods._open3d import as_transform, ensure_normals, to_o3d
-from regbench.registrar import Registrar, RegistrarInfo, require_positive, require_registrable
+from regbench.registrar import (
+    Registrar,
+    RegistrarInfo,
+    require_finite,
+    require_non_negative,
+    require_positive,
+    require_registrable,
+)
 from regbench.types import PointCloud, Result
 
 _reg = o3d.pipelines.registration
-
-
-def _require_finite(value: Any, name: str) -> None:
-    # require_positive accepts inf; a distance of inf is spelled None here, so reject it explicitly.
-    if value is not None and not math.isfinite(value):
-        raise ConfigError(
-            f"parameter {name}: expected a finite number, got {value!r}", hint="use None for unbounded"
-        )
-
-
-def _require_non_negative(value: Any, name: str) -> None:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int | float)
-        or not (value >= 0 and math.isfinite(value))
-    ):
-        raise ConfigError(f"parameter {name}: expected a finite number ≥ 0, got {value!r}")
 
 
 def unbounded_distance(source: PointCloud, target: PointCloud, init: np.ndarray) -> float:
@@ -68,10 +58,12 @@ class _OpenThreeDICP(Registrar):
     def check_params(self) -> None:
         """Raise ConfigError for a non-positive distance or iteration count, or negative tolerances."""
         require_positive(self.max_correspondence_distance, "max_correspondence_distance", allow_none=True)
-        _require_finite(self.max_correspondence_distance, "max_correspondence_distance")
+        require_finite(
+            self.max_correspondence_distance, "max_correspondence_distance", hint="use None for unbounded"
+        )
         require_positive(self.max_iteration, "max_iteration", integer=True)
-        _require_non_negative(self.relative_fitness, "relative_fitness")
-        _require_non_negative(self.relative_rmse, "relative_rmse")
+        require_non_negative(self.relative_fitness, "relative_fitness")
+        require_non_negative(self.relative_rmse, "relative_rmse")
 
     def _estimation(self) -> _reg.TransformationEstimation:
         raise NotImplementedError
@@ -190,7 +182,7 @@ class PointToPlaneICP(_OpenThreeDICP):
         """As for point-to-point, plus a positive normal radius and at least 3 normal neighbours."""
         super().check_params()
         require_positive(self.normal_radius, "normal_radius", allow_none=True)
-        _require_finite(self.normal_radius, "normal_radius")
+        require_finite(self.normal_radius, "normal_radius", hint="use None for unbounded")
         require_positive(self.normal_max_nn, "normal_max_nn", integer=True)
         if self.normal_max_nn < 3:  # a plane fit needs three points
             raise ConfigError(f"parameter normal_max_nn: expected an integer ≥ 3, got {self.normal_max_nn!r}")

@@ -22,19 +22,16 @@ import open3d as o3d
 from regbench.errors import ConfigError, InvalidInputError
 from regbench.geometry import as_rigid_transform
 from regbench.methods._open3d import as_transform, normal_search_param, to_o3d
-from regbench.registrar import Registrar, RegistrarInfo, require_positive, require_registrable
+from regbench.registrar import (
+    Registrar,
+    RegistrarInfo,
+    require_non_negative,
+    require_positive,
+    require_registrable,
+)
 from regbench.types import PointCloud, Result
 
 _reg = o3d.pipelines.registration
-
-
-def _require_finite_non_negative(value: Any, name: str) -> None:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int | float)
-        or not (value >= 0 and math.isfinite(value))
-    ):
-        raise ConfigError(f"parameter {name}: expected a finite number ≥ 0, got {value!r}")
 
 
 def _sequence(value: Any, name: str, *, integer: bool) -> list[float]:
@@ -112,8 +109,8 @@ class ColoredICP(Registrar):
         lam = self.lambda_geometric
         if isinstance(lam, bool) or not isinstance(lam, int | float) or not 0.0 <= lam <= 1.0:
             raise ConfigError(f"parameter lambda_geometric: expected a number in [0, 1], got {lam!r}")
-        _require_finite_non_negative(self.relative_fitness, "relative_fitness")
-        _require_finite_non_negative(self.relative_rmse, "relative_rmse")
+        require_non_negative(self.relative_fitness, "relative_fitness")
+        require_non_negative(self.relative_rmse, "relative_rmse")
 
     def _level(self, cloud: o3d.geometry.PointCloud, radius: float) -> o3d.geometry.PointCloud:
         down = cloud.voxel_down_sample(radius)

@@ -22,10 +22,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from regbench.errors import ConfigError, InvalidInputError
+from regbench.errors import InvalidInputError
 from regbench.geometry import as_rigid_transform
 from regbench.methods._optional import optional_import, require_library, run_threads
-from regbench.registrar import Registrar, RegistrarInfo, require_positive, require_registrable
+from regbench.registrar import (
+    Registrar,
+    RegistrarInfo,
+    require_finite,
+    require_positive,
+    require_registrable,
+)
 from regbench.types import PointCloud, Result
 
 _registration, MISSING = optional_import("kiss_icp.registration", "kiss-icp")
@@ -35,8 +41,7 @@ _voxelization, _ = optional_import("kiss_icp.voxelization", "kiss-icp")
 
 def _finite_positive(value: Any, name: str) -> None:
     require_positive(value, name)
-    if not math.isfinite(value):
-        raise ConfigError(f"parameter {name}: expected a finite number, got {value!r}")
+    require_finite(value, name)
 
 
 class KissICP(Registrar):

@@ -21,8 +21,14 @@ import open3d as o3d
 from regbench.errors import ConfigError
 from regbench.geometry import as_rigid_transform
 from regbench.methods._open3d import as_transform, to_o3d
-from regbench.methods.icp import _require_finite, _require_non_negative
-from regbench.registrar import Registrar, RegistrarInfo, require_positive, require_registrable
+from regbench.registrar import (
+    Registrar,
+    RegistrarInfo,
+    require_finite,
+    require_non_negative,
+    require_positive,
+    require_registrable,
+)
 from regbench.types import PointCloud, Result
 
 _reg = o3d.pipelines.registration
@@ -66,12 +72,12 @@ class OpenThreeDGICP(Registrar):
     def check_params(self) -> None:
         """Raise ConfigError for a non-positive distance, ε or count, or negative tolerances."""
         require_positive(self.max_correspondence_distance, "max_correspondence_distance")
-        _require_finite(self.max_correspondence_distance, "max_correspondence_distance")
+        require_finite(self.max_correspondence_distance, "max_correspondence_distance")
         require_positive(self.max_iteration, "max_iteration", integer=True)
-        _require_non_negative(self.relative_fitness, "relative_fitness")
-        _require_non_negative(self.relative_rmse, "relative_rmse")
+        require_non_negative(self.relative_fitness, "relative_fitness")
+        require_non_negative(self.relative_rmse, "relative_rmse")
         require_positive(self.epsilon, "epsilon")
-        _require_finite(self.epsilon, "epsilon")
+        require_finite(self.epsilon, "epsilon")
         require_positive(self.num_neighbors, "num_neighbors", integer=True)
         if self.num_neighbors < 3:  # a covariance needs three points
             raise ConfigError(f"parameter num_neighbors: expected an integer ≥ 3, got {self.num_neighbors!r}")

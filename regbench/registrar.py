@@ -15,6 +15,7 @@ regbench declares its own built-ins::
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
@@ -220,3 +221,20 @@ def require_positive(value: Any, name: str, *, allow_none: bool = False, integer
     if isinstance(value, bool) or not isinstance(value, kind) or not value > 0:
         what = "a positive integer" if integer else "a positive number"
         raise ConfigError(f"parameter {name}: expected {what}, got {value!r}")
+
+
+def require_finite(value: Any, name: str, *, hint: str | None = None) -> None:
+    """Raise ConfigError when ``value`` is not finite (``None`` passes: the caller checks the type first,
+    e.g. with :func:`require_positive`, which accepts inf)."""
+    if value is not None and not math.isfinite(value):
+        raise ConfigError(f"parameter {name}: expected a finite number, got {value!r}", hint=hint)
+
+
+def require_non_negative(value: Any, name: str) -> None:
+    """Raise ConfigError unless ``value`` is a finite number ≥ 0 (not a bool)."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not (value >= 0 and math.isfinite(value))
+    ):
+        raise ConfigError(f"parameter {name}: expected a finite number ≥ 0, got {value!r}")

@@ -217,3 +217,20 @@ def test_to_and_from_o3d_copy() -> None:
     np.testing.assert_array_equal(back.normals, cloud.normals)
     assert back.colors is None
     assert from_o3d(o3d.geometry.PointCloud()).points.shape == (0, 3)
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"max_correspondence_distance": float("inf")}, "expected a finite number, got inf"),
+        ({"relative_fitness": -1e-6}, "expected a finite number ≥ 0, got -1e-06"),
+        ({"relative_rmse": float("nan")}, "expected a finite number ≥ 0, got nan"),
+        ({"relative_fitness": True}, "expected a finite number ≥ 0, got True"),
+    ],
+)
+def test_the_shared_parameter_checks_name_the_parameter(params: dict, message: str) -> None:
+    """registrar.require_finite / require_non_negative, which icp, icp-color and the peers share."""
+    with pytest.raises(ConfigError, match=f"parameter {next(iter(params))}: {message}") as err:
+        PointToPointICP(**params).check_params()
+    if "inf" in message:
+        assert err.value.hint == "use None for unbounded"
