@@ -234,14 +234,14 @@ def _records(
 
 def _render_links(wide: pd.DataFrame, renders: list[tuple[Figure, str]]) -> list[str | None]:
     """Per record, the first render whose stem is ``<pair>_<label>`` (or starts with it and ``_``)."""
-    from regbench.harness.show import _safe
+    from regbench.harness.show import file_stem
 
     by_prefix: dict[str, str] = {}
     for fig, stem in renders:
         by_prefix.setdefault(stem, fig.src)
     links = []
     for pair, label in zip(wide["pair_id"], wide["registrar_label"], strict=True):
-        prefix = f"{_safe(str(pair))}_{_safe(str(label))}"
+        prefix = f"{file_stem(str(pair))}_{file_stem(str(label))}"
         link = by_prefix.get(prefix)
         if link is None:
             link = next((src for stem, src in by_prefix.items() if stem.startswith(prefix + "_")), None)

@@ -329,7 +329,7 @@ def preview_cloud(
         kept = f"{n_kept} of {len(cloud)} points kept ({100 * n_kept / len(cloud):.1f} %)"
         rows.append(_cloud_row(f"after: {kept}", after, max_points))
         title = f"{name}\npreprocess {pipeline.canonical()}: {kept}"
-    path = Path(out) / f"{_safe(name)}.png"
+    path = Path(out) / f"{file_stem(name)}.png"
     draw_views(rows, path, title=title)
     return Preview(path, len(cloud), n_kept)
 
@@ -373,7 +373,7 @@ def _stems(records: Any) -> dict[str, str]:
     index = {c: {v: k for k, v in enumerate(dict.fromkeys(records[c]))} for c in varying}
     stems = {}
     for row in records.to_dict("records"):
-        parts = [_safe(str(row["pair_id"])), _safe(str(row["registrar_label"]))]
+        parts = [file_stem(str(row["pair_id"])), file_stem(str(row["registrar_label"]))]
         parts += [f"r{row['repeat']}" if c == "repeat" else f"{c[0]}{index[c][row[c]]}" for c in varying]
         stems[row["job_key"]] = "_".join(parts)
     return stems
@@ -387,7 +387,7 @@ def _known_pairs(pair_id: str, records: Any, shown: int = 5) -> str:
     return (f"did you mean {close[0]!r}? " if close else "") + f"known pairs: {few}"
 
 
-def _safe(text: str) -> str:
+def file_stem(text: str) -> str:
     """``text`` usable as a file name (anything but letters, digits and ``._+@-`` becomes ``-``)."""
     return re.sub(r"[^A-Za-z0-9._+@-]+", "-", text).strip("-") or "x"
 
