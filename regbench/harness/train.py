@@ -223,6 +223,8 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
 def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
     import torch
 
+    from regbench.torchops import Adam
+
     out = Path(spec.out)
     previous = previous_card(out) if spec.resume else None
     registrar, params = _build(spec, from_checkpoint=spec.resume)
@@ -247,7 +249,8 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
 
     module = registrar.training_module()
     trainable = [p for p in module.parameters() if p.requires_grad]
-    optimiser = torch.optim.Adam(trainable, lr=lr, weight_decay=weight_decay)
+    # torch.optim.Adam's update without the seconds its first construction spends importing torch._dynamo
+    optimiser = Adam([(trainable, lr)], weight_decay=weight_decay)
 
     history: list[EpochStats] = [EpochStats(**h) for h in (previous or {}).get("history", [])]
     start_epoch = len(history)
@@ -313,7 +316,7 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
             batch = registrar.training_batch(chosen, job_rng(spec.seed, "resample", epoch, b))
             module.train()
             terms = registrar.training_loss(batch, train=True)
-            optimiser.zero_grad(set_to_none=True)
+            optimiser.zero_grad()
             terms["loss"].backward()
             optimiser.step()
             losses.append(float(terms["loss"].detach()))

@@ -1,11 +1,11 @@
-"""A minimal Adam (OG-UPCR's GRPA, the gsfilter MLP), the update of ``torch.optim.Adam`` (default betas
-and ε).
+"""A minimal Adam (OG-UPCR's GRPA, the gsfilter MLP, ``regbench train``), the update of
+``torch.optim.Adam`` (default betas and ε; ``weight_decay`` as torch's L2 term added to the gradient).
 
 Why not ``torch.optim.Adam``: in torch 2.13 the first optimiser constructed in a process imports
 ``torch._dynamo`` (its ``__init__`` is wrapped by ``torch._disable_dynamo``), 2–5 s of one core that every
-fresh regbench worker running og-upcr or gsfilter paid on its first pair. The arithmetic below is PyTorch's
-single-tensor path, in its order of operations, so the iterates agree to rounding
-(tests/methods/test_gs_raster.py checks it against ``torch.optim.Adam``).
+fresh regbench worker running og-upcr or gsfilter paid on its first pair, and every ``regbench train``.
+The arithmetic below is PyTorch's single-tensor path, in its order of operations, so the iterates agree
+to rounding (tests/methods/test_gs_raster.py checks it against ``torch.optim.Adam``).
 """
 
 from __future__ import annotations
@@ -16,17 +16,22 @@ import torch
 
 
 class Adam:
-    """Adam over parameter groups ``[(tensors, lr), …]``; β = (0.9, 0.999), ε = 1e-8, no weight decay."""
+    """Adam over parameter groups ``[(tensors, lr), …]``; β = (0.9, 0.999), ε = 1e-8.
+
+    ``weight_decay`` λ adds λ·p to each gradient before the moments (``torch.optim.Adam``'s L2 penalty,
+    not AdamW's decoupled decay)."""
 
     def __init__(
         self,
         groups: Sequence[tuple[Sequence[torch.Tensor], float]],
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
+        weight_decay: float = 0.0,
     ) -> None:
         self.groups = [(list(params), float(lr)) for params, lr in groups]
         self.beta1, self.beta2 = betas
         self.eps = eps
+        self.weight_decay = float(weight_decay)
         self.steps = 0
         self._m = {id(p): torch.zeros_like(p) for params, _ in self.groups for p in params}
         self._v = {id(p): torch.zeros_like(p) for params, _ in self.groups for p in params}
@@ -46,8 +51,9 @@ class Adam:
             for p in params:
                 if p.grad is None:
                     continue
+                grad = p.grad if not self.weight_decay else p.grad.add(p, alpha=self.weight_decay)
                 m, v = self._m[id(p)], self._v[id(p)]
-                m.lerp_(p.grad, 1 - self.beta1)
-                v.mul_(self.beta2).addcmul_(p.grad, p.grad, value=1 - self.beta2)
+                m.lerp_(grad, 1 - self.beta1)
+                v.mul_(self.beta2).addcmul_(grad, grad, value=1 - self.beta2)
                 denom = (v.sqrt() / correction2_sqrt).add_(self.eps)
                 p.addcdiv_(m, denom, value=-lr / correction1)

@@ -490,3 +490,8 @@ def test_grpa_adam_follows_torch_adam() -> None:
         )
         torch.testing.assert_close(ours, theirs, rtol=1e-12, atol=1e-14)
     assert not torch.equal(ours, torch.cat((torch.zeros(3), torch.ones(2))).double())  # it moved
+    # The L2 weight decay of `regbench train` (torch's: λ·p added to the gradient).
+    decayed = run(lambda a, b: Adam([([a, b], 1e-2)], weight_decay=0.05))
+    theirs = run(lambda a, b: torch.optim.Adam([a, b], lr=1e-2, weight_decay=0.05))
+    torch.testing.assert_close(decayed, theirs, rtol=1e-12, atol=1e-14)
+    assert not torch.allclose(decayed, run(lambda a, b: Adam([([a, b], 1e-2)])))  # and it acts
