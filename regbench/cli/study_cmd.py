@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
+from regbench.cli.ci_options import Ci, CiMethod
 from regbench.cli.exec_options import (
     ExecutorName,
     InProcess,
@@ -30,10 +31,15 @@ Each run becomes an ordinary run folder inside the study folder (so `regbench re
   regbench study studies/tof.toml --out paper-results
   regbench study studies/tof.toml --quick --resume results/latest  # continue an interrupted study
   regbench study studies/tof.toml --jobs 2 --threads 1 --timeout 600  # two isolated jobs at once
+  regbench study studies/tof.toml --quick --ci 0      # no bootstrap intervals in runs or tables
 
 The execution flags (--jobs, --timeout, --max-memory, --recycle-workers, --in-process, --executor,
 --scheduler) apply to every run of the study, as with `regbench run`; they never change what a job
 records. With --resume they replace each unfinished run's saved execution.
+
+--ci / --ci-method set the bootstrap intervals (over pairs, seeded with each run's seed) of every run's
+summary and of the summary tables (`summary = true`): `<value>_lo` / `<value>_hi` columns in their CSV,
+`[lo, hi]` after each value in Markdown and LaTeX. Default 95% BCa; with --resume, the study's own.
 """
 
 
@@ -52,6 +58,8 @@ def study_command(
     in_process: InProcess = False,
     executor: ExecutorName = None,
     scheduler: Scheduler = None,
+    ci: Ci = None,
+    ci_method: CiMethod = None,
 ) -> None:
     from regbench.cli.checks import check_out_folder, check_study_file
     from regbench.cli.console import err
@@ -90,6 +98,8 @@ def study_command(
         resume_one=resume_one,
         resume=resume,
         execution=execution,
+        ci=ci,
+        ci_method=ci_method,
     )
     for text in result.tables.values():
         stdout.file.write(text + "\n")

@@ -50,6 +50,7 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
+from regbench.harness.intervals import CiSpec, ci_spec
 from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now, write_run_json
 from regbench.harness.runspec import RunSpec, config_fields, read_toml
 from regbench.harness.session import RunLock, RunSession
@@ -271,7 +272,10 @@ def _criterion_columns(criterion: SuccessCriterion) -> set[str]:
 def _check_summary_values(spec: TableSpec, criterion: SuccessCriterion, path: Path) -> None:
     """A summary table's accuracy columns must be its run's criterion's (``acc_rot5`` needs ``urr``)."""
     own = _criterion_columns(criterion)
-    other = {name for c in PRESETS.values() for name in _criterion_columns(c)} - own
+    # Only accuracies (a rule's fraction) are a criterion's own; its means and medians of a metric are
+    # columns of every summary that records the metric (urr's rre_deg_median too).
+    accuracies = {c.name for p in PRESETS.values() for c in p.columns if c.rule is not None}
+    other = accuracies - own
     bad = [v for v in spec.values if v in other]
     if bad:
         raise ConfigError(
@@ -338,15 +342,20 @@ def record_table(run_dir: Path) -> pd.DataFrame:
 
 
 def build_table(
-    records: pd.DataFrame, spec: TableSpec, criterion: SuccessCriterion | None = None
+    records: pd.DataFrame,
+    spec: TableSpec,
+    criterion: SuccessCriterion | None = None,
+    ci: CiSpec | None = None,
 ) -> pd.DataFrame:
     """Pivot ok records: one row per ``rows`` value, one column per (value, *columns) combination.
 
     A ``summary`` table (``criterion`` required) takes its values from the run's summary instead, one
-    summary row per rows × columns group of all its records (failed ones count as misses)."""
+    summary row per rows × columns group of all its records (failed ones count as misses). With ``ci``,
+    each of its values that has a summary interval (rates, means, medians) is followed by its bounds
+    ``<value>_lo`` and ``<value>_hi`` (the pairs of the group resampled; :func:`summarize`)."""
     if spec.summary:
         assert criterion is not None, "a summary table needs its run's success criterion"
-        return _summary_table(records, spec, criterion)
+        return _summary_table(records, spec, criterion, ci)
     missing = [c for c in [*spec.rows, *spec.columns] if c not in records.columns]
     absent = [v for v in spec.values if v not in records.columns]
     if missing or absent:
@@ -394,7 +403,9 @@ def _listed_order(table: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
     return table.iloc[order]
 
 
-def _summary_table(records: pd.DataFrame, spec: TableSpec, criterion: SuccessCriterion) -> pd.DataFrame:
+def _summary_table(
+    records: pd.DataFrame, spec: TableSpec, criterion: SuccessCriterion, ci: CiSpec | None = None
+) -> pd.DataFrame:
     keys = [*spec.rows, *spec.columns]
     missing = [c for c in [*keys, *spec.where] if c not in records.columns]
     if missing:
@@ -404,7 +415,7 @@ def _summary_table(records: pd.DataFrame, spec: TableSpec, criterion: SuccessCri
         )
     part = _select(records, spec.where)
     # summarize names the label ``registrar`` itself; record_table's copy of it would be a second one.
-    summary = summarize(part.drop(columns=["registrar"]), criterion, keys=keys)
+    summary = summarize(part.drop(columns=["registrar"]), criterion, keys=keys, ci=ci)
     if summary.empty:
         raise ConfigError(f"table {spec.name!r}: no records of run {spec.run!r} match where = {spec.where}")
     absent = [v for v in spec.values if v not in summary.columns]
@@ -413,14 +424,56 @@ def _summary_table(records: pd.DataFrame, spec: TableSpec, criterion: SuccessCri
             f"table {spec.name!r}: no summary column {', '.join(absent)} for run {spec.run!r}",
             hint=f"available: {', '.join(map(str, summary.columns))}",
         )
-    table = summary.set_index(keys)[spec.values]
+    names = set(summary.columns)
+    wanted = [
+        x
+        for v in spec.values
+        for x in (v, *((f"{v}_lo", f"{v}_hi") if {f"{v}_lo", f"{v}_hi"} <= names else ()))
+    ]
+    table = summary.set_index(keys)[wanted]
     if spec.columns:  # the values in the order given, each value's columns in natural order
         table = table.unstack(spec.columns)
-        order = {v: i for i, v in enumerate(spec.values)}
-        table = table[sorted(table.columns, key=lambda c: (order[c[0]], *_natural_order(pd.Index(c[1:]))))]
+        order = {x: i for i, x in enumerate(wanted)}
+        base = {x: order[_BOUND_END.sub("", x)] if _BOUND_END.search(x) else order[x] for x in wanted}
+        table = table[
+            sorted(table.columns, key=lambda c: (base[c[0]], *_natural_order(pd.Index(c[1:])), order[c[0]]))
+        ]
     table = _listed_order(table, spec)
     table.attrs["note"] = f"summary under success {criterion.describe()}; failed records count as misses"
+    if ci is not None and len(bound_columns(table)):
+        table.attrs["ci"] = ci.describe()
     return table
+
+
+#: The suffix of an interval bound's column: ``success_lo`` is the lower bound of ``success``.
+_BOUND_END = re.compile(r"_(lo|hi)$")
+
+
+def _value_name(col: Any) -> str:
+    return str(col[0] if isinstance(col, tuple) else col)
+
+
+def _bound_of(col: Any, end: str) -> Any:
+    """The column of ``col``'s ``end`` (lo | hi) bound: the same column key with ``_<end>`` on its value."""
+    return (f"{col[0]}_{end}", *col[1:]) if isinstance(col, tuple) else f"{col}_{end}"
+
+
+def bound_columns(table: pd.DataFrame) -> dict[Any, tuple[Any, Any]]:
+    """Column → its (lo, hi) bound columns, for each column of a summary table that has both (only in a
+    table with intervals, ``attrs['ci']`` or bounds built by :func:`build_table`)."""
+    present = set(table.columns)
+    return {
+        c: (_bound_of(c, "lo"), _bound_of(c, "hi"))
+        for c in table.columns
+        if not _BOUND_END.search(_value_name(c)) and {_bound_of(c, "lo"), _bound_of(c, "hi")} <= present
+    }
+
+
+def _shown(table: pd.DataFrame) -> list[Any]:
+    """The columns Markdown and LaTeX show: all but the bounds of :func:`bound_columns` (folded into
+    their value's cell)."""
+    bounds = {b for pair in bound_columns(table).values() for b in pair}
+    return [c for c in table.columns if c not in bounds]
 
 
 def _natural_order(index: pd.Index) -> pd.Index:
@@ -450,7 +503,7 @@ def _best(table: pd.DataFrame) -> dict[Any, set[int]]:
     best: dict[Any, set[int]] = {}
     if len(table) < 2:
         return best
-    for col in table.columns:
+    for col in _shown(table):
         direction, values = _direction(col), pd.to_numeric(table[col], errors="coerce")
         if direction and values.nunique() >= 2:
             target = values.min() if direction == "lower" else values.max()
@@ -463,13 +516,25 @@ def _fmt(v: Any) -> str:
 
 
 def _subtitle(table: pd.DataFrame) -> str:
-    return table.attrs.get("note") or f"{table.attrs.get('stat', '')} over ok records"
+    text = table.attrs.get("note") or f"{table.attrs.get('stat', '')} over ok records"
+    if table.attrs.get("ci") and bound_columns(table):
+        text += f"; [lo, hi]: {table.attrs['ci']}"
+    return text
+
+
+def _cell_bounds(table: pd.DataFrame, row: pd.Series, col: Any) -> str:
+    """``col``'s interval in ``row`` as compact text, ``[0.708, 0.917]`` (in the value's own unit, as
+    the cell shows it), or empty where it has none."""
+    from regbench.harness.render import format_bounds
+
+    pair = bound_columns(table).get(col)
+    return format_bounds(row[pair[0]], row[pair[1]], "value") if pair else ""
 
 
 def table_markdown(table: pd.DataFrame, title: str) -> str:
     """Markdown with the best value per column in bold."""
     index_names = [str(n) for n in (table.index.names or ["row"])]
-    cols = list(table.columns)
+    cols = _shown(table)
     best = _best(table)
     lines = [
         f"**{title}** ({_subtitle(table)})",
@@ -479,9 +544,9 @@ def table_markdown(table: pd.DataFrame, title: str) -> str:
     ]
     for i, (key, row) in enumerate(table.iterrows()):
         keys = key if isinstance(key, tuple) else (key,)
-        cells = [
-            f"**{_fmt(v)}**" if i in best.get(c, ()) else _fmt(v) for c, v in zip(cols, row, strict=True)
-        ]
+        cells = [f"**{_fmt(row[c])}**" if i in best.get(c, ()) else _fmt(row[c]) for c in cols]
+        bounds = [_cell_bounds(table, row, c) for c in cols]
+        cells = [f"{v} {b}" if b else v for v, b in zip(cells, bounds, strict=True)]
         lines.append("| " + " | ".join([*map(str, keys), *cells]) + " |")
     return "\n".join(lines) + "\n"
 
@@ -491,7 +556,7 @@ def table_latex(table: pd.DataFrame, title: str) -> str:
     from regbench.harness.render import tex_escape
 
     index_names = [str(n) for n in (table.index.names or ["row"])]
-    cols = list(table.columns)
+    cols = _shown(table)
     best = _best(table)
     lines = [
         f"% {title} ({_subtitle(table)})",
@@ -502,8 +567,10 @@ def table_latex(table: pd.DataFrame, title: str) -> str:
     ]
     for i, (key, row) in enumerate(table.iterrows()):
         keys = key if isinstance(key, tuple) else (key,)
-        cells = [tex_escape(_fmt(v)).replace("–", "--") for v in row]
+        cells = [tex_escape(_fmt(row[c])).replace("–", "--") for c in cols]
         cells = [f"\\textbf{{{v}}}" if i in best.get(c, ()) else v for c, v in zip(cols, cells, strict=True)]
+        bounds = [tex_escape(_cell_bounds(table, row, c)) for c in cols]
+        cells = [f"{v} {{\\scriptsize {b}}}" if b else v for v, b in zip(cells, bounds, strict=True)]
         lines.append(" & ".join([*(tex_escape(str(k)) for k in keys), *cells]) + r" \\")
     lines += ["\\bottomrule", "\\end{tabular}"]
     return "\n".join(lines) + "\n"
@@ -545,6 +612,8 @@ def run_study(
     resume_one: Callable[..., Any] | None = None,
     resume: Path | str | None = None,
     execution: Execution | None = None,
+    ci: float | None = None,
+    ci_method: str | None = None,
 ) -> StudyResult:
     """Run every run of a study into one study folder, then build its tables from the stores.
 
@@ -554,13 +623,16 @@ def run_study(
     ``run_one`` is :func:`regbench.harness.api.run` or a caller's wrapper of it (the CLI adds progress
     bars), ``resume_one`` the same for :func:`regbench.harness.api.resume`. ``execution`` says how every
     run's jobs run (default: a new run's default, a resumed run's own saved execution); it never changes
-    what a job records.
+    what a job records. ``ci`` (0: none) and ``ci_method`` set the bootstrap intervals of every run's
+    summary and of the study's summary tables (each table's seeded with its run's seed); by default
+    95% BCa, and on resume the study's own (its run.json ``ci``).
     """
     from regbench.harness import api
     from regbench.harness.plan import prepare
     from regbench.harness.sweep_run import resume_sweep, run_sweep
 
     study = load_study(Path(path), quick=quick)
+    ci_spec(ci, ci_method, seed=0)  # a bad level or method fails before anything runs
     criteria = {name: prepare(spec).criterion for name, spec in study.runs.items()}
     for spec, _ in study.sweeps.values():
         prepare(spec)  # fails before anything runs or any folder is made
@@ -583,6 +655,8 @@ def run_study(
             lock.release()
             raise
         info.setdefault("resumes", []).append({"argv": list(argv or []), "at": utc_now()})
+        ci, ci_method = _study_ci(info, ci, ci_method)
+        info["ci"] = {"level": ci, "method": ci_method}
     else:
         study_dir = create_run_dir(Path(out_root), f"study-{study.name}{'-quick' if quick else ''}")
         info = {
@@ -593,7 +667,9 @@ def run_study(
             "started": utc_now(),
             "specs": wanted,
             "runs": {},
+            "ci": {"level": 0.95 if ci is None else ci, "method": ci_method or "bca"},
         }
+        ci, ci_method = info["ci"]["level"], info["ci"]["method"]
     command = f"regbench study {study.path}{' --quick' if quick else ''} --resume {study_dir}"
     run_one, resume_one = run_one or api.run, resume_one or api.resume
     run_dirs: dict[str, Path] = {}
@@ -613,7 +689,7 @@ def run_study(
                 run_dir = create_run_dir(study_dir, spec.label or name)
                 info["runs"][name] = run_dir.name
                 write_run_json(study_dir, info)
-            how = {"argv": argv, "execution": execution}
+            how = {"argv": argv, "execution": execution, "ci": ci, "ci_method": ci_method}
             if sweep is None:
                 result = resume_one(run_dir, **how) if status else run_one(spec, run_dir=run_dir, **how)
             else:
@@ -631,12 +707,24 @@ def run_study(
                 source = ortho_scores(run_dirs[spec.run])
             else:
                 source = record_table(run_dirs[spec.run])
-            table = build_table(source, spec, criteria.get(spec.run))
+            intervals = None
+            if spec.summary:  # seeded with the run's seed, as its own summary is
+                seed = int(read_run_json(run_dirs[spec.run]).get("seed") or 0)
+                intervals = ci_spec(ci, ci_method, seed=seed)
+            table = build_table(source, spec, criteria.get(spec.run), intervals)
             write_table(table, spec, study_dir / "tables")
             tables[spec.name] = table_markdown(table, spec.caption or spec.name)
         info["tables"] = [t.name for t in study.tables]
         (study_dir / "tables.md").write_text("\n".join(tables.values()))
     return StudyResult(study_dir, run_dirs, tables)
+
+
+def _study_ci(info: dict[str, Any], level: float | None, method: str | None) -> tuple[float, str]:
+    """The interval level and method of a resumed study: the flags where given, else its saved ones
+    (a study folder from before intervals: the defaults)."""
+    saved = info.get("ci") or {}
+    level = float(saved.get("level", 0.95)) if level is None else level
+    return level, method or str(saved.get("method", "bca"))
 
 
 def _check_study_resumable(

@@ -5,11 +5,19 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness.study import TableSpec, build_table, load_study, run_study, table_markdown
+from regbench.harness.study import (
+    TableSpec,
+    build_table,
+    load_study,
+    record_table,
+    run_study,
+    table_markdown,
+)
 from regbench.success import PRESETS
 
 from ..conftest import shared
@@ -367,3 +375,98 @@ def test_an_ortho_table_names_only_orthophoto_scores(tmp_path: Path) -> None:
     )
     with pytest.raises(ConfigError, match="no orthophoto score 'rre_deg'"):
         load_study(study)
+
+
+_CI_STUDY = (
+    '[[runs]]\nname = "a"\nmethods = ["icp", "identity"]\n[runs.dataset]\nname = "synthetic"\npairs = 5\n'
+    'points = 150\n[runs.run]\nseed = 3\nrepeats = 2\n'
+    '[[tables]]\nname = "t"\nrun = "a"\nsummary = true\nrows = ["registrar"]\n'
+    'values = ["success", "rre_deg_median", "n"]\n'
+)
+
+
+def test_summary_tables_carry_the_runs_bootstrap_intervals(tmp_path: Path) -> None:
+    """A summary table's rates and medians get ``_lo`` / ``_hi`` columns: the BCa interval over the
+    row's pairs (repeats kept together), seeded with the run's seed, exactly as a direct bootstrap of
+    that row's records; Markdown / LaTeX fold them into the cell; ``--ci 0`` (here on resume, which
+    rebuilds the tables) turns them off, and a later resume keeps the study's setting."""
+    from regbench.cli.main import main
+    from regbench.harness import bootstrap as bs
+    from regbench.harness.intervals import group_seed
+
+    study = tmp_path / "s.toml"
+    study.write_text(_CI_STUDY)
+    out = tmp_path / "results"
+    assert main(["study", str(study), "--in-process", "--quiet", "--out", str(out)]) == 0
+    (study_dir,) = run_dirs(out)
+    table = pd.read_csv(study_dir / "tables" / "t.csv", index_col=0)
+    assert list(table.columns) == [
+        *("success", "success_lo", "success_hi"),
+        *("rre_deg_median", "rre_deg_median_lo", "rre_deg_median_hi"),
+        "n",
+    ]
+    records = record_table(study_dir / json.loads((study_dir / "run.json").read_text())["runs"]["a"])
+    icp = records[records["registrar"] == "icp"]
+    assert len(icp) == 10 and icp["pair_id"].nunique() == 5  # two repeats of each pair
+    errors = icp["rre_deg"].where(icp["status"] == "ok").to_numpy(dtype=float)
+    pairs = (icp["dataset"].astype(str) + "\x1f" + icp["pair_id"].astype(str)).to_numpy()
+    direct = bs.interval(errors, pairs, "median", n_resamples=1000, seed=group_seed(3, ("icp",)))
+    row = table.loc["icp"]
+    assert row["rre_deg_median"] == pytest.approx(direct.estimate)
+    assert (row["rre_deg_median_lo"], row["rre_deg_median_hi"]) == pytest.approx((direct.lo, direct.hi))
+    assert direct.lo < direct.estimate < direct.hi  # a real interval, not a point
+    assert (table["success_lo"] <= table["success"]).all() and (table["success"] <= table["success_hi"]).all()
+    md = (study_dir / "tables" / "t.md").read_text()
+    assert f"| {row['rre_deg_median']:.4g} [" in md.replace("**", "") and "seed 3)" in md
+    assert "{\\scriptsize [" in (study_dir / "tables" / "t.tex").read_text()
+
+    resume = ["study", str(study), "--in-process", "--quiet", "--resume", str(study_dir)]
+    assert main([*resume, "--ci", "0"]) == 0
+    plain = pd.read_csv(study_dir / "tables" / "t.csv", index_col=0)
+    assert list(plain.columns) == ["success", "rre_deg_median", "n"]
+    assert plain["rre_deg_median"].tolist() == pytest.approx(table["rre_deg_median"].tolist())
+    assert main(resume) == 0  # the study's own setting now: none
+    assert "success_lo" not in pd.read_csv(study_dir / "tables" / "t.csv", index_col=0).columns
+    assert json.loads((study_dir / "run.json").read_text())["ci"] == {"level": 0.0, "method": "bca"}
+
+
+def test_a_bad_ci_level_stops_a_study_before_any_run(tmp_path: Path) -> None:
+    study = tmp_path / "s.toml"
+    study.write_text(_CI_STUDY)
+    with pytest.raises(ConfigError, match=r"--ci 1\.5 is not a confidence level"):
+        run_study(study, out_root=tmp_path / "results", ci=1.5)
+    assert not (tmp_path / "results").exists()
+
+
+def test_a_pivoted_summary_table_keeps_each_bound_beside_its_value() -> None:
+    """With ``columns``, each value's bounds follow it within the same column key, and Markdown folds
+    them into that cell (bounds are never ranked as values)."""
+    from regbench.harness.intervals import CiSpec
+
+    rng = np.random.default_rng(0)
+    n = 24
+    records = pd.DataFrame(
+        {
+            "registrar_label": ["a"] * n,
+            "status": "ok",
+            "dataset": "synthetic",
+            "pair_id": [f"p{i % 12}" for i in range(n)],
+            "bin": ["high" if i % 2 else "low" for i in range(n)],
+            "rre_deg": rng.gamma(2.0, 2.0, n),
+            "rte_norm": 0.001,
+            "time_register_s": 1.0,
+        }
+    )
+    records["registrar"] = records["registrar_label"]
+    spec = TableSpec(
+        name="u", run="r", rows=["registrar"], columns=["bin"], values=["rre_deg_mean"], summary=True
+    )
+    table = build_table(records, spec, PRESETS["synthetic"], CiSpec(seed=1))
+    assert list(table.columns) == [
+        (name, b) for b in ("high", "low") for name in ("rre_deg_mean", "rre_deg_mean_lo", "rre_deg_mean_hi")
+    ]
+    names = ("rre_deg_mean_lo", "rre_deg_mean", "rre_deg_mean_hi")
+    lo, value, hi = (table.loc["a", (c, "low")] for c in names)
+    assert lo < value < hi
+    md = table_markdown(table, "u")
+    assert "rre_deg_mean / low" in md and "rre_deg_mean_lo" not in md and f"{value:.4g} [" in md

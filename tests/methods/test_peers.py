@@ -40,22 +40,37 @@ FACTORIES: dict[str, Callable[[], Registrar]] = {"o3d-gicp": OpenThreeDGICP}
 if HAS_SMALL_GICP:
     FACTORIES["gicp"] = SmallGICP
     FACTORIES["vgicp"] = SmallVGICP  # declares known_transform an expected failure (run strict)
+    # GICP as the refinement of a chain, as `--method frr+gicp` builds it; frr's voxel as in
+    # tests/methods/test_global.py's frr+icp-plane (the fixture is ~1 m across). Measured: known_transform
+    # passes for suite seeds 0-4 (see docs/algorithms.md); its RANSAC makes it the one slow check.
+    FACTORIES["frr+gicp"] = lambda: resolve("frr+gicp").build().set_params(frr__voxel_size=0.03)
 if HAS_KISS:
     FACTORIES["kiss-icp"] = KissICP
 CHECKS = parametrize_checks(FACTORIES)
+#: Checks over ~3 s on a loaded 2-core machine (frr+gicp's known_transform: 8 s, its K RANSAC trials).
+SLOW = {"frr+gicp:known_transform"}
 # A peer that is not installed shows as one skipped item with the reason, never as silence.
 MISSING_PEERS = [
     pytest.param(label, None, marks=pytest.mark.skip(reason=f"{dist} is not installed"), id=f"{label}:*")
     for label, dist, present in (
         ("gicp", "small_gicp", HAS_SMALL_GICP),
         ("vgicp", "small_gicp", HAS_SMALL_GICP),
+        ("frr+gicp", "small_gicp", HAS_SMALL_GICP),
         ("kiss-icp", "kiss-icp", HAS_KISS),
     )
     if not present
 ]
 
 
-@pytest.mark.parametrize(("check_id", "check"), [*pytest_params(CHECKS), *MISSING_PEERS])
+def _marked(params: list) -> list:
+    """pytest_params with the SLOW checks also marked slow."""
+    return [
+        pytest.param(*p.values, id=p.id, marks=[*p.marks, pytest.mark.slow]) if p.id in SLOW else p
+        for p in params
+    ]
+
+
+@pytest.mark.parametrize(("check_id", "check"), [*_marked(pytest_params(CHECKS)), *MISSING_PEERS])
 def test_conformance(check_id: str, check: Callable[[], None]) -> None:
     check()
 
