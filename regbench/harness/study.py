@@ -168,7 +168,16 @@ def load_study(path: Path, *, quick: bool = False) -> Study:
 
 _SWEEP_KEYS = {"axes", "vary", "point_counts", "max_jobs", "bisections"}
 #: The columns of a sweep's breakdown.csv (regbench.harness.sweep.breakdown_rows), numeric ones apart.
-_BREAKDOWN_COLUMNS = {"registrar", "axis", "sign", "unit", "finished", "monotone", "first_failure_per_pair"}
+_BREAKDOWN_COLUMNS = {
+    "registrar",
+    "axis",
+    "sign",
+    "unit",
+    "breakdown_ci_method",
+    "finished",
+    "monotone",
+    "first_failure_per_pair",
+}
 _BREAKDOWN_VALUES = {
     "breakdown",
     "breakdown_lo",

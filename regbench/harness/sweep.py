@@ -25,8 +25,8 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
-from regbench.harness import bootstrap as bs
-from regbench.harness.intervals import CiSpec, group_seed
+from regbench.harness.breakdown_ci import breakdown_interval
+from regbench.harness.intervals import CiSpec
 from regbench.harness.summaries import success_column
 from regbench.success import SuccessCriterion
 
@@ -207,7 +207,9 @@ def breakdown_rows(
     ci: CiSpec | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """``breakdown.csv`` rows and the curves table from the records so far; with ``ci``, each breakdown
-    value's interval (``breakdown_lo``, ``breakdown_hi``; :func:`breakdown_interval`)."""
+    value's interval (``breakdown_lo``, ``breakdown_hi``; :func:`breakdown_interval`) and, after the
+    unit, the method it used (``breakdown_ci_method``: bca, or percentile with BCa's reason for not
+    applying; :meth:`regbench.harness.breakdown_ci.BreakdownInterval.label`)."""
     rates = rates_by_cell(table)
     rows, points = [], []
     for label in labels:
@@ -219,10 +221,11 @@ def breakdown_rows(
             finite = np.array([f for f in firsts if not math.isnan(f)])
             q1, med, q3 = np.percentile(finite, [25, 50, 75]) if len(finite) else (math.nan,) * 3
             value = state.breakdown if state.finished and state.breakdown is not None else math.nan
-            bounds = {}
+            bounds, used = {}, {}
             if ci is not None:
-                lo, hi = breakdown_interval(table, label, curve, list(r), grid, value, ci)
-                bounds = {"breakdown_lo": lo, "breakdown_hi": hi}
+                found = breakdown_interval(table, label, curve, list(r), grid, value, ci)
+                bounds = {"breakdown_lo": found.lo, "breakdown_hi": found.hi}
+                used = {"breakdown_ci_method": found.label()}
             rows.append(
                 {
                     "registrar": label,
@@ -231,6 +234,7 @@ def breakdown_rows(
                     "breakdown": value,
                     **bounds,
                     "unit": curve.unit,
+                    **used,
                     "finished": state.finished,
                     "monotone": is_monotone(r, grid) if r else True,
                     "n_magnitudes": len(r),
@@ -244,57 +248,6 @@ def breakdown_rows(
                 for m, v in sorted(r.items())
             ]
     return pd.DataFrame(rows), pd.DataFrame(points)
-
-
-def breakdown_interval(
-    table: pd.DataFrame,
-    label: str,
-    curve: Curve,
-    magnitudes: Sequence[float],
-    grid: Sequence[float],
-    estimate: float,
-    ci: CiSpec,
-) -> tuple[float, float]:
-    """The percentile interval of a curve's breakdown value, resampling its pairs (each pair with all
-    its repeats at every magnitude).
-
-    A resample's breakdown is the first evaluated magnitude (easy → hard) whose resampled success rate
-    is below 50%: on the sample itself that is the breakdown value the bisection found (every evaluated
-    magnitude easier than it succeeded, which is how the bisection moved). A resample that fails
-    nowhere breaks down beyond the hardest magnitude run: an upper bound of ``inf`` (a lower one of 0
-    on a curve where smaller is harder, e.g. points). The bounds are evaluated magnitudes, so they are
-    as fine as the magnitudes run near them. NaN without a breakdown value, with fewer than 2 pairs,
-    or where the first failure on the sample is not the breakdown value (a rescored, non-monotone curve).
-    """
-    if math.isnan(estimate):
-        return math.nan, math.nan
-    descending = grid[0] > grid[-1]
-    order = sorted(magnitudes, reverse=descending)  # easy → hard
-    index = {curve.cell(m): i for i, m in enumerate(order)}
-    mine = table[(table["registrar_label"] == label) & table["cell"].isin(index)]
-    codes, k = bs.cluster_codes(mine["pair_id"].astype(str).to_numpy())
-    if k < 2:
-        return math.nan, math.nan
-    column = mine["cell"].map(index).to_numpy(dtype=np.intp)
-    sums, counts = np.zeros((k, len(order))), np.zeros((k, len(order)))
-    np.add.at(sums, (codes, column), mine["success"].to_numpy(dtype=float))
-    np.add.at(counts, (codes, column), 1.0)
-
-    def first_failure(weights: np.ndarray) -> np.ndarray:  # (R, K) → (R,) index into order, or M
-        with np.errstate(invalid="ignore", divide="ignore"):
-            failing = (weights @ sums) / (weights @ counts) < 0.5  # an undefined rate is no failure
-        return np.where(failing.any(axis=1), failing.argmax(axis=1), len(order))
-
-    sample = int(first_failure(np.ones((1, k)))[0])
-    if sample == len(order) or order[sample] != estimate:
-        return math.nan, math.nan
-    rng = np.random.default_rng(group_seed(ci.seed, (label, curve.name)))
-    boot = first_failure(bs.resample_weights(k, ci.resamples, rng))
-    alpha = 1.0 - ci.level
-    ends = np.quantile(boot, [alpha / 2, 1 - alpha / 2], method="inverted_cdf").astype(int)
-    beyond = 0.0 if descending else math.inf
-    found = [order[i] if i < len(order) else beyond for i in ends]
-    return float(min(found)), float(max(found))
 
 
 def _magnitudes(rates: dict[tuple[str, str], float], label: str, curve: Curve) -> list[float]:

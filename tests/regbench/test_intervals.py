@@ -251,13 +251,17 @@ def sweep_table(thresholds: list[float], curve: Curve) -> tuple[pd.DataFrame, di
     raise AssertionError("the plan did not finish")
 
 
+GRID = (0.5, 1, 2, 4, 8, 16, 32, 64, 90)
+
+
 def test_breakdown_interval_brackets_the_breakdown_value() -> None:
     curve = Curve("rotation")
     grid = (0.5, 1, 2, 4, 8, 16, 32, 64, 90)
-    ci = iv.CiSpec(0.95, "bca", 1000, 0)
+    ci = iv.CiSpec(0.95, "percentile", 1000, 0)
     thresholds = list(np.random.default_rng(0).uniform(5, 40, size=12))
     table, rates, value = sweep_table(thresholds, curve)
-    lo, hi = breakdown_interval(table, "icp", curve, list(rates), grid, value, ci)
+    lo, hi, method, note = breakdown_interval(table, "icp", curve, list(rates), grid, value, ci)
+    assert (method, note) == ("percentile", "")
     assert lo < value < hi  # thresholds spread over 5–40°: a real interval around the crossing
     assert lo in rates and hi in rates  # bounds are magnitudes that were run
     # Where every pair succeeds (fails), so does every resample: the bounds lie between the last such
@@ -266,15 +270,77 @@ def test_breakdown_interval_brackets_the_breakdown_value() -> None:
     assert hi <= min(m for m, rate in rates.items() if rate == 0.0)
     # Every pair alike: every resample has the sample's breakdown.
     same, rates_same, value_same = sweep_table([10.0] * 6, curve)
-    assert breakdown_interval(same, "icp", curve, list(rates_same), grid, value_same, ci) == (
-        value_same,
-        value_same,
-    )
+    alike = breakdown_interval(same, "icp", curve, list(rates_same), grid, value_same, ci)
+    assert alike[:2] == (value_same, value_same)
     one = table[table["pair_id"] == "p0"]
-    assert all(math.isnan(b) for b in breakdown_interval(one, "icp", curve, list(rates), grid, value, ci))
-    # breakdown_rows puts the bounds right after the value, and only with ci.
+    found = breakdown_interval(one, "icp", curve, list(rates), grid, value, ci)
+    assert math.isnan(found.lo) and math.isnan(found.hi) and found.label() == ""
+    # breakdown_rows puts the bounds right after the value, the method after the unit, and only with ci.
     rows, _ = breakdown_rows(table, ["icp"], [curve], lambda c: grid, lambda c: True, ci=ci)
-    assert list(rows.columns[3:6]) == ["breakdown", "breakdown_lo", "breakdown_hi"]
+    assert list(rows.columns[3:7]) == ["breakdown", "breakdown_lo", "breakdown_hi", "unit"]
     assert (rows.loc[0, "breakdown_lo"], rows.loc[0, "breakdown_hi"]) == (lo, hi)
+    assert rows.loc[0, "breakdown_ci_method"] == "percentile"
     plain, _ = breakdown_rows(table, ["icp"], [curve], lambda c: grid, lambda c: True)
-    assert "breakdown_lo" not in plain.columns
+    assert "breakdown_lo" not in plain.columns and "breakdown_ci_method" not in plain.columns
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_breakdown_interval_follows_ci_method_bca(seed: int) -> None:
+    """``--ci-method bca`` on a breakdown value is Efron's BCa, recomputed here from scratch on the same
+    resamples: z₀ from the share of resamples breaking down earlier (ties half), the acceleration from
+    the leave-one-pair-out breakdowns. On a fine magnitude grid (1° steps) and skewed per-pair
+    thresholds it differs from the percentile interval (for these seeds, by 1-7°)."""
+    from scipy.stats import norm
+
+    from regbench.harness.bootstrap import resample_weights
+
+    curve = Curve("rotation")
+    mags = [float(m) for m in range(1, 61)]
+    thresholds = np.random.default_rng(seed).lognormal(np.log(12), 0.8, size=15)
+    table = pd.DataFrame(
+        [
+            {"registrar_label": "icp", "cell": curve.cell(m), "pair_id": f"p{i}", "success": m < t}
+            for m in mags
+            for i, t in enumerate(thresholds)
+            for _ in range(2)
+        ]
+    )
+    ok = np.array([[m < t for m in mags] for t in thresholds], dtype=float)  # (K, M) per-pair success
+
+    def first_failure(weights: np.ndarray) -> np.ndarray:
+        failing = (weights @ ok) / weights.sum(axis=1, keepdims=True) < 0.5
+        return np.where(failing.any(axis=1), failing.argmax(axis=1), len(mags))
+
+    value = mags[int(first_failure(np.ones((1, 15)))[0])]
+    spec = iv.CiSpec(0.95, "bca", 1000, seed)
+    found = breakdown_interval(table, "icp", curve, mags, GRID, value, spec)
+    rng = np.random.default_rng(iv.group_seed(seed, ("icp", curve.name)))
+    boot = first_failure(resample_weights(15, 1000, rng))
+    at = mags.index(value)
+    z0 = norm.ppf(np.mean(boot < at) + 0.5 * np.mean(boot == at))
+    jack = np.array(mags)[first_failure(1 - np.eye(15))]
+    d = jack.mean() - jack
+    accel = (d**3).sum() / (6 * ((d**2).sum()) ** 1.5) if (d**2).sum() > 0 else 0.0
+    z = norm.ppf([0.025, 0.975])
+    levels = norm.cdf(z0 + (z0 + z) / (1 - accel * (z0 + z)))
+    expected = [mags[i] for i in np.quantile(boot, levels, method="inverted_cdf").astype(int)]
+    assert found.label() == "bca" and [found.lo, found.hi] == expected
+    plain = iv.CiSpec(0.95, "percentile", 1000, seed)
+    percentile = breakdown_interval(table, "icp", curve, mags, GRID, value, plain)
+    assert (found.lo, found.hi) != (percentile.lo, percentile.hi)
+    assert found.lo <= value <= found.hi
+
+
+def test_breakdown_bca_falls_back_to_percentile_with_its_reason() -> None:
+    curve = Curve("rotation")
+    grid = (0.5, 1, 2, 4, 8, 16, 32, 64, 90)
+    ci = iv.CiSpec(0.95, "bca", 1000, 0)
+    same, rates, value = sweep_table([10.0] * 6, curve)  # every resample breaks down where the sample does
+    found = breakdown_interval(same, "icp", curve, list(rates), grid, value, ci)
+    assert found == (value, value, "percentile", "every resample breaks down at the estimate")
+    assert found.label() == "percentile: every resample breaks down at the estimate"
+    two, rates, value = sweep_table([6.0, 30.0], curve)
+    found = breakdown_interval(two, "icp", curve, list(rates), grid, value, ci)
+    assert found.method == "percentile" and found.note == "fewer than 3 pairs" and found.lo <= value
+    rows, _ = breakdown_rows(same, ["icp"], [curve], lambda c: grid, lambda c: True, ci=ci)
+    assert rows.loc[0, "breakdown_ci_method"] == "percentile: every resample breaks down at the estimate"
