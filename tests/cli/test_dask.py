@@ -17,7 +17,7 @@ import signal
 import sys
 import textwrap
 from collections.abc import Iterator
-from contextlib import suppress
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,7 @@ from regbench.harness.summaries import load_run
 from .conftest import run_dirs
 
 distributed = pytest.importorskip("distributed")
+dask = pytest.importorskip("dask")
 psutil = pytest.importorskip("psutil")  # a dependency of distributed
 
 PLUGIN = '''
@@ -76,6 +77,15 @@ class KillsItsDaskWorker(_Init):
         time.sleep(60)  # the kernel kills this process with its fork server
 
 
+class KillsItsDaskWorkerLater(KillsItsDaskWorker):
+    """The same, one second into its registration (as an out-of-memory kill of a whole dask worker
+    comes): by then the pair's fields have been published."""
+
+    def misbehave(self):
+        time.sleep(1.0)
+        super().misbehave()
+
+
 class Sleeps(_Init):
     def misbehave(self):
         time.sleep(60)
@@ -92,6 +102,7 @@ class BrokenSetup(_Init):
 ENTRY_POINTS = """
 [regbench.registrars]
 kills-dask-worker = regbench_dask_test_plugin:KillsItsDaskWorker
+kills-dask-worker-later = regbench_dask_test_plugin:KillsItsDaskWorkerLater
 sleeps = regbench_dask_test_plugin:Sleeps
 broken-setup = regbench_dask_test_plugin:BrokenSetup
 """
@@ -99,11 +110,12 @@ broken-setup = regbench_dask_test_plugin:BrokenSetup
 PAIRS = ("--pairs", "2", "--points", "200", "--seed", "5", "--threads", "1", "--quiet")
 
 
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
+@contextmanager
+def _cluster(site_root: Path, **config: object) -> Iterator[tuple[str, Path]]:
     """A LocalCluster of 2 single-threaded worker processes with the test plug-in importable (and the
-    kill marker's path in their environment): its address and the marker path."""
-    site = tmp_path_factory.mktemp("site")
+    kill marker's path in their environment), under dask ``config``: its address and the marker path."""
+    site = site_root
+    site.mkdir(exist_ok=True)
     (site / "regbench_dask_test_plugin").mkdir()
     (site / "regbench_dask_test_plugin" / "__init__.py").write_text(textwrap.dedent(PLUGIN))
     info = site / "regbench_dask_test_plugin-0.1.dist-info"
@@ -111,7 +123,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Pat
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: regbench-dask-test-plugin\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text(ENTRY_POINTS)
     marker = site / "killed-worker.pid"
-    with pytest.MonkeyPatch.context() as m:
+    with pytest.MonkeyPatch.context() as m, dask.config.set(config):
         m.syspath_prepend(str(site))
         m.setenv("REGBENCH_TEST_DASK_KILL_MARKER", str(marker))
         registry._entries.cache_clear()
@@ -121,6 +133,13 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Pat
             yield local.scheduler_address, marker
         registry._entries.cache_clear()
         sys.modules.pop("regbench_dask_test_plugin", None)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
+    """The module's cluster (:func:`_cluster`)."""
+    with _cluster(tmp_path_factory.mktemp("site")) as found:
+        yield found
 
 
 def _records(run_dir: Path) -> pd.DataFrame:
@@ -274,3 +293,35 @@ def _alive(pid: int) -> bool:
         return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
     except psutil.NoSuchProcess:
         return False
+
+
+@pytest.mark.slow
+def test_a_job_lost_with_its_dask_worker_keeps_its_pair_fields(tmp_path: Path) -> None:
+    """A scheduler that gives up on a task at its first lost worker (``allowed-failures`` 0): the job
+    whose registrar was running is a ``failed`` / ``WorkerLost`` record with its pair's T_init, T_gt,
+    point counts and perturbation, equal to a ``local`` run's record of the same pair and cell (the
+    ``local`` executor keeps them for a dead worker's job too); the job after it in its unit never
+    started and has none. The other pair's unit runs on the other worker."""
+    perturb = ("--perturb", "rotate=10")
+    local_code, local_dir = _run(tmp_path, "local", "--methods", "identity", *PAIRS, *perturb, "--in-process")
+    assert local_code == 0 and local_dir is not None
+    local = load_run(local_dir).records.set_index("pair_id")
+    with _cluster(tmp_path / "site", **{"distributed.scheduler.allowed-failures": 0}) as (address, marker):
+        methods = ("--methods", "kills-dask-worker-later,identity")
+        args = (*methods, *PAIRS, *perturb, "--executor", "dask", "--scheduler", address)
+        code, dask_dir = _run(tmp_path, "dask", *args)
+        assert code == 0 and dask_dir is not None and marker.is_file()
+    records = load_run(dask_dir).records
+    lost = records[records["error_type"] == "WorkerLost"]
+    assert len(lost) == 2 and lost["pair_id"].nunique() == 1, records[["job_key", "status", "error_type"]]
+    assert (lost["status"] == "failed").all()
+    killer = lost[lost["registrar_label"] == "kills-dask-worker-later"].iloc[0]
+    after = lost[lost["registrar_label"] == "identity"].iloc[0]
+    same = local.loc[killer["pair_id"]]
+    for column in ("T_init", "T_gt"):
+        np.testing.assert_array_equal(killer[column], same[column], err_msg=column)
+        assert after[column] is None or np.isnan(np.asarray(after[column], dtype=float)).all()
+    assert (killer["n_source"], killer["n_target"]) == (same["n_source"], same["n_target"]) == (200, 200)
+    assert killer["perturbation"] == same["perturbation"] and killer["perturbation"]
+    other = records[records["pair_id"] != killer["pair_id"]]
+    assert (other["status"] == "ok").all() and len(other) == 2

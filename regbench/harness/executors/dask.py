@@ -72,6 +72,10 @@ class DaskExecutor:
         self.digest = ""
         self._plugin: str | None = None
         self._inflight: dict[Any, list[Job]] = {}
+        #: Pair fields of the jobs in flight whose registrar has started (job key → fields), from the
+        #: workers' start events; what a job lost with its dask worker is recorded with.
+        self._started: dict[str, dict[str, Any]] = {}
+        self._started_lock = threading.Lock()
 
     @property
     def address(self) -> str:
@@ -85,7 +89,7 @@ class DaskExecutor:
         (its registrars' ``setup`` run there); ConfigError naming the address or the registrar when that
         fails. Returns the first worker's setup seconds per label."""
         distributed = import_distributed()
-        from regbench.harness.executors.dask_tasks import DaskPlan, RunPlugin, warm
+        from regbench.harness.executors.dask_tasks import DaskPlan, RunPlugin, start_topic, warm
 
         try:
             self._connect(distributed)
@@ -98,6 +102,7 @@ class DaskExecutor:
             entries = entry_tables()
             self.digest = hashlib.sha256(pickle.dumps((light, entries, limits))).hexdigest()[:16]
             plugin = RunPlugin(DaskPlan(self.digest, light, entries, limits))
+            self.client.subscribe_topic(start_topic(self.digest), self._on_started)
             self.client.register_plugin(plugin)
             self._plugin = plugin.name
             workers = list(self.client.scheduler_info(n_workers=-1)["workers"])
@@ -114,6 +119,18 @@ class DaskExecutor:
                 self.close()
                 raise ConfigError(answer[1], hint=answer[2])
         return answers[0][1]
+
+    def _on_started(self, event: tuple[float, Any]) -> None:
+        """A worker's start event (on the client's event loop): keep the job's pair fields until its
+        task's result arrives. The payload is a pickle from this run's own workers, as dask's are."""
+        key, fields = pickle.loads(event[1])
+        with self._started_lock:
+            self._started[key] = fields
+
+    def _pair_fields(self, unit: list[Job]) -> dict[str, dict[str, Any]]:
+        """The kept pair fields of a finished unit's jobs (job key → fields), forgotten here."""
+        with self._started_lock:
+            return {job.key: f for job in unit if (f := self._started.pop(job.key, None)) is not None}
 
     def _connect(self, distributed: Any) -> None:
         import dask
@@ -262,6 +279,7 @@ class DaskExecutor:
         from distributed.scheduler import KilledWorker
 
         status = future.status
+        fields = self._pair_fields(unit)
         if status == "finished":
             return future.result()
         if status == "cancelled":
@@ -276,11 +294,18 @@ class DaskExecutor:
                 f", on each of {tries + 1} tries" if isinstance(tries, int) else ", on every try"
             )
             log.warning("%d job(s) of pair %s failed: %s", len(unit), unit[0].pair_id, reason)
+            # Pair fields (T_init, T_gt, sizes …) for the jobs whose registrar had started, as a local
+            # worker's death keeps them; the rest of the unit had not started on its last try.
             return [
                 (
                     job,
                     base_record(
-                        prepared, job, status="failed", error_type="WorkerLost", error_message=reason
+                        prepared,
+                        job,
+                        status="failed",
+                        error_type="WorkerLost",
+                        error_message=reason,
+                        **fields.get(job.key, {}),
                     ),
                 )
                 for job in unit

@@ -16,13 +16,18 @@ and ``--max-memory`` become the same ``failed`` / ``timeout`` records, with the 
 ``--executor local``, and the dask worker stays up; only the loss of the dask worker itself (its machine
 gone, an OOM kill of the whole worker) is left to the scheduler, which re-runs the task elsewhere.
 
-Nothing here writes a store: records go back to the parent, the only writer.
+Nothing here writes a store: records go back to the parent, the only writer. One thing goes back
+ahead of them: when a job's registrar starts, its pair's fields (T_init, T_gt, sizes, perturbation …,
+what a ``local`` worker sends ahead for its own death) are published as a scheduler event on the run's
+topic (:func:`start_topic`), so that a job whose whole dask worker is lost (``KilledWorker``) is still
+recorded with them.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing
+import pickle
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -107,6 +112,24 @@ def plugin_name(digest: str) -> str:
     return f"regbench-run-{digest}"
 
 
+def start_topic(digest: str) -> str:
+    """The scheduler event topic on which a run's started jobs' pair fields are published."""
+    return f"regbench-started-{digest}"
+
+
+def _publisher(digest: str) -> Any:
+    """A pool's ``on_started``: publish (job key, pair fields), pickled, on the run's topic. It runs in
+    the task's thread, which is where ``get_worker`` finds the dask worker."""
+    from distributed import get_worker
+
+    topic = start_topic(digest)
+
+    def publish(job: Job, fields: dict[str, Any]) -> None:
+        get_worker().log_event(topic, pickle.dumps((job.key, fields)))
+
+    return publish
+
+
 def warm(digest: str) -> tuple[Any, ...]:
     """Start this thread's pool for the run (its registrars' ``setup`` runs in the pool's worker):
     ``("ready", setup seconds per label)`` or ``("setup_failed", message, hint)``."""
@@ -169,6 +192,7 @@ def _slot(digest: str) -> _Slot:
     adopt_entry_tables(plan.entries)
     prepared = replace(plan.prepared, dataset=open_dataset(plan.prepared.spec))
     pool = LocalPool(prepared, plan.limits)
+    pool.on_started = _publisher(digest)
     setup_times = pool.start()
     slot = _Slot(pool, prepared, setup_times)
     with _lock:

@@ -21,7 +21,7 @@ import threading
 import time
 import types
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
@@ -85,6 +85,10 @@ class LocalPool:
         self._death_note = size and f" (with --max-memory {size} in force)"
         self._plan: WorkerPlan | None = None
         self._count = 0
+        #: Called (in the thread running :meth:`run`) with a job and its pair's fields (T_init, T_gt, sizes,
+        #: perturbation …) when its worker says its registrar starts; the dask executor forwards them
+        #: to the parent, so a job whose whole dask worker is lost still has them in its record.
+        self.on_started: Callable[[Job, dict[str, Any]], None] | None = None
 
     # ---------------------------------------------------------------------------------------------
     # Workers
@@ -282,6 +286,8 @@ class LocalPool:
                     continue
                 if message[0] == "started":  # its registrar runs now: keep the pair's fields for a death
                     worker.pair_fields = message[1]
+                    if self.on_started is not None and worker.job is not None:
+                        self.on_started(worker.job, message[1])
                     continue
                 if message[0] == "error":
                     log.debug("traceback in the worker process:\n%s", message[2])
