@@ -294,7 +294,10 @@ def report(
         raise ConfigError(f"unknown format {fmt!r}", hint=f"one of {', '.join(RENDERERS)}")
     if not run_dirs:
         raise ConfigError("no run folders given", hint="e.g. regbench report results/latest")
-    runs = [load_run(Path(d), SUMMARY_INPUTS) for d in run_dirs]  # a summary reads only these columns
+    from regbench.harness.runfolder import distinct_runs
+
+    # each run once (results/latest and its target are one run); a summary reads only these columns
+    runs = [load_run(d, SUMMARY_INPUTS) for d in distinct_runs(run_dirs)]
     if success is None:
         unknown = [str(r.run_dir) for r in runs if not r.info]
         if unknown:

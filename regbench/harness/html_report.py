@@ -29,6 +29,7 @@ import pandas as pd
 
 from regbench.harness.api import report, run_state
 from regbench.harness.render import best_rows, format_value
+from regbench.harness.runfolder import distinct_runs, run_labels
 from regbench.harness.summaries import SUMMARY_METRICS, load_run, success_column, wide_table
 from regbench.success import SuccessCriterion, parse_success
 
@@ -78,6 +79,8 @@ class RunSection:
     plots: list[Figure] = field(default_factory=list)
     breakdown: pd.DataFrame | None = None
     renders: list[Figure] = field(default_factory=list)
+    #: The run's name on the page and in the combined table's ``run`` column (distinct per run).
+    label: str = ""
 
 
 def write_html_report(
@@ -96,17 +99,19 @@ def write_html_report(
         ConfigError: a folder is not a run folder, the runs disagree on their criterion, bad ``success``.
     """
     out = Path(out)
+    run_dirs = distinct_runs(run_dirs)  # a run given twice (or as results/latest too) is shown once
     _, summary = report(run_dirs, success=success, ci=ci, ci_method=ci_method)  # validates them too
     spec = success or str(_info(run_dirs[0]).get("success_spec") or "synthetic")
     criterion = parse_success(spec)
     img = out / "img"
     sections = []
-    for k, run_dir in enumerate(run_dirs):
-        run_dir = Path(run_dir)
+    for k, (run_dir, label) in enumerate(zip(run_dirs, run_labels(run_dirs), strict=True)):
         own = summary
         if "run" in summary.columns:  # the combined table: this run's rows, without the run column
-            own = summary[summary["run"] == run_dir.name].drop(columns="run")
-        sections.append(_section(k, run_dir, own.reset_index(drop=True), criterion, spec, img, out))
+            own = summary[summary["run"] == label].drop(columns="run")
+        section = _section(k, run_dir, own.reset_index(drop=True), criterion, spec, img, out)
+        section.label = label
+        sections.append(section)
     page = _page(summary if len(run_dirs) > 1 else None, sections, criterion.describe())
     out.mkdir(parents=True, exist_ok=True)
     path = out / "index.html"
@@ -273,8 +278,8 @@ def _asset(name: str) -> str:
 
 def _page(combined: pd.DataFrame | None, sections: list[RunSection], success: str) -> str:
     e = html.escape
-    names = ", ".join(s.run_dir.name for s in sections)
-    nav = " ".join(f'<a href="#{s.anchor}">{e(s.run_dir.name)}</a>' for s in sections)
+    names = ", ".join(s.label for s in sections)
+    nav = " ".join(f'<a href="#{s.anchor}">{e(s.label)}</a>' for s in sections)
     parts = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
@@ -295,9 +300,9 @@ def _page(combined: pd.DataFrame | None, sections: list[RunSection], success: st
 def _section_html(s: RunSection) -> str:
     e = html.escape
     real = s.run_dir.resolve().name  # results/latest: the folder it points to
-    title = (
-        e(real) if real == s.run_dir.name else f"{e(real)} <span class='note'>({e(str(s.run_dir))})</span>"
-    )
+    name = s.label or real  # with parent folders where two runs are named alike
+    given = f" <span class='note'>({e(str(s.run_dir))})</span>" if real != s.run_dir.name else ""
+    title = e(name) + given
     parts = [f"<section class='run' id='{s.anchor}'><h2>{title}</h2>"]
     if s.state:
         parts.append(f"<p class='warn'>{e(s.state)}</p>")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,8 @@ RUN_JSON = "run.json"
 STORE = "records.sqlite"
 RUN_LOG = "run.log"
 LOG_FORMAT = "%(asctime)s %(levelname)s %(message)s"
+
+log = logging.getLogger("regbench")
 
 
 def utc_now() -> str:
@@ -93,3 +96,31 @@ def attach_run_log(run_dir: Path) -> logging.Handler:
 def detach_run_log(handler: logging.Handler) -> None:
     logging.getLogger("regbench").removeHandler(handler)
     handler.close()
+
+
+def distinct_runs(run_dirs: Sequence[Path | str]) -> list[Path]:
+    """``run_dirs`` with each run folder once: a folder given twice, or given both as ``results/latest``
+    and as the folder it links to, is the same run (compared by resolved path); the first spelling of
+    each is kept, in the order given."""
+    seen: set[Path] = set()
+    out = []
+    for d in run_dirs:
+        real = Path(d).resolve()
+        if real in seen:
+            log.warning("%s is a run given before (%s): shown once", d, real.name)
+            continue
+        seen.add(real)
+        out.append(Path(d))
+    return out
+
+
+def run_labels(run_dirs: Sequence[Path | str]) -> list[str]:
+    """A distinct label per (distinct) run folder: the resolved folder's name (``results/latest`` is
+    labelled by the run it links to), with as many parent folders as make the labels distinct (two runs
+    named alike in ``a/`` and ``b/``: ``a/NAME``, ``b/NAME``)."""
+    parts = [Path(d).resolve().parts for d in run_dirs]
+    for k in range(1, max((len(p) for p in parts), default=1) + 1):
+        labels = ["/".join(p[-k:]) for p in parts]
+        if len(set(labels)) == len(labels):
+            return labels
+    raise ValueError("the same run folder given twice (pass them through distinct_runs)")

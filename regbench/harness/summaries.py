@@ -348,10 +348,13 @@ def column_direction(column: str) -> str | None:
 
 
 def combine_runs(runs: list[RunData]) -> pd.DataFrame:
-    """Wide tables of several runs stacked, with a ``run`` column naming each folder."""
+    """Wide tables of several (distinct) runs stacked, with a ``run`` column naming each folder by
+    :func:`regbench.harness.runfolder.run_labels` (distinct even for two runs named alike)."""
+    from regbench.harness.runfolder import run_labels
+
     frames = []
-    for data in runs:
+    for data, label in zip(runs, run_labels([r.run_dir for r in runs]), strict=True):
         wide = wide_table(data.records, data.metrics)
-        wide.insert(0, "run", data.run_dir.name)
+        wide.insert(0, "run", label)
         frames.append(wide)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()

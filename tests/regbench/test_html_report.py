@@ -137,9 +137,23 @@ def test_sweep_page_has_breakdown_table_curves_and_bars(sweep_run: Path, tmp_pat
 
 
 def test_two_runs_get_a_combined_table_and_a_section_each(plain_run: Path, tmp_path: Path) -> None:
-    text = write_html_report([plain_run, plain_run], tmp_path / "page").read_text()
+    """Two distinct runs named alike (copies in a/ and b/) keep their own rows, labelled a/NAME and
+    b/NAME; the same run given twice (as a ``latest`` link and as its folder) is one section."""
+    a, b = (tmp_path / side / plain_run.name for side in ("a", "b"))
+    shutil.copytree(plain_run, a)
+    shutil.copytree(plain_run, b)
+    latest = tmp_path / "b" / "latest"
+    latest.symlink_to(plain_run.name, target_is_directory=True)
+    text = write_html_report([a, b, latest], tmp_path / "page").read_text()
     assert "id='summary-all'" in text and "id='run0'" in text and "id='run1'" in text
-    assert ">run</th>" in text  # the combined table names the run of each row
+    assert "id='run2'" not in text  # b/latest is b's run, shown once
+    summary = api.report([plain_run])[1]
+    combined = api.report([a, b, latest])[1]
+    assert sorted(set(combined["run"])) == [f"a/{plain_run.name}", f"b/{plain_run.name}"]
+    for label in (f"a/{plain_run.name}", f"b/{plain_run.name}"):
+        mine = combined[combined["run"] == label].drop(columns="run").reset_index(drop=True)
+        assert mine["n"].tolist() == summary["n"].tolist()  # its own rows, not the two runs' mixed
+        assert f">{label}</a>" in text  # the nav names each run by its distinct label
 
 
 def test_interval_columns_become_the_cell_of_their_statistic() -> None:
@@ -260,3 +274,16 @@ def test_page_in_headless_chromium(plain_run: Path, sweep_run: Path, tmp_path: P
             assert problems == []
         finally:
             context.close()
+
+
+def test_run_labels_are_distinct_and_a_run_given_twice_is_one(tmp_path: Path) -> None:
+    from regbench.harness.runfolder import distinct_runs, run_labels
+
+    for d in ("x/a/r1", "x/b/r1", "x/b/r2"):
+        (tmp_path / d).mkdir(parents=True)
+    (tmp_path / "x" / "b" / "latest").symlink_to("r2", target_is_directory=True)
+    given = [tmp_path / "x/a/r1", tmp_path / "x/b/r1", tmp_path / "x/b/latest", tmp_path / "x/b/r2"]
+    runs = distinct_runs(given)
+    assert runs == given[:3]  # b/r2 is b/latest's target: kept once, as first given
+    assert run_labels(runs) == ["a/r1", "b/r1", "b/r2"]  # latest by the run it links to
+    assert run_labels([tmp_path / "x/a/r1", tmp_path / "x/b/r2"]) == ["r1", "r2"]
