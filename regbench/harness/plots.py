@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pandas as pd
@@ -31,6 +32,24 @@ def plot_success_curves(curves: pd.DataFrame, out_dir: Path, *, title: str = "")
     ``curves`` has columns registrar, axis (``rx+``, ``tz-``, ``rotation``…), magnitude, unit, success.
     """
     plt = _pyplot()
+    fig = success_curves_figure(curves, title=title)
+    paths = _save(fig, out_dir, "success_vs_magnitude")
+    plt.close(fig)
+    return paths
+
+
+#: Tick labels of the magnitude axis: their font size (points) and the least gap between two (points).
+_TICK_FONT = 7.0
+_TICK_GAP = 4.0
+
+
+def success_curves_figure(curves: pd.DataFrame, *, title: str = ""):
+    """The figure of :func:`plot_success_curves`, laid out (the caller saves and closes it).
+
+    On a log axis every swept magnitude is a tick, but only those that fit are labelled
+    (:func:`_spaced_labels`): after bisection the magnitudes crowd around each breakdown value
+    (8, 8.125, 8.25, 8.5, 9 …), and labelling them all made the labels run into each other."""
+    plt = _pyplot()
     curves = curves.assign(panel=curves["axis"].str.rstrip("+-"), sign=curves["axis"].str[-1])
     panels = list(dict.fromkeys(curves["panel"]))
     cols = min(3, len(panels))
@@ -57,23 +76,54 @@ def plot_success_curves(curves: pd.DataFrame, out_dir: Path, *, title: str = "")
         ax.set_xlabel(f"magnitude ({part['unit'].iloc[0]})")
         ax.set_ylabel("success (%)")
         ax.set_ylim(-3, 103)
-        if part["unit"].iloc[0] in ("scale", "deg") and (part["magnitude"] > 0).all():
+        logged = part["unit"].iloc[0] in ("scale", "deg") and (part["magnitude"] > 0).all()
+        if logged:
             ax.set_xscale("log")
-            # Label the swept magnitudes themselves: log axes' default minor labels (2×10¹, 3×10¹…)
-            # run into each other over one decade.
-            ax.set_xticks(sorted(part["magnitude"].unique()))
-            ax.xaxis.set_major_formatter("{x:g}")
+            # Ticks at the swept magnitudes themselves (log axes' default minor labels, 2×10¹, 3×10¹…,
+            # run into each other over one decade): all as minor ticks, labelled ones chosen below.
+            ax.set_xticks(sorted(part["magnitude"].unique()), minor=True)
             ax.xaxis.set_minor_formatter("")
-            ax.tick_params(axis="x", labelsize=7)
+            ax.tick_params(axis="x", labelsize=_TICK_FONT)
         ax.legend(fontsize=7)
     for ax in axes.ravel()[len(panels) :]:
         ax.axis("off")
     if title:
         fig.suptitle(f"success: {title}", fontsize=9)
     fig.tight_layout()
-    paths = _save(fig, out_dir, "success_vs_magnitude")
-    plt.close(fig)
-    return paths
+    for ax, panel in zip(axes.ravel(), panels, strict=False):
+        if ax.get_xscale() == "log":  # the labels that fit, now that the axes' widths are known
+            part = curves[curves["panel"] == panel]
+            shared = part.groupby("magnitude")["axis"].count()  # the coarse grid is on every curve
+            width_pt = ax.get_window_extent().width * 72.0 / fig.dpi
+            ax.set_xticks(_spaced_labels(shared.to_dict(), ax.get_xlim(), width_pt))
+            ax.xaxis.set_major_formatter("{x:g}")
+    return fig
+
+
+def _spaced_labels(values: dict[float, int], limits: tuple[float, float], width_pt: float) -> list[float]:
+    """The magnitudes to label on a log axis ``limits`` wide over ``width_pt`` points, from ``values``
+    (magnitude → how many records / curves have it): the most shared first (the coarse grid is on
+    every curve, a bisection step on one), then the roundest (fewest significant digits: 12 before
+    8.125), each kept only if its label leaves ``_TICK_GAP`` points to every label kept before it.
+
+    A label's width is estimated as 0.62 em per character of ``{x:g}`` (DejaVu Sans' digits are
+    0.64 em, the point 0.32 em)."""
+    lo, hi = (math.log10(v) for v in limits)
+
+    def at(v: float) -> float:  # the label's centre, in points from the axis' left end
+        return (math.log10(v) - lo) / (hi - lo) * width_pt
+
+    def half(v: float) -> float:
+        return 0.5 * 0.62 * _TICK_FONT * len(f"{v:g}")
+
+    def digits(v: float) -> int:
+        return len(f"{v:g}".replace(".", "").replace("-", "").strip("0"))
+
+    kept: list[float] = []
+    for v in sorted(values, key=lambda v: (-values[v], digits(v), v)):
+        if all(abs(at(v) - at(k)) >= half(v) + half(k) + _TICK_GAP for k in kept):
+            kept.append(v)
+    return sorted(kept)
 
 
 def plot_breakdown_bars(breakdown: pd.DataFrame, curves: pd.DataFrame, out_dir: Path) -> list[Path]:

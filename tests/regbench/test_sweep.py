@@ -3,8 +3,10 @@ re-scoring a finished sweep from its store."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -144,3 +146,48 @@ def test_a_sweep_is_rescored_from_its_store_alone(tmp_path) -> None:
     lenient = rescore_sweep(swept.run_dir, success="rre_deg<181")
     assert lenient.breakdown["finished"].all() and lenient.breakdown["breakdown"].isna().all()
     assert fingerprint() == before  # re-scoring never touches the run folder
+
+
+def _bisected_curves() -> pd.DataFrame:
+    """Curves as a sweep leaves them: the coarse rotation grid on both registrars, six bisection steps
+    crowding 8–16° (icp) and 32–64° (fgr)."""
+    grid = [0.5, 1, 2, 4, 8, 16, 32, 64, 90]
+    steps = {"icp": [12, 10, 9, 8.5, 8.25, 8.125], "fgr": [48, 40, 36, 34, 33, 32.5]}
+    edges = {"icp": 8.2, "fgr": 40}
+    return pd.DataFrame(
+        [
+            {"registrar": reg, "axis": f"rx{s}", "magnitude": m, "unit": "deg", "success": float(m < edge)}
+            for reg, edge in edges.items()
+            for s in "+-"
+            for m in grid + steps[reg]
+        ]
+    )
+
+
+def _overlapping(ax) -> list[tuple[str, str]]:
+    labels = [t for t in ax.get_xticklabels() if t.get_visible() and t.get_text()]
+    boxes = [(t.get_text(), t.get_window_extent()) for t in labels]
+    return [(a, b) for (a, box_a), (b, box_b) in itertools.combinations(boxes, 2) if box_a.overlaps(box_b)]
+
+
+def test_success_curve_tick_labels_do_not_overlap_after_bisection() -> None:
+    """Every swept magnitude is a tick; the labelled ones are spaced so that no two labels overlap
+    (labelling every magnitude, as before, overlaps on these curves), coarse grid values first."""
+    import matplotlib.pyplot as plt
+
+    from regbench.harness.plots import success_curves_figure
+
+    fig = success_curves_figure(_bisected_curves())
+    try:
+        ax = fig.axes[0]
+        fig.canvas.draw()
+        assert _overlapping(ax) == []
+        labelled = [float(t.get_text()) for t in ax.get_xticklabels() if t.get_text()]
+        assert {0.5, 1, 2, 4, 8, 16, 32, 90} <= set(labelled), labelled
+        ticks = set(np.round([*ax.get_xticks(minor=True), *ax.get_xticks()], 6))
+        assert set(_bisected_curves()["magnitude"]) <= ticks  # every magnitude run is still marked
+        ax.set_xticks(sorted(set(_bisected_curves()["magnitude"])))  # all labelled: the old trap
+        fig.canvas.draw()
+        assert _overlapping(ax)
+    finally:
+        plt.close(fig)
