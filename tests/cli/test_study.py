@@ -274,7 +274,9 @@ def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path)
         for ext in ("csv", "md", "tex"):
             assert (tables / f"{name}.{ext}").is_file(), (name, ext)
         table = read[name] = pd.read_csv(tables / f"{name}.csv", index_col=0)
-        assert list(table.index) == rows and list(table.columns) == URR_COLUMNS, name
+        values = [c for c in table.columns if not c.endswith(("_lo", "_hi"))]  # the bounds follow each
+        assert list(table.index) == rows and values == URR_COLUMNS, name
+        assert {f"{c}_lo" for c in URR_COLUMNS} <= set(table.columns), name
         acc = table[[c for c in URR_COLUMNS if c.startswith("acc_")]]
         assert ((acc >= 0) & (acc <= 1)).all().all(), name  # failed pairs count as misses, never NaN
         for kind, thresholds in [("rot", (5, 10, 45)), ("trans", (5, 10, 25)), ("chamfer", (1, 5, 10))]:
