@@ -9,9 +9,10 @@ Each epoch k of the ``sfm-epochs`` site (same seed, site and edits) becomes one 
   camera, the blobs a 3DGS trainer leaves in front of its cameras (dense enough to pass a density test);
 * **sky**: sparse, large Gaussians on a far partial sphere (1.5–2.5 × site_size, elevation 5–50°), the
   background a 3DGS trainer fits to the sky (``sky``);
-* **ceiling**: a thin layer of 4–6 dense patches 4–8 s m above the tallest structure (s = site_size / 100),
-  joined to the tower's roof by three haze strands (``ceiling``): the "cloud-like noise above the
-  subject" the seed strips; through the strands it belongs to the scene's connected component.
+* **ceiling**: a thin layer of 4–6 dense patches 4–8 s m (or ``ceiling_rise`` m) above the tallest
+  structure (s = site_size / 100), joined to the tower's roof by three haze strands (``ceiling``): the
+  "cloud-like noise above the subject" the seed strips; through the strands it belongs to the scene's
+  connected component.
 
 Per class the Gaussians get their own opacity (Beta: primary mean 0.8, isolated floaters 0.23, clumped
 ones 0.62, sky 0.44, ceiling 0.55), scale (log-normal around the point spacing: primary flat, floaters
@@ -38,7 +39,8 @@ import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_generator
 from regbench.datasets.io.gaussians_ply import write_gaussians_ply
-from regbench.datasets.sfm_epochs import CLASS_FLOATER, SfMEpochsDataset, _option
+from regbench.datasets.options import ranged_option
+from regbench.datasets.sfm_epochs import CLASS_FLOATER, SfMEpochsDataset
 from regbench.errors import ConfigError, PairLoadError
 from regbench.gaussians import (
     CEILING,
@@ -89,6 +91,8 @@ class GSScenesDataset(Dataset):
         floaters, sky, ceiling: fractions of the points in each noise class (defaults 0.10, 0.03, 0.05).
         tilt: degrees between an epoch's z axis and the true up (default 5).
         plain: a plain SfM cloud (no opacity, scale, rotation, SH) instead of a 3DGS export.
+        ceiling_rise: height of the ceiling layer above the tallest structure in metres (default a
+            uniform draw of 4–8 % of site_size per epoch); real haze layers sit anywhere above a scene.
     """
 
     name: ClassVar[str] = "gs-scenes"
@@ -113,17 +117,17 @@ class GSScenesDataset(Dataset):
         tilt: float = 5.0,
         plain: bool = False,
     ) -> None:
-        n_points = _option("points", 30000 if points is None else points, integer=True, low=500)
-        super().__init__(pairs=pairs, points=n_points, seed=_option("seed", seed, integer=True))
+        n_points = _opt("points", 30000 if points is None else points, integer=True, low=500)
+        super().__init__(pairs=pairs, points=n_points, seed=_opt("seed", seed, integer=True))
         self.n_points = n_points
         self.fractions = {
-            FLOATER: _option("floaters", floaters, high=0.6),
-            SKY: _option("sky", sky, high=0.3),
-            CEILING: _option("ceiling", ceiling, high=0.3),
+            FLOATER: _opt("floaters", floaters, high=0.6),
+            SKY: _opt("sky", sky, high=0.3),
+            CEILING: _opt("ceiling", ceiling, high=0.3),
         }
         if sum(self.fractions.values()) >= 0.8:
             raise ConfigError("gs-scenes: floaters + sky + ceiling must stay below 0.8 of the points")
-        self.tilt = _option("tilt", tilt, high=45.0)
+        self.tilt = _opt("tilt", tilt, high=45.0)
         if not isinstance(plain, bool):
             raise ConfigError(f"gs-scenes: plain must be true or false, got {plain!r}")
         self.plain = plain
@@ -142,7 +146,7 @@ class GSScenesDataset(Dataset):
         self.epochs, self.site_size, self.noise = self._sfm.epochs, self._sfm.site_size, self._sfm.noise
         ids = list(self._sfm.pair_ids())
         if pairs is not None:
-            ids = ids[: _option("pairs", pairs, integer=True, low=1)]
+            ids = ids[: _opt("pairs", pairs, integer=True, low=1)]
         self._ids = ids
         self._cache: dict[int, GSEpoch] = {}
 
@@ -256,7 +260,12 @@ class GSScenesDataset(Dataset):
             "ceiling": self.fractions[CEILING],
             "tilt": self.tilt,
             "plain": self.plain,
+            "ceiling_rise": self.ceiling_rise,
         }
+
+
+def _opt(name: str, value: object, **bounds: Any) -> Any:
+    return ranged_option("gs-scenes", name, value, **bounds)
 
 
 def _sky_points(n: int, size: float, rng: np.random.Generator) -> np.ndarray:
@@ -268,13 +277,23 @@ def _sky_points(n: int, size: float, rng: np.random.Generator) -> np.ndarray:
 
 
 def _ceiling_points(
-    n: int, size: float, tower: Any, top: float, s: float, rng: np.random.Generator
+    n: int,
+    size: float,
+    tower: Any,
+    top: float,
+    s: float,
+    rng: np.random.Generator,
+    *,
+    rise: float | None = None,
 ) -> np.ndarray:
-    """(n,3) a patchy layer 4–8 s m above ``top`` (4–6 discs of radius 5–9 s m, one over the tower) plus
-    three haze strands (2 % of the points) from the tower's roof up to it."""
+    """(n,3) a patchy layer ``rise`` m (default a uniform 4–8 s m) above ``top`` (4–6 discs of radius
+    5–9 s m, one over the tower) plus three haze strands (2 % of the points) from the tower's roof up to
+    it."""
     if n == 0:
         return np.empty((0, 3))
-    height = top + rng.uniform(4, 8) * s
+    height = top + rng.uniform(4, 8) * s  # drawn either way: the stream stays the same
+    if rise is not None:
+        height = top + rise
     n_strand = max(3, n // 50)
     n_layer = n - n_strand
     k = int(rng.integers(4, 7))

@@ -33,14 +33,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from numbers import Integral, Real
 from typing import Any, ClassVar
 
 import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_generator
 from regbench.datasets.gen.primitives import Box, HeightField, Primitive, Shape
-from regbench.errors import ConfigError, PairLoadError
+from regbench.datasets.options import ranged_option
+from regbench.errors import PairLoadError
 from regbench.geometry import (
     axis_angle_rotation,
     invert,
@@ -349,15 +349,8 @@ def _sample_epoch(
     )
 
 
-def _option(
-    name: str, value: object, *, integer: bool = False, low: float = 0.0, high: float = math.inf
-) -> Any:
-    """``value`` checked to lie in [low, high) (an int when ``integer``); ConfigError naming the option."""
-    kind = Integral if integer else Real
-    if isinstance(value, bool) or not isinstance(value, kind) or not (low <= value < high):
-        what = "an integer" if integer else "a number"
-        raise ConfigError(f"sfm-epochs: {name} must be {what} in [{low}, {high}), got {value!r}")
-    return int(value) if integer else float(value)
+def _option(name: str, value: object, **bounds: Any) -> Any:
+    return ranged_option("sfm-epochs", name, value, **bounds)
 
 
 class SfMEpochsDataset(Dataset):
