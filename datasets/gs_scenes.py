@@ -116,6 +116,7 @@ class GSScenesDataset(Dataset):
         ceiling: float = 0.05,
         tilt: float = 5.0,
         plain: bool = False,
+        ceiling_rise: float | None = None,
     ) -> None:
         n_points = _opt("points", 30000 if points is None else points, integer=True, low=500)
         super().__init__(pairs=pairs, points=n_points, seed=_opt("seed", seed, integer=True))
@@ -128,6 +129,7 @@ class GSScenesDataset(Dataset):
         if sum(self.fractions.values()) >= 0.8:
             raise ConfigError("gs-scenes: floaters + sky + ceiling must stay below 0.8 of the points")
         self.tilt = _opt("tilt", tilt, high=45.0)
+        self.ceiling_rise = None if ceiling_rise is None else _opt("ceiling_rise", ceiling_rise, low=1e-3)
         if not isinstance(plain, bool):
             raise ConfigError(f"gs-scenes: plain must be true or false, got {plain!r}")
         self.plain = plain
@@ -166,7 +168,9 @@ class GSScenesDataset(Dataset):
         sky = _sky_points(self.n_noise[SKY], self.site_size, rng)
         tops = [b.pose[2, 3] + b.half_extents[2] for b in site.structures]
         tower = site.structures[int(np.argmax(tops))]
-        ceiling = _ceiling_points(self.n_noise[CEILING], self.site_size, tower, max(tops), s, rng)
+        ceiling = _ceiling_points(
+            self.n_noise[CEILING], self.site_size, tower, max(tops), s, rng, rise=self.ceiling_rise
+        )
         clumps = _floater_clumps(self.n_clumped, cams, self.site_size, s, rng)
         # Epoch frame F_k = tilt · offset (the sfm-epochs cloud is already in the offset frame).
         g = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(11, k)))
@@ -247,6 +251,8 @@ class GSScenesDataset(Dataset):
             fractions={str(k): v for k, v in self.fractions.items()},
             tilt=self.tilt,
             plain=self.plain,
+            # only when set, so the default scenes keep their hash
+            **({} if self.ceiling_rise is None else {"ceiling_rise": self.ceiling_rise}),
         )
 
     def options(self) -> dict[str, Any]:

@@ -25,14 +25,25 @@ Steps (docs/algorithms.md §9.5):
    radius 3 px).
 7. **Sharpening**: unsharp masking, I + 0.5 (I − G_σ=1px * I), the blur normalised over the footprint.
 
-Seed step 6 (Hann-window blending of tiles for rasters too large for memory) is not implemented: the raster
-is rendered whole, and :data:`MAX_PIXELS` bounds it.
+**Tiles** (seed step 6): a raster of more than ``tile_above`` pixels renders steps 3–4 (the per-pass stack,
+8 passes × 4 float32 channels per pixel, the memory peak) in overlapping tiles of ``tile_px`` pixels a side,
+``tile_overlap`` pixels shared with each neighbour. Each tile's teacher, student and weight are weighted by
+a 2-D cosine window — the outer product of two 1-D windows that rise as sin² (a Hann half-window) over the
+overlap with a neighbour and are flat elsewhere (a Tukey window; ``tile_overlap = tile_px / 2`` makes it a
+full Hann window) — and the sums are divided by the summed windows. Neighbouring tapers are cos² and sin² of
+the same angle, so the windows sum to 1 at every pixel (:func:`tile_window_sum`). Every tile splats every
+point that reaches its pixels, with the jitter offsets of the whole raster, so a tile's values equal the
+whole raster's there and the tiled render equals the untiled one to rounding; the windows guard the seams.
+Peak memory becomes that of one tile's stack (≈ 0.3 GB at 1024 px) plus the full-size image and weights
+(≈ 80 B per pixel). :data:`MAX_PIXELS` still bounds the raster.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.ndimage import binary_closing, gaussian_filter
@@ -52,6 +63,11 @@ FULL_CONFIDENCE_PERCENTILE = 95.0
 INPAINT_RADIUS_PX = 3.0
 SHARPEN_SIGMA_PX = 1.0
 SHARPEN_AMOUNT = 0.5
+#: Rasters of more than this many pixels are rendered in tiles (module docstring).
+TILE_ABOVE = 4_000_000
+#: Tile side and overlap with each neighbour (pixels).
+TILE_PX = 1024
+TILE_OVERLAP = 64
 
 
 @dataclass(frozen=True)
@@ -121,6 +137,9 @@ class Orthophoto:
         covered: (H,W) bool, some point fell in the pixel in some pass.
         mask: (H,W) bool, the footprint: ``covered`` plus the inpainted holes.
         grid: the raster's :class:`OrthoGrid`.
+        settings: the options it was rendered with (``gsd``, ``beta``, ``passes``, ``h_max`` as used,
+            ``inpaint``, ``sharpen``, ``close_px``, ``tile_above``, ``tile_px``, ``tile_overlap``) and
+            ``tiles``, the number of tiles drawn (1: rendered whole).
     """
 
     image: np.ndarray
@@ -129,6 +148,7 @@ class Orthophoto:
     covered: np.ndarray
     mask: np.ndarray
     grid: OrthoGrid
+    settings: Mapping[str, Any] = field(default_factory=dict)
 
 
 def mean_spacing(points: np.ndarray) -> float:
@@ -171,10 +191,52 @@ def splat(
 
 def height_weights(h: np.ndarray, beta: float, h_max: float | None = None) -> np.ndarray:
     """(N,) w = exp(−β clip(h / h_max, 0, 1)); h_max defaults to the 99.5th percentile of ``h``."""
-    top = float(np.percentile(h, H_MAX_PERCENTILE)) if h_max is None else float(h_max)
+    top = _h_top(h, h_max)
     if top <= 0:  # everything on or under the plane: every point is ground
         return np.ones(len(h))
     return np.exp(-beta * np.clip(h / top, 0.0, 1.0))
+
+
+def _h_top(h: np.ndarray, h_max: float | None) -> float:
+    return float(np.percentile(h, H_MAX_PERCENTILE)) if h_max is None else float(h_max)
+
+
+def tile_starts(size: int, tile: int, overlap: int) -> list[int]:
+    """First pixel of each tile along an axis of ``size`` pixels: a stride of ``tile − overlap``, the last
+    tile reaching the end (it may extend past it)."""
+    return list(range(0, max(size - overlap, 1), tile - overlap))
+
+
+def tile_window(tile: int, overlap: int, *, rise: bool, fall: bool) -> np.ndarray:
+    """(tile,) 1-D blending window: sin²(π (i + ½) / (2·overlap)) over the first ``overlap`` pixels when
+    ``rise`` (a neighbour before), its mirror over the last ``overlap`` when ``fall``, 1 elsewhere."""
+    w = np.ones(tile)
+    if overlap > 0:
+        taper = np.sin(np.pi * (np.arange(overlap) + 0.5) / (2 * overlap)) ** 2
+        if rise:
+            w[:overlap] = taper
+        if fall:
+            w[tile - overlap :] = taper[::-1]
+    return w
+
+
+def _tiles(shape: tuple[int, int], tile: int, overlap: int):
+    """(row slice, col slice, (h, w) window cropped to the raster) of every tile."""
+    H, W = shape
+    rows, cols = tile_starts(H, tile, overlap), tile_starts(W, tile, overlap)
+    for i, r0 in enumerate(rows):
+        wr = tile_window(tile, overlap, rise=i > 0, fall=i < len(rows) - 1)[: H - r0]
+        for j, c0 in enumerate(cols):
+            wc = tile_window(tile, overlap, rise=j > 0, fall=j < len(cols) - 1)[: W - c0]
+            yield slice(r0, r0 + len(wr)), slice(c0, c0 + len(wc)), np.outer(wr, wc)
+
+
+def tile_window_sum(shape: tuple[int, int], tile: int, overlap: int) -> np.ndarray:
+    """(H,W) the sum of every tile's window over a raster of ``shape``: 1 everywhere (no seam)."""
+    total = np.zeros(shape)
+    for rs, cs, win in _tiles(shape, tile, overlap):
+        total[rs, cs] += win
+    return total
 
 
 def _disc(radius: int) -> np.ndarray:
@@ -206,6 +268,9 @@ def orthophoto(
     sharpen: bool = True,
     h_max: float | None = None,
     close_px: int = 3,
+    tile_above: int = TILE_ABOVE,
+    tile_px: int = TILE_PX,
+    tile_overlap: int = TILE_OVERLAP,
 ) -> Orthophoto:
     """The orthophoto of (N,3) world ``points`` with (N,3) ``colors`` in [0, 1] (module docstring).
 
@@ -220,6 +285,8 @@ def orthophoto(
         h_max: the height (m) that maps to h_norm = 1 (default: the cloud's 99.5th percentile); pass the
             same value to clouds that should be weighted alike.
         close_px: radius (px) of the closing that turns the covered pixels into the footprint.
+        tile_above: render in tiles when the raster has more pixels than this (0: always).
+        tile_px, tile_overlap: tile side and the overlap with each neighbour (pixels; overlap ≤ tile / 2).
 
     Raises:
         ConfigError: shapes or options out of range (the message names the argument).
@@ -234,6 +301,13 @@ def orthophoto(
         raise ConfigError(f"orthophoto: passes must be ≥ 1, got {passes}")
     if beta < 0:
         raise ConfigError(f"orthophoto: beta must be ≥ 0, got {beta}")
+    if tile_above < 0:
+        raise ConfigError(f"orthophoto: tile_above must be ≥ 0 pixels, got {tile_above}")
+    if tile_px < 2 or not (0 <= 2 * tile_overlap <= tile_px):
+        raise ConfigError(
+            f"orthophoto: tile_px must be ≥ 2 and tile_overlap in [0, tile_px / 2], got tile_px {tile_px}, "
+            f"tile_overlap {tile_overlap}"
+        )
     local = ground_coordinates(pts, T_ground_world)
     if grid is None:
         if gsd is None:
@@ -246,15 +320,28 @@ def orthophoto(
     uv = grid.to_pixels(local[:, :2])
     offsets = np.zeros((1, 2)) if passes == 1 else generator.uniform(-0.5, 0.5, (passes, 2))
     values = np.column_stack([col, local[:, 2]])  # colour and height splatted alike
-    stack = np.full((passes, *grid.shape, 4), np.nan, dtype=np.float32)
-    weight = np.zeros(grid.shape)
-    for p, offset in enumerate(offsets):
-        num, den = splat(uv + offset, values, w, grid.shape)
-        hit = den > 1e-12
-        stack[p][hit] = num[hit] / den[hit, None]
-        weight += den / passes
+    tiled = grid.width * grid.height > tile_above
+    if tiled:
+        teacher, student, weight, n_tiles = _render_tiled(
+            uv, values, w, offsets, grid.shape, tile_px, tile_overlap
+        )
+    else:
+        teacher, student, weight = _render_block(uv, values, w, offsets, grid.shape)
+        n_tiles = 1
     covered = weight > 1e-12
-    teacher, student = median_and_mean(stack)
+    settings = {
+        "gsd": grid.gsd,
+        "beta": float(beta),
+        "passes": int(passes),
+        "h_max": _h_top(local[:, 2], h_max),
+        "inpaint": bool(inpaint),
+        "sharpen": bool(sharpen),
+        "close_px": int(close_px),
+        "tile_above": int(tile_above),
+        "tile_px": int(tile_px),
+        "tile_overlap": int(tile_overlap),
+        "tiles": n_tiles,
+    }
     height = np.where(covered, teacher[..., 3], np.nan)
     image = _fuse(teacher[..., :3], student[..., :3], weight, covered)
     mask = (covered | binary_closing(covered, _disc(close_px))) if close_px > 0 else covered.copy()
@@ -266,7 +353,68 @@ def orthophoto(
     image = np.where(mask[..., None], np.clip(image, 0.0, 1.0), 0.0)
     if sharpen:
         image = unsharp(image, mask, SHARPEN_SIGMA_PX, SHARPEN_AMOUNT)
-    return Orthophoto(image, weight, height, covered, mask, grid)
+    return Orthophoto(image, weight, height, covered, mask, grid, settings)
+
+
+def _render_block(
+    uv: np.ndarray, values: np.ndarray, w: np.ndarray, offsets: np.ndarray, shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 3–4 on one raster block: (H,W,4) teacher and student (colour, height; NaN where no pass
+    hit) and the (H,W) weight, from (N,2) pixel positions ``uv`` in the block, (N,4) ``values``, (N,)
+    weights ``w`` and (P,2) jitter ``offsets``."""
+    passes = len(offsets)
+    stack = np.full((passes, *shape, 4), np.nan, dtype=np.float32)
+    weight = np.zeros(shape)
+    for p, offset in enumerate(offsets):
+        num, den = splat(uv + offset, values, w, shape)
+        hit = den > 1e-12
+        stack[p][hit] = num[hit] / den[hit, None]
+        weight += den / passes
+    teacher, student = median_and_mean(stack)
+    return teacher, student, weight
+
+
+def _render_tiled(
+    uv: np.ndarray,
+    values: np.ndarray,
+    w: np.ndarray,
+    offsets: np.ndarray,
+    shape: tuple[int, int],
+    tile: int,
+    overlap: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """:func:`_render_block` tile by tile, blended by the tiles' cosine windows (module docstring).
+    Returns teacher, student, weight and the number of tiles."""
+    teacher = np.zeros((*shape, 4))
+    student = np.zeros((*shape, 4))
+    valid = np.zeros(shape)  # summed windows where a tile's teacher is defined
+    weight = np.zeros(shape)
+    window_sum = np.zeros(shape)
+    reach = 2.0  # a point splats into pixels up to 1 px + ½ px of jitter beyond its own
+    n_tiles = 0
+    for rs, cs, win in _tiles(shape, tile, overlap):
+        n_tiles += 1
+        near = (
+            (uv[:, 0] >= cs.start - reach)
+            & (uv[:, 0] < cs.stop + reach)
+            & (uv[:, 1] >= rs.start - reach)
+            & (uv[:, 1] < rs.stop + reach)
+        )
+        block = (rs.stop - rs.start, cs.stop - cs.start)
+        window_sum[rs, cs] += win
+        if not near.any():
+            continue
+        shift = np.array([cs.start, rs.start], dtype=np.float64)
+        t, st, wt = _render_block(uv[near] - shift, values[near], w[near], offsets, block)
+        ok = ~np.isnan(t[..., 0])
+        teacher[rs, cs] += np.where(ok[..., None], t, 0.0) * win[..., None]
+        student[rs, cs] += np.where(ok[..., None], st, 0.0) * win[..., None]
+        valid[rs, cs] += ok * win
+        weight[rs, cs] += wt * win
+    has = valid > 0
+    teacher = np.where(has[..., None], teacher / np.maximum(valid, 1e-300)[..., None], np.nan)
+    student = np.where(has[..., None], student / np.maximum(valid, 1e-300)[..., None], np.nan)
+    return teacher, student, weight / window_sum, n_tiles
 
 
 def median_and_mean(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
