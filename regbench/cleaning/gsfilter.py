@@ -16,7 +16,7 @@ from regbench.cleaning.classifier import TrainInfo, train_classifier
 from regbench.cleaning.features import Features, compute_features
 from regbench.cleaning.ground import GroundFrame, ground_frame, level_frame
 from regbench.cleaning.pseudo_labels import NEGATIVE, POSITIVE, pseudo_labels, threshold_rule
-from regbench.cleaning.structure import ceiling_height, largest_components
+from regbench.cleaning.structure import ceiling_layer, largest_components
 from regbench.errors import InvalidInputError
 from regbench.gaussians import OPACITY
 from regbench.types import PointCloud
@@ -64,7 +64,8 @@ class GSFilterResult:
         n_features: 7 or 5.
         counts: pseudo-label counts (``positive``, ``negative``, ``ambiguous``) and points kept after each
             step (``after_classifier``, ``after_ceiling``, ``after_connect``).
-        ceiling_m: the ceiling cut height (ground frame, m), None when none was found or ``ceil`` is off.
+        ceiling_m: the bottom of the ceiling band (ground frame, m), None when none was found or ``ceil`` is
+            off.
         train: the MLP's :class:`TrainInfo` (None without the MLP).
         times: seconds per step.
     """
@@ -133,9 +134,9 @@ def gsfilter(
     t0 = time.perf_counter()
     ceiling = None
     if cfg.ceil:
-        ceiling = ceiling_height(local, candidates, frame.spacing, cover=cfg.ceil_cover, band=cfg.ceil_band)
-        if ceiling is not None:
-            candidates = candidates & (local[:, 2] < ceiling)
+        cut = ceiling_layer(local, candidates, frame.spacing, cover=cfg.ceil_cover, band=cfg.ceil_band)
+        ceiling = cut.height
+        candidates = candidates & ~cut.drop
     counts["after_ceiling"] = int(np.count_nonzero(candidates))
     if cfg.connect:
         candidates = largest_components(local, candidates, cfg.connect_radius * frame.spacing, cfg.min_ratio)

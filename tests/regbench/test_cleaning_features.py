@@ -9,7 +9,7 @@ import pytest
 from regbench.cleaning import cleaning_scores, ground_frame, point_spacing
 from regbench.cleaning.features import Features, anisotropy, compute_features, knn, local_density
 from regbench.cleaning.pseudo_labels import AMBIGUOUS, NEGATIVE, POSITIVE, pseudo_labels
-from regbench.cleaning.structure import ceiling_height, largest_components
+from regbench.cleaning.structure import ceiling_layer, column_strata, largest_components
 from regbench.geometry import axis_angle_rotation, make_transform, transform_points
 
 
@@ -143,6 +143,8 @@ def test_largest_component_and_min_ratio() -> None:
 
 
 def test_ceiling_found_above_a_gap_and_not_on_a_walled_roof() -> None:
+    """A layer the ground shows through is dropped whole; a walled roof (nothing visible beneath it) is no
+    ceiling, and neither is a tower that pierces the layer."""
     rng = np.random.default_rng(0)
     ground = np.column_stack([rng.uniform(-50, 50, (20000, 2)), rng.normal(0, 0.05, 20000)])
     walls = np.column_stack([rng.uniform(-6, 6, 3000), np.full(3000, 6.0), rng.uniform(0, 30, 3000)])
@@ -150,11 +152,28 @@ def test_ceiling_found_above_a_gap_and_not_on_a_walled_roof() -> None:
     layer = np.column_stack([rng.uniform(-20, 20, (3000, 2)), rng.normal(40, 0.2, 3000)])
     spacing = 0.4
     base = np.vstack([ground, walls, roof])
-    assert ceiling_height(base, np.ones(len(base), bool), spacing) is None
+    none = ceiling_layer(base, np.ones(len(base), bool), spacing)
+    assert none.height is None and not none.drop.any()
     pts = np.vstack([base, layer])
-    cut = ceiling_height(pts, np.ones(len(pts), bool), spacing)
-    assert cut is not None and 31 < cut < 39.5
+    cut = ceiling_layer(pts, np.ones(len(pts), bool), spacing)
+    assert cut.height is not None and 30.5 < cut.height < 39.5
+    assert cut.drop[len(base) :].mean() > 0.95 and not cut.drop[: len(base)].any()
+    # A chimney from the ground through the layer up to 45 m stands on the ground: kept, but for a few of
+    # its sparse fringe points (cells its edge barely enters, where the column has gaps, do hover).
+    chimney = np.column_stack([rng.normal(30, 0.3, (800, 2)), rng.uniform(0, 45, 800)])
+    pts = np.vstack([base, chimney, layer])
+    cut = ceiling_layer(pts, np.ones(len(pts), bool), spacing)
+    assert cut.height is not None and not cut.drop[: len(base)].any()
+    assert cut.drop[len(base) : len(base) + len(chimney)].mean() < 0.1
     assert point_spacing(grid(10, 0.3)) == pytest.approx(0.3)
+
+
+def test_column_strata_split_at_vertical_gaps() -> None:
+    # One column: ground at 0, a stratum at 5–5.2 m, one at 9 m; a second column with ground only.
+    pts = np.array([[0.1, 0.1, 0.0], [0.2, 0.1, 5.0], [0.1, 0.2, 5.2], [0.3, 0.3, 9.0], [3.0, 3.0, 0.0]])
+    hovering, top = column_strata(pts, cell=1.0, gap=1.0)
+    assert list(hovering) == [False, True, True, True, False]
+    assert list(top) == pytest.approx([0.0, 5.2, 5.2, 9.0, 0.0])
 
 
 def test_cleaning_scores_closed_form() -> None:

@@ -1,5 +1,5 @@
 """Orthophotos (regbench.orthophoto): a textured plane seen from above, jitter + median against one pass,
-the depth-aware weights against floaters, the grid's geometry, heights and input errors."""
+the depth-aware weights against floaters, the grid's geometry, heights, tiled rendering and input errors."""
 
 from __future__ import annotations
 
@@ -16,6 +16,9 @@ from regbench.orthophoto import (
     median_and_mean,
     orthophoto,
     splat,
+    tile_starts,
+    tile_window,
+    tile_window_sum,
 )
 
 #: The ground frame of the test planes inside the world: tilted 20° about a slanted axis and moved, so
@@ -136,6 +139,47 @@ def test_median_and_mean_leave_out_missing_passes() -> None:
     assert np.isnan(median[2, 0]) and np.isnan(mean[2, 0])
 
 
+def test_a_tiled_render_equals_the_whole_one() -> None:
+    """Tiles of 24 px overlapping by 6 (about 25 tiles, seams everywhere) on a plane with floaters: the
+    image, weights, heights and masks equal the whole raster's to rounding; the options are recorded."""
+    points, colors = plane(3000, 4.0, seed=3)
+    rng = np.random.default_rng(3)
+    up = transform_points(
+        T_WORLD_GROUND, np.column_stack([rng.uniform(0, 4, (300, 2)), rng.uniform(0, 3, 300)])
+    )
+    cloud, cloud_colors = np.vstack([points, up]), np.vstack([colors, rng.random((300, 3))])
+    T = invert(T_WORLD_GROUND)
+    whole = orthophoto(cloud, cloud_colors, T)
+    tiled = orthophoto(cloud, cloud_colors, T, tile_above=0, tile_px=24, tile_overlap=6)
+    assert whole.settings["tiles"] == 1 and tiled.settings["tiles"] >= 16
+    assert (tiled.settings["tile_px"], tiled.settings["tile_overlap"], tiled.settings["tile_above"]) == (
+        24,
+        6,
+        0,
+    )
+    assert tiled.settings["passes"] == 8 and tiled.settings["gsd"] == whole.grid.gsd
+    assert np.array_equal(tiled.covered, whole.covered) and np.array_equal(tiled.mask, whole.mask)
+    assert np.abs(tiled.image - whole.image).max() < 1e-9
+    assert np.abs(tiled.weight - whole.weight).max() < 1e-9 * whole.weight.max()
+    assert np.array_equal(np.isnan(tiled.height), np.isnan(whole.height))
+    assert np.nanmax(np.abs(tiled.height - whole.height)) < 1e-9
+
+
+@pytest.mark.parametrize("shape,tile,overlap", [((100, 77), 40, 8), ((33, 120), 32, 16), ((9, 9), 4, 0)])
+def test_tile_windows_sum_to_one_across_seams(shape: tuple[int, int], tile: int, overlap: int) -> None:
+    """The blending windows of all tiles sum to 1 at every pixel (no seam), tiles cover the raster, and
+    across a seam both neighbours contribute (a cosine taper, not a cut)."""
+    assert np.allclose(tile_window_sum(shape, tile, overlap), 1.0, atol=1e-12)
+    starts = tile_starts(shape[1], tile, overlap)
+    assert starts[0] == 0 and starts[-1] + tile >= shape[1]
+    w = tile_window(tile, overlap, rise=True, fall=True)
+    if overlap:
+        assert np.all((w[:overlap] > 0) & (w[:overlap] < 1)) and np.allclose(w[:overlap] + w[-overlap:], 1)
+    # Overlap of half a tile: an inner tile's window is the Hann window sin²(π (i + ½) / tile).
+    half = tile_window(32, 16, rise=True, fall=True)
+    assert np.allclose(half, np.sin(np.pi * (np.arange(32) + 0.5) / 32) ** 2)
+
+
 @pytest.mark.parametrize(
     "kwargs,words",
     [
@@ -146,6 +190,8 @@ def test_median_and_mean_leave_out_missing_passes() -> None:
         ({"T_ground_world": np.eye(3)}, ["T_ground_world", "4×4"]),
         ({"gsd": 0.0}, ["gsd"]),
         ({"gsd": 1e-5}, ["exceeds", str(MAX_PIXELS)]),
+        ({"tile_overlap": 600}, ["tile_overlap", "tile_px"]),
+        ({"tile_above": -1}, ["tile_above"]),
     ],
 )
 def test_bad_input_names_the_argument(kwargs: dict, words: list[str]) -> None:
