@@ -13,7 +13,7 @@ from typing import Any, Literal
 import numpy as np
 
 from regbench.errors import InvalidInputError
-from regbench.geometry import as_rigid_transform, rotate_vectors, transform_points
+from regbench.geometry import Normalizer, as_rigid_transform, rotate_vectors, transform_points
 from regbench.rgbd import RGBDFrame
 
 Status = Literal["ok", "failed", "timeout", "skipped"]
@@ -48,6 +48,10 @@ def _frozen_array(
 
 #: The attribute holding per-point unit quaternions (w, x, y, z), which a rigid transform rotates.
 ROTATION_ATTRIBUTE = "rotation"
+#: Attributes holding lengths in metres (a 3DGS export's per-axis Gaussian ``scale``), which a change of
+#: length unit scales like the coordinates (:meth:`PointCloud.normalized`). In a 3DGS file they are log
+#: scales: dividing coordinates by s shifts those by −log s.
+LENGTH_ATTRIBUTES: tuple[str, ...] = ("scale",)
 
 
 class AttributeTable(Mapping[str, np.ndarray]):
@@ -211,6 +215,15 @@ class PointCloud:
     def with_points(self, points: np.ndarray) -> PointCloud:
         """The same attributes on moved points (e.g. after noise); (N,3) with the same N."""
         return PointCloud(points, self.normals, self.colors, self.labels, self.attributes)
+
+    def normalized(self, norm: Normalizer) -> PointCloud:
+        """This cloud in ``norm``'s units: points (x − c)/s, and every :data:`LENGTH_ATTRIBUTES` attribute
+        divided by s; directions (normals, rotations) and colours as they are."""
+        attributes = {
+            k: v / norm.scale if k in LENGTH_ATTRIBUTES and v.dtype.kind == "f" else v
+            for k, v in self.attributes.items()
+        }
+        return PointCloud(norm.points(self.points), self.normals, self.colors, self.labels, attributes)
 
     def without_normals(self) -> PointCloud:
         """A copy without normals (moved or noisy points invalidate them)."""

@@ -33,7 +33,7 @@ from regbench.harness.store import RecordStore
 from regbench.metrics import compute_metrics
 from regbench.perturb import PerturbationSpec, job_rng, subsample
 from regbench.registrar import require_registrable
-from regbench.types import MetricValue, Pair, PointCloud, Record, Result
+from regbench.types import MetricValue, Pair, Record, Result
 
 log = logging.getLogger("regbench")
 
@@ -341,13 +341,10 @@ def _normalized(pair: Pair, name: str) -> tuple[Pair, Normalizer]:
     """The pair in normalised coordinates (one (c, s) from the target for both clouds, GT and init)."""
     norm = NORMALIZERS[name](pair.target.points)
 
-    def move(cloud: PointCloud) -> PointCloud:
-        return cloud.with_points(norm.points(cloud.points))
-
     T_gt = None if pair.T_gt is None else norm.transform(pair.T_gt)
     return pair.replace(
-        source=move(pair.source),
-        target=move(pair.target),
+        source=pair.source.normalized(norm),  # length attributes (3DGS scales) too
+        target=pair.target.normalized(norm),
         T_gt=T_gt,
         T_init=norm.transform(pair.T_init),
         scale=1.0,

@@ -58,3 +58,23 @@ def test_unknown_normaliser_fails_before_any_job(tmp_path) -> None:
     with pytest.raises(ConfigError, match="unit-cube"):
         run(tmp_path, normalize="unit-box")
     assert not tmp_path.exists() or not any(tmp_path.iterdir())
+
+
+def test_normalisation_scales_3dgs_scales_with_the_coordinates() -> None:
+    """Under --normalize a Gaussian's per-axis scale (metres) is divided by s like its position (in the
+    file's log scales: shifted by −log s); opacity, rotation and classes are untouched."""
+    from regbench.datasets.gs_scenes import GSScenesDataset
+    from regbench.gaussians import GS_CLASS, OPACITY, ROTATION, SCALE
+    from regbench.harness.execute import _normalized
+
+    pair = GSScenesDataset(points=600, pairs=1).load("e1-to-e0")
+    seen, norm = _normalized(pair, "unit-cube")
+    assert norm.scale > 50  # the sky sphere included: a few hundred metres
+    for raw, moved in ((pair.source, seen.source), (pair.target, seen.target)):
+        np.testing.assert_allclose(moved.points, (raw.points - norm.center) / norm.scale)
+        np.testing.assert_allclose(moved.attributes[SCALE], raw.attributes[SCALE] / norm.scale)
+        np.testing.assert_allclose(
+            np.log(moved.attributes[SCALE]), np.log(raw.attributes[SCALE]) - np.log(norm.scale)
+        )
+        for name in (OPACITY, ROTATION, GS_CLASS):
+            np.testing.assert_array_equal(moved.attributes[name], raw.attributes[name])
