@@ -85,42 +85,20 @@ def ceiling_layer(
 
     A ceiling ("stripping high-altitude coverage", seed 002 §6.2.1) is a high layer the cameras saw the
     scene *through*: under it, after empty air, the scene appears again. A roof occludes what is beneath
-    it (a building's inside is never reconstructed) and its walls join it to the ground. The footprint is
-    the set of xy cells (``cell`` × spacing wide) holding candidates. Over it, *all* points (the layer is
-    judged whole, not by what the classifier left of it) are split per cell column into strata by
-    vertical gaps of ≥ ``gap`` × spacing (:func:`column_strata`); a stratum *hovers* when another lies
-    beneath it. Height bands ``band`` × spacing thick (stepping by a fifth of it) from ``start`` × h_top
-    up (h_top the ``top_percentile``-th candidate height) are tested; the lowest band whose hovering
-    points cover ≥ ``cover`` of the footprint's cells (a layer, not a floater) and make up
-    ≥ ``hover_share`` of its points is the ceiling. Dropped: the candidates of every hovering stratum that
-    reaches the band's bottom (the layer, and anything hovering above it). Strata standing on their
-    column's lowest stratum (a tower piercing the layer) are kept.
+    it (a building's inside is never reconstructed) and its walls join it to the ground. So each xy cell
+    (``cell`` × spacing wide) is a column split into strata by vertical gaps of ≥ ``gap`` × spacing
+    (:func:`column_strata`); a stratum *hovers* when another lies beneath it. Height bands ``band`` ×
+    spacing thick (stepping by a fifth of it) from ``start`` × h_top up (h_top the ``top_percentile``-th
+    candidate height) are tested; the lowest band whose hovering candidates cover ≥ ``cover`` of the
+    footprint's cells (a layer, not a floater) and make up ≥ ``hover_share`` of its candidates is the
+    ceiling. Dropped: every hovering stratum that reaches the band's bottom (the layer, and anything
+    hovering above it). Strata standing on their column's lowest stratum (a tower piercing the layer)
+    are kept.
     """
     drop = np.zeros(len(candidates), dtype=bool)
-    if np.count_nonzero(candidates) < 10:
+    idx = np.flatnonzero(candidates)
+    if len(idx) < 10:
         return CeilingCut(drop, None)
-    c = cell * spacing
-    _, cell_id = np.unique(np.floor(local[:, :2] / c).astype(np.int64), axis=0, return_inverse=True)
-    cell_id = cell_id.ravel()
-    footprint = np.unique(cell_id[candidates])
-    # The layer is looked for among all points over the scene's footprint, not only the candidates: the
-    # classifier may have removed most of it, and what is left of it no longer looks like a layer.
-    idx = np.flatnonzero(np.isin(cell_id, footprint))
-    pts, cid = local[idx], cell_id[idx]
-    hovering, top = column_strata(pts, c, gap * spacing)
-    h = pts[:, 2]
-    h_top = float(np.percentile(local[candidates, 2], top_percentile))
-    thick, step = band * spacing, band * spacing / 5
-    for bottom in np.arange(max(start * h_top, thick), h.max(), step):
-        inside = (h >= bottom) & (h < bottom + thick)
-        hov = inside & hovering
-        n_hov = np.count_nonzero(hov)
-        if n_hov == 0 or n_hov < hover_share * np.count_nonzero(inside):
-            continue
-        if len(np.unique(cid[hov])) >= cover * len(footprint):
-            drop[idx[hovering & (top >= bottom)]] = True
-            return CeilingCut(drop & candidates, float(bottom))
-    return CeilingCut(drop, None)
     pts = local[idx]
     c = cell * spacing
     hovering, top = column_strata(pts, c, gap * spacing)
