@@ -34,8 +34,9 @@ full Hann window) — and the sums are divided by the summed windows. Neighbouri
 the same angle, so the windows sum to 1 at every pixel (:func:`tile_window_sum`). Every tile splats every
 point that reaches its pixels, with the jitter offsets of the whole raster, so a tile's values equal the
 whole raster's there and the tiled render equals the untiled one to rounding; the windows guard the seams.
-Peak memory becomes that of one tile's stack (≈ 0.3 GB at 1024 px) plus the full-size image and weights
-(≈ 80 B per pixel). :data:`MAX_PIXELS` still bounds the raster.
+The stack's memory is then one tile's (≈ 0.3 GB with its sort at 1024 px) instead of the raster's (≈ 2.6
+GB at 10 M px); fusion, inpainting and sharpening still run on the whole raster, so :data:`MAX_PIXELS`
+still bounds it (docs/algorithms.md §9.5 has measured peaks).
 """
 
 from __future__ import annotations
