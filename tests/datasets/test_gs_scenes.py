@@ -69,3 +69,22 @@ def test_3dgs_ply_round_trip(small: GSScenesDataset, tmp_path) -> None:
     assert read_cloud(path, unit_scale=0.001).attributes[SCALE] == pytest.approx(
         c.attributes[SCALE] * 0.001, rel=1e-5
     )
+
+
+def test_ceiling_rise_lifts_the_layer_and_is_checked() -> None:
+    """The same site with the layer 10 m and 20 m above its tallest structure: the layer's median height
+    (in the site frame) differs by 10 m, the rest of the cloud not at all; the default hash is unchanged."""
+    from regbench.geometry import invert, transform_points
+
+    heights, others = [], []
+    for rise in (10.0, 20.0):
+        ep = GSScenesDataset(points=2000, epochs=2, seed=4, ceiling_rise=rise).epoch(0)
+        site = transform_points(invert(ep.frame), ep.cloud.points)
+        cls = ep.cloud.attributes[GS_CLASS]
+        heights.append(np.median(site[cls == CEILING, 2]))
+        others.append(site[cls != CEILING])
+    assert heights[1] - heights[0] == pytest.approx(10.0, abs=0.3)
+    assert np.array_equal(others[0], others[1])
+    assert GSScenesDataset(seed=4).input_hash() != GSScenesDataset(seed=4, ceiling_rise=6.0).input_hash()
+    with pytest.raises(ConfigError, match="gs-scenes: ceiling_rise"):
+        GSScenesDataset(ceiling_rise=-1.0)
