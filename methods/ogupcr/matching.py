@@ -17,48 +17,61 @@ _GROUP = 64
 
 
 def _first_max(x: torch.Tensor, best: torch.Tensor, dim: int) -> torch.Tensor:
-    """Index of the first entry of ``x`` along ``dim`` equal to ``best`` (argmax returns the first)."""
-    return (x == best.unsqueeze(dim)).to(torch.uint8).argmax(dim)
+    """Index of the first entry of ``x`` along ``dim`` equal to ``best``: the least index among the equal
+    ones, by ``amin`` (the same index as argmax of the equality mask, about twice as fast along dim 0)."""
+    n = x.shape[dim]
+    shape = [1] * x.dim()
+    shape[dim] = n
+    index = torch.arange(n, dtype=torch.int32, device=x.device).view(shape)
+    return torch.where(x == best.unsqueeze(dim), index, n).amin(dim).to(torch.int64)
 
 
 def _top2_rows(sim: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Best column index, best and second-best value of every row of an (R, C) tile.
+    """Best column index, best and second-best value of every row of an (R, C) tile, C a multiple of
+    :data:`_GROUP` (padded with :data:`_LOW`).
 
     Two levels, because max-with-indices and topk are several times slower than a value-only ``amax`` on
     wide CPU rows: the maxima of groups of :data:`_GROUP` columns, the winning group (the first that holds
-    the row's best), then the index and the runner-up inside it; the second-best value is the larger of the
-    runner-up inside the winning group and the second-largest group maximum. Exact, ties included (a tied
-    best gives second = best and the first column holding it)."""
+    the row's best), then the index inside it. The second-best value (with multiplicity, as ``topk(2)``
+    gives it) is the best that is left once that one entry is removed: the larger of the winning group's
+    maximum without it and the largest maximum of the other groups; both are ``amax`` after writing
+    :data:`_LOW` over the removed entry (``topk`` on the small tensors cost ~4x more). Exact, ties included
+    (a tied best gives second = best and the first column holding it)."""
     R, C = sim.shape
-    if C % _GROUP:
-        sim = torch.nn.functional.pad(sim, (0, _GROUP - C % _GROUP), value=_LOW)
-    groups = sim.view(R, -1, _GROUP)  # (R, G, group)
+    n_groups = C // _GROUP
+    groups = sim.view(R, n_groups, _GROUP)
     gmax = groups.amax(2)  # (R, G)
     best = gmax.amax(1)
     g = _first_max(gmax, best, 1)
-    inside = groups[torch.arange(R, device=sim.device), g]  # (R, group)
-    second = inside.topk(2, 1).values[:, 1]
-    if gmax.shape[1] > 1:
-        second = torch.maximum(second, gmax.topk(2, 1).values[:, 1])
-    return g * _GROUP + _first_max(inside, best, 1), best, second
+    rows = torch.arange(R, device=sim.device)
+    inside = groups.reshape(R * n_groups, _GROUP).index_select(0, rows * n_groups + g)  # (R, group), a copy
+    j = _first_max(inside, best, 1)
+    second = inside.scatter_(1, j[:, None], _LOW).amax(1)
+    if n_groups > 1:
+        second = torch.maximum(second, gmax.scatter_(1, g[:, None], _LOW).amax(1))
+    return g * _GROUP + j, best, second
 
 
 def _top2_cols(sim: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Best row index, best and second-best value of every column of an (R, C) tile: as
-    :func:`_top2_rows`, grouping rows, so that nothing is transposed (a transposed copy of the tile cost
-    more than the reductions)."""
+    """Best row index, best and second-best value of every column of an (R, C) tile, R a multiple of
+    :data:`_GROUP`: as :func:`_top2_rows`, grouping rows, so that nothing is transposed (a transposed copy
+    of the tile cost more than the reductions). The winning group's (group, C) block is gathered
+    row-major from the flat tile (a column-major gather touched a cache line per element)."""
     R, C = sim.shape
-    if R % _GROUP:
-        sim = torch.nn.functional.pad(sim, (0, 0, 0, _GROUP - R % _GROUP), value=_LOW)
-    groups = sim.view(-1, _GROUP, C)  # (G, group, C)
+    n_groups = R // _GROUP
+    groups = sim.view(n_groups, _GROUP, C)
     gmax = groups.amax(1)  # (G, C)
     best = gmax.amax(0)
     g = _first_max(gmax, best, 0)
-    inside = groups[g, :, torch.arange(C, device=sim.device)]  # (C, group)
-    second = inside.topk(2, 1).values[:, 1]
-    if gmax.shape[0] > 1:
-        second = torch.maximum(second, gmax.topk(2, 0).values[1])
-    return g * _GROUP + _first_max(inside, best, 1), best, second
+    cols = torch.arange(C, device=sim.device)
+    offsets = torch.arange(_GROUP, device=sim.device) * C
+    flat = (g * (_GROUP * C) + cols)[None, :] + offsets[:, None]  # (group, C) offsets into the flat tile
+    inside = sim.reshape(-1).index_select(0, flat.reshape(-1)).view(_GROUP, C)
+    j = _first_max(inside, best, 0)
+    second = inside.scatter_(0, j[None, :], _LOW).amax(0)
+    if n_groups > 1:
+        second = torch.maximum(second, gmax.scatter_(0, g[None, :], _LOW).amax(0))
+    return g * _GROUP + j, best, second
 
 
 def _ratio_weights(best: torch.Tensor, second: torch.Tensor, mode: str) -> torch.Tensor:
@@ -114,17 +127,30 @@ def lowe_weights(
 
     rows = empty(fa.shape[0])
     cols = empty(fb.shape[0])
+    fb_t = fb.T.contiguous()  # (D, Nb): the tile products read it row-major (bit-identical, a little faster)
+    # Each tile's similarities go into a buffer whose sides are rounded up to whole groups and whose padding
+    # holds _LOW (written once per tile shape, at most four): no padded copy of each tile.
+    buffers: dict[tuple[int, int], torch.Tensor] = {}
     for i in range(0, fa.shape[0], block):
         a = fa[i : i + block]
         row = empty(a.shape[0])
         for j in range(0, fb.shape[0], block):
-            sim = a @ fb[j : j + block].T
-            cidx, cbest, csecond = _top2_cols(sim)
-            c = slice(j, j + sim.shape[1])
-            merged = _merge((cols[0][c], cols[1][c], cols[2][c]), (cidx + i, cbest, csecond))
+            b_t = fb_t[:, j : j + block]
+            r, c = a.shape[0], b_t.shape[1]
+            if (r, c) not in buffers:  # keyed by the tile's own sides: the padding must never be stale
+                shape = (-(-r // _GROUP) * _GROUP, -(-c // _GROUP) * _GROUP)
+                buf = torch.empty(shape, dtype=fa.dtype, device=fa.device)
+                buf[r:].fill_(_LOW)
+                buf[:, c:].fill_(_LOW)
+                buffers[r, c] = buf
+            buf = buffers[r, c]
+            torch.matmul(a, b_t, out=buf[:r, :c])
+            cidx, cbest, csecond = (x[:c] for x in _top2_cols(buf))
+            span = slice(j, j + c)
+            merged = _merge((cols[0][span], cols[1][span], cols[2][span]), (cidx + i, cbest, csecond))
             for running, value in zip(cols, merged, strict=True):
-                running[c] = value
-            ridx, rbest, rsecond = _top2_rows(sim)
+                running[span] = value
+            ridx, rbest, rsecond = _top2_rows(buf[:r])
             row = _merge(row, (ridx + j, rbest, rsecond))
         for running, value in zip(rows, row, strict=True):
             running[i : i + a.shape[0]] = value
