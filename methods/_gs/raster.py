@@ -351,6 +351,11 @@ def splat_pairs(
     return Pairs(lists.point, lists.pixel, weight, alive.bool(), rows[:, 5], looks[:, 1:], n_pairs)
 
 
+#: Rows of the (u, v, A, B, C, z) geometry table that the compositing reads, per conic kind.
+_EWA_TERMS = (0, 1, 2, 3, 4, 5)
+_ISO_TERMS = (0, 1, 2, 5)
+
+
 class _Composite(torch.autograd.Function):
     """Front-to-back compositing of the pairs into (colour, depth, silhouette) with a hand-written backward.
 
@@ -376,23 +381,28 @@ class _Composite(torch.autograd.Function):
         n_pix: int,
         s: RasterSettings,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        # Gathered term-major, (6, M) and (1 + C, M): each per-pair term is then a contiguous row, which the
-        # elementwise kernels run faster on than on the strided columns of an (M, 6) gather.
-        rows = geometry.t().contiguous().index_select(1, lists.local)
+        # Gathered term-major, (k, M) and (1 + C, M): each per-pair term is then a contiguous row, which the
+        # elementwise kernels run faster on than on the strided columns of an (M, 6) gather. Only the terms
+        # the power uses: the isotropic conic (B = 0, C = A) needs A alone, so (u, v, A, z).
+        terms = _EWA_TERMS if s.exact_ewa else _ISO_TERMS
+        rows = geometry.t()[list(terms)].contiguous().index_select(1, lists.local)
         looks = appearance.t().contiguous().index_select(1, lists.local)
         du, dv = lists.pair_u - rows[0], lists.pair_v - rows[1]
-        A, B, C = rows[2], rows[3], rows[4]
-        power = A * du * du + 2 * B * du * dv + C * dv * dv if s.exact_ewa else A * (du * du + dv * dv)
+        if s.exact_ewa:
+            A, B, C = rows[2], rows[3], rows[4]
+            power = A * du * du + 2 * B * du * dv + C * dv * dv
+        else:
+            power = rows[2] * (du * du + dv * dv)
         raw = looks[0] * torch.exp(-0.5 * power)
         alpha = torch.clamp(raw, max=s.alpha_max)
         trans, alive = _transmittance(alpha, lists.seg_start, s.t_min)
         weight = trans * alpha * alive
-        dtype, device = weight.dtype, weight.device
-        n_ch = appearance.shape[1] - 1
-        color = torch.zeros(n_pix, n_ch, dtype=dtype, device=device)
-        color = color.index_add(0, lists.pixel, (weight * looks[1:]).t())
-        depth = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, lists.pixel, weight * rows[5])
-        sil = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, lists.pixel, weight)
+        # One 1-D index_add per output channel: a 2-D source goes through scatter_add, ~2x slower per value.
+        # Each pixel still sums its pairs in pair order, so the values are the same.
+        zeros = weight.new_zeros(n_pix)
+        color = torch.stack([zeros.index_add(0, lists.pixel, weight * c) for c in looks[1:]], 1)
+        depth = zeros.index_add(0, lists.pixel, weight * rows[-1])
+        sil = zeros.index_add(0, lists.pixel, weight)
         ctx.save_for_backward(rows, looks, du, dv, raw, alpha, trans, alive, weight)
         ctx.lists, ctx.s, ctx.n_rows = lists, s, geometry.shape[0]
         return color, depth, sil
@@ -407,10 +417,14 @@ class _Composite(torch.autograd.Function):
         rows, looks, du, dv, raw, alpha, trans, alive, weight = ctx.saved_tensors
         lists, s = ctx.lists, ctx.s
         pixel = lists.pixel
-        # Per pair, the upstream gradients at its pixel: one gather of an (n_pix, C + 2) table.
-        up = torch.cat((g_color, g_depth[:, None], g_sil[:, None]), 1).index_select(0, pixel)
-        g_col, g_z = up[:, :-2], up[:, -2]
-        g_w = (g_col * looks[1:].t()).sum(1) + g_z * rows[5] + up[:, -1]
+        # Per pair, the upstream gradients at its pixel: one term-major gather of a (C + 2, n_pix) table.
+        up = torch.cat((g_color.t(), g_depth[None], g_sil[None]), 0).index_select(1, pixel)
+        n_ch = looks.shape[0] - 1
+        g_col, g_z = up[:n_ch], up[n_ch]
+        g_w = g_col[0] * looks[1]
+        for c in range(1, n_ch):
+            g_w = g_w + g_col[c] * looks[1 + c]
+        g_w = g_w + g_z * rows[-1] + up[n_ch + 1]
         # Σ over the later pairs of the same pixel of g_j w_j: the pixel's total minus the inclusive prefix.
         gw = (g_w * weight).to(torch.float64)
         inclusive = torch.cumsum(gw, 0)
@@ -421,24 +435,28 @@ class _Composite(torch.autograd.Function):
         # Through the clamp (no gradient where it binds, as torch.clamp) to the unclamped α = o e^{−P/2}.
         g_raw = torch.where(raw <= s.alpha_max, g_alpha, torch.zeros_like(g_alpha))
         ga = g_raw * raw  # ∂L/∂(−P/2) … times −½ below, per conic term
-        A, B, C = rows[2], rows[3], rows[4]
-        zeros = torch.zeros_like(ga)
+        A = rows[2]
+        per_term: tuple[torch.Tensor | None, ...]
         if s.exact_ewa:
-            terms = (ga * (A * du + B * dv), ga * (B * du + C * dv), -0.5 * ga * du * du, -ga * du * dv)
-            terms = (*terms, -0.5 * ga * dv * dv)
+            B, C = rows[3], rows[4]
+            per_term = (ga * (A * du + B * dv), ga * (B * du + C * dv), -0.5 * ga * du * du, -ga * du * dv)
+            per_term = (*per_term, -0.5 * ga * dv * dv)
         else:
             # P = A (du² + dv²): B and C do not enter (project's isotropic conic repeats A in C).
-            terms = (ga * A * du, ga * A * dv, -0.5 * ga * (du * du + dv * dv), zeros, zeros)
+            per_term = (ga * A * du, ga * A * dv, -0.5 * ga * (du * du + dv * dv), None, None)
         g_geometry = g_appearance = None
+        # Per column, 1-D index_adds into the Gaussians (a 2-D (M, k) source goes through scatter_add,
+        # ~2x slower per value, after a strided stack); each Gaussian sums its pairs in pair order as before.
+        zeros = ga.new_zeros(ctx.n_rows)
         if ctx.needs_input_grad[0]:
-            per_pair = torch.stack((*terms, g_z * weight), 1)
-            g_geometry = torch.zeros(ctx.n_rows, 6, dtype=ga.dtype, device=ga.device)
-            g_geometry = g_geometry.index_add(0, lists.local, per_pair)
+            columns = (*per_term, g_z * weight)
+            g_geometry = torch.stack(
+                [zeros if x is None else zeros.index_add(0, lists.local, x) for x in columns], 1
+            )
         if ctx.needs_input_grad[1]:
             # ∂α/∂o = e^{−P/2} = raw / o; o > 0 for every kept pair (α ≥ alpha_min > 0).
-            per_pair = torch.cat(((g_raw * raw / looks[0])[:, None], g_col * weight[:, None]), 1)
-            g_appearance = torch.zeros(ctx.n_rows, looks.shape[0], dtype=ga.dtype, device=ga.device)
-            g_appearance = g_appearance.index_add(0, lists.local, per_pair)
+            columns = (g_raw * raw / looks[0], *(g * weight for g in g_col))
+            g_appearance = torch.stack([zeros.index_add(0, lists.local, x) for x in columns], 1)
         return g_geometry, g_appearance, None, None, None
 
 
