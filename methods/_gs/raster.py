@@ -242,6 +242,8 @@ class _PairLists:
         appearance: (N, 1 + C) opacity and colour per Gaussian, in depth order.
         local: (M,) each pair's Gaussian as a row of those tables; point: (M,) the same as an index into g.
         pixel: (M,) flat pixel index v·W + u; pair_u, pair_v: (M,) its column and row (means' dtype).
+        raw: (M,) the unclamped α = o e^{−P/2} of each pair (detached; the same values the pair's
+            differentiable terms give).
         seg_start: (M,) index of the first pair of each pair's pixel.
     """
 
@@ -252,7 +254,57 @@ class _PairLists:
     pixel: torch.Tensor
     pair_u: torch.Tensor
     pair_v: torch.Tensor
+    raw: torch.Tensor
     seg_start: torch.Tensor
+
+
+def _window_alpha(
+    geometry: torch.Tensor,
+    opacity: torch.Tensor,
+    radius: torch.Tensor,
+    valid: torch.Tensor,
+    H: int,
+    W: int,
+    s: RasterSettings,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The window grid and the α ≥ alpha_min cut of N Gaussians, separably (detached values only).
+
+    Args:
+        geometry: (N, 6) rows (u, v, A, B, C, z); opacity: (N,); radius: (N,) int64 window radii (px);
+            valid: (N,) bool.
+
+    Returns:
+        keep (N, S, S) bool — window row a, column b of Gaussian i is inside its radius and the image and
+        has α ≥ alpha_min —, raw (N, S, S) the unclamped α = o e^{−P/2} there, and the (N, S) int64 pixel
+        rows and columns of the window rows and columns (S = 2 R_max + 1, windows around the rounded
+        centres). Entry by entry the same arithmetic as :func:`window_grid` followed by :func:`_alpha` on the
+        dense (N, S²) grid, but every term that depends on one window axis only is computed on (N, S)
+        tables and broadcast: ~8 instead of ~25 full-grid kernels.
+    """
+    device, dtype = geometry.device, geometry.dtype
+    r_max = int(radius[valid].max()) if bool(valid.any()) else 0
+    offsets = torch.arange(-r_max, r_max + 1, device=device)
+    # floor(x + ½) rather than torch.round: no half-to-even surprises, the same rule everywhere.
+    centre = torch.floor(geometry[:, :2] + 0.5).to(torch.int64)
+    cols = centre[:, 0:1] + offsets
+    rows = centre[:, 1:2] + offsets
+    near = offsets.abs() <= radius[:, None]
+    ok_u = near & (cols >= 0) & (cols < W) & valid[:, None]
+    ok_v = near & (rows >= 0) & (rows < H)
+    du, dv = cols.to(dtype) - geometry[:, 0:1], rows.to(dtype) - geometry[:, 1:2]
+    A = geometry[:, 2:3]
+    if s.exact_ewa:
+        B, C = geometry[:, 3:4], geometry[:, 4:5]
+        power = ((A * du * du)[:, None, :] + (2 * B * du)[:, None, :] * dv[:, :, None]) + (C * dv * dv)[
+            :, :, None
+        ]
+    else:
+        power = A[:, :, None] * ((du * du)[:, None, :] + (dv * dv)[:, :, None])
+    raw = opacity[:, None, None] * torch.exp(-0.5 * power)
+    # min(α_max, raw) ≥ α_min is raw ≥ α_min whenever α_max ≥ α_min: no clamped copy of the grid.
+    alpha = raw if s.alpha_max >= s.alpha_min else torch.clamp(raw, max=s.alpha_max)
+    keep = ok_v[:, :, None] & ok_u[:, None, :] & (alpha >= s.alpha_min)
+    return keep, raw, rows, cols
 
 
 def _pair_lists(
@@ -270,40 +322,40 @@ def _pair_lists(
     geometry = torch.cat((proj.uv, proj.conic, proj.z[:, None]), 1).index_select(0, by_depth)
     appearance = torch.cat((g.opacities[:, None], g.colors), 1).index_select(0, by_depth)
     with torch.no_grad():
-        radius = proj.radius.index_select(0, by_depth)
-        pu, pv, in_window = window_grid(geometry[:, :2], radius, proj.valid.index_select(0, by_depth), H, W)
-        # The α ≥ alpha_min cut is a discrete choice: decide it on the dense (N, S) window grid (broadcasts,
-        # no gathers) and without an autograd graph.
-        alpha_grid = _alpha(
-            geometry.detach()[:, None, :5],
-            appearance.detach()[:, None, 0],
-            pu.to(means.dtype),
-            pv.to(means.dtype),
-            s.alpha_max,
-            s.exact_ewa,
+        keep, raw, rows, cols = _window_alpha(
+            geometry.detach(),
+            appearance.detach()[:, 0],
+            proj.radius.index_select(0, by_depth),
+            proj.valid.index_select(0, by_depth),
+            H,
+            W,
+            s,
         )
-        keep = in_window & (alpha_grid >= s.alpha_min)
-        del alpha_grid
+        side = rows.shape[1]
         flat = keep.reshape(-1).nonzero()[:, 0]
-        # index_select rather than advanced indexing (x[idx]) throughout: the same values, 2–3x faster on
-        # the CPU for 1-D gathers. The kept pairs' columns and rows are gathered first and the pixel index
-        # formed from them, rather than over the whole (N, S) grid.
-        pu_kept, pv_kept = pu.reshape(-1).index_select(0, flat), pv.reshape(-1).index_select(0, flat)
+        # Entry i·side² + a·side + b of the (N, side, side) grid is pixel row rows[i, a], column cols[i, b]:
+        # gathers from the small (N, side) tables rather than from (N, side²) pixel grids.
+        iv = torch.div(flat, side, rounding_mode="floor")  # i·side + a
+        iu = flat - (iv - torch.div(iv, side, rounding_mode="floor")) * side  # i·side + b
+        pu_kept, pv_kept = cols.reshape(-1).index_select(0, iu), rows.reshape(-1).index_select(0, iv)
         pixel = pv_kept * W + pu_kept
         key = pixel.to(torch.int16 if H * W <= 2**15 - 1 else torch.int32)
         order = torch.sort(key, stable=True).indices
         flat, pixel = flat.index_select(0, order), pixel.index_select(0, order)
         # The Gaussian of each pair, in depth order (int32: the grid's entries fit, and divide ~2x faster).
-        local = torch.div(flat.to(torch.int32), keep.shape[1], rounding_mode="floor").to(torch.int64)
+        local = torch.div(flat.to(torch.int32), side * side, rounding_mode="floor").to(torch.int64)
         point = by_depth.index_select(0, local)
         # The pair's pixel coordinates from the same gathers (cheaper than pixel % W and pixel // W).
         pair_u = pu_kept.index_select(0, order).to(means.dtype)
         pair_v = pv_kept.index_select(0, order).to(means.dtype)
+        # The unclamped α = o e^{−P/2} of each pair, as the grid computed it (the same arithmetic the
+        # compositing would repeat per pair, so it reads these values instead).
+        raw_kept = raw.reshape(-1).index_select(0, flat)
         # Index of each pair's segment start, for the per-pixel offset of the cumulative sum: the pairs are
         # sorted by pixel, so it is the number of pairs of all lower pixels (cheaper than a segmented scan).
         counts = torch.bincount(pixel, minlength=H * W)
         seg_start = (torch.cumsum(counts, 0) - counts).index_select(0, pixel)
-    return _PairLists(geometry, appearance, local, point, pixel, pair_u, pair_v, seg_start)
+    return _PairLists(geometry, appearance, local, point, pixel, pair_u, pair_v, raw_kept, seg_start)
 
 
 def _transmittance(
@@ -388,12 +440,8 @@ class _Composite(torch.autograd.Function):
         rows = geometry.t()[list(terms)].contiguous().index_select(1, lists.local)
         looks = appearance.t().contiguous().index_select(1, lists.local)
         du, dv = lists.pair_u - rows[0], lists.pair_v - rows[1]
-        if s.exact_ewa:
-            A, B, C = rows[2], rows[3], rows[4]
-            power = A * du * du + 2 * B * du * dv + C * dv * dv
-        else:
-            power = rows[2] * (du * du + dv * dv)
-        raw = looks[0] * torch.exp(-0.5 * power)
+        # o e^{−P/2} at (du, dv): the pair lists carry it from the window grid's α cut (the same values).
+        raw = lists.raw
         alpha = torch.clamp(raw, max=s.alpha_max)
         trans, alive = _transmittance(alpha, lists.seg_start, s.t_min)
         weight = trans * alpha * alive

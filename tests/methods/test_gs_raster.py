@@ -14,7 +14,15 @@ import torch
 
 from regbench.methods._gs.gaussians import Gaussians, backproject, from_rgbd
 from regbench.methods._gs.points import render_points
-from regbench.methods._gs.raster import RasterSettings, rasterize, splat_pairs
+from regbench.methods._gs.raster import (
+    RasterSettings,
+    _alpha,
+    _window_alpha,
+    project,
+    rasterize,
+    splat_pairs,
+    window_grid,
+)
 from regbench.methods._gs.refine import adapt, cross_render, inverse_rigid, refine_pose
 from regbench.methods._lk.se3 import se3_exp
 
@@ -266,6 +274,29 @@ def test_fused_backward_equals_autograd(exact_ewa: bool) -> None:
         assert all(float(b.abs().max()) > 0 for b in grads_ref)
         for a, b in zip(grads, grads_ref, strict=True):
             np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=0, atol=1e-10 * float(b.abs().max()))
+
+
+@pytest.mark.parametrize("exact_ewa", [False, True], ids=["isotropic", "exact-ewa"])
+def test_separable_window_grid_equals_dense_grid(exact_ewa: bool) -> None:
+    """The rasteriser decides the windows and the α ≥ alpha_min cut on (N, S) tables broadcast to
+    (N, S, S); the dense (N, S²) grid of window_grid and _alpha gives the same mask, α and pixels bit for
+    bit (Gaussians near the border and culled ones included)."""
+    s = RasterSettings(exact_ewa=exact_ewa)
+    for seed in (2, 3):
+        g = random_gaussians(seed, n=300, max_opacity=1.0)
+        proj = project(g.means, g.radii, _k(), s)
+        geometry = torch.cat((proj.uv, proj.conic, proj.z[:, None]), 1)
+        keep, raw, rows, cols = _window_alpha(geometry, g.opacities, proj.radius, proj.valid, H, W, s)
+        pu, pv, in_window = window_grid(proj.uv, proj.radius, proj.valid, H, W)
+        f64 = torch.float64
+        alpha = _alpha(geometry[:, None, :5], g.opacities[:, None], pu.to(f64), pv.to(f64), 0.99, exact_ewa)
+        n, side = len(g), rows.shape[1]
+        dense_keep = in_window & (alpha >= s.alpha_min)
+        assert 0 < int(dense_keep.sum()) < int(in_window.sum())  # the cut removes some window pixels
+        assert torch.equal(keep.reshape(n, -1), dense_keep)
+        assert torch.equal(torch.clamp(raw, max=s.alpha_max).reshape(n, -1), alpha)
+        assert torch.equal(rows[:, :, None].expand(n, side, side).reshape(n, -1)[in_window], pv[in_window])
+        assert torch.equal(cols[:, None, :].expand(n, side, side).reshape(n, -1)[in_window], pu[in_window])
 
 
 def test_gradients_reach_colours_and_means() -> None:
