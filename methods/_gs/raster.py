@@ -19,6 +19,7 @@ u (column) and v (row); K has zero skew.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -240,22 +241,32 @@ class _PairLists:
     Attributes:
         geometry: (N, 6) pose-dependent terms (u, v, A, B, C, z) per Gaussian in depth order (differentiable).
         appearance: (N, 1 + C) opacity and colour per Gaussian, in depth order.
-        local: (M,) each pair's Gaussian as a row of those tables; point: (M,) the same as an index into g.
+        local: (M,) each pair's Gaussian as a row of those tables; by_depth: (N,) the index into g of each
+            row (:attr:`point` maps the pairs through it).
         pixel: (M,) flat pixel index v·W + u; pair_u, pair_v: (M,) its column and row (means' dtype).
         raw: (M,) the unclamped α = o e^{−P/2} of each pair (detached; the same values the pair's
             differentiable terms give).
         seg_start: (M,) index of the first pair of each pair's pixel.
+        row_start: (H·W + 1,) index of each pixel's first pair (then M): the CSR row pointers of the
+            pixel × pair matrix; columns: (M,) 0, 1, …, M − 1, its column indices.
     """
 
     geometry: torch.Tensor
     appearance: torch.Tensor
     local: torch.Tensor
-    point: torch.Tensor
+    by_depth: torch.Tensor
     pixel: torch.Tensor
     pair_u: torch.Tensor
     pair_v: torch.Tensor
     raw: torch.Tensor
     seg_start: torch.Tensor
+    row_start: torch.Tensor
+    columns: torch.Tensor
+
+    @property
+    def point(self) -> torch.Tensor:
+        """(M,) each pair's Gaussian as an index into g (only splat_pairs needs it)."""
+        return self.by_depth.index_select(0, self.local)
 
 
 def _window_alpha(
@@ -333,29 +344,33 @@ def _pair_lists(
         )
         side = rows.shape[1]
         flat = keep.reshape(-1).nonzero()[:, 0]
-        # Entry i·side² + a·side + b of the (N, side, side) grid is pixel row rows[i, a], column cols[i, b]:
-        # gathers from the small (N, side) tables rather than from (N, side²) pixel grids.
-        iv = torch.div(flat, side, rounding_mode="floor")  # i·side + a
-        iu = flat - (iv - torch.div(iv, side, rounding_mode="floor")) * side  # i·side + b
-        pu_kept, pv_kept = cols.reshape(-1).index_select(0, iu), rows.reshape(-1).index_select(0, iv)
-        pixel = pv_kept * W + pu_kept
-        key = pixel.to(torch.int16 if H * W <= 2**15 - 1 else torch.int32)
-        order = torch.sort(key, stable=True).indices
-        flat, pixel = flat.index_select(0, order), pixel.index_select(0, order)
+        # Entry i·side² + a·side + b of the (N, side, side) grid is pixel (rows[i, a], cols[i, b]); one int32
+        # broadcast add forms every entry's flat pixel index, and the kept ones are gathered.
+        small = torch.int16 if H * W <= 2**15 - 1 else torch.int32
+        pixel_grid = (rows.to(torch.int32) * W)[:, :, None] + cols.to(torch.int32)[:, None, :]
+        key = pixel_grid.reshape(-1).index_select(0, flat).to(small)
+        # One stable sort by pixel; its sorted values are the pairs' pixels.
+        key, order = torch.sort(key, stable=True)
+        pixel = key.to(torch.int64)
+        flat = flat.index_select(0, order)
         # The Gaussian of each pair, in depth order (int32: the grid's entries fit, and divide ~2x faster).
         local = torch.div(flat.to(torch.int32), side * side, rounding_mode="floor").to(torch.int64)
-        point = by_depth.index_select(0, local)
-        # The pair's pixel coordinates from the same gathers (cheaper than pixel % W and pixel // W).
-        pair_u = pu_kept.index_select(0, order).to(means.dtype)
-        pair_v = pv_kept.index_select(0, order).to(means.dtype)
+        # The pair's pixel coordinates, gathered from (H·W,) tables of every pixel's column and row.
+        every = torch.arange(H * W, device=means.device)
+        pair_u = (every % W).to(means.dtype).index_select(0, pixel)
+        pair_v = torch.div(every, W, rounding_mode="floor").to(means.dtype).index_select(0, pixel)
         # The unclamped α = o e^{−P/2} of each pair, as the grid computed it (the same arithmetic the
         # compositing would repeat per pair, so it reads these values instead).
         raw_kept = raw.reshape(-1).index_select(0, flat)
         # Index of each pair's segment start, for the per-pixel offset of the cumulative sum: the pairs are
         # sorted by pixel, so it is the number of pairs of all lower pixels (cheaper than a segmented scan).
         counts = torch.bincount(pixel, minlength=H * W)
-        seg_start = (torch.cumsum(counts, 0) - counts).index_select(0, pixel)
-    return _PairLists(geometry, appearance, local, point, pixel, pair_u, pair_v, raw_kept, seg_start)
+        row_start = torch.cat((counts.new_zeros(1), torch.cumsum(counts, 0)))
+        seg_start = row_start.index_select(0, pixel)
+        columns = torch.arange(pixel.shape[0], device=means.device)
+    return _PairLists(
+        geometry, appearance, local, by_depth, pixel, pair_u, pair_v, raw_kept, seg_start, row_start, columns
+    )
 
 
 def _transmittance(
@@ -403,9 +418,20 @@ def splat_pairs(
     return Pairs(lists.point, lists.pixel, weight, alive.bool(), rows[:, 5], looks[:, 1:], n_pairs)
 
 
-#: Rows of the (u, v, A, B, C, z) geometry table that the compositing reads, per conic kind.
-_EWA_TERMS = (0, 1, 2, 3, 4, 5)
-_ISO_TERMS = (0, 1, 2, 5)
+def _pixel_matrix(lists: _PairLists, entries: torch.Tensor, n_pix: int) -> torch.Tensor:
+    """The sparse (n_pix, M) CSR matrix with ``entries`` (M,) at (pixel of pair i, i): the pairs are sorted
+    by pixel, so the row pointers are the segment starts. Times an (M, k) matrix it sums each pixel's pairs
+    in pair order."""
+    with warnings.catch_warnings():  # "sparse CSR support is in beta": the product used here is not
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(
+            lists.row_start, lists.columns, entries, size=(n_pix, entries.shape[0]), check_invariants=False
+        )
+
+
+#: Rows of the (u, v, A, B, C, z) geometry table that the compositing reads term-major, per conic kind.
+_EWA_TERMS = (0, 1, 2, 3, 4)
+_ISO_TERMS = (0, 1, 2)
 
 
 class _Composite(torch.autograd.Function):
@@ -433,27 +459,27 @@ class _Composite(torch.autograd.Function):
         n_pix: int,
         s: RasterSettings,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        # Gathered term-major, (k, M) and (1 + C, M): each per-pair term is then a contiguous row, which the
-        # elementwise kernels run faster on than on the strided columns of an (M, 6) gather. Only the terms
-        # the power uses: the isotropic conic (B = 0, C = A) needs A alone, so (u, v, A, z).
+        # The conic terms gathered term-major, (k, M): each is then a contiguous row, which the elementwise
+        # kernels run faster on than on strided columns. The isotropic conic (B = 0, C = A) needs A alone.
         terms = _EWA_TERMS if s.exact_ewa else _ISO_TERMS
         rows = geometry.t()[list(terms)].contiguous().index_select(1, lists.local)
-        looks = appearance.t().contiguous().index_select(1, lists.local)
+        # What each pair adds to its pixel, per unit weight, gathered row-major, (M, C + 2): colour, depth, 1.
+        values = torch.cat((appearance[:, 1:], geometry[:, 5:], torch.ones_like(geometry[:, :1])), 1)
+        values = values.index_select(0, lists.local)
         du, dv = lists.pair_u - rows[0], lists.pair_v - rows[1]
         # o e^{−P/2} at (du, dv): the pair lists carry it from the window grid's α cut (the same values).
         raw = lists.raw
         alpha = torch.clamp(raw, max=s.alpha_max)
         trans, alive = _transmittance(alpha, lists.seg_start, s.t_min)
         weight = trans * alpha * alive
-        # One 1-D index_add per output channel: a 2-D source goes through scatter_add, ~2x slower per value.
-        # Each pixel still sums its pairs in pair order, so the values are the same.
-        zeros = weight.new_zeros(n_pix)
-        color = torch.stack([zeros.index_add(0, lists.pixel, weight * c) for c in looks[1:]], 1)
-        depth = zeros.index_add(0, lists.pixel, weight * rows[-1])
-        sil = zeros.index_add(0, lists.pixel, weight)
-        ctx.save_for_backward(rows, looks, du, dv, raw, alpha, trans, alive, weight)
-        ctx.lists, ctx.s, ctx.n_rows = lists, s, geometry.shape[0]
-        return color, depth, sil
+        # Colour, depth and silhouette at once: Σ w_i values_i over each pixel's pairs is a sparse (pixel ×
+        # pair) matrix with the weights as entries times the values, one CSR product (~10x faster than five
+        # index_adds into the same pixel one after another; each pixel sums its pairs in order, as they do).
+        sums = _pixel_matrix(lists, weight, n_pix) @ values
+        n_ch = appearance.shape[1] - 1
+        ctx.save_for_backward(rows, values, du, dv, raw, alpha, trans, alive, weight)
+        ctx.lists, ctx.s, ctx.n_rows, ctx.appearance = lists, s, geometry.shape[0], appearance
+        return sums[:, :n_ch], sums[:, n_ch], sums[:, n_ch + 1]
 
     @staticmethod
     def backward(  # type: ignore[override]
@@ -462,17 +488,18 @@ class _Composite(torch.autograd.Function):
         g_depth: torch.Tensor,
         g_sil: torch.Tensor,
     ) -> tuple[torch.Tensor | None, torch.Tensor | None, None, None, None]:
-        rows, looks, du, dv, raw, alpha, trans, alive, weight = ctx.saved_tensors
+        rows, values, du, dv, raw, alpha, trans, alive, weight = ctx.saved_tensors
         lists, s = ctx.lists, ctx.s
         pixel = lists.pixel
-        # Per pair, the upstream gradients at its pixel: one term-major gather of a (C + 2, n_pix) table.
-        up = torch.cat((g_color.t(), g_depth[None], g_sil[None]), 0).index_select(1, pixel)
-        n_ch = looks.shape[0] - 1
-        g_col, g_z = up[:n_ch], up[n_ch]
-        g_w = g_col[0] * looks[1]
-        for c in range(1, n_ch):
-            g_w = g_w + g_col[c] * looks[1 + c]
-        g_w = g_w + g_z * rows[-1] + up[n_ch + 1]
+        n_ch = values.shape[1] - 2
+        # Per pair, the upstream gradients at its pixel, (M, C + 2) as values: g_i = ⟨up_i, values_i⟩.
+        up = torch.cat((g_color, g_depth[:, None], g_sil[:, None]), 1).index_select(0, pixel)
+        # Summed column by column, left to right (as the term-by-term expression; sum(1) adds in another order).
+        products = up * values
+        g_w = products[:, 0]
+        for c in range(1, n_ch + 2):
+            g_w = g_w + products[:, c]
+        g_col, g_z = up[:, :n_ch], up[:, n_ch]
         # Σ over the later pairs of the same pixel of g_j w_j: the pixel's total minus the inclusive prefix.
         gw = (g_w * weight).to(torch.float64)
         inclusive = torch.cumsum(gw, 0)
@@ -503,7 +530,8 @@ class _Composite(torch.autograd.Function):
             )
         if ctx.needs_input_grad[1]:
             # ∂α/∂o = e^{−P/2} = raw / o; o > 0 for every kept pair (α ≥ alpha_min > 0).
-            columns = (g_raw * raw / looks[0], *(g * weight for g in g_col))
+            opacity = ctx.appearance[:, 0].index_select(0, lists.local)
+            columns = (g_raw * raw / opacity, *(g_col[:, c] * weight for c in range(n_ch)))
             g_appearance = torch.stack([zeros.index_add(0, lists.local, x) for x in columns], 1)
         return g_geometry, g_appearance, None, None, None
 
@@ -552,4 +580,4 @@ def rasterize(
     s = settings or RasterSettings()
     lists = _pair_lists(g, K, H, W, T, s)
     color, depth, sil = _Composite.apply(lists.geometry, lists.appearance, lists, H * W, s)
-    return Render(color.reshape(H, W, -1), depth.reshape(H, W), sil.reshape(H, W), int(lists.point.shape[0]))
+    return Render(color.reshape(H, W, -1), depth.reshape(H, W), sil.reshape(H, W), int(lists.local.shape[0]))
