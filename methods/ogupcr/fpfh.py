@@ -83,19 +83,25 @@ def fpfh_from_neighbours(
     """
     n = len(points)
     found = nbr[:, 1:] < n  # column 0 is the point itself (distance 0), skipped as Open3D skips it
-    rows = np.broadcast_to(np.arange(n)[:, None], found.shape)[found]
+    count = found.sum(1)
+    # The pairs in row-major order of the found entries: point i count[i] times (np.repeat, the same as
+    # the boolean selection of a broadcast index, far cheaper).
+    rows = np.repeat(np.arange(n), count)
     cols = nbr[:, 1:][found]
     pt, nt = points.T.copy(), normals.T.copy()  # (3, N): per-component gathers stay contiguous
+    # Whole-array gathers once (np.repeat for the pairs' own points, np.take for their neighbours: ~5x
+    # faster than fancy indexing per chunk); the chunks below read slices of them.
+    p1, n1 = np.repeat(pt, count, axis=1), np.repeat(nt, count, axis=1)
+    p2, n2 = np.take(pt, cols, axis=1), np.take(nt, cols, axis=1)
     theta, alpha, phi = (np.empty(len(rows)) for _ in range(3))
     # In chunks of _CHUNK pairs: the ~80 elementwise steps then run on cache-resident arrays (about twice
     # as fast as on whole (M,) arrays at 128×128, M ≈ 0.7 M); each pair's arithmetic is the same.
     for lo in range(0, len(rows), _CHUNK):
-        r, c = rows[lo : lo + _CHUNK], cols[lo : lo + _CHUNK]
-        t, a, f, zero = pair_features(tuple(pt[:, r]), tuple(nt[:, r]), tuple(pt[:, c]), tuple(nt[:, c]))
+        c = slice(lo, lo + _CHUNK)
+        t, a, f, zero = pair_features(tuple(p1[:, c]), tuple(n1[:, c]), tuple(p2[:, c]), tuple(n2[:, c]))
         # A zero feature vector still lands in bins (5, 5, 5), as in Open3D.
         for out, x in zip((theta, alpha, phi), (t, a, f), strict=True):
-            out[lo : lo + _CHUNK] = np.where(zero, 0.0, x)
-    count = np.bincount(rows, minlength=n)
+            out[c] = np.where(zero, 0.0, x)
     incr = 100.0 / np.where(count > 0, count, 1)
     flat = np.stack(
         (
@@ -106,10 +112,15 @@ def fpfh_from_neighbours(
         1,
     )
     # bincount sums each bin in the order of the pairs, i.e. in neighbour order, as Open3D's += does.
-    spfh = np.bincount(flat.ravel(), np.repeat(incr[rows], 3), minlength=n * 33).reshape(n, 33)
+    spfh = np.bincount(flat.ravel(), np.repeat(np.repeat(incr, count), 3), minlength=n * 33).reshape(n, 33)
     d2 = dist[:, 1:][found] ** 2
     inv = np.where(d2 > 0, 1.0 / np.where(d2 > 0, d2, 1.0), 0.0)  # Open3D skips coincident neighbours
-    weighted = csr_matrix((inv, (rows, cols)), shape=(n, n)) @ spfh
+    # CSR straight from the row-major pairs (row pointers from the counts), without the COO conversion's
+    # per-row sort by index (~5x its cost): each point then sums its neighbours in neighbour order rather
+    # than index order, a rounding-level change (~1e-16 relative; the float32 descriptors of the SUN3D
+    # frames of bench/ogupcr.py come out bit-identical, and Open3D's values are matched no worse).
+    indptr = np.concatenate(([0], np.cumsum(count)))
+    weighted = csr_matrix((inv, cols, indptr), shape=(n, n)) @ spfh
     block = weighted.reshape(n, 3, BINS).sum(2)
     scale = np.where(block != 0, 100.0 / np.where(block != 0, block, 1.0), 0.0)
     fpfh = (weighted.reshape(n, 3, BINS) * scale[:, :, None]).reshape(n, 33) + spfh
