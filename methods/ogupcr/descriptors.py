@@ -116,23 +116,29 @@ def color_histograms(
     n = len(points)
     dist, nbr = neighbours or neighbourhoods(points, radius, max_nn, workers)
     found = nbr < n
-    rows = np.broadcast_to(np.arange(n)[:, None], nbr.shape)[found]
+    count = found.sum(1)
+    # The M found (point, neighbour) entries in row-major order: point i count[i] times, so per-point values
+    # reach the entries by np.repeat and per-point sums are bincounts over `rows` (gathers by the row index
+    # and the dense (N, k, 3) arrays with masks were ~3x slower). One channel at a time, on contiguous
+    # arrays; every value is computed as before.
+    rows = np.repeat(np.arange(n), count)
+    cols = nbr[found]
     w = 1.0 / np.maximum(dist[found], floor)
     if normalize == "local":
-        # Over the M found (point, neighbour) entries only, the per-point sums by bincount: the dense
-        # (N, k, 3) arrays with masks took ~3x longer at 128×128.
-        vals = color_unit(rgb, space)[nbr[found]]  # (M, 3)
-        count = np.bincount(rows, minlength=n)[:, None]
-        mean = np.stack([np.bincount(rows, vals[:, c], minlength=n) for c in range(3)], 1) / count
-        dev = vals - mean[rows]
-        var = np.stack([np.bincount(rows, dev[:, c] ** 2, minlength=n) for c in range(3)], 1) / count
-        b = _binned(_z_unit(dev / np.maximum(np.sqrt(var), 1e-3)[rows]), bins)
+        unit = color_unit(rgb, space).T.copy()  # (3, N)
+        b = []
+        for channel in unit:
+            vals = np.take(channel, cols)
+            mean = np.bincount(rows, vals, minlength=n) / count
+            dev = vals - np.repeat(mean, count)
+            var = np.bincount(rows, dev**2, minlength=n) / count
+            b.append(_binned(_z_unit(dev / np.repeat(np.maximum(np.sqrt(var), 1e-3), count)), bins))
     else:
-        b = color_bins(rgb, space, bins, normalize)[nbr[found]]
-    # bincount rather than np.add.at (an order of magnitude slower); each bin still sums its neighbours in
-    # the same order, so the histograms are bit-identical.
-    flat = rows[:, None] * (3 * bins) + np.arange(3) * bins + b
-    hist = np.bincount(flat.ravel(), weights=np.repeat(w, 3), minlength=n * 3 * bins)
+        b = [np.take(channel, cols) for channel in color_bins(rgb, space, bins, normalize).T.copy()]
+    # bincount rather than np.add.at (an order of magnitude slower); each bin sums its neighbours in
+    # neighbour order (the channels are disjoint bins, so listing them channel by channel changes nothing).
+    flat = np.concatenate([rows * (3 * bins) + c * bins + b[c] for c in range(3)])
+    hist = np.bincount(flat, weights=np.tile(w, 3), minlength=n * 3 * bins)
     return hist.reshape(n, 3 * bins)
 
 
