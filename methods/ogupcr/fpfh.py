@@ -103,16 +103,17 @@ def fpfh_from_neighbours(
         for out, x in zip((theta, alpha, phi), (t, a, f), strict=True):
             out[c] = np.where(zero, 0.0, x)
     incr = 100.0 / np.where(count > 0, count, 1)
-    flat = np.stack(
+    # The three angle blocks listed one after another (not interleaved per pair): they are disjoint bins,
+    # so bincount still sums each bin in the order of the pairs, i.e. in neighbour order, as Open3D's += does.
+    base = rows * 33
+    flat = np.concatenate(
         (
-            rows * 33 + _bin(theta, -np.pi, 2 * np.pi),
-            rows * 33 + BINS + _bin(alpha, -1.0, 2.0),
-            rows * 33 + 2 * BINS + _bin(phi, -1.0, 2.0),
-        ),
-        1,
+            base + _bin(theta, -np.pi, 2 * np.pi),
+            base + BINS + _bin(alpha, -1.0, 2.0),
+            base + 2 * BINS + _bin(phi, -1.0, 2.0),
+        )
     )
-    # bincount sums each bin in the order of the pairs, i.e. in neighbour order, as Open3D's += does.
-    spfh = np.bincount(flat.ravel(), np.repeat(np.repeat(incr, count), 3), minlength=n * 33).reshape(n, 33)
+    spfh = np.bincount(flat, np.tile(np.repeat(incr, count), 3), minlength=n * 33).reshape(n, 33)
     d2 = dist[:, 1:][found] ** 2
     inv = np.where(d2 > 0, 1.0 / np.where(d2 > 0, d2, 1.0), 0.0)  # Open3D skips coincident neighbours
     # CSR straight from the row-major pairs (row pointers from the counts), without the COO conversion's
