@@ -286,7 +286,8 @@ def _window_alpha(
 
     Returns:
         keep (N, S, S) bool — window row a, column b of Gaussian i is inside its radius and the image and
-        has α ≥ alpha_min —, raw (N, S, S) the unclamped α = o e^{−P/2} there, and the (N, S) int64 pixel
+        has α ≥ alpha_min —, raw (N, S, S) the unclamped α = o e^{−P/2} there (meaningful where keep is
+        set: outside the windows it may be 0 or NaN), and the (N, S) int64 pixel
         rows and columns of the window rows and columns (S = 2 R_max + 1, windows around the rounded
         centres). Entry by entry the same arithmetic as :func:`window_grid` followed by :func:`_alpha` on the
         dense (N, S²) grid, but every term that depends on one window axis only is computed on (N, S)
@@ -303,6 +304,13 @@ def _window_alpha(
     ok_u = near & (cols >= 0) & (cols < W) & valid[:, None]
     ok_v = near & (rows >= 0) & (rows < H)
     du, dv = cols.to(dtype) - geometry[:, 0:1], rows.to(dtype) - geometry[:, 1:2]
+    mask_by_alpha = s.alpha_min > 0
+    if mask_by_alpha:
+        # Outside the radius or the image an offset of inf: P is inf (or NaN) there, so α = 0 (or NaN) fails
+        # α ≥ α_min > 0 and the one comparison is the whole mask (the boolean broadcasts cost more than
+        # the α grid itself). Inside, every value is computed as before.
+        du = torch.where(ok_u, du, math.inf)
+        dv = torch.where(ok_v, dv, math.inf)
     A = geometry[:, 2:3]
     if s.exact_ewa:
         B, C = geometry[:, 3:4], geometry[:, 4:5]
@@ -314,7 +322,9 @@ def _window_alpha(
     raw = opacity[:, None, None] * torch.exp(-0.5 * power)
     # min(α_max, raw) ≥ α_min is raw ≥ α_min whenever α_max ≥ α_min: no clamped copy of the grid.
     alpha = raw if s.alpha_max >= s.alpha_min else torch.clamp(raw, max=s.alpha_max)
-    keep = ok_v[:, :, None] & ok_u[:, None, :] & (alpha >= s.alpha_min)
+    keep = alpha >= s.alpha_min
+    if not mask_by_alpha:
+        keep &= ok_v[:, :, None] & ok_u[:, None, :]
     return keep, raw, rows, cols
 
 
@@ -494,7 +504,7 @@ class _Composite(torch.autograd.Function):
         n_ch = values.shape[1] - 2
         # Per pair, the upstream gradients at its pixel, (M, C + 2) as values: g_i = ⟨up_i, values_i⟩.
         up = torch.cat((g_color, g_depth[:, None], g_sil[:, None]), 1).index_select(0, pixel)
-        # Summed column by column, left to right (as the term-by-term expression; sum(1) adds in another order).
+        # Summed column by column, left to right, as the term-by-term sum (sum(1) adds in another order).
         products = up * values
         g_w = products[:, 0]
         for c in range(1, n_ch + 2):

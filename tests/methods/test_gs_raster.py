@@ -279,8 +279,8 @@ def test_fused_backward_equals_autograd(exact_ewa: bool) -> None:
 @pytest.mark.parametrize("exact_ewa", [False, True], ids=["isotropic", "exact-ewa"])
 def test_separable_window_grid_equals_dense_grid(exact_ewa: bool) -> None:
     """The rasteriser decides the windows and the α ≥ alpha_min cut on (N, S) tables broadcast to
-    (N, S, S); the dense (N, S²) grid of window_grid and _alpha gives the same mask, α and pixels bit for
-    bit (Gaussians near the border and culled ones included)."""
+    (N, S, S); the dense (N, S²) grid of window_grid and _alpha gives the same mask, and inside the windows
+    the same α and pixels, bit for bit (Gaussians near the border and culled ones included)."""
     s = RasterSettings(exact_ewa=exact_ewa)
     for seed in (2, 3):
         g = random_gaussians(seed, n=300, max_opacity=1.0)
@@ -294,7 +294,8 @@ def test_separable_window_grid_equals_dense_grid(exact_ewa: bool) -> None:
         dense_keep = in_window & (alpha >= s.alpha_min)
         assert 0 < int(dense_keep.sum()) < int(in_window.sum())  # the cut removes some window pixels
         assert torch.equal(keep.reshape(n, -1), dense_keep)
-        assert torch.equal(torch.clamp(raw, max=s.alpha_max).reshape(n, -1), alpha)
+        inside = torch.clamp(raw, max=s.alpha_max).reshape(n, -1)[in_window]
+        assert torch.equal(inside, alpha[in_window])
         assert torch.equal(rows[:, :, None].expand(n, side, side).reshape(n, -1)[in_window], pv[in_window])
         assert torch.equal(cols[:, None, :].expand(n, side, side).reshape(n, -1)[in_window], pu[in_window])
 
