@@ -2,9 +2,10 @@
 
 The design is §6.5 "CPU rasteriser design": every Gaussian enumerates the integer pixels of a (2R+1)²
 window around its rounded centre, pairs with α < 1/255 are dropped, the surviving (pixel, Gaussian) pairs
-are sorted by one combined key (pixel, then depth rank), the transmittance comes from a segmented exclusive
-cumulative sum of log(1 − α), and w = α T is scatter-added into colour, depth and silhouette. Everything
-runs on the device of the input tensors (CPU by default; CUDA tensors stay on CUDA).
+are put in (pixel, depth) order (Gaussians sorted by depth, then one stable sort by pixel), the
+transmittance comes from a segmented exclusive cumulative sum of log(1 − α), and w = α T is summed into
+colour, depth and silhouette per pixel (one sparse pixel × pair product). Everything runs on the device of
+the input tensors (CPU by default; CUDA tensors stay on CUDA).
 
 Differentiability: colour, depth and silhouette are differentiable w.r.t. the means (hence w.r.t. a pose
 applied to them), colours, opacities and radii. The discrete choices (window centre and radius, the

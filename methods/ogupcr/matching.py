@@ -100,13 +100,15 @@ def _merge(
 
 
 def lowe_weights(
-    fa: torch.Tensor, fb: torch.Tensor, mode: str = "cosine", block: int = 2048
+    fa: torch.Tensor, fb: torch.Tensor, mode: str = "cosine", block: int = 1536
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Lowe-ratio matches in both directions from one pass over the similarity matrix fa · fbᵀ.
 
     The matrix is visited in (block × block) tiles, never whole. On 128×128 frames (~14k × 14k
     similarities) one torch thread takes ~0.6 of the time of full-width row strips (the tile's matmul and
-    reductions stay in cache); two threads on a busy machine took about the same time either way.
+    reductions stay in cache); two threads on a busy machine took about the same time either way. 1536
+    (a whole number of groups) measured ~8 % below 2048 and 1024 at one thread (0.56–0.59 s against
+    0.62–0.66 s for 14k × 14k); the matches do not depend on it.
 
     Args:
         fa: (Na, D) and fb: (Nb, D) unit-norm descriptors (Na, Nb ≥ 2).
