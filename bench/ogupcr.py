@@ -25,7 +25,21 @@ code before and after run back to back in one session (an earlier pair of runs, 
 3.27 2.41 0.29 0.05 6.56 12.47 before and 3.11 2.50 0.30 0.04 5.31 11.30 after):
     before:                             2.18  1.71  0.14  0.02  3.92  8.00
     after:                              1.75  1.71  0.15  0.02  3.11  6.77
-The ≤ 5 s bar is not met; see docs/algorithms.md §6.5 for what was changed and what is left.
+Then the next round (matching's top-2 without topk and its padded tile buffers; FPFH's and the colour
+histograms' gathers by np.repeat / np.take; the rasteriser's CSR compositing and separable window grid:
+every descriptor, match and pose bit-identical), ``--threads 1 --clock process``, the code before and after
+interleaved in one sitting on the shared 2-core machine at load 6–7 (another sitting at load 6–10:
+3.46 / 3.49 s before, 2.51 / 2.38 s after):
+    before, first run:                  0.94  1.00  0.08  0.02  1.59  3.69
+    after, first run:                   0.82  0.65  0.08  0.02  1.09  2.67
+    before, second run:                 0.89  0.98  0.08  0.01  1.43  3.39
+    after, second run:                  0.86  0.65  0.08  0.02  1.00  2.62
+RRE/RTE unchanged (0-1 0.47° 0.4 cm, 0-2 0.76° 1.4 cm; the GL failures 0-116 8.27° and 116-422 7.16°).
+``--threads 2`` wall on that loaded machine (load 6–7, two threads per op waiting on the slower one) is
+far worse and says nothing about an idle one: after 29.56 s median over 8 runs (--repeats 2), before
+25.85 s over 4 (run just after it).
+The ≤ 5 s bar is defined at ``--threads 2`` on an idle machine, which was not available: the one-thread CPU
+seconds above are below it, but it is not verified as defined; see docs/algorithms.md §6.5.
 """
 
 from __future__ import annotations
