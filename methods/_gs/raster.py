@@ -2,9 +2,10 @@
 
 The design is §6.5 "CPU rasteriser design": every Gaussian enumerates the integer pixels of a (2R+1)²
 window around its rounded centre, pairs with α < 1/255 are dropped, the surviving (pixel, Gaussian) pairs
-are sorted by one combined key (pixel, then depth rank), the transmittance comes from a segmented exclusive
-cumulative sum of log(1 − α), and w = α T is scatter-added into colour, depth and silhouette. Everything
-runs on the device of the input tensors (CPU by default; CUDA tensors stay on CUDA).
+are put in (pixel, depth) order (Gaussians sorted by depth, then one stable sort by pixel), the
+transmittance comes from a segmented exclusive cumulative sum of log(1 − α), and w = α T is summed into
+colour, depth and silhouette per pixel (one sparse pixel × pair product). Everything runs on the device of
+the input tensors (CPU by default; CUDA tensors stay on CUDA).
 
 Differentiability: colour, depth and silhouette are differentiable w.r.t. the means (hence w.r.t. a pose
 applied to them), colours, opacities and radii. The discrete choices (window centre and radius, the
@@ -19,6 +20,7 @@ u (column) and v (row); K has zero skew.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -240,19 +242,91 @@ class _PairLists:
     Attributes:
         geometry: (N, 6) pose-dependent terms (u, v, A, B, C, z) per Gaussian in depth order (differentiable).
         appearance: (N, 1 + C) opacity and colour per Gaussian, in depth order.
-        local: (M,) each pair's Gaussian as a row of those tables; point: (M,) the same as an index into g.
+        local: (M,) each pair's Gaussian as a row of those tables; by_depth: (N,) the index into g of each
+            row (:attr:`point` maps the pairs through it).
         pixel: (M,) flat pixel index v·W + u; pair_u, pair_v: (M,) its column and row (means' dtype).
+        raw: (M,) the unclamped α = o e^{−P/2} of each pair (detached; the same values the pair's
+            differentiable terms give).
         seg_start: (M,) index of the first pair of each pair's pixel.
+        row_start: (H·W + 1,) index of each pixel's first pair (then M): the CSR row pointers of the
+            pixel × pair matrix; columns: (M,) 0, 1, …, M − 1, its column indices.
     """
 
     geometry: torch.Tensor
     appearance: torch.Tensor
     local: torch.Tensor
-    point: torch.Tensor
+    by_depth: torch.Tensor
     pixel: torch.Tensor
     pair_u: torch.Tensor
     pair_v: torch.Tensor
+    raw: torch.Tensor
     seg_start: torch.Tensor
+    row_start: torch.Tensor
+    columns: torch.Tensor
+
+    @property
+    def point(self) -> torch.Tensor:
+        """(M,) each pair's Gaussian as an index into g (only splat_pairs needs it)."""
+        return self.by_depth.index_select(0, self.local)
+
+
+def _window_alpha(
+    geometry: torch.Tensor,
+    opacity: torch.Tensor,
+    radius: torch.Tensor,
+    valid: torch.Tensor,
+    H: int,
+    W: int,
+    s: RasterSettings,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The window grid and the α ≥ alpha_min cut of N Gaussians, separably (detached values only).
+
+    Args:
+        geometry: (N, 6) rows (u, v, A, B, C, z); opacity: (N,); radius: (N,) int64 window radii (px);
+            valid: (N,) bool.
+
+    Returns:
+        keep (N, S, S) bool — window row a, column b of Gaussian i is inside its radius and the image and
+        has α ≥ alpha_min —, raw (N, S, S) the unclamped α = o e^{−P/2} there (meaningful where keep is
+        set: outside the windows it may be 0 or NaN), and the (N, S) int64 pixel
+        rows and columns of the window rows and columns (S = 2 R_max + 1, windows around the rounded
+        centres). Entry by entry the same arithmetic as :func:`window_grid` followed by :func:`_alpha` on the
+        dense (N, S²) grid, but every term that depends on one window axis only is computed on (N, S)
+        tables and broadcast: ~8 instead of ~25 full-grid kernels.
+    """
+    device, dtype = geometry.device, geometry.dtype
+    r_max = int(radius[valid].max()) if bool(valid.any()) else 0
+    offsets = torch.arange(-r_max, r_max + 1, device=device)
+    # floor(x + ½) rather than torch.round: no half-to-even surprises, the same rule everywhere.
+    centre = torch.floor(geometry[:, :2] + 0.5).to(torch.int64)
+    cols = centre[:, 0:1] + offsets
+    rows = centre[:, 1:2] + offsets
+    near = offsets.abs() <= radius[:, None]
+    ok_u = near & (cols >= 0) & (cols < W) & valid[:, None]
+    ok_v = near & (rows >= 0) & (rows < H)
+    du, dv = cols.to(dtype) - geometry[:, 0:1], rows.to(dtype) - geometry[:, 1:2]
+    mask_by_alpha = s.alpha_min > 0
+    if mask_by_alpha:
+        # Outside the radius or the image an offset of inf: P is inf (or NaN) there, so α = 0 (or NaN) fails
+        # α ≥ α_min > 0 and the one comparison is the whole mask (the boolean broadcasts cost more than
+        # the α grid itself). Inside, every value is computed as before.
+        du = torch.where(ok_u, du, math.inf)
+        dv = torch.where(ok_v, dv, math.inf)
+    A = geometry[:, 2:3]
+    if s.exact_ewa:
+        B, C = geometry[:, 3:4], geometry[:, 4:5]
+        power = ((A * du * du)[:, None, :] + (2 * B * du)[:, None, :] * dv[:, :, None]) + (C * dv * dv)[
+            :, :, None
+        ]
+    else:
+        power = A[:, :, None] * ((du * du)[:, None, :] + (dv * dv)[:, :, None])
+    raw = opacity[:, None, None] * torch.exp(-0.5 * power)
+    # min(α_max, raw) ≥ α_min is raw ≥ α_min whenever α_max ≥ α_min: no clamped copy of the grid.
+    alpha = raw if s.alpha_max >= s.alpha_min else torch.clamp(raw, max=s.alpha_max)
+    keep = alpha >= s.alpha_min
+    if not mask_by_alpha:
+        keep &= ok_v[:, :, None] & ok_u[:, None, :]
+    return keep, raw, rows, cols
 
 
 def _pair_lists(
@@ -270,40 +344,44 @@ def _pair_lists(
     geometry = torch.cat((proj.uv, proj.conic, proj.z[:, None]), 1).index_select(0, by_depth)
     appearance = torch.cat((g.opacities[:, None], g.colors), 1).index_select(0, by_depth)
     with torch.no_grad():
-        radius = proj.radius.index_select(0, by_depth)
-        pu, pv, in_window = window_grid(geometry[:, :2], radius, proj.valid.index_select(0, by_depth), H, W)
-        # The α ≥ alpha_min cut is a discrete choice: decide it on the dense (N, S) window grid (broadcasts,
-        # no gathers) and without an autograd graph.
-        alpha_grid = _alpha(
-            geometry.detach()[:, None, :5],
-            appearance.detach()[:, None, 0],
-            pu.to(means.dtype),
-            pv.to(means.dtype),
-            s.alpha_max,
-            s.exact_ewa,
+        keep, raw, rows, cols = _window_alpha(
+            geometry.detach(),
+            appearance.detach()[:, 0],
+            proj.radius.index_select(0, by_depth),
+            proj.valid.index_select(0, by_depth),
+            H,
+            W,
+            s,
         )
-        keep = in_window & (alpha_grid >= s.alpha_min)
-        del alpha_grid
+        side = rows.shape[1]
         flat = keep.reshape(-1).nonzero()[:, 0]
-        # index_select rather than advanced indexing (x[idx]) throughout: the same values, 2–3x faster on
-        # the CPU for 1-D gathers. The kept pairs' columns and rows are gathered first and the pixel index
-        # formed from them, rather than over the whole (N, S) grid.
-        pu_kept, pv_kept = pu.reshape(-1).index_select(0, flat), pv.reshape(-1).index_select(0, flat)
-        pixel = pv_kept * W + pu_kept
-        key = pixel.to(torch.int16 if H * W <= 2**15 - 1 else torch.int32)
-        order = torch.sort(key, stable=True).indices
-        flat, pixel = flat.index_select(0, order), pixel.index_select(0, order)
+        # Entry i·side² + a·side + b of the (N, side, side) grid is pixel (rows[i, a], cols[i, b]); one int32
+        # broadcast add forms every entry's flat pixel index, and the kept ones are gathered.
+        small = torch.int16 if H * W <= 2**15 - 1 else torch.int32
+        pixel_grid = (rows.to(torch.int32) * W)[:, :, None] + cols.to(torch.int32)[:, None, :]
+        key = pixel_grid.reshape(-1).index_select(0, flat).to(small)
+        # One stable sort by pixel; its sorted values are the pairs' pixels.
+        key, order = torch.sort(key, stable=True)
+        pixel = key.to(torch.int64)
+        flat = flat.index_select(0, order)
         # The Gaussian of each pair, in depth order (int32: the grid's entries fit, and divide ~2x faster).
-        local = torch.div(flat.to(torch.int32), keep.shape[1], rounding_mode="floor").to(torch.int64)
-        point = by_depth.index_select(0, local)
-        # The pair's pixel coordinates from the same gathers (cheaper than pixel % W and pixel // W).
-        pair_u = pu_kept.index_select(0, order).to(means.dtype)
-        pair_v = pv_kept.index_select(0, order).to(means.dtype)
+        local = torch.div(flat.to(torch.int32), side * side, rounding_mode="floor").to(torch.int64)
+        # The pair's pixel coordinates, gathered from (H·W,) tables of every pixel's column and row.
+        every = torch.arange(H * W, device=means.device)
+        pair_u = (every % W).to(means.dtype).index_select(0, pixel)
+        pair_v = torch.div(every, W, rounding_mode="floor").to(means.dtype).index_select(0, pixel)
+        # The unclamped α = o e^{−P/2} of each pair, as the grid computed it (the same arithmetic the
+        # compositing would repeat per pair, so it reads these values instead).
+        raw_kept = raw.reshape(-1).index_select(0, flat)
         # Index of each pair's segment start, for the per-pixel offset of the cumulative sum: the pairs are
         # sorted by pixel, so it is the number of pairs of all lower pixels (cheaper than a segmented scan).
         counts = torch.bincount(pixel, minlength=H * W)
-        seg_start = (torch.cumsum(counts, 0) - counts).index_select(0, pixel)
-    return _PairLists(geometry, appearance, local, point, pixel, pair_u, pair_v, seg_start)
+        row_start = torch.cat((counts.new_zeros(1), torch.cumsum(counts, 0)))
+        seg_start = row_start.index_select(0, pixel)
+        columns = torch.arange(pixel.shape[0], device=means.device)
+    return _PairLists(
+        geometry, appearance, local, by_depth, pixel, pair_u, pair_v, raw_kept, seg_start, row_start, columns
+    )
 
 
 def _transmittance(
@@ -351,6 +429,22 @@ def splat_pairs(
     return Pairs(lists.point, lists.pixel, weight, alive.bool(), rows[:, 5], looks[:, 1:], n_pairs)
 
 
+def _pixel_matrix(lists: _PairLists, entries: torch.Tensor, n_pix: int) -> torch.Tensor:
+    """The sparse (n_pix, M) CSR matrix with ``entries`` (M,) at (pixel of pair i, i): the pairs are sorted
+    by pixel, so the row pointers are the segment starts. Times an (M, k) matrix it sums each pixel's pairs
+    in pair order."""
+    with warnings.catch_warnings():  # "sparse CSR support is in beta": the product used here is not
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(
+            lists.row_start, lists.columns, entries, size=(n_pix, entries.shape[0]), check_invariants=False
+        )
+
+
+#: Rows of the (u, v, A, B, C, z) geometry table that the compositing reads term-major, per conic kind.
+_EWA_TERMS = (0, 1, 2, 3, 4)
+_ISO_TERMS = (0, 1, 2)
+
+
 class _Composite(torch.autograd.Function):
     """Front-to-back compositing of the pairs into (colour, depth, silhouette) with a hand-written backward.
 
@@ -376,26 +470,27 @@ class _Composite(torch.autograd.Function):
         n_pix: int,
         s: RasterSettings,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        # Gathered term-major, (6, M) and (1 + C, M): each per-pair term is then a contiguous row, which the
-        # elementwise kernels run faster on than on the strided columns of an (M, 6) gather.
-        rows = geometry.t().contiguous().index_select(1, lists.local)
-        looks = appearance.t().contiguous().index_select(1, lists.local)
+        # The conic terms gathered term-major, (k, M): each is then a contiguous row, which the elementwise
+        # kernels run faster on than on strided columns. The isotropic conic (B = 0, C = A) needs A alone.
+        terms = _EWA_TERMS if s.exact_ewa else _ISO_TERMS
+        rows = geometry.t()[list(terms)].contiguous().index_select(1, lists.local)
+        # What each pair adds to its pixel, per unit weight, gathered row-major, (M, C + 2): colour, depth, 1.
+        values = torch.cat((appearance[:, 1:], geometry[:, 5:], torch.ones_like(geometry[:, :1])), 1)
+        values = values.index_select(0, lists.local)
         du, dv = lists.pair_u - rows[0], lists.pair_v - rows[1]
-        A, B, C = rows[2], rows[3], rows[4]
-        power = A * du * du + 2 * B * du * dv + C * dv * dv if s.exact_ewa else A * (du * du + dv * dv)
-        raw = looks[0] * torch.exp(-0.5 * power)
+        # o e^{−P/2} at (du, dv): the pair lists carry it from the window grid's α cut (the same values).
+        raw = lists.raw
         alpha = torch.clamp(raw, max=s.alpha_max)
         trans, alive = _transmittance(alpha, lists.seg_start, s.t_min)
         weight = trans * alpha * alive
-        dtype, device = weight.dtype, weight.device
+        # Colour, depth and silhouette at once: Σ w_i values_i over each pixel's pairs is a sparse (pixel ×
+        # pair) matrix with the weights as entries times the values, one CSR product (~10x faster than five
+        # index_adds into the same pixel one after another; each pixel sums its pairs in order, as they do).
+        sums = _pixel_matrix(lists, weight, n_pix) @ values
         n_ch = appearance.shape[1] - 1
-        color = torch.zeros(n_pix, n_ch, dtype=dtype, device=device)
-        color = color.index_add(0, lists.pixel, (weight * looks[1:]).t())
-        depth = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, lists.pixel, weight * rows[5])
-        sil = torch.zeros(n_pix, dtype=dtype, device=device).index_add(0, lists.pixel, weight)
-        ctx.save_for_backward(rows, looks, du, dv, raw, alpha, trans, alive, weight)
-        ctx.lists, ctx.s, ctx.n_rows = lists, s, geometry.shape[0]
-        return color, depth, sil
+        ctx.save_for_backward(rows, values, du, dv, raw, alpha, trans, alive, weight)
+        ctx.lists, ctx.s, ctx.n_rows, ctx.appearance = lists, s, geometry.shape[0], appearance
+        return sums[:, :n_ch], sums[:, n_ch], sums[:, n_ch + 1]
 
     @staticmethod
     def backward(  # type: ignore[override]
@@ -404,13 +499,18 @@ class _Composite(torch.autograd.Function):
         g_depth: torch.Tensor,
         g_sil: torch.Tensor,
     ) -> tuple[torch.Tensor | None, torch.Tensor | None, None, None, None]:
-        rows, looks, du, dv, raw, alpha, trans, alive, weight = ctx.saved_tensors
+        rows, values, du, dv, raw, alpha, trans, alive, weight = ctx.saved_tensors
         lists, s = ctx.lists, ctx.s
         pixel = lists.pixel
-        # Per pair, the upstream gradients at its pixel: one gather of an (n_pix, C + 2) table.
+        n_ch = values.shape[1] - 2
+        # Per pair, the upstream gradients at its pixel, (M, C + 2) as values: g_i = ⟨up_i, values_i⟩.
         up = torch.cat((g_color, g_depth[:, None], g_sil[:, None]), 1).index_select(0, pixel)
-        g_col, g_z = up[:, :-2], up[:, -2]
-        g_w = (g_col * looks[1:].t()).sum(1) + g_z * rows[5] + up[:, -1]
+        # Summed column by column, left to right, as the term-by-term sum (sum(1) adds in another order).
+        products = up * values
+        g_w = products[:, 0]
+        for c in range(1, n_ch + 2):
+            g_w = g_w + products[:, c]
+        g_col, g_z = up[:, :n_ch], up[:, n_ch]
         # Σ over the later pairs of the same pixel of g_j w_j: the pixel's total minus the inclusive prefix.
         gw = (g_w * weight).to(torch.float64)
         inclusive = torch.cumsum(gw, 0)
@@ -421,24 +521,29 @@ class _Composite(torch.autograd.Function):
         # Through the clamp (no gradient where it binds, as torch.clamp) to the unclamped α = o e^{−P/2}.
         g_raw = torch.where(raw <= s.alpha_max, g_alpha, torch.zeros_like(g_alpha))
         ga = g_raw * raw  # ∂L/∂(−P/2) … times −½ below, per conic term
-        A, B, C = rows[2], rows[3], rows[4]
-        zeros = torch.zeros_like(ga)
+        A = rows[2]
+        per_term: tuple[torch.Tensor | None, ...]
         if s.exact_ewa:
-            terms = (ga * (A * du + B * dv), ga * (B * du + C * dv), -0.5 * ga * du * du, -ga * du * dv)
-            terms = (*terms, -0.5 * ga * dv * dv)
+            B, C = rows[3], rows[4]
+            per_term = (ga * (A * du + B * dv), ga * (B * du + C * dv), -0.5 * ga * du * du, -ga * du * dv)
+            per_term = (*per_term, -0.5 * ga * dv * dv)
         else:
             # P = A (du² + dv²): B and C do not enter (project's isotropic conic repeats A in C).
-            terms = (ga * A * du, ga * A * dv, -0.5 * ga * (du * du + dv * dv), zeros, zeros)
+            per_term = (ga * A * du, ga * A * dv, -0.5 * ga * (du * du + dv * dv), None, None)
         g_geometry = g_appearance = None
+        # Per column, 1-D index_adds into the Gaussians (a 2-D (M, k) source goes through scatter_add,
+        # ~2x slower per value, after a strided stack); each Gaussian sums its pairs in pair order as before.
+        zeros = ga.new_zeros(ctx.n_rows)
         if ctx.needs_input_grad[0]:
-            per_pair = torch.stack((*terms, g_z * weight), 1)
-            g_geometry = torch.zeros(ctx.n_rows, 6, dtype=ga.dtype, device=ga.device)
-            g_geometry = g_geometry.index_add(0, lists.local, per_pair)
+            columns = (*per_term, g_z * weight)
+            g_geometry = torch.stack(
+                [zeros if x is None else zeros.index_add(0, lists.local, x) for x in columns], 1
+            )
         if ctx.needs_input_grad[1]:
             # ∂α/∂o = e^{−P/2} = raw / o; o > 0 for every kept pair (α ≥ alpha_min > 0).
-            per_pair = torch.cat(((g_raw * raw / looks[0])[:, None], g_col * weight[:, None]), 1)
-            g_appearance = torch.zeros(ctx.n_rows, looks.shape[0], dtype=ga.dtype, device=ga.device)
-            g_appearance = g_appearance.index_add(0, lists.local, per_pair)
+            opacity = ctx.appearance[:, 0].index_select(0, lists.local)
+            columns = (g_raw * raw / opacity, *(g_col[:, c] * weight for c in range(n_ch)))
+            g_appearance = torch.stack([zeros.index_add(0, lists.local, x) for x in columns], 1)
         return g_geometry, g_appearance, None, None, None
 
 
@@ -486,4 +591,4 @@ def rasterize(
     s = settings or RasterSettings()
     lists = _pair_lists(g, K, H, W, T, s)
     color, depth, sil = _Composite.apply(lists.geometry, lists.appearance, lists, H * W, s)
-    return Render(color.reshape(H, W, -1), depth.reshape(H, W), sil.reshape(H, W), int(lists.point.shape[0]))
+    return Render(color.reshape(H, W, -1), depth.reshape(H, W), sil.reshape(H, W), int(lists.local.shape[0]))
