@@ -40,6 +40,7 @@ folder's run.json keeps its status like a run's (``interrupted``, ``crashed`` â€
 from __future__ import annotations
 
 import json
+import logging
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -68,6 +69,8 @@ from regbench.success import PRESETS, SuccessCriterion
 
 if TYPE_CHECKING:
     from regbench.harness.executors import Execution
+
+log = logging.getLogger("regbench")
 
 _RUN_KEYS = {"name", "quick", "methods", "params", "registrars", "dataset", "run"}
 _STATS: dict[str, Callable[[pd.Series], float]] = {
@@ -373,17 +376,69 @@ def build_table(
             f"{spec.run!r}",
             hint=f"available: {', '.join(sorted(map(str, records.columns)))}",
         )
-    ok = records[records["status"] == "ok"]
     for column in spec.where:
-        if column not in ok.columns:
+        if column not in records.columns:
             raise ConfigError(f"table {spec.name!r}: where names unknown column {column!r}")
-    ok = _select(ok, spec.where)
-    stat = _STATS[spec.stat]
-    grouped = ok.groupby([*spec.rows, *spec.columns], sort=True, dropna=False)[spec.values].agg(stat)
-    table = grouped.unstack(spec.columns).sort_index(axis=1, key=_natural_order) if spec.columns else grouped
+    part = _select(records, spec.where)
+    ok = part[part["status"] == "ok"]
+    keys = [*spec.rows, *spec.columns]
+    grouped = ok.groupby(keys, sort=True, dropna=False)[spec.values].agg(_STATS[spec.stat])
+    bounds = _stat_bounds(part, spec, keys, ci) if ci is not None and len(grouped) else None
+    if bounds is not None and bounds.shape[1]:
+        grouped = _with_bounds(grouped, bounds.reindex(grouped.index))
+    if spec.columns:
+        table = grouped.unstack(spec.columns)
+        table = table[sorted(table.columns, key=_value_column_order)]
+    else:
+        table = grouped
     table = _listed_order(table, spec)
     table.attrs["stat"] = spec.stat
+    if bounds is not None and len(bound_columns(table)):
+        table.attrs["ci"] = ci.describe()  # type: ignore[union-attr]  # bounds imply ci
+    missing = [v for v in spec.values if ci is not None and not _has_interval(spec, v)]
+    if missing:
+        table.attrs["no_ci"] = missing
     return table
+
+
+def _has_interval(spec: TableSpec, value: str) -> bool:
+    """Whether a stat table's ``value`` gets an interval (regbench.harness.cell_intervals says which)."""
+    from regbench.harness.cell_intervals import KINDS, SWEEP_VALUES
+
+    return spec.stat in KINDS and (not spec.sweep or value in SWEEP_VALUES)
+
+
+def _stat_bounds(part: pd.DataFrame, spec: TableSpec, keys: list[str], ci: CiSpec) -> pd.DataFrame | None:
+    """The cells' bounds of the values that have an interval, or None when none has."""
+    from regbench.harness import cell_intervals as cells
+
+    values = [v for v in spec.values if _has_interval(spec, v)]
+    if not values:
+        return None
+    if spec.sweep:
+        return cells.sweep_bounds(part, keys, values, ci)
+    if "pair_id" not in part.columns:
+        raise ConfigError(f"table {spec.name!r}: intervals need each record's pair_id")
+    return cells.stat_bounds(part, keys, values, spec.stat, ci)
+
+
+def _with_bounds(values: pd.DataFrame, bounds: pd.DataFrame) -> pd.DataFrame:
+    """``values`` with each column's ``_lo`` / ``_hi`` bounds (where ``bounds`` has them) right after it."""
+    order = [
+        x
+        for v in values.columns
+        for x in (v, *((f"{v}_lo", f"{v}_hi") if f"{v}_lo" in bounds.columns else ()))
+    ]
+    return pd.concat([values, bounds], axis=1)[order]
+
+
+def _value_column_order(col: tuple[Any, ...]) -> tuple[Any, ...]:
+    """A pivoted stat table's columns in natural order of value name, then of each column level; a
+    value's bounds right after it within the same column key."""
+    name = str(col[0])
+    end = _BOUND_END.search(name)
+    base, rank = (name[: end.start()], 1 if end[1] == "lo" else 2) if end else (name, 0)
+    return (_natural_key(base), *(_natural_key(c) for c in col[1:]), rank)
 
 
 def _select(records: pd.DataFrame, where: dict[str, Any]) -> pd.DataFrame:
@@ -485,14 +540,15 @@ def _shown(table: pd.DataFrame) -> list[Any]:
     return [c for c in table.columns if c not in bounds]
 
 
+def _natural_key(value: Any) -> tuple[tuple[int, Any], ...]:
+    """A sort key that orders numbers inside labels by value: ``points=500`` before ``points=1500``."""
+    parts = re.split(r"(\d+(?:\.\d+)?)", str(value))
+    return tuple((0, float(p)) if i % 2 else (1, p) for i, p in enumerate(parts) if p)
+
+
 def _natural_order(index: pd.Index) -> pd.Index:
-    """Sort keys that order numbers inside labels by value: ``points=500`` before ``points=1500``."""
-
-    def key(value: Any) -> tuple[tuple[int, Any], ...]:
-        parts = re.split(r"(\d+(?:\.\d+)?)", str(value))
-        return tuple((0, float(p)) if i % 2 else (1, p) for i, p in enumerate(parts) if p)
-
-    return pd.Index([key(v) for v in index], tupleize_cols=False)
+    """:func:`_natural_key` of each label of ``index``."""
+    return pd.Index([_natural_key(v) for v in index], tupleize_cols=False)
 
 
 def _column_name(col: Any) -> str:
@@ -528,6 +584,8 @@ def _subtitle(table: pd.DataFrame) -> str:
     text = table.attrs.get("note") or f"{table.attrs.get('stat', '')} over ok records"
     if table.attrs.get("ci") and bound_columns(table):
         text += f"; [lo, hi]: {table.attrs['ci']}"
+    if table.attrs.get("no_ci"):  # said, not left to be guessed (regbench.harness.cell_intervals)
+        text += f"; no interval for the {table.attrs.get('stat', '')} of {', '.join(table.attrs['no_ci'])}"
     return text
 
 
@@ -716,16 +774,36 @@ def run_study(
                 source = ortho_scores(run_dirs[spec.run])
             else:
                 source = record_table(run_dirs[spec.run])
-            intervals = None
-            if spec.summary:  # seeded with the run's seed, as its own summary is
-                seed = int(read_run_json(run_dirs[spec.run]).get("seed") or 0)
-                intervals = ci_spec(ci, ci_method, seed=seed)
+            # Every table's intervals are seeded with its run's seed, as the run's own summary is.
+            run_info = read_run_json(run_dirs[spec.run or spec.sweep])
+            intervals = ci_spec(ci, ci_method, seed=int(run_info.get("seed") or 0))
+            if spec.sweep and intervals is not None:
+                source = _sweep_bounds_as_now(source, run_info, intervals, spec.name)
             table = build_table(source, spec, criteria.get(spec.run), intervals)
             write_table(table, spec, study_dir / "tables")
             tables[spec.name] = table_markdown(table, spec.caption or spec.name)
         info["tables"] = [t.name for t in study.tables]
         (study_dir / "tables.md").write_text("\n".join(tables.values()))
     return StudyResult(study_dir, run_dirs, tables)
+
+
+def _sweep_bounds_as_now(
+    rows: pd.DataFrame, sweep_info: dict[str, Any], ci: CiSpec, table: str
+) -> pd.DataFrame:
+    """breakdown.csv ``rows`` with their breakdown bounds blanked where the sweep computed them at
+    another level or method than the study's tables now use (a study resumed with other --ci flags
+    keeps its complete sweeps): a cell then has no interval rather than one of another kind."""
+    saved = sweep_info.get("ci") or {}
+    if (saved.get("level"), saved.get("method")) == (ci.level, ci.method):
+        return rows
+    if {"breakdown_lo", "breakdown_hi"} & set(rows.columns):
+        log.warning(
+            "table %s: the sweep's breakdown intervals are %s, not %s: left out",
+            table,
+            f"{saved['level']:g} {saved['method']}" if saved else "absent",
+            f"{ci.level:g} {ci.method}",
+        )
+    return rows.assign(breakdown_lo=np.nan, breakdown_hi=np.nan)
 
 
 def _study_ci(info: dict[str, Any], level: float | None, method: str | None) -> tuple[float, str]:
