@@ -384,14 +384,16 @@ _CI_STUDY = (
     'points = 150\n[runs.run]\nseed = 3\nrepeats = 2\n'
     '[[tables]]\nname = "t"\nrun = "a"\nsummary = true\nrows = ["registrar"]\n'
     'values = ["success", "rre_deg_median", "n"]\n'
+    '[[tables]]\nname = "m"\nrun = "a"\nrows = ["registrar"]\nvalues = ["rre_deg"]\nstat = "median"\n'
 )
 
 
 def test_summary_tables_carry_the_runs_bootstrap_intervals(tmp_path: Path) -> None:
     """A summary table's rates and medians get ``_lo`` / ``_hi`` columns: the BCa interval over the
     row's pairs (repeats kept together), seeded with the run's seed, exactly as a direct bootstrap of
-    that row's records; Markdown / LaTeX fold them into the cell; ``--ci 0`` (here on resume, which
-    rebuilds the tables) turns them off, and a later resume keeps the study's setting."""
+    that row's records, and a stat table's median the same; Markdown / LaTeX fold them into the cell;
+    ``--ci 0`` (here on resume, which rebuilds the tables) turns them off in both, and a later resume
+    keeps the study's setting."""
     from regbench.cli.main import main
     from regbench.harness import bootstrap as bs
     from regbench.harness.intervals import group_seed
@@ -421,6 +423,13 @@ def test_summary_tables_carry_the_runs_bootstrap_intervals(tmp_path: Path) -> No
     md = (study_dir / "tables" / "t.md").read_text()
     assert f"| {row['rre_deg_median']:.4g} [" in md.replace("**", "") and "seed 3)" in md
     assert "{\\scriptsize [" in (study_dir / "tables" / "t.tex").read_text()
+    # A stat table's median of the same records: the same interval (same pairs, the run's seed).
+    median = pd.read_csv(study_dir / "tables" / "m.csv", index_col=0)
+    assert list(median.columns) == ["rre_deg", "rre_deg_lo", "rre_deg_hi"]
+    pd.testing.assert_frame_equal(
+        median,
+        table[["rre_deg_median", "rre_deg_median_lo", "rre_deg_median_hi"]].set_axis(median.columns, axis=1),
+    )
 
     resume = ["study", str(study), "--in-process", "--quiet", "--resume", str(study_dir)]
     assert main([*resume, "--ci", "0"]) == 0
@@ -429,6 +438,7 @@ def test_summary_tables_carry_the_runs_bootstrap_intervals(tmp_path: Path) -> No
     assert plain["rre_deg_median"].tolist() == pytest.approx(table["rre_deg_median"].tolist())
     assert main(resume) == 0  # the study's own setting now: none
     assert "success_lo" not in pd.read_csv(study_dir / "tables" / "t.csv", index_col=0).columns
+    assert list(pd.read_csv(study_dir / "tables" / "m.csv", index_col=0).columns) == ["rre_deg"]
     assert json.loads((study_dir / "run.json").read_text())["ci"] == {"level": 0.0, "method": "bca"}
 
 
