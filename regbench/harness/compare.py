@@ -29,6 +29,7 @@ from scipy import stats as sps
 
 from regbench.errors import ConfigError, UnknownNameError
 from regbench.harness import bootstrap as bs
+from regbench.harness.runfolder import run_labels
 from regbench.harness.summaries import RunData, load_run, success_column, wide_table
 from regbench.metrics import METRICS
 from regbench.success import SuccessCriterion, parse_success
@@ -124,10 +125,13 @@ class Comparison:
     success: str = ""
 
 
-def run_sides(runs: Sequence[RunData], criterion: SuccessCriterion) -> list[Side]:
-    """Every (run, registrar label) of the runs, in order, with its success column derived."""
+def run_sides(
+    runs: Sequence[RunData], criterion: SuccessCriterion, names: Sequence[str] | None = None
+) -> list[Side]:
+    """Every (run, registrar label) of the runs, in order, with its success column derived; each run
+    named by ``names`` (default :func:`run_names`)."""
     sides = []
-    for data in runs:
+    for data, name in zip(runs, names or run_names(runs), strict=True):
         wide = wide_table(data.records, data.metrics)
         if wide.empty:
             continue
@@ -145,20 +149,30 @@ def run_sides(runs: Sequence[RunData], criterion: SuccessCriterion) -> list[Side
         keep += [c for c in wide.columns if c.split("@", 1)[0] in METRICS]
         wide = wide[[c for c in dict.fromkeys(keep) if c in wide.columns]]
         for label, part in wide.groupby("registrar_label", sort=False):
-            sides.append(Side(run_name(data.run_dir), str(label), part.reset_index(drop=True)))
+            sides.append(Side(name, str(label), part.reset_index(drop=True)))
     return sides
 
 
-def run_name(run_dir: Path) -> str:
-    """How a run is named in tables: its folder's name (``results/latest`` resolved to the run)."""
-    return Path(run_dir).resolve().name
+def run_names(runs: Sequence[RunData]) -> list[str]:
+    """How the runs are named in tables: each resolved folder's name (``results/latest`` is the run it
+    links to), with parent folders where two are named alike (``a/RUN``, ``b/RUN``;
+    :func:`regbench.harness.runfolder.run_labels`). ConfigError for a folder given twice."""
+    dirs = [Path(r.run_dir) for r in runs]
+    # Not distinct_runs, which shows a repeated folder once: comparing a run with itself is a mistake.
+    if len({d.resolve() for d in dirs}) < len(dirs):
+        given = ", ".join(map(str, dirs))
+        raise ConfigError(f"a run is given twice ({given})", hint="pass each run once")
+    return run_labels(dirs)
 
 
-def choose_pairs(sides: list[Side], runs: Sequence[RunData], baseline: str | None) -> list[tuple[Side, Side]]:
+def choose_pairs(
+    sides: list[Side], runs: Sequence[RunData], baseline: str | None, names: Sequence[str] | None = None
+) -> list[tuple[Side, Side]]:
     """(side, baseline side) comparisons for a ``baseline`` that names a registrar label (every other
-    label of the same run against it) or a run (each label of the other runs against the same label of
-    that run; the default with several runs is the first run)."""
-    names = [run_name(r.run_dir) for r in runs]
+    label of the same run against it) or a run — its name in ``names`` (default :func:`run_names`) or
+    its folder as given — (each label of the other runs against the same label of that run; the default
+    with several runs is the first run)."""
+    names = list(names or run_names(runs))
     given = {str(r.run_dir): n for r, n in zip(runs, names, strict=True)}
     labels = sorted({s.label for s in sides})
     if baseline is None:
@@ -375,13 +389,11 @@ def compare_runs(
     if n_resamples < 100:
         raise ConfigError(f"--resamples {n_resamples} is too few for an interval", hint="e.g. 2000")
     runs = [load_run(Path(d)) for d in run_dirs]
-    names = [run_name(r.run_dir) for r in runs]
-    if len(set(names)) < len(names):
-        raise ConfigError(f"a run is given twice ({', '.join(names)})", hint="pass each run once")
+    names = run_names(runs)
     criterion = criterion_of(runs, success)
     specs = [parse_stat(s) for s in stats] if stats else default_stats(criterion)
-    sides = run_sides(runs, criterion)
-    pairs = choose_pairs(sides, runs, baseline)
+    sides = run_sides(runs, criterion, names)
+    pairs = choose_pairs(sides, runs, baseline, names)
     alone = [s for s in sides if not any(s in pair for pair in pairs)]
     if not pairs:
         raise ConfigError(

@@ -144,3 +144,20 @@ def test_statistics_and_gate_rules_parse_or_name_what_is_wrong() -> None:
     ):
         with pytest.raises(ConfigError, match=says.replace("(", r"\(")):
             parse_gate(bad)
+
+
+def test_two_runs_named_alike_are_labelled_apart(tmp_path: Path, errors) -> None:
+    """``a/RUN`` and ``b/RUN`` (same folder name) are two runs: labelled by their parent folders, and
+    either may be the baseline; the same folder given twice (once through a link) is refused."""
+    old = write_run(tmp_path / "a" / "run", {"good": errors["good"]})
+    new = write_run(tmp_path / "b" / "run", {"good": errors["bad"]})
+    result = compare_runs([old, new], stats=["success"], n_resamples=200)
+    got = row(result.table, "good", "success")
+    assert (got["run"], got["baseline_run"]) == ("b/run", "a/run")
+    assert got["diff"] < 0 and got["significant"]
+    flipped = compare_runs([old, new], baseline="b/run", stats=["success"], n_resamples=200)
+    flipped = row(flipped.table, "good", "success")
+    assert (flipped["run"], flipped["baseline_run"]) == ("a/run", "b/run") and flipped["diff"] > 0
+    (tmp_path / "latest").symlink_to(old)
+    with pytest.raises(ConfigError, match="a run is given twice"):
+        compare_runs([old, tmp_path / "latest"], stats=["success"])
