@@ -582,8 +582,11 @@ def _fmt(v: Any) -> str:
 
 def _subtitle(table: pd.DataFrame) -> str:
     text = table.attrs.get("note") or f"{table.attrs.get('stat', '')} over ok records"
-    if table.attrs.get("ci") and bound_columns(table):
-        text += f"; [lo, hi]: {table.attrs['ci']}"
+    bounds = bound_columns(table)
+    if table.attrs.get("ci") and bounds:
+        shown = any(table[list(pair)].notna().all(axis=1).any() for pair in bounds.values())
+        # A table whose cells all lack one (fewer than 2 pairs each) says so rather than name a method.
+        text += f"; [lo, hi]: {table.attrs['ci']}" if shown else "; no cell has an interval (too few pairs)"
     if table.attrs.get("no_ci"):  # said, not left to be guessed (regbench.harness.cell_intervals)
         text += f"; no interval for the {table.attrs.get('stat', '')} of {', '.join(table.attrs['no_ci'])}"
     return text

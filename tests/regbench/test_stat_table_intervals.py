@@ -110,6 +110,9 @@ def test_no_ci_leaves_the_bounds_out_and_a_seed_reproduces_them() -> None:
     percentile = build_table(df, stat_spec("mean"), ci=CiSpec(0.95, "percentile", 400, 7))
     assert (bca != percentile).to_numpy().sum() == 8  # every bound, no value
     assert "95% percentile bootstrap over pairs" in table_markdown(percentile, "t")
+    one_pair = build_table(records(repeats=3, pairs=1), stat_spec("mean"), ci=CI)  # no interval anywhere
+    assert one_pair[("rre_deg_lo", "low")].isna().all()
+    assert "no cell has an interval (too few pairs)" in table_markdown(one_pair, "t")
 
 
 @pytest.mark.parametrize("stat", ["p90", "count"])
