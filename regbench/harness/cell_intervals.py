@@ -117,3 +117,17 @@ def _index(cells: list[tuple[object, ...]], keys: Sequence[str]) -> pd.Index:
     if len(keys) == 1:
         return pd.Index([c[0] for c in cells], name=keys[0])
     return pd.MultiIndex.from_tuples(cells, names=list(keys))
+
+
+def aligned(bounds: pd.DataFrame, index: pd.Index) -> pd.DataFrame:
+    """``bounds`` in the order of ``index`` (the table's cells), matching keys with NaN parts too
+    (``reindex`` does not match a NaN key, e.g. a meta key that some records lack)."""
+
+    def norm(key: object) -> tuple[object, ...]:
+        parts = key if isinstance(key, tuple) else (key,)
+        return tuple("\x00nan" if pd.isna(p) else p for p in parts)
+
+    where = {norm(k): i for i, k in enumerate(bounds.index)}
+    rows = [where.get(norm(k), -1) for k in index]
+    values = np.vstack([bounds.to_numpy(dtype=float), np.full((1, bounds.shape[1]), np.nan)])
+    return pd.DataFrame(values[rows], index=index, columns=bounds.columns)

@@ -385,7 +385,9 @@ def build_table(
     grouped = ok.groupby(keys, sort=True, dropna=False)[spec.values].agg(_STATS[spec.stat])
     bounds = _stat_bounds(part, spec, keys, ci) if ci is not None and len(grouped) else None
     if bounds is not None and bounds.shape[1]:
-        grouped = _with_bounds(grouped, bounds.reindex(grouped.index))
+        from regbench.harness import cell_intervals
+
+        grouped = _with_bounds(grouped, cell_intervals.aligned(bounds, grouped.index))
     if spec.columns:
         table = grouped.unstack(spec.columns)
         table = table[sorted(table.columns, key=_value_column_order)]

@@ -158,3 +158,14 @@ def test_sweep_tables_take_the_breakdown_interval_and_bootstrap_first_failures()
     assert direct.lo <= 45 <= direct.hi and direct.lo < direct.hi
     assert ("n_magnitudes_lo", "rx") not in table.columns
     assert "no interval for the mean of n_magnitudes" in table_markdown(table, "b")
+
+
+def test_a_cell_keyed_by_a_missing_meta_value_keeps_its_bounds() -> None:
+    """Records without a meta key (NaN in its column) form their own cell, which has bounds too."""
+    df = records(repeats=2)
+    df.loc[df["bin"] == "low", "bin"] = np.nan
+    table = build_table(df, stat_spec("median"), ci=CI)
+    # the NaN-keyed cell's columns (by position: a NaN label is not looked up)
+    missing = {c[0]: table.iloc[:, k] for k, c in enumerate(table.columns) if pd.isna(c[1])}
+    lo, value, hi = missing["rre_deg_lo"], missing["rre_deg"], missing["rre_deg_hi"]
+    assert (lo < value).all() and (value < hi).all()
