@@ -26,6 +26,24 @@ from .conftest import RunCli, run_dirs
 STUDIES = Path(__file__).resolve().parents[2] / "studies"
 
 
+def values_of(table: pd.DataFrame) -> pd.DataFrame:
+    """A table CSV's value columns, its interval bounds (``rre_deg_lo / points=500`` …) left out, after
+    checking that each bound brackets its value where the cell has one."""
+
+    def base(col: str) -> str:
+        name, *rest = col.split(" / ")
+        return " / ".join([name[:-3], *rest]) if name.endswith(("_lo", "_hi")) else col
+
+    values = [c for c in table.columns if base(c) == c]
+    for col in table.columns:
+        if base(col) != col:
+            lower = col.split(" / ")[0].endswith("_lo")
+            bound, value = table[col], table[base(col)]
+            held = bound.isna() | ((bound <= value + 1e-12) if lower else (bound >= value - 1e-12))
+            assert held.all(), (col, table[[base(col), col]])
+    return table[values]
+
+
 @pytest.mark.slow
 def test_tof_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
     res = cli("study", str(STUDIES / "tof.toml"), "--quick")
@@ -39,13 +57,16 @@ def test_tof_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) ->
     for name in ("table4_hit_rate", "table4_rmse", "table4_gt_errors", "table5_time", "table2_mdelta_ro"):
         for ext in ("csv", "md", "tex"):
             assert (tables / f"{name}.{ext}").is_file(), (name, ext)
-    hr = pd.read_csv(tables / "table4_hit_rate.csv", index_col=0)
+    hr = values_of(pd.read_csv(tables / "table4_hit_rate.csv", index_col=0))
     assert set(hr.index) == {"fgr", "frr", "frr-icp", "fmr"}
     assert ((hr >= 0) & (hr <= 1)).all().all()
     # Table II: statistical outlier removal lowers the relative outliers at every frame rate; voxel
     # downsampling thins the dense, near object more than the far wall, and is penalised.
     mdro = pd.read_csv(tables / "table2_mdelta_ro.csv", index_col=0)
-    assert list(mdro.columns) == ["delta_ro / 5", "delta_ro / 25"]  # the quick profile's two frame rates
+    assert list(mdro.columns) == [  # the quick profile's two frame rates, each value with its bounds
+        f"delta_ro{end} / {fps}" for fps in (5, 25) for end in ("", "_lo", "_hi")
+    ]
+    mdro = values_of(mdro)
     assert (mdro.loc["sor:nb_neighbors=20:std_ratio=2:on=source"] > 0).all()
     assert (mdro.loc["voxel:size=0.03:on=source"] < 0).all()
     assert "Table II analogue" in res.stdout
@@ -170,7 +191,13 @@ def test_surfside_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Pat
         breakdown.columns
     )
     rre = pd.read_csv(tables / "table1_rre.csv", index_col=0)
-    assert list(rre.columns) == ["rre_deg / points=500", "rre_deg / points=1500"]
+    ends = ("", "_lo", "_hi")
+    assert list(rre.columns) == [f"rre_deg{end} / points={n}" for n in (500, 1500) for end in ends]
+    values_of(rre)
+    values_of(breakdown)
+    first = pd.read_csv(tables / "table2_first_failure.csv", index_col=0)
+    assert "first_failure_median_lo / rx+" in first.columns
+    values_of(first)
     sweep_dir = study_dir / json.loads((study_dir / "run.json").read_text())["runs"]["breakdown"]
     assert (sweep_dir / "breakdown.csv").is_file() and (
         sweep_dir / "plots" / "success_vs_magnitude.svg"
@@ -233,8 +260,10 @@ def test_learned_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path
     (study_dir,) = run_dirs(tmp_path / "results")
     expected = {"icp", "pointnetlk", "pointnetlk@random", "fmr"}
     breakdown = pd.read_csv(study_dir / "tables" / "rotation_breakdown.csv", index_col=0)
-    assert set(breakdown.index) == expected and list(breakdown.columns) == ["breakdown / rotation"]
-    rre = pd.read_csv(study_dir / "tables" / "robustness_rre.csv", index_col=0)
+    assert set(breakdown.index) == expected
+    assert list(breakdown.columns) == [f"breakdown{end} / rotation" for end in ("", "_lo", "_hi")]
+    values_of(breakdown)
+    rre = values_of(pd.read_csv(study_dir / "tables" / "robustness_rre.csv", index_col=0))
     assert set(rre.index) == expected
     assert (rre.loc["pointnetlk"] < 5).all()  # a 30° start is within what the shipped weights solve
     sweep_dir = study_dir / json.loads((study_dir / "run.json").read_text())["runs"]["rotation"]
@@ -348,17 +377,17 @@ def test_gsfilter_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Pat
     assert set(info["runs"]) == {"ablation-3dgs", "ablation-sfm", "registration"}
     tables = study_dir / "tables"
     for variant in ("3dgs", "sfm"):
-        table = pd.read_csv(tables / f"ablation_{variant}.csv", index_col=0)
+        table = values_of(pd.read_csv(tables / f"ablation_{variant}.csv", index_col=0))
         assert len(table) == 6  # the full filter and each of the five switches off
         scores = table[["gs_iou_source", "gs_precision_source", "gs_recall_source", "gs_noise_kept_source"]]
         assert ((scores >= 0) & (scores <= 1)).all().all()
         # Off switches change what is kept: the six rows are not all one result.
         assert table["gs_iou_source"].nunique() > 1
-    errors = pd.read_csv(tables / "registration_errors.csv", index_col=0)
+    errors = values_of(pd.read_csv(tables / "registration_errors.csv", index_col=0))
     assert set(errors.index) == {"icp", "cpd"}
     assert {"rre_deg / none", "rre_deg / gsfilter:on=both"} <= set(errors.columns)
     assert "with and without gsfilter" in res.stdout
-    ortho = pd.read_csv(tables / "orthophoto_similarity.csv", index_col=0)
+    ortho = values_of(pd.read_csv(tables / "orthophoto_similarity.csv", index_col=0))
     assert set(ortho.index) == {"icp", "cpd"}
     # On cleaned clouds the registered and ground-truth orthophotos are closer to the target's than the
     # unregistered one. (On the raw floater-heavy clouds the random floater colours dominate PSNR: there the
