@@ -38,8 +38,10 @@ The execution flags (--jobs, --timeout, --max-memory, --recycle-workers, --in-pr
 records. With --resume they replace each unfinished run's saved execution.
 
 --ci / --ci-method set the bootstrap intervals (over pairs, seeded with each run's seed) of every run's
-summary and of the summary tables (`summary = true`): `<value>_lo` / `<value>_hi` columns in their CSV,
-`[lo, hi]` after each value in Markdown and LaTeX. Default 95% BCa; with --resume, the study's own.
+summary and of the tables: a summary table's (`summary = true`) rates, means and medians, and each cell
+of a `stat = "mean"` / `"median"` table (`count` and `p90` have none, and say so):
+`<value>_lo` / `<value>_hi` columns in their CSV, `[lo, hi]` after each value in Markdown and LaTeX.
+Default 95% BCa; with --resume, the study's own.
 """
 
 

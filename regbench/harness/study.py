@@ -21,7 +21,8 @@ A study file (``studies/*.toml``) holds::
     rows = ["registrar"]          # record columns (registrar, preprocess, pair_id, cell, …) or meta keys
     columns = ["target_size", "pose"]
     values = ["hit_rate@0.05", "inlier_rmse_m@0.05", "rre_deg"]   # metric columns or time_register_s
-    stat = "mean"                 # mean | median | p90 | count, over ok records
+    stat = "mean"                 # mean | median | p90 | count, over ok records (mean, median: with
+                                  # a bootstrap interval per cell, regbench.harness.cell_intervals)
 
     [[tables]]
     name = "table1"
@@ -364,7 +365,9 @@ def build_table(
     A ``summary`` table (``criterion`` required) takes its values from the run's summary instead, one
     summary row per rows × columns group of all its records (failed ones count as misses). With ``ci``,
     each of its values that has a summary interval (rates, means, medians) is followed by its bounds
-    ``<value>_lo`` and ``<value>_hi`` (the pairs of the group resampled; :func:`summarize`)."""
+    ``<value>_lo`` and ``<value>_hi`` (the pairs of the group resampled; :func:`summarize`); so is each
+    value of a ``stat = "mean"`` / ``"median"`` table, per cell (regbench.harness.cell_intervals, which
+    also says what a sweep table's values get); a statistic without one is named in ``attrs["no_ci"]``."""
     if spec.summary:
         assert criterion is not None, "a summary table needs its run's success criterion"
         return _summary_table(records, spec, criterion, ci)
