@@ -22,7 +22,9 @@ a partner on the other side are counted and named on stderr.
 
 --baseline names a registrar (every other registrar of the same run is compared with it) or, with
 several runs, a run folder (each registrar of the other runs against the same registrar of that run;
-the default is the first run). Statistics (--metric, repeatable or comma-separated): success,
+the default is the first run). A run is named by its folder's name, with parent folders where two are
+named alike (a/RUN, b/RUN); --baseline takes that name or the folder as given.
+Statistics (--metric, repeatable or comma-separated): success,
 METRIC_median, METRIC_mean (e.g. rre_deg_median, rte_m_mean, time_s_median); default: success and the
 medians of the metrics the success criterion reads.
 
