@@ -43,7 +43,7 @@ class GSFilterConfig:
     zh_radius: float = 5.0  # the seed's 0.5 m sphere at 0.1 m spacing
     min_height: float = 1.0  # the seed's 0.1 m above ground
     connect_radius: float = 5.0  # seed 1.2 (see docs/algorithms.md §9.4: below percolation on random sets)
-    min_ratio: float = 0.05  # also keep components ≥ 5 % of the largest (0: the largest only)
+    min_ratio: float = 0.006  # also keep components ≥ 0.6 % of the largest (docs §9.4; 0: the largest only)
     ceil_cover: float = 0.05
     ceil_band: float = 10.0
     max_train: int = 10000

@@ -29,7 +29,7 @@ def gsfilter_stage(
     features: str = "auto",
     k: int = 20,
     connect_radius: float = 5.0,
-    min_ratio: float = 0.05,
+    min_ratio: float = 0.006,
     ceil_cover: float = 0.05,
     max_train: int = 10000,
     batch: int = 1024,
