@@ -142,6 +142,32 @@ def test_largest_component_and_min_ratio() -> None:
     assert not largest_components(pts, np.zeros(len(pts), bool), 0.15).any()
 
 
+def test_connectivity_default_keeps_a_detached_roof_and_drops_a_clump() -> None:
+    """The stage's connectivity rule (radius 5 s, ``min_ratio`` of GSFilterConfig) on a gs-scenes-like
+    layout at spacing 1: a ground slab (14 400 points) with a block joined to it by a thin wall, a roof
+    whose walls were too sparse to join it (144 points, 1% of the slab) and a floater clump (40 points,
+    0.3%) hanging above. The clump goes, the roof stays; the earlier 5% ratio dropped the roof too."""
+    from regbench.cleaning import GSFilterConfig
+
+    rng = np.random.default_rng(0)
+    slab = grid(120, 1.0)
+    block = grid(8, 1.0) + [-30.0, -30.0, 12.0]
+    wall = np.column_stack([np.full(4, -26.5), np.full(4, -26.5), [2.5, 5.0, 7.5, 10.0]])  # 2.5 apart
+    roof = grid(12, 1.0) + [30.0, 30.0, 15.0]
+    stray = np.array([[30.0, 23.0, 7.5]])  # what is left of its wall: 7.5 from slab and roof
+    clump = rng.normal(0.0, 0.7, (40, 3)) + [0.0, 0.0, 30.0]
+    parts = [slab, block, wall, roof, stray, clump]
+    pts = np.vstack(parts)
+    part = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
+    cfg = GSFilterConfig()
+    cand = np.ones(len(pts), bool)
+    keep = largest_components(pts, cand, cfg.connect_radius * 1.0, cfg.min_ratio)
+    assert keep[part <= 3].all()  # slab, linked block, its wall, the detached roof
+    assert not keep[part >= 4].any()  # the stray wall point and the clump
+    old = largest_components(pts, cand, cfg.connect_radius * 1.0, 0.05)
+    assert old[part <= 2].all() and not old[part == 3].any()
+
+
 def test_ceiling_found_above_a_gap_and_not_on_a_walled_roof() -> None:
     """A layer the ground shows through is dropped whole; a walled roof (nothing visible beneath it) is no
     ceiling, and neither is a tower that pierces the layer."""
