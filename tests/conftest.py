@@ -40,32 +40,19 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
-def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
-    """``-n auto``: two workers per core this process may use (two under ``taskset -c 0``).
-
-    Many tests spend part of their time waiting, not computing: on a subprocess's start-up, a worker
-    killed by ``--timeout``, a signal delivered to a run, a Dask cluster coming up. With one worker per
-    core such a wait leaves its core idle; with two pinned to each core, the other worker computes
-    meanwhile. Each worker still has one core's worth of threads (see :func:`pytest_configure`), so two
-    on a core share it without oversubscribing it."""
-    return 2 * len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 2
-
-
 def pytest_configure(config: pytest.Config) -> None:
-    """Under pytest-xdist, pin each worker to one core (``pytest -n auto``, the README's default).
+    """Under pytest-xdist, give each worker one core of its own (``pytest -n auto``, the README's default).
 
     Every worker would otherwise size its OpenMP / BLAS / torch pools to all the cores the machine has,
     and two workers on two cores would run four busy threads on two: measured here, that oversubscription
     made torch-heavy tests 5–10× slower than alone. Pinned, each worker is a one-core machine, which the
     suite also passes on (``taskset -c 0 pytest``); what a run records as its threads follows from it.
-    Workers go round the cores (worker k on core k mod n), so a worker count that is a multiple of the
-    core count loads every core alike; any other count is left unpinned rather than pinned unevenly.
     """
     worker = os.environ.get("PYTEST_XDIST_WORKER", "")
     if not worker.startswith("gw") or not hasattr(os, "sched_setaffinity"):
         return
     cores = sorted(os.sched_getaffinity(0))
     count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
-    if count % len(cores) and count > len(cores):
-        return  # the cores cannot be shared evenly: leave the scheduler to balance
+    if count > len(cores):
+        return  # more workers than cores: nothing to give each one alone
     os.sched_setaffinity(0, {cores[int(worker[2:]) % len(cores)]})
