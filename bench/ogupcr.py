@@ -38,8 +38,10 @@ RRE/RTE unchanged (0-1 0.47° 0.4 cm, 0-2 0.76° 1.4 cm; the GL failures 0-116 8
 ``--threads 2`` wall on that loaded machine (load 6–7, two threads per op waiting on the slower one) is
 far worse and says nothing about an idle one: after 29.56 s median over 8 runs (--repeats 2), before
 25.85 s over 4 (run just after it).
-The ≤ 5 s bar is defined at ``--threads 2`` on an idle machine, which was not available: the one-thread CPU
-seconds above are below it, but it is not verified as defined; see docs/algorithms.md §6.5.
+Then on the idle 2-core machine (load 1.2, nothing else running), wall seconds, this round's code:
+    --threads 2:                        0.94  0.63  0.09  0.02  1.23  2.86   (first pair 3.34: warm-up)
+    --threads 1:                        0.81  0.71  0.08  0.02  1.10  2.71
+The ≤ 5 s bar (median at ``--threads 2`` on an idle 2-core machine) holds; see docs/algorithms.md §6.5.
 """
 
 from __future__ import annotations
