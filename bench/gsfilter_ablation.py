@@ -3,10 +3,13 @@ source cloud of one pair (default e1-to-e0) of several seeds, 3DGS (7 features) 
 
     python bench/gsfilter_ablation.py --seeds 0 1 --floaters 0.1
     python bench/gsfilter_ablation.py --seeds 5 6 --ceiling 0.02 --ceiling-rise 12 --kind 3dgs --per-cloud
+    python bench/gsfilter_ablation.py --seeds 0 1 2 7 8 9 --kind 3dgs --variants full --min-ratio 0.01
 
-Generator options not given keep gs-scenes' defaults. Prints one Markdown table per kind (mean over the
-clouds), with the kept share of each noise class (``floater``, ``sky``, ``ceiling``: 0 % = all removed);
-``--per-cloud`` adds one row per cloud and variant with the ceiling cut found (m above ground, ``-`` none).
+Generator options not given keep gs-scenes' defaults. ``--min-ratio`` sets connectivity's ratio (keep
+components ≥ that share of the largest) for every variant, so the fitting grid of docs §9.4.5 can be
+rerun. Prints one Markdown table per kind (mean over the clouds), with the kept share of each noise class
+(``floater``, ``sky``, ``ceiling``: 0 % = all removed); ``--per-cloud`` adds one row per cloud and variant
+with the ceiling cut found (m above ground, ``-`` none).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ def main() -> None:
     ap.add_argument("--kind", choices=("both", "3dgs", "plain"), default="both")
     ap.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--per-cloud", action="store_true")
+    ap.add_argument("--min-ratio", type=float, default=GSFilterConfig.min_ratio)
     for name in _GENERATOR:
         ap.add_argument("--" + name.replace("_", "-"), type=int if name == "points" else float)
     args = ap.parse_args()
@@ -67,7 +71,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 r = gsfilter(
                     cloud,
-                    GSFilterConfig(**VARIANTS[name]),
+                    GSFilterConfig(**VARIANTS[name], min_ratio=args.min_ratio),
                     rng=np.random.default_rng(seed),
                     camera_centres=cams,
                 )
@@ -89,7 +93,7 @@ def main() -> None:
             entry["time_s"] = f"{np.mean([r['time_s'] for r in mine]):.1f}"
         print(
             f"\n{'plain SfM, 5 features' if plain else '3DGS, 7 features'}; seeds {args.seeds}, pair "
-            f"{args.pair}, generator {gen or 'defaults'}"
+            f"{args.pair}, generator {gen or 'defaults'}, min_ratio {args.min_ratio}"
         )
         print(markdown_table(table))
         if args.per_cloud:
