@@ -26,3 +26,15 @@ def ranged_option(
         what = "an integer" if integer else "a number"
         raise ConfigError(f"{dataset}: {name} must be {what} in [{low}, {high}), got {value!r}")
     return int(value) if integer else float(value)
+
+
+def integer_option(
+    dataset: str, name: str, value: object, minimum: int, *, digit_strings: bool = False
+) -> int:
+    """``value`` as an int ≥ ``minimum`` (bools refused; with ``digit_strings`` a decimal string such as
+    ``"20"`` too), else a ConfigError ``"<dataset>: <name> must be an integer ≥ …"``."""
+    if digit_strings and isinstance(value, str) and value.strip().isdigit():
+        value = int(value.strip())
+    if isinstance(value, bool) or not isinstance(value, Integral) or int(value) < minimum:
+        raise ConfigError(f"{dataset}: {name} must be an integer ≥ {minimum}, got {value!r}")
+    return int(value)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
-from numbers import Integral
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -35,6 +34,7 @@ from regbench.datasets.gen.families import FAMILIES, make_shape
 from regbench.datasets.gen.primitives import Shape
 from regbench.datasets.gen.sampling import sample_surface, sample_vertices
 from regbench.datasets.io.meshes import MESH_SUFFIXES, read_mesh
+from regbench.datasets.options import integer_option
 from regbench.errors import ConfigError, InvalidInputError, PairLoadError
 from regbench.geometry import Normalizer, invert, make_transform, se3_exp, so3_exp
 from regbench.types import Pair, PointCloud
@@ -224,13 +224,8 @@ def _expand(path: Path) -> list[Path]:
 # ------------------------------------------------------------------------------------------------------
 
 
-def _int_option(name: str, value: object, minimum: int) -> int:
-    """``value`` (an int, or its decimal string) as an int ≥ ``minimum``; ConfigError naming the option."""
-    if isinstance(value, str) and value.strip().isdigit():
-        value = int(value)
-    if isinstance(value, bool) or not isinstance(value, Integral) or int(value) < minimum:
-        raise ConfigError(f"perturbations: {name} must be an integer ≥ {minimum}, got {value!r}")
-    return int(value)
+def _int_option(name: str, value: object, minimum: int = 1) -> int:
+    return integer_option("perturbations", name, value, minimum, digit_strings=True)
 
 
 def _choice_option(name: str, value: object, choices: tuple[str, ...]) -> str:

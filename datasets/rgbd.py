@@ -31,7 +31,7 @@ from __future__ import annotations
 import itertools
 import logging
 from collections.abc import Sequence
-from numbers import Integral, Real
+from numbers import Real
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -44,6 +44,7 @@ from regbench.datasets.io.rgbd_images import depth_to_metres, read_color, read_d
 from regbench.datasets.io.rgbd_layouts import LAYOUTS, FrameFiles, FrameSequence, detect_layout, open_sequence
 from regbench.datasets.io.rgbd_list import ListedPair, read_pair_list
 from regbench.datasets.io.rgbd_poses import read_intrinsics
+from regbench.datasets.options import integer_option
 from regbench.errors import ConfigError, DatasetError, InvalidInputError, PairLoadError
 from regbench.geometry import transform_points
 from regbench.rgbd import RGBDFrame, intrinsics_matrix, relative_pose
@@ -68,11 +69,7 @@ _INIT_TOL = 1e-2
 
 
 def _positive_int(name: str, value: object, minimum: int = 1) -> int:
-    if isinstance(value, str) and value.strip().isdigit():
-        value = int(value.strip())
-    if isinstance(value, bool) or not isinstance(value, Integral) or value < minimum:
-        raise ConfigError(f"rgbd: {name} must be an integer ≥ {minimum}, got {value!r}")
-    return int(value)
+    return integer_option("rgbd", name, value, minimum, digit_strings=True)
 
 
 def _positive_float(name: str, value: object) -> float:

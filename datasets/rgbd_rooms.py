@@ -53,6 +53,7 @@ from regbench.datasets.gen.rgbd_render import (
     view_color,
 )
 from regbench.datasets.gen.rooms import Room, make_room
+from regbench.datasets.options import integer_option
 from regbench.errors import ConfigError, PairLoadError
 from regbench.geometry import axis_angle_rotation, make_transform, random_unit_vector, rotation_error_deg
 from regbench.rgbd import RGBDFrame, relative_pose
@@ -105,10 +106,8 @@ def _seeded(seed: int, *key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
 
 
-def _int_option(name: str, value: object, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, Integral) or int(value) < minimum:
-        raise ConfigError(f"rgbd-rooms: {name} must be an integer ≥ {minimum}, got {value!r}")
-    return int(value)
+def _int_option(name: str, value: object, minimum: int = 1) -> int:
+    return integer_option("rgbd-rooms", name, value, minimum)
 
 
 def _bool_option(name: str, value: object) -> bool:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from numbers import Integral, Real
+from numbers import Real
 from typing import Any, ClassVar
 
 import numpy as np
@@ -19,6 +19,7 @@ import numpy as np
 from regbench.dataset import Dataset, Modality, hash_generator
 from regbench.datasets.gen.families import FAMILIES, make_shape
 from regbench.datasets.gen.primitives import Shape
+from regbench.datasets.options import integer_option
 from regbench.errors import ConfigError, PairLoadError
 from regbench.types import Pair, PointCloud
 
@@ -27,10 +28,7 @@ DEFAULT_POINTS = 5000
 
 
 def _int_option(name: str, value: object, minimum: int) -> int:
-    """``value`` as an int ≥ ``minimum``; ConfigError naming the option otherwise (bools are refused)."""
-    if isinstance(value, bool) or not isinstance(value, Integral) or int(value) < minimum:
-        raise ConfigError(f"synthetic: {name} must be an integer ≥ {minimum}, got {value!r}")
-    return int(value)
+    return integer_option("synthetic", name, value, minimum)
 
 
 def _size_option(value: object) -> float:

@@ -50,6 +50,7 @@ from regbench.dataset import Modality, RootedDataset, RootKind, hash_files, hash
 from regbench.datasets.gen.tof_camera import FRAME_RATES, ToFScene, ToFView
 from regbench.datasets.gen.tof_frames import ToFGenerator
 from regbench.datasets.io.tof_folder import ToFFolder
+from regbench.datasets.options import integer_option
 from regbench.errors import ConfigError, PairLoadError
 from regbench.geometry import axis_angle_rotation, invert, make_transform
 from regbench.types import Pair
@@ -183,11 +184,9 @@ class ToFDataset(RootedDataset):
         distance: float = 1.0,
         unit: str = "m",
     ) -> None:
-        if isinstance(seed, bool) or not isinstance(seed, Integral) or seed < 0:
-            raise ConfigError(f"tof: seed must be an integer ≥ 0, got {seed!r}")
-        if pairs is not None and (isinstance(pairs, bool) or not isinstance(pairs, Integral) or pairs < 1):
-            raise ConfigError(f"tof: pairs must be an integer ≥ 1, got {pairs!r}")
-        super().__init__(root, pairs=pairs, points=points, seed=int(seed))
+        seed = integer_option("tof", "seed", seed, 0)
+        pairs = None if pairs is None else integer_option("tof", "pairs", pairs, 1)
+        super().__init__(root, pairs=pairs, points=points, seed=seed)
         self.fps = _fps_list(fps) if fps is not None else ((10,) if root is None else None)
         self.target_sizes = _int_list("target_size", target_size, minimum=100)
         self.frames_per_setting = _int_list("frames_per_setting", frames_per_setting)[0]
