@@ -427,14 +427,16 @@ def _stat_bounds(part: pd.DataFrame, spec: TableSpec, keys: list[str], ci: CiSpe
     return cells.stat_bounds(part, keys, values, spec.stat, ci)
 
 
+def _then_bounds(values: Sequence[str], present: set[str]) -> list[str]:
+    """``values`` in order, each followed by its ``_lo`` / ``_hi`` columns where ``present`` has both."""
+    return [
+        x for v in values for x in (v, *((f"{v}_lo", f"{v}_hi") if {f"{v}_lo", f"{v}_hi"} <= present else ()))
+    ]
+
+
 def _with_bounds(values: pd.DataFrame, bounds: pd.DataFrame) -> pd.DataFrame:
     """``values`` with each column's ``_lo`` / ``_hi`` bounds (where ``bounds`` has them) right after it."""
-    order = [
-        x
-        for v in values.columns
-        for x in (v, *((f"{v}_lo", f"{v}_hi") if f"{v}_lo" in bounds.columns else ()))
-    ]
-    return pd.concat([values, bounds], axis=1)[order]
+    return pd.concat([values, bounds], axis=1)[_then_bounds(list(values.columns), set(bounds.columns))]
 
 
 def _value_column_order(col: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -494,11 +496,7 @@ def _summary_table(
             hint=f"available: {', '.join(map(str, summary.columns))}",
         )
     names = set(summary.columns)
-    wanted = [
-        x
-        for v in spec.values
-        for x in (v, *((f"{v}_lo", f"{v}_hi") if {f"{v}_lo", f"{v}_hi"} <= names else ()))
-    ]
+    wanted = _then_bounds(spec.values, names)
     table = summary.set_index(keys)[wanted]
     if spec.columns:  # the values in the order given, each value's columns in natural order
         table = table.unstack(spec.columns)
