@@ -73,7 +73,9 @@ def report_command(
     if html is not None:
         check_out_folder(html, "--html")
     text, summary = api.report(runs, success=success, fmt=fmt or "md", ci=ci, ci_method=ci_method)
-    for run in runs:  # on top of the table, on stderr so that --format output stays one table
+    # Each run once, as the table shows it (results/latest and the run it links to are one run).
+    unique = [r for k, r in enumerate(runs) if r.resolve() not in {x.resolve() for x in runs[:k]}]
+    for run in unique:  # on top of the table, on stderr so that --format output stays one table
         state = api.run_state(run) if (run / "run.json").is_file() else None
         if state:
             err.print(f"[yellow]{_escape(state)}[/yellow]", highlight=False)
@@ -85,8 +87,8 @@ def report_command(
         print_summary(summary, title=f"success: {summary.attrs.get('success', '')}")
     else:
         stdout.file.write(text)
-    if len(runs) == 1 and is_sweep_folder(runs[0]):
-        result = rescore_sweep(runs[0], success=success, out=out, ci=ci, ci_method=ci_method)
+    if len(unique) == 1 and is_sweep_folder(unique[0]):
+        result = rescore_sweep(unique[0], success=success, out=out, ci=ci, ci_method=ci_method)
         if fmt is None:  # a machine-readable format stays one table; the files hold the breakdown
             stdout.file.write(breakdown_text(result.breakdown))
         unfinished = int((~result.breakdown["finished"]).sum()) if not result.breakdown.empty else 0

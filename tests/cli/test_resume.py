@@ -103,6 +103,10 @@ def test_sigint_then_resume_equals_an_uninterrupted_run(
     err = capsys.readouterr().err
     assert f"incomplete run, interrupted: {done} of {N_JOBS} planned jobs recorded" in err
     assert f"continue with: regbench run --resume {run_dir}" in err
+    latest = run_dir.parent / "latest"  # the same run under its link: one table section, one line
+    assert latest.resolve() == run_dir.resolve()
+    assert main(["report", str(run_dir), str(latest)]) == 0
+    assert capsys.readouterr().err.count("incomplete run, interrupted") == 1
 
     assert main(["run", "--resume", str(run_dir)]) == 0
     assert f"{N_JOBS - done} jobs to run" in capsys.readouterr().err
