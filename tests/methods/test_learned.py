@@ -209,6 +209,33 @@ def test_torch_se3_exp_matches_the_core_one() -> None:
         np.testing.assert_allclose(T, se3_exp(xi), atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    ("batch", "points"), [(1, 40), (3, 300), (2, 1300)], ids=["one", "clouds-a-block", "rows-a-block"]
+)
+def test_eval_forward_is_the_modules_function(batch: int, points: int) -> None:
+    """The folded, blocked eval forward equals Conv1d + BatchNorm1d (running statistics) + ReLU + max-pool,
+    in value and in gradient (training back-propagates through the eval-mode IC loop). 1300 points of
+    1024 channels exceed one ~2 MB block (512 rows), so the block-by-block maximum is exercised."""
+    torch.manual_seed(1)
+    net = PointNet().double().eval()
+    with torch.no_grad():
+        for bn in net.bns:
+            bn.running_mean.uniform_(-0.2, 0.2)
+            bn.running_var.uniform_(0.5, 2.0)
+            bn.weight.uniform_(0.5, 1.5)
+            bn.bias.uniform_(-0.2, 0.2)
+    x = (torch.rand(batch, points, 3, dtype=torch.float64) - 0.5).requires_grad_()
+    fast = net(x)
+    plain = net.point_features(x).amax(dim=2)
+    assert fast.shape == (batch, 1024) and float(plain.detach().abs().max()) > 0.1
+    torch.testing.assert_close(fast, plain, rtol=1e-12, atol=1e-12)
+    weights = torch.rand(batch, 1024, dtype=torch.float64)
+    (g_fast,) = torch.autograd.grad((fast * weights).sum(), x)
+    (g_plain,) = torch.autograd.grad((plain * weights).sum(), x)
+    assert float(g_plain.abs().max()) > 0
+    torch.testing.assert_close(g_fast, g_plain, rtol=1e-10, atol=1e-10)
+
+
 def test_analytic_jacobian_equals_central_differences() -> None:
     """float64, a small network whose max-pool has no ties (checked), central differences of the warp."""
     torch.manual_seed(0)
