@@ -94,7 +94,7 @@ EXPECTED = {
     "bad-segfault": ("failed", "WorkerDied", "worker died (SIGSEGV)"),
     "bad-os-exit": ("failed", "WorkerDied", "worker exited with exit code 1"),
     "bad-sys-exit": ("failed", "WorkerDied", "worker exited with exit code 3"),
-    "bad-sleeps": ("timeout", "Timeout", "no result within --timeout 10 s"),
+    "bad-sleeps": ("timeout", "Timeout", "no result within --timeout 1 s"),
     "bad-hog": ("failed", "MemoryError", "over --max-memory 12G"),
 }
 PAIRS = ("--pairs", "2", "--points", "300", "--seed", "3", "--threads", "1", "--quiet")
@@ -141,22 +141,32 @@ def _same_results(a: pd.DataFrame, b: pd.DataFrame, a_dir: Path, b_dir: Path) ->
 def test_bad_registrars_are_records_and_the_run_goes_on(
     bad_plugins: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    methods = ",".join(["icp", *EXPECTED])
-    # --timeout far above icp's first job in a fresh worker on a busy machine (it must succeed here).
+    crashing = [label for label in EXPECTED if label != "bad-sleeps"]
+    methods = ",".join(["icp", *crashing])
+    # --timeout far above icp's first job in a fresh worker on a busy machine (it must succeed here); no job
+    # of this run sleeps, so the run never waits for it. The sleeper has a run of its own below.
     limits = ("--jobs", "2", "--timeout", "10", "--max-memory", "12G")
     assert main(["run", "--methods", methods, *PAIRS, *limits, "--out", "bad"]) == 0
+    assert (
+        main(["run", "--methods", "bad-sleeps", *PAIRS, "--jobs", "2", "--timeout", "1", "--out", "slow"])
+        == 0
+    )
     (run_dir,) = run_dirs(tmp_path / "bad")
+    (slow_dir,) = run_dirs(tmp_path / "slow")
     records = _records(run_dir)
-    assert len(records) == 2 * (1 + len(EXPECTED)) and records.index.is_unique
+    slow = _records(slow_dir)
+    assert len(records) == 2 * (1 + len(crashing)) and records.index.is_unique
+    assert len(slow) == 2 and slow.index.is_unique
     for label, (status, error_type, reason) in EXPECTED.items():
-        mine = records[records["registrar_label"] == label]
+        mine = (slow if label == "bad-sleeps" else records).query("registrar_label == @label")
         assert len(mine) == 2, label
         assert (mine["status"] == status).all(), (label, mine["status"].tolist())
         assert (mine["error_type"] == error_type).all(), (label, mine["error_type"].tolist())
         assert all(reason in m for m in mine["error_message"]), (label, mine["error_message"].tolist())
-    # A job that took its worker down still has its pair's fields (sent ahead of the registrar's call).
+    # A job that took its worker down, or outlived its timeout, still has its pair's fields (sent ahead of
+    # the registrar's call).
     icp_by_pair = records[records["registrar_label"] == "icp"].set_index("pair_id")
-    lost = records[records["registrar_label"] != "icp"]
+    lost = pd.concat([records[records["registrar_label"] != "icp"], slow])  # the same pairs (PAIRS)
     assert len(lost) == 12
     for _, rec in lost.iterrows():
         ok = icp_by_pair.loc[rec["pair_id"]]
@@ -164,9 +174,9 @@ def test_bad_registrars_are_records_and_the_run_goes_on(
             np.testing.assert_array_equal(rec[column], ok[column], err_msg=(rec["registrar_label"], column))
         assert rec["n_source"] == ok["n_source"] and rec["n_target"] == ok["n_target"]
     err = capsys.readouterr().err
-    assert "10 job(s) failed, 2 job(s) timed out" in err
+    assert "10 job(s) failed" in err and "2 job(s) timed out" in err
     info = json.loads((run_dir / "run.json").read_text())
-    assert info["status"] == "complete" and info["n_records"] == 14
+    assert info["status"] == "complete" and info["n_records"] == 12
 
     assert main(["run", "--methods", "icp", *PAIRS, "--jobs", "2", "--out", "good"]) == 0
     (good_dir,) = run_dirs(tmp_path / "good")
