@@ -21,13 +21,16 @@ from regbench.methods._lk.pointnet import PointNet
 from regbench.methods._lk.se3 import se3_exp, transform
 
 
-def numerical_jacobian(phi: PointNet, p0: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+def numerical_jacobian(
+    phi: PointNet, p0: torch.Tensor, delta: torch.Tensor, f0: torch.Tensor | None = None
+) -> torch.Tensor:
     """PointNetLK's backward difference J[:, :, k] = (φ(P_T) − φ(exp(−δ_k e_k)·P_T)) / δ_k.
 
     Args:
         phi: the feature extractor (in the mode the caller wants; eval for registration).
         p0: (B, N, 3) template points.
         delta: (6,) finite-difference steps (rad for ω, template units for v).
+        f0: φ(p0) (B, K) when the caller has it (the IC loop needs it too), else computed here.
 
     Returns:
         (B, K, 6).
@@ -35,7 +38,7 @@ def numerical_jacobian(phi: PointNet, p0: torch.Tensor, delta: torch.Tensor) -> 
     B, N, _ = p0.shape
     steps = se3_exp(-torch.diag(delta))  # (6, 4, 4)
     warped = p0[:, None] @ steps[None, :, :3, :3].transpose(-1, -2) + steps[None, :, None, :3, 3]
-    f0 = phi(p0)
+    f0 = phi(p0) if f0 is None else f0
     fw = phi(warped.reshape(B * 6, N, 3)).view(B, 6, -1)
     return ((f0[:, None, :] - fw) / delta[None, :, None]).transpose(1, 2)
 
@@ -117,11 +120,13 @@ def inverse_compositional(
     *,
     max_iter: int,
     xtol: float,
+    f0: torch.Tensor | None = None,
 ) -> ICResult:
-    """Run the IC loop from G = I; ``p0`` (B, N, 3) template, ``p1`` (B, M, 3) source, J (B, K, 6)."""
+    """Run the IC loop from G = I; ``p0`` (B, N, 3) template, ``p1`` (B, M, 3) source, J (B, K, 6);
+    ``f0`` = φ(p0) (B, K) when the caller has it (one forward pass fewer), else computed here."""
     B = p0.shape[0]
     pinv = pseudo_inverse(J)
-    f0 = phi(p0)
+    f0 = phi(p0) if f0 is None else f0
     G = torch.eye(4, dtype=p0.dtype, device=p0.device).expand(B, 4, 4)
     r = phi(p1) - f0
     r_prev = r

@@ -244,10 +244,10 @@ class ICLKRegistrar(TorchDevice, Registrar):
     def _tensor(self, points: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(points, dtype=DTYPES[self.dtype], device=self._device())
 
-    def _jacobian(self, model: LKModel, p0: torch.Tensor) -> torch.Tensor:
+    def _jacobian(self, model: LKModel, p0: torch.Tensor, f0: torch.Tensor) -> torch.Tensor:
         if self.jacobian == "analytic":
             return analytic_jacobian(model.encoder, p0)
-        return numerical_jacobian(model.encoder, p0, model.delta)
+        return numerical_jacobian(model.encoder, p0, model.delta, f0=f0)
 
     def solve(
         self, model: LKModel, p0: torch.Tensor, p1: torch.Tensor, max_iter: int
@@ -255,8 +255,9 @@ class ICLKRegistrar(TorchDevice, Registrar):
         """G_full (B, 4, 4) source → template for (B, N, 3) clouds, with the pre-centring undone."""
         mu0, mu1 = p0.mean(dim=1, keepdim=True), p1.mean(dim=1, keepdim=True)
         q0, q1 = p0 - mu0, p1 - mu1
-        J = self._jacobian(model, q0)
-        out = inverse_compositional(model.encoder, q0, q1, J, max_iter=max_iter, xtol=self.xtol)
+        f0 = model.encoder(q0)  # the template's features: the Jacobian's base point and the loop's goal
+        J = self._jacobian(model, q0, f0)
+        out = inverse_compositional(model.encoder, q0, q1, J, max_iter=max_iter, xtol=self.xtol, f0=f0)
         G = out.G
         # G_full = Trans(μ0) · G · Trans(−μ1): t_full = t + μ0 − R μ1.
         t = G[:, :3, 3] + mu0[:, 0] - (G[:, :3, :3] @ mu1[:, 0, :, None])[..., 0]
