@@ -160,6 +160,9 @@ DEFAULT_TRIALS = 5
 DEFAULT_SEED = 0
 
 _N_POINTS = 2000
+#: Points per cloud of that pair: exact properties hold at any size, and half of _N_POINTS halves what
+#: the four contract checks cost (a dense CPD E-step a quarter) for every registrar in every suite.
+_CONTRACT_POINTS = 1000
 #: Seeds of the one fixed pair the contract checks (output, mutation, determinism, rejections) use: they
 #: test exact properties, not accuracy, so one pair is enough.
 _SEED_A, _SEED_B, _SEED_MOTION = 1, 2, 20240601
@@ -493,9 +496,17 @@ def _colored(registrar: Registrar) -> bool:
     return isinstance(info, RegistrarInfo) and info.uses_colors
 
 
+def _contract_pair(registrar: Registrar) -> tuple[PointCloud, PointCloud]:
+    """(source, target) of the contract checks: the fixed seeded pair at :data:`_CONTRACT_POINTS`."""
+    source, target, _, _ = _known_pair(
+        KNOWN_TRANSFORM["local"], n=_CONTRACT_POINTS, colored=_colored(registrar)
+    )
+    return source, target
+
+
 def _expect_rejection(registrar: Registrar, check: str, bad: PointCloud, what: str) -> None:
     """``bad`` in each role (the other a good cloud) must raise a ValueError that names the role."""
-    good = asymmetric_fixture(seed=_SEED_A, colored=_colored(registrar))
+    good = asymmetric_fixture(_CONTRACT_POINTS, seed=_SEED_A, colored=_colored(registrar))
     for role, (source, target) in {"source": (bad, good), "target": (good, bad)}.items():
         try:
             registrar.register(source, target, init=np.eye(4), rng=np.random.default_rng(0))
@@ -612,7 +623,7 @@ def check_output_contract(make: Factory, device: str = "cpu") -> None:
     """Result with a finite float64 rigid 4×4 T, bool converged, int-or-None iterations, flat diagnostics."""
     name = "output_contract"
     registrar = _build(make, name, device)
-    source, target, _, _ = _known_pair(KNOWN_TRANSFORM["local"], colored=_colored(registrar))
+    source, target = _contract_pair(registrar)
     result = _register(registrar, name, source, target)
     T = result.T
     if not isinstance(T, np.ndarray):
@@ -641,7 +652,7 @@ def check_no_mutation(make: Factory, device: str = "cpu") -> None:
     """Source, target (points, normals, colours, labels), init and the registrar's params are unchanged."""
     name = "no_mutation"
     registrar = _build(make, name, device)
-    source, target, _, _ = _known_pair(KNOWN_TRANSFORM["local"], colored=_colored(registrar))
+    source, target = _contract_pair(registrar)
     init = make_transform(axis_angle_rotation(np.array([0.0, 0.0, 1.0]), np.radians(2.0)), [0.01, 0.0, 0.0])
     init.setflags(write=True)  # a registrar that writes into init must be caught, not stopped by numpy
     before = {"source": _cloud_digest(source), "target": _cloud_digest(target), "init": _digest(init)}
@@ -662,7 +673,7 @@ def check_determinism(make: Factory, device: str = "cpu") -> None:
     """Two calls with ``np.random.default_rng(0)`` each give the same T to 1e-9."""
     name = "determinism"
     registrar = _build(make, name, device)
-    source, target, _, _ = _known_pair(KNOWN_TRANSFORM["local"], colored=_colored(registrar))
+    source, target = _contract_pair(registrar)
     T1 = _as_transform(_register(registrar, name, source, target), name)
     T2 = _as_transform(_register(registrar, name, source, target), name)
     diff = float(np.max(np.abs(T1 - T2)))
@@ -700,7 +711,7 @@ def check_rejects_bad_normals(make: Factory, device: str = "cpu") -> None:
     A registrar can therefore never receive them; this check keeps that guarantee under test.
     """
     name = "rejects_bad_normals"
-    pts = asymmetric_fixture(seed=_SEED_A).points
+    pts = asymmetric_fixture(_CONTRACT_POINTS, seed=_SEED_A).points
     cases = {
         "(N,2) normals": np.ones((len(pts), 2)),
         "normals with a row missing": np.ones((len(pts) - 1, 3)),
