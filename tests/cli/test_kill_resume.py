@@ -29,6 +29,11 @@ from .conftest import regbench_argv, run_dirs
 PAIRS = 3  # records per (label, cell): a kill after a number of records not divisible by 3 splits a cell
 SWEEP = ("--methods", "identity,icp", "--vary", "rotation", "--pairs", str(PAIRS), "--points", "300")
 SWEEP += ("--seed", "5", "--threads", "1")
+# In process: what these tests kill is the parent that writes the records; the resumes take the saved
+# execution. Without a worker pool each of their 8 processes starts ~1.5 s sooner (no fork server, no
+# Open3D import in it); a SIGKILLed parent with a pool is test_kill_workers.py's subject.
+IN_PROCESS = ("--in-process",)
+SWEEP += IN_PROCESS
 
 
 def _regbench(cwd: Path, *args: str, kill_after: int | None = None) -> subprocess.CompletedProcess:
@@ -138,7 +143,7 @@ def test_a_killed_study_resumes_its_unfinished_runs_and_builds_its_tables(tmp_pa
     reference = run_study(study, out_root=tmp_path / "reference")
 
     # The run "grid" has 12 jobs: kill inside it, then (resumed) inside the sweep "curve".
-    res = _regbench(tmp_path, "study", str(study), "--out", "killed", kill_after=7)
+    res = _regbench(tmp_path, "study", str(study), *IN_PROCESS, "--out", "killed", kill_after=7)
     assert res.returncode == -signal.SIGKILL, res.stderr
     (study_dir,) = run_dirs(tmp_path / "killed")
     res = _regbench(tmp_path, "study", str(study), "--resume", str(study_dir), kill_after=5 + 3)
