@@ -31,13 +31,36 @@ def shared(rel: str | Path = "") -> Path:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Run the ``slow`` tests first (otherwise in collection order).
+    """Start every worker on its share of the ``slow`` tests (otherwise collection order).
 
-    pytest-xdist's worksteal scheduler balances the workers by taking tests from the end of a busy
-    worker's queue; a 30-second test that starts last leaves the other core idle while it runs. Started
-    first, the long tests overlap the many short ones and the workers finish together.
+    pytest-xdist's worksteal scheduler hands worker k the k-th contiguous share of this list (n // W items
+    to the first, and so on), then balances by moving tests from the end of a busy worker's queue to an
+    idle one. Were the slow tests all first, they would all land in the first share: one worker runs them
+    back to back while the other runs the short ones, and a 15-second test that starts last leaves the
+    other core idle while it runs. So the list is cut into the W shares xdist will hand out, and each
+    share starts with its part of the slow tests: each worker begins with its long tests, which then
+    overlap the many short ones, and what is left to move at the end is short. A module's slow tests stay
+    together (they may share a costly module fixture, e.g. test_dask's cluster); modules go, most slow
+    tests first, to the share with the fewest so far. One worker: slow tests first.
     """
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    by_module: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        if item.get_closest_marker("slow") is not None:
+            by_module.setdefault(item.nodeid.split("::")[0], []).append(item)
+    shares: list[list[pytest.Item]] = [[] for _ in range(workers)]
+    for group in sorted(by_module.values(), key=len, reverse=True):
+        min(shares, key=len).extend(group)
+    slow = {id(item) for share in shares for item in share}
+    fast = [item for item in items if id(item) not in slow]
+    ordered, left = [], len(items)
+    for k, share in enumerate(shares):
+        size = left // (workers - k)  # what xdist's first distribution gives the k-th worker
+        take = max(0, size - len(share))
+        ordered += share + fast[:take]
+        fast = fast[take:]
+        left -= size
+    items[:] = ordered + fast
 
 
 def pytest_configure(config: pytest.Config) -> None:
