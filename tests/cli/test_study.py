@@ -192,7 +192,7 @@ def test_surfside_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Pat
     )
     rre = pd.read_csv(tables / "table1_rre.csv", index_col=0)
     ends = ("", "_lo", "_hi")
-    assert list(rre.columns) == [f"rre_deg{end} / points={n}" for n in (500, 1500) for end in ends]
+    assert list(rre.columns) == [f"rre_deg{end} / points={n}" for n in (500, 1000) for end in ends]
     values_of(rre)
     values_of(breakdown)
     first = pd.read_csv(tables / "table2_first_failure.csv", index_col=0)
