@@ -14,12 +14,37 @@ estimate, and with the K leave-one-pair-out rows ``1 - I`` the jackknife that BC
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Literal
 
 import numpy as np
-from scipy.special import ndtr, ndtri
+
+
+def normal_cdf(x: np.ndarray) -> np.ndarray:
+    """Φ(x) elementwise as ½·erfc(−x/√2), accurate in both tails (±inf → 1 / 0, NaN → NaN).
+
+    Here rather than ``scipy.special.ndtr``: importing scipy.special costs every ``regbench`` process a
+    quarter of a second (it pulls numpy.f2py), and BCa evaluates Φ on a few values per column only.
+    Agrees with ndtr to 2e-14 relative for |x| ≤ 8 (BCa works with |x| < 4), 4e-13 out to |x| = 37."""
+    return _elementwise(lambda v: 0.5 * math.erfc(-v / math.sqrt(2.0)), x)
+
+
+def normal_quantile(p: np.ndarray) -> np.ndarray:
+    """Φ⁻¹(p) elementwise (Wichura's AS 241, as ``statistics.NormalDist``); NaN outside (0, 1).
+    Agrees with ``scipy.special.ndtri`` to 1e-15 relative."""
+    return _elementwise(lambda v: _STANDARD_NORMAL.inv_cdf(v) if 0.0 < v < 1.0 else math.nan, p)
+
+
+_STANDARD_NORMAL = NormalDist()
+
+
+def _elementwise(f: Callable[[float], float], x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    return np.fromiter((f(v) for v in x.ravel().tolist()), dtype=np.float64, count=x.size).reshape(x.shape)
+
 
 #: A statistic of weighted records: (R, K) cluster weights → (R,) values (NaN where undefined).
 Statistic = Callable[[np.ndarray], np.ndarray]
@@ -266,7 +291,7 @@ def bias(boot: np.ndarray, estimate: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         tie = np.abs(boot - estimate) <= 1e-12 * np.abs(estimate)
         share = (np.sum((boot < estimate) & ~tie, axis=0) + 0.5 * np.sum(tie, axis=0)) / valid
-        return np.where((share > 0) & (share < 1), ndtri(share.clip(1e-300, 1 - 1e-16)), np.nan)
+        return np.where((share > 0) & (share < 1), normal_quantile(share.clip(1e-300, 1 - 1e-16)), np.nan)
 
 
 def acceleration(jack: np.ndarray, owner: np.ndarray | None = None, n_owners: int = 1) -> np.ndarray:
@@ -295,10 +320,10 @@ def acceleration(jack: np.ndarray, owner: np.ndarray | None = None, n_owners: in
 def bca_levels(z0: np.ndarray, accel: np.ndarray, levels: np.ndarray) -> np.ndarray:
     """The BCa quantile levels (D, 2) for the two-sided ``levels`` (2,), from z₀ (D,) and the
     acceleration (D,); a row of NaN where z₀ is NaN."""
-    z = ndtri(levels)[None, :]  # (1, 2)
+    z = normal_quantile(levels)[None, :]  # (1, 2)
     with np.errstate(invalid="ignore", divide="ignore"):
         shifted = z0[:, None] + (z0[:, None] + z) / (1 - accel[:, None] * (z0[:, None] + z))
-    return ndtr(shifted)
+    return normal_cdf(shifted)
 
 
 def _bca_levels(

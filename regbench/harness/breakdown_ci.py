@@ -32,7 +32,6 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pandas as pd
-from scipy.special import ndtri
 
 from regbench.harness import bootstrap as bs
 from regbench.harness.intervals import CiSpec, group_seed
@@ -138,7 +137,7 @@ def _bca_levels(
         return levels, "a leave-one-pair-out sample breaks down nowhere (no acceleration)"
     values = np.asarray(order, dtype=float)[jack]
     accel = bs.acceleration(values[:, None])
-    shifted = bs.bca_levels(np.array([ndtri(share)]), accel, levels)[0]
+    shifted = bs.bca_levels(bs.normal_quantile(np.array([share])), accel, levels)[0]
     if np.isnan(shifted).any():
         return levels, "the BCa levels are undefined"
     return shifted, ""

@@ -130,3 +130,18 @@ def test_median_and_mean_intervals_cover_the_truth() -> None:
     y = errors(rng, PAIRS, REPEATS, REPS)
     avg = bs.bootstrap_many(bs.mean(y, CODES, PAIRS), PAIRS, n_resamples=1000, seed=3)
     assert 0.89 <= coverage(avg, np.exp(0.25)) <= 0.97
+
+
+def test_normal_cdf_and_quantile_agree_with_scipy() -> None:
+    """BCa's Φ and Φ⁻¹ (numpy + the standard library, so no process imports scipy.special for them)."""
+    from scipy.special import ndtr, ndtri
+
+    x = np.concatenate([np.linspace(-8.0, 8.0, 20_001), [np.inf, -np.inf, np.nan]]).reshape(-1, 1)
+    ours = bs.normal_cdf(x)
+    assert ours.shape == x.shape
+    np.testing.assert_allclose(ours, ndtr(x), rtol=2e-14, atol=0)
+    tails = np.linspace(-37.0, 37.0, 20_001)
+    np.testing.assert_allclose(bs.normal_cdf(tails), ndtr(tails), rtol=5e-13, atol=0)
+    p = np.concatenate([np.linspace(1e-9, 1 - 1e-9, 20_001), np.logspace(-300, -2, 300), [0.025, 0.975]])
+    np.testing.assert_allclose(bs.normal_quantile(p), ndtri(p), rtol=1e-14, atol=1e-14)
+    assert np.isnan(bs.normal_quantile(np.array([0.0, 1.0, np.nan]))).all()
