@@ -251,7 +251,10 @@ def test_outlier_weight_absorbs_outliers() -> None:
 
 def test_fast_agrees_with_exact() -> None:
     """3000 points (over the 2000-point coarse size, so fast runs both stages): the two estimates within
-    0.05°, on two draws."""
+    0.15° and 1 mm, fast within 0.5° of the truth (the suite's local tolerance), on two draws.
+
+    Measured over draws 0–9: fast vs exact 0.004–0.073° and ≤ 0.42 mm, fast vs the truth 0.09–0.32°
+    (CPD's own error between independent samplings), so the bounds are 2× and 1.5× past the worst."""
     for seed in (0, 1):
         _fast_agrees_with_exact(*_pair(3000, seed=seed))
 
@@ -263,9 +266,9 @@ def _fast_agrees_with_exact(source: PointCloud, target: PointCloud, T: np.ndarra
     assert d["iterations_coarse"] > 0 and d["iterations_fine"] > 0
     assert d["iterations"] == d["iterations_coarse"] + d["iterations_fine"] == fast.iterations
     assert fast.converged and exact.converged
-    assert rotation_error_deg(fast.T[:3, :3], exact.T[:3, :3]) < 0.05
+    assert rotation_error_deg(fast.T[:3, :3], exact.T[:3, :3]) < 0.15
     assert translation_error(fast.T, exact.T) < 1e-3
-    assert rotation_error_deg(fast.T[:3, :3], T[:3, :3]) < 0.3
+    assert rotation_error_deg(fast.T[:3, :3], T[:3, :3]) < 0.5
 
 
 def test_fast_equals_exact_on_small_clouds() -> None:
