@@ -160,12 +160,12 @@ DEFAULT_TRIALS = 5
 DEFAULT_SEED = 0
 
 _N_POINTS = 2000
-#: Points per cloud of that pair: exact properties hold at any size, and half of _N_POINTS halves what
-#: the four contract checks cost (a dense CPD E-step a quarter) for every registrar in every suite.
-_CONTRACT_POINTS = 1000
 #: Seeds of the one fixed pair the contract checks (output, mutation, determinism, rejections) use: they
 #: test exact properties, not accuracy, so one pair is enough.
 _SEED_A, _SEED_B, _SEED_MOTION = 1, 2, 20240601
+#: Points per cloud of that pair: exact properties hold at any size, and half of _N_POINTS halves what
+#: the contract checks cost (a dense CPD E-step a quarter) for every registrar in every suite.
+_CONTRACT_POINTS = 1000
 
 
 # --------------------------------------------------------------------------------------------------

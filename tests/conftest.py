@@ -51,8 +51,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     shares: list[list[pytest.Item]] = [[] for _ in range(workers)]
     for group in sorted(by_module.values(), key=len, reverse=True):
         min(shares, key=len).extend(group)
-    slow = {id(item) for share in shares for item in share}
-    fast = [item for item in items if id(item) not in slow]
+    fast = [item for item in items if item.get_closest_marker("slow") is None]
     ordered, left = [], len(items)
     for k, share in enumerate(shares):
         size = left // (workers - k)  # what xdist's first distribution gives the k-th worker

@@ -22,12 +22,14 @@ from typing import Literal
 
 import numpy as np
 
+_STANDARD_NORMAL = NormalDist()
+
 
 def normal_cdf(x: np.ndarray) -> np.ndarray:
     """Φ(x) elementwise as ½·erfc(−x/√2), accurate in both tails (±inf → 1 / 0, NaN → NaN).
 
-    Here rather than ``scipy.special.ndtr``: importing scipy.special costs every ``regbench`` process a
-    quarter of a second (it pulls numpy.f2py), and BCa evaluates Φ on a few values per column only.
+    Here rather than ``scipy.special.ndtr``: importing scipy.special costs every ``regbench`` process
+    about 0.2 s (it pulls numpy.f2py), and BCa evaluates Φ on a few values per column only.
     Agrees with ndtr to 2e-14 relative for |x| ≤ 8 (BCa works with |x| < 4), 4e-13 out to |x| = 37."""
     return _elementwise(lambda v: 0.5 * math.erfc(-v / math.sqrt(2.0)), x)
 
@@ -36,9 +38,6 @@ def normal_quantile(p: np.ndarray) -> np.ndarray:
     """Φ⁻¹(p) elementwise (Wichura's AS 241, as ``statistics.NormalDist``); NaN outside (0, 1).
     Agrees with ``scipy.special.ndtri`` to 1e-15 relative."""
     return _elementwise(lambda v: _STANDARD_NORMAL.inv_cdf(v) if 0.0 < v < 1.0 else math.nan, p)
-
-
-_STANDARD_NORMAL = NormalDist()
 
 
 def _elementwise(f: Callable[[float], float], x: np.ndarray) -> np.ndarray:

@@ -147,10 +147,8 @@ def test_bad_registrars_are_records_and_the_run_goes_on(
     # of this run sleeps, so the run never waits for it. The sleeper has a run of its own below.
     limits = ("--jobs", "2", "--timeout", "10", "--max-memory", "12G")
     assert main(["run", "--methods", methods, *PAIRS, *limits, "--out", "bad"]) == 0
-    assert (
-        main(["run", "--methods", "bad-sleeps", *PAIRS, "--jobs", "2", "--timeout", "1", "--out", "slow"])
-        == 0
-    )
+    sleeper_limits = ("--jobs", "2", "--timeout", "1")
+    assert main(["run", "--methods", "bad-sleeps", *PAIRS, *sleeper_limits, "--out", "slow"]) == 0
     (run_dir,) = run_dirs(tmp_path / "bad")
     (slow_dir,) = run_dirs(tmp_path / "slow")
     records = _records(run_dir)

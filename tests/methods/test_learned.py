@@ -210,12 +210,13 @@ def test_torch_se3_exp_matches_the_core_one() -> None:
 
 
 @pytest.mark.parametrize(
-    ("batch", "points"), [(1, 40), (3, 300), (2, 1300)], ids=["one", "clouds-a-block", "rows-a-block"]
+    ("batch", "points"), [(1, 40), (5, 100), (2, 1300)], ids=["one", "clouds-a-block", "rows-a-block"]
 )
 def test_eval_forward_is_the_modules_function(batch: int, points: int) -> None:
     """The folded, blocked eval forward equals Conv1d + BatchNorm1d (running statistics) + ReLU + max-pool,
-    in value and in gradient (training back-propagates through the eval-mode IC loop). 1300 points of
-    1024 channels exceed one ~2 MB block (512 rows), so the block-by-block maximum is exercised."""
+    in value and in gradient (training back-propagates through the eval-mode IC loop). In float64 a ~2 MB
+    block of 1024 channels holds 256 rows: 5 clouds of 100 points go 2 to a block (the last one alone),
+    and 1300 points take 6 blocks per cloud (the last one partial), the block-by-block maximum."""
     torch.manual_seed(1)
     net = PointNet().double().eval()
     with torch.no_grad():
