@@ -1,4 +1,4 @@
-"""The learned OG-UPCR descriptor network: per-pixel unit descriptors from RGB-D (docs/algorithms.md §6.2, 6.10).
+"""The learned OG-UPCR descriptor network: per-pixel unit descriptors from RGB-D (docs/algorithms.md §6.10).
 
 Three variants of one small 2-D encoder–decoder (a U-Net of three scales, GroupNorm, nearest up-sampling):
 
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.nn import functional as F
+from torch.nn import functional
 
 VARIANTS = ("urr-rgb", "urr", "fusion-lite")
 #: Geometry channels: depth / depth_scale, the three normal components, the validity mask.
@@ -58,7 +58,11 @@ def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     dv[:, 1:-1] = X[:, 2:] - X[:, :-2]
     ok = torch.zeros_like(valid)
     ok[:, 1:-1, 1:-1] = (
-        valid[:, 1:-1, 1:-1] & valid[:, 1:-1, 2:] & valid[:, 1:-1, :-2] & valid[:, 2:, 1:-1] & valid[:, :-2, 1:-1]
+        valid[:, 1:-1, 1:-1]
+        & valid[:, 1:-1, 2:]
+        & valid[:, 1:-1, :-2]
+        & valid[:, 2:, 1:-1]
+        & valid[:, :-2, 1:-1]
     )
     n = torch.linalg.cross(du, dv, dim=-1)
     n = n / torch.linalg.vector_norm(n, dim=-1, keepdim=True).clamp(min=1e-12)
@@ -114,13 +118,13 @@ class ResBlock(nn.Module):
         self.norm2 = _norm(channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = F.relu(self.norm1(self.conv1(x)))
-        return F.relu(x + self.norm2(self.conv2(y)))
+        y = functional.relu(self.norm1(self.conv1(x)))
+        return functional.relu(x + self.norm2(self.conv2(y)))
 
 
 def _up(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     """Nearest up-sampling to ``like``'s size (deterministic backward on CUDA, unlike bilinear)."""
-    return F.interpolate(x, size=like.shape[-2:], mode="nearest")
+    return functional.interpolate(x, size=like.shape[-2:], mode="nearest")
 
 
 class UNetBranch(nn.Module):
@@ -204,11 +208,11 @@ class DescriptorNet(nn.Module):
             geo_widths = tuple(max(2, w // 2) for w in self.widths)
             self.geometry = UNetBranch(GEOMETRY_CHANNELS, geo_widths)  # type: ignore[arg-type]
             stage_widths = (0, 1, 2, 1, 0)
-            self.exchanges = nn.ModuleList(
-                Exchange(self.widths[s], geo_widths[s]) for s in stage_widths
-            )
+            self.exchanges = nn.ModuleList(Exchange(self.widths[s], geo_widths[s]) for s in stage_widths)
             head_in += geo_widths[0]
-            self.head = nn.Sequential(nn.Conv2d(head_in, head_in, 1), nn.ReLU(), nn.Conv2d(head_in, feat_dim, 1))
+            self.head = nn.Sequential(
+                nn.Conv2d(head_in, head_in, 1), nn.ReLU(), nn.Conv2d(head_in, feat_dim, 1)
+            )
         else:
             self.head = nn.Conv2d(head_in, feat_dim, 1)
 
@@ -229,7 +233,7 @@ class DescriptorNet(nn.Module):
         else:
             x = color if self.variant == "urr-rgb" else torch.cat((color, geometry), 1)
             features = self.head(self.image(x))
-        return F.normalize(features, dim=1, eps=1e-12)
+        return functional.normalize(features, dim=1, eps=1e-12)
 
     def config(self) -> dict[str, object]:
         """The constructor arguments (what a checkpoint must record to rebuild the network)."""

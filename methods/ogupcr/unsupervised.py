@@ -104,9 +104,10 @@ class LossSettings:
         fit: ``randomized`` — UR&R's training fit, ``n_subsets`` random subsets of ⌈subset_ratio · 2k⌉
             distinct matches, the one with the lowest weighted residual over all matches kept; ``procrustes``
             — one weighted Procrustes over all 2k matches.
-        renderer: ``points`` — UR&R/PointMBF's point renderer (radius ``point_radius`` px, ``point_k`` nearest,
-            loss mask = coverage; "GRPA off"); ``gaussians`` — GRPA's rasteriser (one Gaussian per valid
-            pixel, loss mask = silhouette at T > ``sil_threshold``, depth compared as R_D / S).
+        renderer: ``points`` — UR&R/PointMBF's point renderer (radius ``point_radius`` px, the
+            ``point_k`` nearest, loss mask = coverage; "GRPA off"); ``gaussians`` — GRPA's rasteriser (one
+            Gaussian per valid pixel, loss mask = silhouette at T > ``sil_threshold``, depth compared as
+            R_D / S).
         photometric: ``fit`` — GRPA's adaptation exp(α)·R + β per rendered view, (α, β) the least-squares fit
             of the detached rendering to the observed image on the loss mask (per channel with
             ``per_channel``); ``none`` — compare the rendering as it is.
@@ -134,12 +135,16 @@ class LossSettings:
         choices = {"fit": FITS, "renderer": RENDERERS, "photometric": PHOTOMETRIC, "corr_form": CORR_FORMS}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
-                raise ValueError(f"loss setting {name}: expected one of {allowed}, got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"loss setting {name}: expected one of {allowed}, got {getattr(self, name)!r}"
+                )
         for name in ("num_corres", "n_subsets", "point_k"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"loss setting {name}: expected an integer ≥ 1, got {getattr(self, name)!r}")
         if not 0.0 < self.subset_ratio <= 1.0:
-            raise ValueError(f"loss setting subset_ratio: expected a fraction in (0, 1], got {self.subset_ratio}")
+            raise ValueError(
+                f"loss setting subset_ratio: expected a fraction in (0, 1], got {self.subset_ratio}"
+            )
 
 
 @dataclass(frozen=True)
@@ -239,7 +244,9 @@ def photometric_fit(
             xm, ym = x.mean(0), y.mean(0)
             var = ((x - xm) ** 2).mean(0)
             cov = ((x - xm) * (y - ym)).mean(0)
-            gain = torch.where(var > 1e-8, cov / var.clamp(min=1e-8), torch.ones_like(var)).clamp(*_GAIN_RANGE)
+            gain = torch.where(var > 1e-8, cov / var.clamp(min=1e-8), torch.ones_like(var)).clamp(
+                *_GAIN_RANGE
+            )
             alpha, beta = torch.log(gain), ym - gain * xm
     return (alpha, beta) if per_channel else (alpha[0], beta[0])
 
@@ -355,7 +362,14 @@ def unsupervised_loss(
         p, q = pts_p[b][m.src], pts_q[b][m.tgt]
         T = fit_pose(p, q, m.weight, s, rng)
         l_rgb, l_depth = consistency_loss(
-            batch.rgb_p[b], batch.depth_p[b], batch.K_p[b], batch.rgb_q[b], batch.depth_q[b], batch.K_q[b], T, s
+            batch.rgb_p[b],
+            batch.depth_p[b],
+            batch.K_p[b],
+            batch.rgb_q[b],
+            batch.depth_q[b],
+            batch.K_q[b],
+            T,
+            s,
         )
         l_corr = correspondence_loss(T, p, q, m.weight, s.corr_form).to(l_rgb.dtype)
         totals.append(s.weight_rgb * l_rgb + s.weight_depth * l_depth + s.weight_corr * l_corr)
