@@ -3,7 +3,9 @@
 Modules, one stage each: :mod:`.descriptors` (hand-crafted FPFH + colour, standing in for the learned
 backbone), :mod:`.matching` (Lowe weights, top-k both ways), :mod:`.procrustes` (weighted and randomized
 weighted Procrustes), :mod:`.overlap` (RO), :mod:`.sc2` (GL) and :mod:`.registrar` (the ``og-upcr``
-registrar, its switches and presets). GRPA is :func:`regbench.methods._gs.refine.refine_pose`.
+registrar, its switches and presets). GRPA is :func:`regbench.methods._gs.refine.refine_pose`. Not yet used
+by the registrar: :mod:`.network` (the learned descriptor network) and :mod:`.unsupervised` (its training
+loss; docs/algorithms.md §6.10).
 """
 
 from regbench.methods.ogupcr.registrar import OGUPCR
