@@ -26,8 +26,8 @@ Timeout = Annotated[
 MaxMemory = Annotated[
     str | None,
     typer.Option(
-        help="Address-space limit of each worker, e.g. 4G (libraries count too: torch alone maps ~2G); "
-        "a job over it is recorded 'failed', naming the limit."
+        help="Resident-memory (RSS) limit of each worker, e.g. 4G, sampled every 20 ms; a job past it "
+        "has its worker killed and is recorded 'failed' with its peak RSS."
     ),
 ]
 RecycleWorkers = Annotated[

@@ -36,7 +36,8 @@ class Execution:
         jobs: worker processes running jobs at once (``--jobs``).
         timeout: seconds a job may take in its worker (``--timeout``) before the worker is killed and the
             job recorded as ``timeout``; ``None``: no limit.
-        max_memory: address-space limit of each worker in bytes (``--max-memory 4G``); ``None``: none.
+        max_memory: resident-memory (RSS) limit of each worker in bytes (``--max-memory 4G``), kept by
+            sampling (:mod:`~regbench.harness.executors.memory`); ``None``: none.
         in_process: run the jobs in this process (no isolation; ``--in-process``).
         recycle_workers: replace each worker by a fresh one after this many jobs (``--recycle-workers``).
         executor: ``local`` or ``dask`` (``--executor``).

@@ -3,7 +3,8 @@ child side is :mod:`regbench.harness.executors.worker`).
 
 The parent hands out work one job at a time, so it always knows which job each worker runs: a job that
 outlives ``--timeout`` is recorded ``timeout`` and its worker killed; a worker that dies (a signal,
-``os._exit``, ``sys.exit``, the ``--max-memory`` limit) has its job recorded ``failed`` with the reason;
+``os._exit``, ``sys.exit``) or is killed past ``--max-memory`` (its resident memory, sampled from here by
+:mod:`regbench.harness.executors.memory`) has its job recorded ``failed`` with the reason;
 either way the rest of that worker's unit goes back to the front of the queue for a fresh worker, and
 the run goes on. A unit is one (pair, cell, repeat): a worker keeps the pair it loaded, so a unit's jobs
 load and perturb it once, and an idle worker prefers a unit of the pair it holds.
@@ -30,6 +31,7 @@ from typing import Any
 from regbench.errors import ConfigError
 from regbench.harness.execute import Outcome, ProgressCallback, base_record, work_units, write_record
 from regbench.harness.executors import Execution, forkserver, format_size
+from regbench.harness.executors.memory import MemoryWatch, Watched, human_size, workable_limit
 from regbench.harness.executors.worker import WorkerPlan, describe_exit
 from regbench.harness.plan import Job, PreparedRun, for_worker
 from regbench.harness.registry import entry_tables
@@ -57,6 +59,7 @@ class _Worker:
     pair_fields: dict[str, Any] = field(default_factory=dict)  # what the worker said of the job's pair
     pair_id: str | None = None  # the pair it holds loaded
     done: int = 0  # jobs it has finished
+    memory: Watched | None = None  # its RSS as the memory watch sees it (with --max-memory)
 
 
 @contextmanager
@@ -80,9 +83,7 @@ class LocalPool:
         self.workers: list[_Worker] = []
         self.pinned_cores: list[int] | None = None
         limit = execution.max_memory
-        size = "" if limit is None else format_size(limit)
-        self._memory_note = size and f" (over --max-memory {size}, the address-space limit of each worker)"
-        self._death_note = size and f" (with --max-memory {size} in force)"
+        self._memory = None if limit is None else MemoryWatch(limit)
         self._plan: WorkerPlan | None = None
         self._count = 0
         #: Called (in the thread running :meth:`run`) with a job and its pair's fields (T_init, T_gt, sizes,
@@ -109,8 +110,6 @@ class LocalPool:
             for_worker(self.prepared),
             dict(os.environ),
             entry_tables(),
-            self.execution.max_memory,
-            self._memory_note,
         )
         try:
             started = [self._spawn() for _ in range(self.execution.jobs)]
@@ -137,7 +136,10 @@ class LocalPool:
         with _without_main():
             proc.start()
         there.close()
-        return _Worker(proc, here)
+        worker = _Worker(proc, here)
+        if self._memory is not None:
+            worker.memory = self._memory.watch(proc.pid)
+        return worker
 
     def _await_ready(self, worker: _Worker) -> None:
         while True:
@@ -145,9 +147,10 @@ class LocalPool:
                 message = worker.conn.recv()
             except (EOFError, OSError):
                 worker.proc.join(5)
+                if worker.memory is not None and worker.memory.killed:
+                    raise self._too_small(worker.memory.peak, starting=True) from None
                 raise ConfigError(
-                    f"a worker process ended while starting: {describe_exit(worker.proc.exitcode)}"
-                    f"{self._death_note}",
+                    f"a worker process ended while starting: {describe_exit(worker.proc.exitcode)}",
                     hint="run with --in-process to see the error in this process",
                 ) from None
             if message[0] == "log":
@@ -158,7 +161,34 @@ class LocalPool:
                 worker.setup_times, cores = message[1], message[2]
                 if cores is not None:
                     self.pinned_cores = sorted({*(self.pinned_cores or []), *cores})
+                self._arm(worker)
                 return
+
+    def _arm(self, worker: _Worker) -> None:
+        """A worker has started: hold it to --max-memory, or refuse the limit when starting took more."""
+        if self._memory is None or worker.memory is None:
+            return
+        self._memory.sample_now(worker.memory)
+        if worker.memory.peak > self._memory.limit:
+            raise self._too_small(worker.memory.peak, starting=False)
+        self._memory.arm(worker.memory)
+
+    def _too_small(self, peak: int, *, starting: bool) -> ConfigError:
+        """The one line for a --max-memory under what a worker needs before its first job."""
+        assert self._memory is not None
+        limit = format_size(self._memory.limit)
+        if starting:  # killed at the start ceiling: the need is above what was seen
+            return ConfigError(
+                f"--max-memory {limit}: a worker's resident memory passed {human_size(peak)} while it "
+                f"started, before any job (imports, registrars' setup, the dataset)",
+                hint=f"give --max-memory well above {format_size(workable_limit(peak))}",
+            )
+        return ConfigError(
+            f"--max-memory {limit} is below what a worker needs before any job: its resident memory "
+            f"reached {human_size(peak)} while it started (imports, registrars' setup, the dataset); "
+            f"the smallest workable limit is --max-memory {format_size(workable_limit(peak))}",
+            hint="jobs need memory on top of that: give them room",
+        )
 
     def _drop(self, worker: _Worker, queue: deque[deque[Job]]) -> None:
         """Drop a worker (dead, killed or retired); the rest of its unit goes back to the queue's front,
@@ -168,6 +198,8 @@ class LocalPool:
             worker.unit = deque()
         self.workers.remove(worker)
         worker.conn.close()
+        if self._memory is not None:
+            self._memory.forget(worker.memory)
 
     def close(self) -> None:
         """Tell every worker to exit and reap it (killing one that does not exit within 2 s)."""
@@ -180,6 +212,8 @@ class LocalPool:
                 _kill(worker)
             worker.conn.close()
         self.workers = []
+        if self._memory is not None:
+            self._memory.close()
 
     # ---------------------------------------------------------------------------------------------
     # Jobs
@@ -245,6 +279,8 @@ class LocalPool:
                 continue
             worker.job, worker.started, worker.pair_id = job, time.monotonic(), job.pair_id
             worker.pair_fields = {}
+            if self._memory is not None and worker.memory is not None:
+                self._memory.reset_peak(worker.memory)
 
     def _wait(self, busy: list[_Worker], prepared: PreparedRun, queue: deque[deque[Job]], write: Any) -> None:
         """Wait for a record, a worker's death or a deadline, and record what happened."""
@@ -264,9 +300,9 @@ class LocalPool:
                 continue  # its record is written (or it sent log lines only and runs on)
             if worker.conn in ready or worker.proc.sentinel in ready:  # ended without a record
                 worker.proc.join(5.0)
-                reason = describe_exit(worker.proc.exitcode) + self._death_note
+                kind, reason = self._death(worker)
                 log.warning("%s on pair %s failed: %s", job.label, job.pair_id, reason)
-                write(job, self._error_record(prepared, worker, "failed", "WorkerDied", reason, now))
+                write(job, self._error_record(prepared, worker, "failed", kind, reason, now))
             elif timeout is not None and now >= worker.started + timeout:
                 _kill(worker)
                 reason = f"no result within --timeout {timeout:g} s; its worker was killed"
@@ -275,6 +311,15 @@ class LocalPool:
             else:
                 continue
             self._drop(worker, queue)
+
+    def _death(self, worker: _Worker) -> tuple[str, str]:
+        """The error type and reason of a worker that ended without its job's record."""
+        watched = worker.memory
+        if self._memory is not None and watched is not None and watched.killed:
+            limit = format_size(self._memory.limit)
+            peak = human_size(watched.peak)
+            return "MemoryError", f"over --max-memory {limit} (peak RSS {peak}); its worker was killed"
+        return "WorkerDied", describe_exit(worker.proc.exitcode)
 
     def _receive(self, worker: _Worker, write: Any) -> bool:
         """Read what a worker sent; True unless it ended (EOF) before sending its job's record."""

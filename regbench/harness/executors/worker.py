@@ -4,17 +4,17 @@
 A worker is forked from multiprocessing's fork server, a fresh, single-threaded interpreter that has
 imported this module (and Open3D / torch when the parent uses them) once, so a worker starts in
 milliseconds and is never forked from a process whose OpenMP or Open3D threads are running. It then:
-takes the parent's environment, sets its threads (and pins its cores with ``--pin-cores``), applies
-``--max-memory``, builds the registrars, opens the dataset and runs each registrar's ``setup`` once
-(timed apart), says ``ready``, and runs the jobs the parent sends, one at a time, sending back each
-record and its log lines. It never writes the store. It exits when the parent says so, when the
-parent's end of the pipe closes, or (Linux) with SIGKILL as soon as the fork server, which lives exactly
-as long as the parent, is gone: a killed parent leaves no worker behind.
+takes the parent's environment, sets its threads (and pins its cores with ``--pin-cores``), builds the
+registrars, opens the dataset and runs each registrar's ``setup`` once (timed apart), says ``ready``,
+and runs the jobs the parent sends, one at a time, sending back each record and its log lines. It never
+writes the store, and sets no limit on itself: ``--max-memory`` is kept by the parent, which samples the
+worker's resident memory (:mod:`regbench.harness.executors.memory`). It exits when the parent says so,
+when the parent's end of the pipe closes, or (Linux) with SIGKILL as soon as the fork server, which
+lives exactly as long as the parent, is gone: a killed parent leaves no worker behind.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 import signal
@@ -48,8 +48,6 @@ class WorkerPlan:
     prepared: PreparedRun  # as :func:`regbench.harness.plan.for_worker` leaves it
     env: dict[str, str]
     entries: dict[str, dict[str, PluginEntry]]  # the parent's plug-in tables
-    max_memory: int | None = None
-    memory_note: str = ""
 
 
 def main(conn: Connection, plan: WorkerPlan) -> None:
@@ -71,10 +69,6 @@ def _serve(conn: Connection, plan: WorkerPlan) -> None:
     os.dup2(2, 1)  # native libraries print to stdout: keep the parent's stdout for its data
     _forward_logs(conn)
     adopt_entry_tables(plan.entries)
-    if plan.max_memory is not None:
-        import resource
-
-        resource.setrlimit(resource.RLIMIT_AS, (plan.max_memory, plan.max_memory))
     try:
         prepared = rebuild(plan.prepared)
         setup_times = setup_registrars(prepared)
@@ -83,8 +77,7 @@ def _serve(conn: Connection, plan: WorkerPlan) -> None:
         return
     except Exception as exc:  # a plug-in's bug while building or opening: the parent reports it
         logging.getLogger("regbench").debug("worker start-up failed:\n%s", traceback.format_exc())
-        note = plan.memory_note if isinstance(exc, MemoryError) else ""
-        conn.send(("setup_failed", f"worker start-up failed: {type(exc).__name__}: {exc}{note}", None))
+        conn.send(("setup_failed", f"worker start-up failed: {type(exc).__name__}: {exc}", None))
         return
     setting = prepared.thread_setting
     conn.send(("ready", setup_times, None if setting is None else setting.pinned_cores))
@@ -100,8 +93,6 @@ def _serve(conn: Connection, plan: WorkerPlan) -> None:
         except Exception as exc:  # not a registrar's (those are records): a dataset plug-in's or our bug
             conn.send(("error", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
             return
-        if record.status == "failed" and record.error_type == "MemoryError" and plan.memory_note:
-            record = dataclasses.replace(record, error_message=f"{record.error_message}{plan.memory_note}")
         conn.send(("record", record, pair_skipped))
 
 
