@@ -39,8 +39,15 @@ import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_generator
 from regbench.datasets.io.gaussians_ply import write_gaussians_ply
-from regbench.datasets.options import ranged_option
-from regbench.datasets.sfm_epochs import CLASS_FLOATER, SfMEpochsDataset
+from regbench.datasets.options import MAX_PAIRS, WHY_PAIRS, ranged_option
+from regbench.datasets.sfm_epochs import (
+    CLASS_FLOATER,
+    MAX_EPOCHS,
+    MAX_POINTS,
+    WHY_EPOCHS,
+    WHY_POINTS,
+    SfMEpochsDataset,
+)
 from regbench.errors import ConfigError, PairLoadError
 from regbench.gaussians import (
     CEILING,
@@ -118,7 +125,18 @@ class GSScenesDataset(Dataset):
         plain: bool = False,
         ceiling_rise: float | None = None,
     ) -> None:
-        n_points = _opt("points", 30000 if points is None else points, integer=True, low=500)
+        # Checked here, under this dataset's name, before sfm-epochs (which makes the surface) sees them.
+        n_points = _opt(
+            "points",
+            30000 if points is None else points,
+            integer=True,
+            low=500,
+            at_most=MAX_POINTS,
+            why=WHY_POINTS,
+        )
+        epochs = _opt("epochs", epochs, integer=True, low=2, at_most=MAX_EPOCHS, why=WHY_EPOCHS)
+        site_size = _opt("site_size", site_size, low=1e-3)
+        noise = None if noise is None else _opt("noise", noise)
         super().__init__(pairs=pairs, points=n_points, seed=_opt("seed", seed, integer=True))
         self.n_points = n_points
         self.fractions = {
@@ -136,19 +154,29 @@ class GSScenesDataset(Dataset):
         self.n_noise = {c: round(f * n_points) for c, f in self.fractions.items()}
         self.n_clumped = self.n_noise[FLOATER] // 2
         n_sfm = n_points - self.n_noise[SKY] - self.n_noise[CEILING] - self.n_clumped
+        isolated = (self.n_noise[FLOATER] - self.n_clumped) / n_sfm
+        if isolated >= 0.5:
+            raise ConfigError(
+                f"gs-scenes: floaters {self.fractions[FLOATER]:g} with sky and ceiling leave "
+                f"{isolated:.2f} of the surface cloud isolated floaters, over 0.5",
+                hint="lower floaters, sky or ceiling",
+            )
         # The sfm-epochs generator makes the surface points and the isolated floaters.
-        self._sfm = SfMEpochsDataset(
-            points=n_sfm,
-            seed=self.seed,
-            epochs=epochs,
-            site_size=site_size,
-            noise=noise,
-            floaters=(self.n_noise[FLOATER] - self.n_clumped) / n_sfm,
-        )
+        try:
+            self._sfm = SfMEpochsDataset(
+                points=n_sfm,
+                seed=self.seed,
+                epochs=epochs,
+                site_size=site_size,
+                noise=noise,
+                floaters=isolated,
+            )
+        except ConfigError as exc:  # an option checked there only: it is still this dataset's
+            raise ConfigError(exc.message.replace("sfm-epochs:", "gs-scenes:", 1), hint=exc.hint) from None
         self.epochs, self.site_size, self.noise = self._sfm.epochs, self._sfm.site_size, self._sfm.noise
         ids = list(self._sfm.pair_ids())
         if pairs is not None:
-            ids = ids[: _opt("pairs", pairs, integer=True, low=1)]
+            ids = ids[: _opt("pairs", pairs, integer=True, low=1, at_most=MAX_PAIRS, why=WHY_PAIRS)]
         self._ids = ids
         self._cache: dict[int, GSEpoch] = {}
 

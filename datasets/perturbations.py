@@ -21,6 +21,7 @@ Pair ids are ``"{shape stem}/{row:04d}"`` (rows counted from 0), shape-major. Ge
 
 from __future__ import annotations
 
+import itertools
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -34,7 +35,7 @@ from regbench.datasets.gen.families import FAMILIES, make_shape
 from regbench.datasets.gen.primitives import Shape
 from regbench.datasets.gen.sampling import sample_surface, sample_vertices
 from regbench.datasets.io.meshes import MESH_SUFFIXES, read_mesh
-from regbench.datasets.options import integer_option
+from regbench.datasets.options import MAX_PAIRS, integer_option, pair_count_limit, pairs_option
 from regbench.errors import ConfigError, InvalidInputError, PairLoadError
 from regbench.geometry import Normalizer, invert, make_transform, se3_exp, so3_exp
 from regbench.types import Pair, PointCloud
@@ -45,6 +46,10 @@ FORMATS: tuple[str, ...] = ("rotvec", "twist")
 SAMPLINGS: tuple[str, ...] = ("vertices", "surface")
 NORMALIZATIONS: tuple[str, ...] = ("unit-cube", "none")
 DEFAULT_POINTS = 1024
+#: Most points per cloud: sampling a shape's surface takes about 230 bytes per point, as ``synthetic``.
+MAX_POINTS = 5_000_000
+_WHY_POINTS = "sampling a pair takes about 230 bytes per point: some 1.1 GiB at the limit"
+_WHY_COUNT = "shapes × rows are the pairs, planned in memory before the run"
 DEFAULT_COUNT = 3
 DEFAULT_SHAPES = "generated:primitives,furniture,rubble"
 _GENERATED = "generated:"
@@ -183,13 +188,20 @@ def _shape_sources(value: str | Path | Sequence[str | Path], count: int | None) 
                 f"perturbations: shapes {value!r} names no family or an unknown one",
                 hint=f"known families: {', '.join(FAMILIES)}",
             )
-        n = DEFAULT_COUNT if count is None else _int_option("count", count, 1)
+        n = (
+            DEFAULT_COUNT
+            if count is None
+            else _int_option("count", count, 1, at_most=MAX_PAIRS, why=_WHY_COUNT)
+        )
         return [
             _ShapeSource(k, f"{k:02d}-{families[k % len(families)]}", family=families[k % len(families)])
             for k in range(n)
         ]
     if count is not None:
         raise ConfigError("perturbations: count applies only to shapes = 'generated:FAMILY,…'")
+    listed = [value] if isinstance(value, str | Path) else value
+    if not isinstance(listed, Sequence) or not all(isinstance(v, str | Path) for v in listed):
+        raise ConfigError(f"perturbations: shapes must be paths or 'generated:FAMILY,…', got {value!r}")
     items = value.split(",") if isinstance(value, str) else [value] if isinstance(value, Path) else value
     paths = [p for item in items for p in _expand(Path(str(item).strip()).expanduser()) if str(item).strip()]
     if not paths:
@@ -224,8 +236,10 @@ def _expand(path: Path) -> list[Path]:
 # ------------------------------------------------------------------------------------------------------
 
 
-def _int_option(name: str, value: object, minimum: int = 1) -> int:
-    return integer_option("perturbations", name, value, minimum, digit_strings=True)
+def _int_option(
+    name: str, value: object, minimum: int = 1, *, at_most: int | None = None, why: str = ""
+) -> int:
+    return integer_option("perturbations", name, value, minimum, digit_strings=True, at_most=at_most, why=why)
 
 
 def _choice_option(name: str, value: object, choices: tuple[str, ...]) -> str:
@@ -239,6 +253,8 @@ def _csv_option(root: str | Path | None, perturbations: str | Path | None) -> Pa
     if root is not None and perturbations is not None and Path(root) != Path(perturbations):
         raise ConfigError(f"perturbations: root {root} and perturbations {perturbations} differ")
     given = perturbations if perturbations is not None else root
+    if given is not None and not isinstance(given, str | Path):
+        raise ConfigError(f"perturbations: perturbations must be the path of a CSV file, got {given!r}")
     if given is None:
         raise ConfigError(
             "perturbations: needs perturbations = a perturbation CSV",
@@ -300,18 +316,23 @@ class PerturbationSetDataset(Dataset):
         self.format = _choice_option("format", format, FORMATS)
         self.sampling = _choice_option("sampling", sampling, SAMPLINGS)
         self.normalize = _choice_option("normalize", normalize, NORMALIZATIONS)
-        self.n_points = _int_option("points", DEFAULT_POINTS if points is None else points, 1)
-        n_pairs = None if pairs is None else _int_option("pairs", pairs, 1)
-        self.rows = None if rows is None else _int_option("rows", rows, 1)
+        self.n_points = _int_option(
+            "points", DEFAULT_POINTS if points is None else points, 1, at_most=MAX_POINTS, why=_WHY_POINTS
+        )
+        n_pairs = None if pairs is None else pairs_option("perturbations", pairs, digit_strings=True)
+        self.rows = None if rows is None else _int_option("rows", rows, 1, at_most=MAX_PAIRS, why=_WHY_COUNT)
         super().__init__(pairs=n_pairs, points=self.n_points, seed=_int_option("seed", seed, 0))
         self.csv = _csv_option(root, perturbations)
-        self.shapes_option = str(shapes) if isinstance(shapes, str | Path) else ",".join(map(str, shapes))
         self.count = count
         self.sources = _shape_sources(shapes, count)
+        self.shapes_option = str(shapes) if isinstance(shapes, str | Path) else ",".join(map(str, shapes))
         table = read_perturbations(self.csv)
         self.table = table[: self.rows] if self.rows is not None else table
-        ids = [f"{s.stem}/{r:04d}" for s in self.sources for r in range(len(self.table))]
-        self._ids = tuple(ids[:n_pairs] if n_pairs is not None else ids)
+        count = len(self.sources) * len(self.table)
+        if n_pairs is None:
+            pair_count_limit("perturbations", count, "shapes × rows")
+        ids = (f"{s.stem}/{r:04d}" for s in self.sources for r in range(len(self.table)))
+        self._ids = tuple(itertools.islice(ids, n_pairs if n_pairs is not None else count))
         self._index = {pid: i for i, pid in enumerate(self._ids)}
         self._cached: tuple[int, _Surface | PairLoadError] | None = None
 

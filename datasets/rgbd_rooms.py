@@ -53,7 +53,7 @@ from regbench.datasets.gen.rgbd_render import (
     view_color,
 )
 from regbench.datasets.gen.rooms import Room, make_room
-from regbench.datasets.options import integer_option
+from regbench.datasets.options import MAX_PAIRS, integer_option, pairs_option, size_limit
 from regbench.errors import ConfigError, PairLoadError
 from regbench.geometry import axis_angle_rotation, make_transform, random_unit_vector, rotation_error_deg
 from regbench.rgbd import RGBDFrame, relative_pose
@@ -68,6 +68,9 @@ DEFAULT_ROOMS = 6
 MAX_TARGETS = 60
 _SOURCES_PER_TARGET = 8
 _CACHE = 8  # rooms kept with their ray casters
+#: Longest image side: a pair takes about 520 bytes per pixel to render (measured at 512×512).
+MAX_SIDE = 1536
+_WHY_SIDE = "rendering a pair takes about 520 bytes per pixel: some 1.2 GiB at 1536×1536"
 
 
 @dataclass(frozen=True)
@@ -126,6 +129,7 @@ def _resolution_option(value: object) -> tuple[int, int]:
         raise ConfigError(
             f"rgbd-rooms: resolution must be an integer ≥ 16 (square) or [height, width], got {value!r}"
         )
+    size_limit("rgbd-rooms", "resolution", max(int(s) for s in sides), MAX_SIDE, _WHY_SIDE)
     return int(sides[0]), int(sides[1])
 
 
@@ -169,12 +173,26 @@ class RGBDRoomsDataset(Dataset):
         vignetting: bool = True,
         specular: bool = True,
     ) -> None:
-        n_pairs = _int_option("pairs", DEFAULT_PAIRS if pairs is None else pairs, 1)
-        if points is not None:
-            points = _int_option("points", points, 1)
+        n_pairs = pairs_option("rgbd-rooms", DEFAULT_PAIRS if pairs is None else pairs)
+        if points is not None:  # the runner's subsampling: a count, at most the image's pixels
+            points = integer_option(
+                "rgbd-rooms",
+                "points",
+                points,
+                1,
+                at_most=MAX_SIDE**2,
+                why="a view has at most that many pixels",
+            )
         super().__init__(pairs=n_pairs, points=points, seed=_int_option("seed", seed, 0))
         self.resolution = _resolution_option(resolution)
-        self.rooms = _int_option("rooms", rooms, 1)
+        self.rooms = integer_option(
+            "rgbd-rooms",
+            "rooms",
+            rooms,
+            1,
+            at_most=MAX_PAIRS,
+            why="rooms are cycled over at most that many pairs",
+        )
         if not isinstance(bin, str) or bin.strip().lower() not in BIN_CHOICES:
             raise ConfigError(f"rgbd-rooms: unknown bin {bin!r}; known: {', '.join(BIN_CHOICES)}")
         self.bin = bin.strip().lower()

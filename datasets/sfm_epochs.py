@@ -39,7 +39,7 @@ import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_generator
 from regbench.datasets.gen.primitives import Box, HeightField, Primitive, Shape
-from regbench.datasets.options import ranged_option
+from regbench.datasets.options import MAX_PAIRS, WHY_PAIRS, ranged_option
 from regbench.errors import PairLoadError
 from regbench.geometry import (
     axis_angle_rotation,
@@ -72,6 +72,13 @@ _TEXTURE = np.array([0.4, 0.5, 1.0, 0.8])
 _GRID = 121  # terrain grid vertices per side: cells of site_size / 120
 _CACHE = 8  # epochs kept in memory (pairs are ordered by target, so a few suffice)
 _NADIR = np.diag([1.0, -1.0, -1.0])  # camera axes (x right, y down, z forward) looking straight down
+#: Most points per epoch: generating one takes about 2 KB per point (4 candidates per point, each with
+#: its normal, ray, weights …; measured at 400000 points: 750 MiB for a pair's two epochs, 17 s).
+MAX_POINTS = 1_000_000
+WHY_POINTS = "generating an epoch takes about 2 KB per point: some 2 GiB at the limit"
+#: Most epochs: the pairs grow as epochs², and epoch k replays the k excavations before it.
+MAX_EPOCHS = 100
+WHY_EPOCHS = "the pairs grow as epochs·(epochs − 1), and epoch k replays k excavations"
 
 
 @dataclass(frozen=True, eq=False)
@@ -384,16 +391,23 @@ class SfMEpochsDataset(Dataset):
         noise: float | None = None,
         floaters: float = 0.03,
     ) -> None:
-        n_points = _option("points", 20000 if points is None else points, integer=True, low=100)
+        n_points = _option(
+            "points",
+            20000 if points is None else points,
+            integer=True,
+            low=100,
+            at_most=MAX_POINTS,
+            why=WHY_POINTS,
+        )
         super().__init__(pairs=pairs, points=n_points, seed=_option("seed", seed, integer=True))
         self.n_points = n_points
-        self.epochs = _option("epochs", epochs, integer=True, low=2)
+        self.epochs = _option("epochs", epochs, integer=True, low=2, at_most=MAX_EPOCHS, why=WHY_EPOCHS)
         self.site_size = _option("site_size", site_size, low=1e-3)
         self.noise = _option("noise", 0.002 * self.site_size if noise is None else noise)
         self.floaters = _option("floaters", floaters, high=0.5)
         ids = [f"e{j}-to-e{i}" for i in range(self.epochs) for j in range(self.epochs) if i != j]
         if pairs is not None:
-            ids = ids[: _option("pairs", pairs, integer=True, low=1)]
+            ids = ids[: _option("pairs", pairs, integer=True, low=1, at_most=MAX_PAIRS, why=WHY_PAIRS)]
         self._ids = ids
         self._site: Site | None = None
         self._cache: dict[int, EpochCloud] = {}

@@ -19,12 +19,15 @@ import numpy as np
 from regbench.dataset import Dataset, Modality, hash_generator
 from regbench.datasets.gen.families import FAMILIES, make_shape
 from regbench.datasets.gen.primitives import Shape
-from regbench.datasets.options import integer_option
+from regbench.datasets.options import integer_option, pairs_option
 from regbench.errors import ConfigError, PairLoadError
 from regbench.types import Pair, PointCloud
 
 DEFAULT_PAIRS = 24
 DEFAULT_POINTS = 5000
+#: Most points per cloud: generating a pair takes about 230 bytes per point (measured at 400000 points).
+MAX_POINTS = 5_000_000
+_WHY_POINTS = "generating a pair takes about 230 bytes per point: some 1.1 GiB at the limit"
 
 
 def _int_option(name: str, value: object, minimum: int) -> int:
@@ -39,7 +42,13 @@ def _size_option(value: object) -> float:
 
 def _families_option(value: str | Sequence[str]) -> tuple[str, ...]:
     """Parse ``"a,b"`` or ``["a", "b"]`` into known family names, in order (repeats allowed)."""
-    items = value.split(",") if isinstance(value, str) else list(value)
+    items = (
+        value.split(",")
+        if isinstance(value, str)
+        else list(value)
+        if isinstance(value, Sequence)
+        else [value]
+    )
     if not all(isinstance(f, str) for f in items):
         raise ConfigError(
             f"synthetic: families must be names, got {value!r}", hint=f"known: {', '.join(FAMILIES)}"
@@ -80,8 +89,15 @@ class SyntheticDataset(Dataset):
         families: str | Sequence[str] = "primitives,furniture,rubble",
         size: float = 1.0,
     ) -> None:
-        n_pairs = _int_option("pairs", DEFAULT_PAIRS if pairs is None else pairs, 1)
-        self.n_points = _int_option("points", DEFAULT_POINTS if points is None else points, 1)
+        n_pairs = pairs_option("synthetic", DEFAULT_PAIRS if pairs is None else pairs)
+        self.n_points = integer_option(
+            "synthetic",
+            "points",
+            DEFAULT_POINTS if points is None else points,
+            1,
+            at_most=MAX_POINTS,
+            why=_WHY_POINTS,
+        )
         seed = _int_option("seed", seed, 0)  # SeedSequence takes non-negative entropy only
         super().__init__(pairs=n_pairs, points=self.n_points, seed=seed)
         self.families = _families_option(families)

@@ -50,7 +50,7 @@ from regbench.dataset import Modality, RootedDataset, RootKind, hash_files, hash
 from regbench.datasets.gen.tof_camera import FRAME_RATES, ToFScene, ToFView
 from regbench.datasets.gen.tof_frames import ToFGenerator
 from regbench.datasets.io.tof_folder import ToFFolder
-from regbench.datasets.options import integer_option
+from regbench.datasets.options import integer_option, pair_count_limit, pairs_option, size_limit
 from regbench.errors import ConfigError, PairLoadError
 from regbench.geometry import axis_angle_rotation, invert, make_transform
 from regbench.types import Pair
@@ -68,6 +68,12 @@ POSES: dict[str, tuple[float, float, float] | None] = {
 #: Geodesic angle of each preset's rotation, degrees (the table in the module docstring).
 POSE_ANGLES_DEG: dict[str, float] = {"aligned": 0.0, "pose1": 120.0, "pose2": 40.4208, "pose3": 42.6163}
 TOF_SUCCESS = "rre_deg<5,rte_m<0.1"
+#: Most target points: sampling the CAD model takes about 200 bytes per point (measured at 400000).
+MAX_TARGET_SIZE = 5_000_000
+#: Most generated frames per (fps, pose, target size).
+MAX_FRAMES_PER_SETTING = 1000
+_WHY_TARGET = "sampling the target takes about 200 bytes per point: some 1 GiB at the limit"
+_WHY_FRAMES = "frames × fps × poses × target sizes are the pairs, planned in memory before the run"
 _TAU_M = 0.05
 
 
@@ -107,7 +113,12 @@ def _items(name: str, value: object) -> list[object]:
 
 
 def _int_list(
-    name: str, value: object, allowed: Sequence[int] | None = None, minimum: int = 1
+    name: str,
+    value: object,
+    allowed: Sequence[int] | None = None,
+    minimum: int = 1,
+    at_most: int | None = None,
+    why: str = "",
 ) -> tuple[int, ...]:
     """``"5,10"``, ``[5, 10]`` or ``5`` → (5, 10); ConfigError naming the option otherwise."""
     out = []
@@ -120,6 +131,8 @@ def _int_list(
             raise ConfigError(f"tof: {name} must be integers ≥ {minimum}, got {value!r}")
         if allowed is not None and number not in allowed:
             raise ConfigError(f"tof: {name} {number} is not one of {', '.join(map(str, allowed))}")
+        if at_most is not None:
+            size_limit("tof", name, number, at_most, why)
         out.append(int(number))
     if not out:
         raise ConfigError(f"tof: {name} is empty")
@@ -185,17 +198,25 @@ class ToFDataset(RootedDataset):
         unit: str = "m",
     ) -> None:
         seed = integer_option("tof", "seed", seed, 0)
-        pairs = None if pairs is None else integer_option("tof", "pairs", pairs, 1)
+        pairs = None if pairs is None else pairs_option("tof", pairs)
+        if points is not None:  # the runner subsamples each frame to it
+            points = integer_option("tof", "points", points, 1, at_most=MAX_TARGET_SIZE, why=_WHY_TARGET)
         super().__init__(root, pairs=pairs, points=points, seed=seed)
         self.fps = _fps_list(fps) if fps is not None else ((10,) if root is None else None)
-        self.target_sizes = _int_list("target_size", target_size, minimum=100)
-        self.frames_per_setting = _int_list("frames_per_setting", frames_per_setting)[0]
+        self.target_sizes = _int_list(
+            "target_size", target_size, minimum=100, at_most=MAX_TARGET_SIZE, why=_WHY_TARGET
+        )
+        self.frames_per_setting = _int_list(
+            "frames_per_setting", frames_per_setting, at_most=MAX_FRAMES_PER_SETTING, why=_WHY_FRAMES
+        )[0]
         if isinstance(distance, bool) or not isinstance(distance, Real) or not 0.3 <= distance <= 2.0:
             raise ConfigError(f"tof: distance must be a length in [0.3, 2.0] m, got {distance!r}")
         self.distance = float(distance)
         self.poses = _pose_list(
             poses if poses is not None else ("pose1,pose2,pose3" if root is None else "camera")
         )
+        if not isinstance(unit, str):
+            raise ConfigError(f"tof: unit must be a unit name such as m or mm, got {unit!r}")
         try:
             self.unit_scale = unit_to_metres(unit, where="unit")
         except PairLoadError as exc:
@@ -203,6 +224,9 @@ class ToFDataset(RootedDataset):
         self.unit = unit
         self._backend: ToFGenerator | ToFFolder
         if self.root is None:
+            n_fps = len(self.fps or ())
+            count = self.frames_per_setting * n_fps * len(self.poses) * len(self.target_sizes)
+            pair_count_limit("tof", count, "frames_per_setting × fps × poses × target_size")
             self._backend = ToFGenerator(
                 seed=self.seed,
                 distance=self.distance,
