@@ -477,7 +477,7 @@ class RGBDDataset(RootedDataset):
             K = intrinsics_matrix(row.intrinsics(), "fx, fy, cx, cy")
         except InvalidInputError as exc:
             raise PairLoadError(exc.message, field="fx") from exc
-        scale = row.number("depth_scale", self.depth_scale or 0.001)
+        scale = row.depth_scale(self.depth_scale or 0.001)
         frames = []
         for side in ("source", "target"):
             files = FrameFiles(side, row.path(base, f"{side}_color"), row.path(base, f"{side}_depth"), None)

@@ -80,7 +80,17 @@ def read_header(path: Path, marker: bytes, what: str) -> bytes:
     except OSError as exc:
         raise fail(path, f"cannot be read ({exc.strerror or exc})") from exc
     marker_text = marker.decode().strip()
+    if len(head) >= MAX_HEADER_BYTES:  # stopped at the limit, not at the end of the file
+        raise fail(path, header_too_long(what, f"no {marker_text!r} line in its first"))
     raise fail(path, f"{what} header has no {marker_text!r} line (truncated or not a {what} file)")
+
+
+def header_too_long(what: str, found: str) -> str:
+    """The message for a header past :data:`MAX_HEADER_BYTES`: what the reader found, and its limit."""
+    return (
+        f"{what} header is larger than this reader's limit of {MAX_HEADER_BYTES} bytes ({found} "
+        f"{MAX_HEADER_BYTES >> 20} MiB; real headers are under 4 KiB): not a {what} file this reader takes"
+    )
 
 
 def parse_count(path: Path, text: str, where: str) -> int:

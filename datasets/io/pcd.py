@@ -18,6 +18,7 @@ from regbench.datasets.io.common import (
     colors_from_packed,
     fail,
     file_size,
+    header_too_long,
     parse_count,
     read_bytes,
     text_table,
@@ -58,7 +59,15 @@ def pcd_header(path: Path) -> PcdHeader:
         with open(path, "rb") as fh:
             while "DATA" not in entries:
                 raw = fh.readline(MAX_HEADER_BYTES)
-                if not raw.endswith(b"\n") or line_no >= _MAX_HEADER_LINES:
+                if line_no >= _MAX_HEADER_LINES:
+                    raise fail(
+                        path,
+                        f"PCD header has no 'DATA' line in its first {_MAX_HEADER_LINES} lines, "
+                        "this reader's limit (real headers have about 10): not a PCD file it takes",
+                    )
+                if len(raw) >= MAX_HEADER_BYTES and not raw.endswith(b"\n"):
+                    raise fail(path, header_too_long("PCD", f"header line {line_no + 1} runs past the first"))
+                if not raw.endswith(b"\n"):
                     raise fail(path, "PCD header has no 'DATA' line (truncated or not a PCD file)")
                 line_no += 1
                 line = raw.decode("ascii", errors="replace").strip()

@@ -29,6 +29,7 @@ _PATHS = ("source_color", "source_depth", "target_color", "target_depth")
 _CAMERA = ("fx", "fy", "cx", "cy", "depth_scale")
 _OPTIONAL = ("pair_id", "gt", "init")
 _KEYS = (*_PATHS, *_CAMERA, *_OPTIONAL)
+_SCALE_RULE = "depth_scale must be a positive, finite number of metres per stored depth unit, got {value!r}"
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,17 @@ class ListedPair:
         if not np.isfinite(number):
             raise PairLoadError(f"{key}: must be finite, got {value!r}", field=key)
         return number
+
+    def depth_scale(self, default: float) -> float:
+        """The row's ``depth_scale`` (metres per stored depth unit; ``default`` when not given): a
+        positive, finite number, else a PairLoadError naming it (0 would make every pixel invalid)."""
+        try:
+            scale = self.number("depth_scale", default)
+        except PairLoadError:  # not a number, or not finite
+            scale = -1.0
+        if scale <= 0:
+            raise PairLoadError(_SCALE_RULE.format(value=self.values.get("depth_scale")), field="depth_scale")
+        return scale
 
     def intrinsics(self) -> np.ndarray:
         """(3,3) K from the row's fx, fy, cx, cy (pixels)."""
@@ -165,6 +177,11 @@ def _read_toml(path: Path) -> list[ListedPair]:
         raise DatasetError(
             f"{path}: unknown top-level key(s) {', '.join(bad_top)} (known: {', '.join(_CAMERA)})"
         )
+    if "depth_scale" in top:  # every pair's default: wrong, it is the whole list's error
+        scale = top["depth_scale"]
+        good = isinstance(scale, int | float) and not isinstance(scale, bool) and np.isfinite(scale)
+        if not good or scale <= 0:
+            raise DatasetError(f"{path}: " + _SCALE_RULE.format(value=scale))
     tables = doc.get("pairs", [])
     if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
         raise DatasetError(f"{path}: 'pairs' must be an array of tables ([[pairs]])")

@@ -301,3 +301,43 @@ def test_ply_faces_with_negative_list_lengths_are_errors(tmp_path: Path) -> None
     path.write_bytes(data[:faces_at] + struct.pack("<b3i", -3, 0, 1, 2) + data[faces_at + 13 :])
     with pytest.raises(PairLoadError, match=r"neg\.ply: face 0 of 4: a list has the negative length -3"):
         read_mesh(path)
+
+
+def _long_headers() -> dict[str, bytes]:
+    """Headers past the readers' 1 MiB limit, each otherwise valid: one long comment, many lines."""
+    from regbench.datasets.io.common import MAX_HEADER_BYTES
+
+    body = b"0 0 0\n"
+    ply = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+    pcd = b"VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\n"
+    return {
+        "ply-long-comment": ply + b"comment " + b"x" * MAX_HEADER_BYTES + b"\nend_header\n" + body,
+        "ply-many-lines": ply + b"comment x\n" * (MAX_HEADER_BYTES // 10 + 1) + b"end_header\n" + body,
+        "pcd-long-comment": b"# " + b"x" * MAX_HEADER_BYTES + b"\n" + pcd + b"DATA ascii\n" + body,
+        "pcd-many-lines": b"# x\n" * 300 + pcd + b"DATA ascii\n" + body,
+    }
+
+
+@pytest.mark.parametrize("case", list(_long_headers()))
+def test_a_header_past_the_readers_limit_says_so_naming_the_file(tmp_path: Path, case: str) -> None:
+    """A 300 MB PLY header read "has no end_header": the header has one, past what the reader reads."""
+    path = tmp_path / f"{case}.{case[:3]}"
+    path.write_bytes(_long_headers()[case])
+    with pytest.raises(PairLoadError) as caught:
+        read_cloud(path)
+    message = str(caught.value)
+    assert message.startswith(f"{path}: ") and "\n" not in message, message
+    assert "truncated" not in message, message
+    what = case[:3].upper()
+    limit = "1048576 bytes" if "comment" in case or what == "PLY" else "200 lines"
+    assert f"{what} header" in message and "this reader's limit" in message and limit in message, message
+
+
+@pytest.mark.parametrize("suffix", ["ply", "pcd"])
+def test_a_header_cut_short_still_reads_as_truncated(tmp_path: Path, suffix: str) -> None:
+    """Under the limit, a missing end marker is what it was: truncated, or not that format."""
+    head = b"ply\nformat ascii 1.0\nelement vertex 1\n" if suffix == "ply" else b"VERSION .7\nFIELDS x y z\n"
+    path = tmp_path / f"cut.{suffix}"
+    path.write_bytes(head)
+    with pytest.raises(PairLoadError, match=r"truncated or not a (PLY|PCD) file"):
+        read_cloud(path)

@@ -468,3 +468,34 @@ def test_tum_association_takes_the_closest_stamp_within_20_ms_once() -> None:
     rgb = np.array([0.005, 0.095, 0.104, 0.225, 0.31])
     # 0.10 takes 0.104 (4 ms) over 0.095 (5 ms); 0.20 has nothing within 20 ms (0.225 is 25 ms away).
     assert associate(depth, rgb) == [(0, 0), (1, 2), (3, 4)]
+
+
+@pytest.mark.parametrize("bad", ["0", "-0.001", "nan", "inf"])
+@pytest.mark.parametrize("kind", ["csv", "toml-top", "toml-pair"])
+def test_a_depth_scale_that_is_not_positive_and_finite_is_one_line_naming_it(
+    tmp_path: Path, kind: str, bad: str
+) -> None:
+    """``depth_scale = 0`` made every pixel invalid and read "the depth image has no valid pixel". A
+    list's top-level default is the list's error (at open); a pair's own value skips that pair."""
+    path = write_list(tmp_path, poses(4), "csv" if kind == "csv" else "toml")
+    text = path.read_text()
+    if kind == "csv":
+        path.write_text(text.replace(",0.0002,", f",{bad},", 1))  # pair a only
+    elif kind == "toml-top":
+        path.write_text(text.replace("depth_scale = 0.0002", f"depth_scale = {bad}"))
+    else:
+        path.write_text(text.replace('pair_id = "a"', f'pair_id = "a"\ndepth_scale = {bad}'))
+    rule = "depth_scale must be a positive, finite number of metres per stored depth unit, got"
+    if kind == "toml-top":
+        with pytest.raises(DatasetError) as caught:
+            RGBDDataset(path)
+        assert str(caught.value).startswith(f"{path}: {rule}"), str(caught.value)
+        return
+    ds = RGBDDataset(path)
+    with pytest.raises(PairLoadError) as caught:
+        ds.load("a")
+    message = str(caught.value)
+    assert "\n" not in message and rule in message and "no valid pixel" not in message, message
+    where = "pairs.csv row 1" if kind == "csv" else "pairs.toml pair 1"
+    assert message.startswith(where) and caught.value.field == "depth_scale", message
+    assert ds.load("b").source_rgbd.valid.any()  # the other pair loads
