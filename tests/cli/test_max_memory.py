@@ -78,7 +78,7 @@ mem-huge-setup = regbench_memory_test_plugin:HugeSetup
 
 PAIRS = ("--pairs", "2", "--points", "300", "--seed", "4", "--threads", "1", "--quiet")
 #: What a killed job's record says: the limit as given, the peak RSS in MiB or GiB.
-OVER = re.compile(r"^over --max-memory 1G \(peak RSS (\d+(?:\.\d)?) (MiB|GiB)\); its worker was killed$")
+OVER = re.compile(r"^over --max-memory 1G \(peak RSS (\d+(?:\.\d+)?) (MiB|GiB)\); its worker was killed$")
 
 
 @pytest.fixture
@@ -151,11 +151,11 @@ def test_a_limit_below_a_workers_start_up_says_the_smallest_workable_limit(
     assert not (tmp_path / "small").exists() or not run_dirs(tmp_path / "small")
     found = re.search(
         r"--max-memory 256M is below what a worker needs before any job: its resident memory reached "
-        r"(\d+) MiB while it started .*; the smallest workable limit is --max-memory (\d+M)",
+        r"(\d+(?:\.\d+)?) MiB while it started .*; the smallest workable limit is --max-memory (\d+M)",
         " ".join(err.split()),
     )
     assert found, err
-    peak, workable = int(found.group(1)) << 20, parse_size(found.group(2))
+    peak, workable = float(found.group(1)) * (1 << 20), parse_size(found.group(2))
     assert 384 << 20 < peak < workable < 1 << 30, err  # the ballast counts; rounded up, not to 1G
     assert main(["run", *args, "--max-memory", found.group(2), "--out", "fits"]) == 0
     (run_dir,) = run_dirs(tmp_path / "fits")
@@ -166,7 +166,7 @@ def test_a_limit_below_a_workers_start_up_says_the_smallest_workable_limit(
     err = " ".join(capsys.readouterr().err.split())
     # The ceiling while starting is 100M + 1 GiB: killed there, far below the 2 GiB it would touch.
     found = re.search(
-        r"--max-memory 100M: a worker's resident memory passed (\d+\.\d) GiB while it started", err
+        r"--max-memory 100M: a worker's resident memory passed (\d+\.\d+) GiB while it started", err
     )
     assert found and 1.0 <= float(found.group(1)) < 1.6, err
     assert "give --max-memory well above" in err

@@ -353,7 +353,7 @@ def test_execution_flags_reach_every_run_of_a_study(tmp_path: Path) -> None:
     study.write_text(
         '[[runs]]\nname = "a"\nmethods = ["identity"]\n[runs.dataset]\nname = "synthetic"\npairs = 2\n'
         'points = 200\n[[runs]]\nname = "b"\nmethods = ["icp"]\n[runs.dataset]\nname = "synthetic"\n'
-        'pairs = 2\npoints = 200\n'
+        "pairs = 2\npoints = 200\n"
         '[[tables]]\nname = "t"\nrun = "a"\nrows = ["registrar"]\nvalues = ["rre_deg"]\n'
     )
     out = tmp_path / "results"
@@ -410,7 +410,7 @@ def test_an_ortho_table_names_only_orthophoto_scores(tmp_path: Path) -> None:
 
 _CI_STUDY = (
     '[[runs]]\nname = "a"\nmethods = ["icp", "identity"]\n[runs.dataset]\nname = "synthetic"\npairs = 5\n'
-    'points = 150\n[runs.run]\nseed = 3\nrepeats = 2\n'
+    "points = 150\n[runs.run]\nseed = 3\nrepeats = 2\n"
     '[[tables]]\nname = "t"\nrun = "a"\nsummary = true\nrows = ["registrar"]\n'
     'values = ["success", "rre_deg_median", "n"]\n'
     '[[tables]]\nname = "m"\nrun = "a"\nrows = ["registrar"]\nvalues = ["rre_deg"]\nstat = "median"\n'

@@ -75,7 +75,7 @@ class Sleeps(_Bad):
 
 class Hog(_Bad):
     def misbehave(self):
-        np.ones(2 << 27)  # 2 GiB, every page written (resident): over the --max-memory 1G below
+        np.ones(1 << 27)  # 1 GiB, every page written (resident): over the --max-memory 400M below
 '''
 
 ENTRY_POINTS = """
@@ -95,7 +95,7 @@ EXPECTED = {
     "bad-os-exit": ("failed", "WorkerDied", "worker exited with exit code 1"),
     "bad-sys-exit": ("failed", "WorkerDied", "worker exited with exit code 3"),
     "bad-sleeps": ("timeout", "Timeout", "no result within --timeout 1 s"),
-    "bad-hog": ("failed", "MemoryError", "over --max-memory 1G (peak RSS"),
+    "bad-hog": ("failed", "MemoryError", "over --max-memory 400M (peak RSS"),
 }
 PAIRS = ("--pairs", "2", "--points", "300", "--seed", "3", "--threads", "1", "--quiet")
 
@@ -145,7 +145,9 @@ def test_bad_registrars_are_records_and_the_run_goes_on(
     methods = ",".join(["icp", *crashing])
     # --timeout far above icp's first job in a fresh worker on a busy machine (it must succeed here); no job
     # of this run sleeps, so the run never waits for it. The sleeper has a run of its own below.
-    limits = ("--jobs", "2", "--timeout", "10", "--max-memory", "1G")
+    # --max-memory well above an icp worker (~150 MiB) and low enough that the hog reaches it fast (this
+    # machine writes fresh memory at ~150 MB/s when busy).
+    limits = ("--jobs", "2", "--timeout", "10", "--max-memory", "400M")
     assert main(["run", "--methods", methods, *PAIRS, *limits, "--out", "bad"]) == 0
     sleeper_limits = ("--jobs", "2", "--timeout", "1")
     assert main(["run", "--methods", "bad-sleeps", *PAIRS, *sleeper_limits, "--out", "slow"]) == 0

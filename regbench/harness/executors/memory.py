@@ -7,8 +7,9 @@ seconds with psutil from one thread, and SIGKILLs a worker past the limit; the p
 ``failed`` with the limit and the peak it saw. (This works everywhere psutil does, with or without a
 writable cgroup.)
 
-A worker is killed between two samples at the latest, so it can overshoot the limit by what it
-allocates in :data:`SAMPLE_S` (touching memory at ~5 GB/s: ~100 MB).
+A worker is killed at the first sample past the limit, so it can overshoot it by what it touches in
+:data:`SAMPLE_S` (at a fast machine's ~5 GB/s: ~100 MB; measured here, a 2 GiB ``numpy.ones`` under
+``--max-memory 1G`` peaked at 1.00–1.10 GiB).
 
 While a worker starts (imports, registrars, ``setup``, the dataset) it is held to a higher ceiling
 (:func:`start_ceiling`) instead: when its peak while starting is over the limit, the pool refuses the
@@ -36,11 +37,12 @@ _GIB = 1 << 30
 
 
 def human_size(n: int) -> str:
-    """``1.3 GiB``, ``153 MiB``, ``12 KiB``, ``512 B``: bytes for a message, to two or three figures."""
+    """``1.02 GiB``, ``48.8 MiB``, ``153 MiB``, ``512 B``: bytes for a message, to three figures."""
     for unit, size in (("GiB", _GIB), ("MiB", _MIB), ("KiB", 1 << 10)):
         if n >= size:
             value = n / size
-            return f"{value:.1f} {unit}" if value < 100 else f"{value:.0f} {unit}"
+            digits = 2 if value < 10 else 1 if value < 100 else 0  # 1.02 GiB over a 1G limit, not 1.0
+            return f"{value:.{digits}f} {unit}"
     return f"{n} B"
 
 
