@@ -33,6 +33,11 @@ and registrar and exits 1 when a rule fails. RULES = RULE[,RULE…], RULE = STAT
 better (success) or STAT<MARGIN where lower is better (errors); MARGIN is the allowed change new − old,
 signed, in the statistic's unit, or with % relative to the old value. A rule fails only when the whole
 interval of the change lies beyond the margin: the new run is significantly worse by more than that.
+The gate first checks both runs and FAILs, one line per reason, when either is incomplete (interrupted,
+failed, crashed, capped, still running or killed; fewer records than planned) or when they measure other
+jobs (dataset and its options, pairs, points, seed, perturbation cells, repeats, preprocessing,
+normalisation, or a registrar of OLD_RUN missing from NEW_RUN). --allow-incomplete / --allow-mismatch
+let it go on; the reasons are then printed as warnings.
 
 [bold]Examples[/bold]
 
@@ -79,6 +84,19 @@ def compare_command(
         str | None, typer.Option(help='Regression gate on OLD_RUN NEW_RUN, e.g. "success>-0.02".')
     ] = None,
     fmt: Annotated[str | None, typer.Option("--format", "-f", help="Print csv instead of a table.")] = None,
+    allow_incomplete: Annotated[
+        bool,
+        typer.Option(
+            "--allow-incomplete", help="Gate even when a run is incomplete (the reason is still printed)."
+        ),
+    ] = False,
+    allow_mismatch: Annotated[
+        bool,
+        typer.Option(
+            "--allow-mismatch",
+            help="Gate even when the runs measure other jobs (the reasons are still printed).",
+        ),
+    ] = False,
 ) -> None:
     from regbench.cli.console import err, escape
     from regbench.errors import ConfigError
@@ -101,6 +119,11 @@ def compare_command(
                 hint="leave out --baseline and --metric",
             )
         stats = list(dict.fromkeys(r.stat.name for r in rules))
+        _check_sides(runs[0], runs[1], allow_incomplete=allow_incomplete, allow_mismatch=allow_mismatch)
+    elif allow_incomplete or allow_mismatch:
+        raise ConfigError("--allow-incomplete and --allow-mismatch are options of --gate")
+    else:
+        _warn_incomplete(runs)
     result = compare_runs(
         runs,
         baseline=baseline,
@@ -126,6 +149,39 @@ def compare_command(
         typer.echo(result.table.to_csv(index=False), nl=False)
         return
     _print_table(result)
+
+
+def _check_sides(base: Path, new: Path, *, allow_incomplete: bool, allow_mismatch: bool) -> None:
+    """The gate's checks of the two runs: a FAIL line per reason not allowed (then exit 1), a warning
+    line per reason allowed by its flag."""
+    from regbench.cli.console import err, escape
+    from regbench.harness.gate import run_problems
+
+    allowed = {"incomplete": allow_incomplete, "mismatch": allow_mismatch}
+    blocking = False
+    for problem in run_problems(base, new):
+        if allowed[problem.kind]:
+            err.print(
+                f"[yellow]warning:[/yellow] {escape(problem.text)} (gated anyway: {problem.flag})",
+                highlight=False,
+            )
+        else:
+            typer.echo(f"FAIL {problem.text} ({problem.flag} gates it anyway)")
+            blocking = True
+    if blocking:
+        err.print("the gate's rules were not evaluated: a run above is no fair comparison", highlight=False)
+        raise typer.Exit(1)
+
+
+def _warn_incomplete(runs: list[Path]) -> None:
+    """A warning line per compared run that is incomplete (a plain comparison still goes on)."""
+    from regbench.cli.console import err, escape
+    from regbench.harness.gate import completeness
+
+    for run in runs:
+        if (run / "run.json").is_file():
+            for problem in completeness(run, "the")[1]:
+                err.print(f"[yellow]warning:[/yellow] {escape(problem.text)}", highlight=False)
 
 
 def _print_table(result: Comparison) -> None:

@@ -340,7 +340,7 @@ def run_state(run_dir: Path | str) -> str | None:
     status = info.get("status", "complete")
     if status == "complete":
         return None
-    with RecordStore(run_dir / "records.sqlite") as store:
+    with RecordStore(run_dir / "records.sqlite", readonly=True) as store:
         recorded = len(store)
     kind = "sweep" if "sweep" in info else "run"
     if kind == "sweep":

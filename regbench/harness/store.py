@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+from urllib.parse import quote
 
 import numpy as np
 
@@ -105,19 +106,56 @@ def decode_matrices(texts: pd.Series) -> list[np.ndarray | None]:
     return [None if v is None else next(stacked) for v in parsed]
 
 
-class RecordStore:
-    """A run's SQLite store. Safe to reopen: existing records are kept and reported by :meth:`keys`."""
+#: The tables every regbench store holds (a read-only open checks for them instead of creating them).
+TABLES = ("meta", "records", "metrics")
 
-    def __init__(self, path: Path) -> None:
+
+class RecordStore:
+    """A run's SQLite store. Safe to reopen: existing records are kept and reported by :meth:`keys`.
+
+    ``readonly`` (every command that only reads a run: report, compare, show, report --html) opens the
+    file with SQLite's ``mode=ro``: nothing is created or written (the file's bytes and mtime stay as
+    they are; SQLite may add its empty ``-wal`` / ``-shm`` companions beside it), and a file that is not
+    a regbench store (empty, or without its tables) is a ConfigError naming it.
+    """
+
+    def __init__(self, path: Path, *, readonly: bool = False) -> None:
         self.path = Path(path)
-        self._db = sqlite3.connect(self.path, isolation_level=None)  # explicit transactions below
+        self.readonly = readonly
         try:
-            self._open()
+            if readonly:
+                uri = f"file:{quote(str(self.path.absolute()))}?mode=ro"
+                self._db = sqlite3.connect(uri, uri=True, isolation_level=None)
+            else:
+                self._db = sqlite3.connect(self.path, isolation_level=None)  # explicit transactions below
+        except sqlite3.Error as exc:  # missing (read-only), or a folder in the way
+            raise ConfigError(f"{self.path} cannot be opened: {exc}") from exc
+        try:
+            self._check_tables() if readonly else self._open()
         except sqlite3.DatabaseError as exc:  # not SQLite, truncated, or not regbench's tables
             self._db.close()
             raise ConfigError(
                 f"{self.path} is corrupt: {exc}", hint="it is not a readable record store"
             ) from exc
+        except ConfigError:
+            self._db.close()
+            raise
+
+    def _check_tables(self) -> None:
+        """A read-only open: the file holds regbench's tables and schema version (else ConfigError)."""
+        names = {row[0] for row in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        missing = [t for t in TABLES if t not in names]
+        if missing:
+            what = (
+                "an empty file"
+                if self.path.stat().st_size == 0
+                else f"it lacks the {'/'.join(missing)} table"
+            )
+            raise ConfigError(
+                f"{self.path} is not a regbench record store ({what})",
+                hint="a run folder's records.sqlite is written by regbench run, sweep or study",
+            )
+        self._check_version()
 
     def _open(self) -> None:
         self._db.execute("PRAGMA journal_mode=WAL")
@@ -137,7 +175,13 @@ class RecordStore:
             self._db.execute(
                 "INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
             )
-        version = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()[0]
+        self._check_version()
+
+    def _check_version(self) -> None:
+        row = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        if row is None:
+            raise ConfigError(f"{self.path} is not a regbench record store (no schema version)")
+        version = row[0]
         if int(version) != SCHEMA_VERSION:
             raise ConfigError(f"{self.path}: schema version {version}, this regbench reads {SCHEMA_VERSION}")
 

@@ -98,7 +98,7 @@ def load_run(run_dir: Path, columns: Sequence[str] | None = None) -> RunData:
         )
     info_path = run_dir / "run.json"
     info = read_run_json(run_dir) if info_path.is_file() else {}
-    with RecordStore(store_path) as store:
+    with RecordStore(store_path, readonly=True) as store:  # a reader never writes the store
         metrics = store.metrics_frame(None if columns is None else ("job_key", "metric", "value", "param"))
         return RunData(run_dir, info, store.records_frame(columns), metrics)
 

@@ -21,8 +21,10 @@ def compare_csv(cli: RunCli, *args: str) -> pd.DataFrame:
 
 def test_compare_and_gate(cli: RunCli, tmp_path: Path) -> None:
     assert cli(*RUN, "--pairs", "12", "--methods", "identity,icp").returncode == 0
-    # The same registrar label made worse by construction: ICP stopped after one iteration.
-    assert cli(*RUN, "--pairs", "12", "--methods", "icp", "--param", "icp.max_iteration=1").returncode == 0
+    # The same registrar label made worse by construction: ICP stopped after one iteration (a gate
+    # measures a change of params; a registrar dropped from the new run would be refused before any rule).
+    worse_args = ("--methods", "identity,icp", "--param", "icp.max_iteration=1")
+    assert cli(*RUN, "--pairs", "12", *worse_args).returncode == 0
     old, worse = run_dirs(tmp_path / "results")
     same = shutil.copytree(old, tmp_path / "same")  # identical records under another run name
 
@@ -44,12 +46,13 @@ def test_compare_and_gate(cli: RunCli, tmp_path: Path) -> None:
 
     failed = cli("compare", str(old), str(worse), "--gate", rules)
     assert failed.returncode == 1
-    success_line, rre_line = failed.stdout.splitlines()  # only icp is in both runs
+    identity_lines = [line for line in failed.stdout.splitlines() if "[identity]" in line]
+    assert len(identity_lines) == 2 and all(line.startswith("PASS ") for line in identity_lines)
+    success_line, rre_line = (line for line in failed.stdout.splitlines() if "[icp]" in line)
     assert success_line.startswith("FAIL success>-0.02 [icp]: new − old = -0.")
     assert "significantly below -0.02" in success_line
     assert rre_line.startswith("FAIL rre_deg_median<+10% [icp]: new/old − 1 = +")
     assert "significantly above +10%" in rre_line
-    assert f"{old.name}:identity has no counterpart" in failed.stderr  # identity is not in the new run
 
 
 def test_bad_gate_rules_and_usage_say_what_is_wrong_in_one_line(cli: RunCli, tmp_path: Path) -> None:
