@@ -31,6 +31,37 @@ def check_out_folder(folder: Path, flag: str = "--out") -> None:
         raise ConfigError(f"{flag} {folder}: {base} is not writable")
 
 
+def make_out_folder(
+    folder: Path, flag: str, *, names: tuple[str, ...] = (), folders: tuple[str, ...] = ()
+) -> None:
+    """Make ``folder`` (and its parents) and prove it can be written, before anything is computed:
+    ``os.access`` says yes to root everywhere, but /proc, /sys, read-only mounts and names too long
+    refuse the write itself. ``names`` are files the command will write there (each must not be a
+    folder) and ``folders`` sub-folders it will make (each must not be a file). ConfigError naming the
+    path otherwise."""
+    import tempfile
+
+    try:
+        check_out_folder(folder, flag)  # a name too long raises OSError from the mere look-up
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{flag} {folder}: cannot write there: {exc.strerror or exc}") from None
+    for name in names:
+        if (folder / name).is_dir():
+            raise ConfigError(f"{flag} {folder}: {folder / name} is a folder, so it cannot be written")
+    for name in folders:
+        if (folder / name).exists() and not (folder / name).is_dir():
+            raise ConfigError(f"{flag} {folder}: {folder / name} is a file, so no folder can be made there")
+
+
+def write_error(flag: str, folder: Path, exc: OSError) -> ConfigError:
+    """The one-line error of a write under ``flag``'s ``folder`` that failed anyway (naming the file)."""
+    where = exc.filename if exc.filename is not None else folder
+    return ConfigError(f"{flag} {folder}: cannot write {where}: {exc.strerror or exc}")
+
+
 def check_out_file(path: Path, flag: str = "--out") -> None:
     """``path`` names a file (not a folder) that can be written in an existing or makeable folder."""
     if path.is_dir():

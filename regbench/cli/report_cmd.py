@@ -58,7 +58,7 @@ def report_command(
     ci: Ci = None,
     ci_method: CiMethod = None,
 ) -> None:
-    from regbench.cli.checks import check_out_folder
+    from regbench.cli.checks import make_out_folder, write_error
     from regbench.cli.ci_options import check_ci
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
@@ -68,10 +68,11 @@ def report_command(
     from regbench.harness.sweep_run import is_sweep_folder, rescore_sweep
 
     check_ci(ci, ci_method)
+    summaries = tuple(f"summary.{name}" for name in RENDERERS)
     if out is not None:
-        check_out_folder(out)
+        make_out_folder(out, "--out", names=(*summaries, "breakdown.csv", "curves.csv"), folders=("plots",))
     if html is not None:
-        check_out_folder(html, "--html")
+        make_out_folder(html, "--html", names=("index.html",), folders=("img",))
     text, summary = api.report(runs, success=success, fmt=fmt or "md", ci=ci, ci_method=ci_method)
     # Each run once, as the table shows it (results/latest and the run it links to are one run).
     unique = [r for k, r in enumerate(runs) if r.resolve() not in {x.resolve() for x in runs[:k]}]
@@ -80,15 +81,22 @@ def report_command(
         if state:
             err.print(f"[yellow]{_escape(state)}[/yellow]", highlight=False)
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        for name, render in RENDERERS.items():
-            (out / f"summary.{name}").write_text(render(summary))
+        try:
+            for name, render in RENDERERS.items():
+                (out / f"summary.{name}").write_text(render(summary))
+        except OSError as exc:
+            raise write_error("--out", out, exc) from None
     if fmt is None:
         print_summary(summary, title=f"success: {summary.attrs.get('success', '')}")
     else:
         stdout.file.write(text)
     if len(unique) == 1 and is_sweep_folder(unique[0]):
-        result = rescore_sweep(unique[0], success=success, out=out, ci=ci, ci_method=ci_method)
+        try:
+            result = rescore_sweep(unique[0], success=success, out=out, ci=ci, ci_method=ci_method)
+        except OSError as exc:
+            if out is None:  # nothing written: not a path of ours
+                raise
+            raise write_error("--out", out, exc) from None
         if fmt is None:  # a machine-readable format stays one table; the files hold the breakdown
             stdout.file.write(breakdown_text(result.breakdown))
         unfinished = int((~result.breakdown["finished"]).sum()) if not result.breakdown.empty else 0
@@ -103,7 +111,10 @@ def report_command(
     if html is not None:
         from regbench.harness.html_report import write_html_report
 
-        page = write_html_report(runs, html, success=success, ci=ci, ci_method=ci_method)
+        try:
+            page = write_html_report(runs, html, success=success, ci=ci, ci_method=ci_method)
+        except OSError as exc:
+            raise write_error("--html", html, exc) from None
         err.print(f"html report: {page}", highlight=False)
 
 
