@@ -114,9 +114,9 @@ class RecordStore:
     """A run's SQLite store. Safe to reopen: existing records are kept and reported by :meth:`keys`.
 
     ``readonly`` (every command that only reads a run: report, compare, show, report --html) opens the
-    file with SQLite's ``mode=ro``: nothing is created or written (the file's bytes and mtime stay as
-    they are; SQLite may add its empty ``-wal`` / ``-shm`` companions beside it), and a file that is not
-    a regbench store (empty, or without its tables) is a ConfigError naming it.
+    file with SQLite's ``mode=ro`` (:meth:`_readonly_uri`): nothing is created or written (the file's
+    bytes and mtime stay as they are, and a closed store gets no ``-wal`` / ``-shm`` beside it), and a
+    file that is not a regbench store (empty, or without its tables) is a ConfigError naming it.
     """
 
     def __init__(self, path: Path, *, readonly: bool = False) -> None:
@@ -124,8 +124,7 @@ class RecordStore:
         self.readonly = readonly
         try:
             if readonly:
-                uri = f"file:{quote(str(self.path.absolute()))}?mode=ro"
-                self._db = sqlite3.connect(uri, uri=True, isolation_level=None)
+                self._db = sqlite3.connect(self._readonly_uri(), uri=True, isolation_level=None)
             else:
                 self._db = sqlite3.connect(self.path, isolation_level=None)  # explicit transactions below
         except sqlite3.Error as exc:  # missing (read-only), or a folder in the way
@@ -140,6 +139,15 @@ class RecordStore:
         except ConfigError:
             self._db.close()
             raise
+
+    def _readonly_uri(self) -> str:
+        """``mode=ro`` while a write-ahead log is beside the file (a writer has it open now, or one was
+        killed: the log holds records the file does not, and SQLite reads them through its ``-shm``);
+        else ``immutable=1``: no writer has the file open (WAL mode keeps the log while one does), every
+        record is in the file itself, and SQLite then creates no ``-wal`` / ``-shm`` beside it."""
+        uri = f"file:{quote(str(self.path.absolute()))}?mode=ro"
+        wal = self.path.with_name(self.path.name + "-wal")
+        return uri if wal.exists() else uri + "&immutable=1"
 
     def _check_tables(self) -> None:
         """A read-only open: the file holds regbench's tables and schema version (else ConfigError)."""

@@ -62,11 +62,12 @@ def test_a_reader_leaves_a_good_store_byte_for_byte_as_it_was(
         (run,) = run_dirs(tmp_path / "killed")
         assert (run / "records.sqlite-wal").stat().st_size > 0
     store = run / "records.sqlite"
-    before = _state(store)
+    before, files = _state(store), sorted(p.name for p in run.iterdir())
     args = _readers(run, other)[command]
     res = cli(*args, *(["--allow-incomplete"] if killed and "--gate" in args else []))
     assert res.returncode == 0, res.stderr
     assert _state(store) == before
+    assert sorted(p.name for p in run.iterdir()) == files  # no -wal / -shm left beside a closed store
 
 
 def _empty(path: Path) -> None:
