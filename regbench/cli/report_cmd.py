@@ -62,9 +62,10 @@ def report_command(
     from regbench.cli.ci_options import check_ci
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
-    from regbench.cli.tables import breakdown_text, print_summary
+    from regbench.cli.tables import breakdown_text, print_summary, warn_no_breakdown
     from regbench.harness import api
     from regbench.harness.render import RENDERERS
+    from regbench.harness.sweep import NO_BREAKDOWN
     from regbench.harness.sweep_run import is_sweep_folder, rescore_sweep
 
     check_ci(ci, ci_method)
@@ -99,7 +100,11 @@ def report_command(
             raise write_error("--out", out, exc) from None
         if fmt is None:  # a machine-readable format stays one table; the files hold the breakdown
             stdout.file.write(breakdown_text(result.breakdown))
-        unfinished = int((~result.breakdown["finished"]).sum()) if not result.breakdown.empty else 0
+        warn_no_breakdown(result.breakdown)
+        unfinished = 0
+        if not result.breakdown.empty:  # a curve whose every job failed has nothing more to run
+            failed = result.breakdown["note"].fillna("").str.startswith(NO_BREAKDOWN)
+            unfinished = int((~result.breakdown["finished"] & ~failed).sum())
         if unfinished:
             err.print(
                 f"[yellow]note:[/yellow] {unfinished} curve(s) unfinished under this criterion; "

@@ -96,7 +96,7 @@ def sweep_command(
     from regbench.cli.exec_options import build_execution, given_flags
     from regbench.cli.progress import Progress
     from regbench.cli.run_cmd import build_spec
-    from regbench.cli.tables import breakdown_text
+    from regbench.cli.tables import breakdown_text, warn_no_breakdown
     from regbench.errors import ConfigError
     from regbench.harness.runspec import split_list
     from regbench.harness.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
@@ -106,7 +106,10 @@ def sweep_command(
     exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process, executor, scheduler)
     execution = build_execution(*exec_flags)
 
+    rounds = []
+
     def on_round(k: int, n: int) -> None:
+        rounds.append(n)
         progress.begin(n, f"round {k}: {n} jobs")
 
     if resume is not None:
@@ -198,6 +201,9 @@ def sweep_command(
         )
     progress.stop()
     stdout.file.write(breakdown_text(result.breakdown))
+    warn_no_breakdown(result.breakdown)
+    if resume is not None and not rounds and not result.left_out:
+        err.print("nothing left to run: the sweep's plan is done under this criterion", highlight=False)
     if result.left_out:
         err.print(
             f"[yellow]warning:[/yellow] --max-jobs left {result.left_out} planned jobs out", highlight=False

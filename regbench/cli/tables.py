@@ -82,6 +82,7 @@ BREAKDOWN_COLUMNS = (
     "first_failure_median",
     "first_failure_iqr",
     "n_magnitudes",
+    "note",  # shown only when a row has one (failed jobs)
 )
 
 
@@ -95,5 +96,20 @@ def breakdown_text(breakdown: pd.DataFrame) -> str:
             format_bounds(lo, hi, "breakdown") or "–"
             for lo, hi in zip(shown["breakdown_lo"], shown["breakdown_hi"], strict=True)
         ]
+    if "note" in shown.columns and not shown["note"].fillna("").astype(bool).any():
+        shown = shown.drop(columns="note")
     shown = shown[[c for c in BREAKDOWN_COLUMNS if c in shown.columns]]
     return shown.to_string(index=False, float_format=lambda v: f"{v:.4g}") + "\n"
+
+
+def warn_no_breakdown(breakdown: pd.DataFrame) -> None:
+    """A warning line on stderr per curve whose every job failed (its row has no breakdown value)."""
+    from regbench.cli.console import err, escape
+    from regbench.harness.sweep import NO_BREAKDOWN
+
+    if breakdown.empty or "note" not in breakdown.columns:
+        return
+    for _, row in breakdown[breakdown["note"].fillna("").str.startswith(NO_BREAKDOWN)].iterrows():
+        err.print(
+            f"[yellow]warning:[/yellow] {escape(f'{row.registrar} {row.axis}: {row.note}')}", highlight=False
+        )

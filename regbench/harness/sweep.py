@@ -217,10 +217,15 @@ def breakdown_rows(
             grid = grids(curve)
             r = {m: rates[(label, curve.cell(m))] for m in _magnitudes(rates, label, curve)}
             state = plan(grid, r, adaptive=adaptive(curve), bisections=bisections)
-            firsts = first_failures(table, label, curve, list(r), grid)
+            note = failure_note(table, label, [curve.cell(m) for m in r])
+            measured = not note.startswith(NO_BREAKDOWN)  # failed jobs are no measurements
+            firsts = first_failures(table, label, curve, list(r), grid) if measured else []
             finite = np.array([f for f in firsts if not math.isnan(f)])
             q1, med, q3 = np.percentile(finite, [25, 50, 75]) if len(finite) else (math.nan,) * 3
             value = state.breakdown if state.finished and state.breakdown is not None else math.nan
+            finished = state.finished and measured
+            if not measured:
+                value = math.nan
             bounds, used = {}, {}
             if ci is not None:
                 found = breakdown_interval(table, label, curve, list(r), grid, value, ci)
@@ -235,12 +240,13 @@ def breakdown_rows(
                     **bounds,
                     "unit": curve.unit,
                     **used,
-                    "finished": state.finished,
+                    "finished": finished,
                     "monotone": is_monotone(r, grid) if r else True,
                     "n_magnitudes": len(r),
                     "first_failure_per_pair": ";".join(f"{f:g}" for f in firsts),
                     "first_failure_median": med,
                     "first_failure_iqr": q3 - q1,
+                    "note": note,
                 }
             )
             points += [
@@ -248,6 +254,36 @@ def breakdown_rows(
                 for m, v in sorted(r.items())
             ]
     return pd.DataFrame(rows), pd.DataFrame(points)
+
+
+NO_BREAKDOWN = "no breakdown: every job failed"
+
+
+def failure_note(table: pd.DataFrame, label: str, cells: Sequence[str]) -> str:
+    """What a (label, curve)'s breakdown value rests on, from its records in ``table`` at ``cells``:
+    ``no breakdown: every job failed (ERROR)`` when none is ``ok`` (a registrar that raised, died or
+    timed out on every job measured nothing, so a 0% curve is no breakdown), ``K of N jobs failed
+    (counted as misses)`` when some failed, else empty."""
+    if "status" not in table.columns:
+        return ""
+    mine = table[(table["registrar_label"] == label) & table["cell"].isin(cells)]
+    failed = mine[mine["status"] != "ok"]
+    if failed.empty:
+        return ""
+    if len(failed) < len(mine):
+        return f"{len(failed)} of {len(mine)} jobs failed (counted as misses)"
+    why = ""
+    if "error_type" in failed.columns:  # the most common error, and how many others there were
+        errors = failed["error_type"].fillna(failed["status"]) + ": " + failed["error_message"].fillna("")
+        top = errors.str.rstrip(": ").value_counts()
+        others = len(top) - 1
+        why = f" ({top.index[0]}" + (f"; and {others} other error{'s' * (others > 1)})" if others else ")")
+    return f"{NO_BREAKDOWN}{why}"
+
+
+def all_failed(table: pd.DataFrame, label: str, cells: Sequence[str]) -> bool:
+    """True when ``label`` has records at ``cells`` in ``table`` and none of them is ``ok``."""
+    return failure_note(table, label, cells).startswith(NO_BREAKDOWN)
 
 
 def _magnitudes(rates: dict[tuple[str, str], float], label: str, curve: Curve) -> list[float]:

@@ -24,7 +24,7 @@ from regbench.harness.executors import Execution, Executor, warm_up
 from regbench.harness.intervals import CiSpec, ci_spec, saved_ci
 from regbench.harness.plan import Job, PreparedRun, job_key, prepare
 from regbench.harness.render import RENDERERS
-from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now
+from regbench.harness.runfolder import STORE, create_run_dir, read_run_json, utc_now
 from regbench.harness.runspec import RunSpec
 from regbench.harness.session import RunLock, RunSession, check_resumable
 from regbench.harness.store import RecordStore
@@ -33,6 +33,7 @@ from regbench.harness.sweep import (
     BISECTION_STEPS,
     GRIDS,
     Curve,
+    all_failed,
     breakdown_rows,
     curves_for,
     magnitude_of,
@@ -105,15 +106,19 @@ def _proposals(store: RecordStore, prepared: PreparedRun, sweep: SweepSpec) -> l
     if partial:
         return sorted(partial)
     wide = wide_table(records, store.metrics_frame())
-    rates = rates_by_cell(success_table(wide, prepared.criterion)) if not wide.empty else {}
+    table = success_table(wide, prepared.criterion) if not wide.empty else wide
+    rates = rates_by_cell(table) if not wide.empty else {}
     wanted = []
     for label in prepared.registrars:
         for curve in sweep.curves():
-            known = {}
+            known, cells = {}, []
             for (lab, cell), rate in rates.items():
                 m = magnitude_of(curve, cell) if lab == label and (lab, cell) in complete else None
                 if m is not None:
                     known[m] = rate
+                    cells.append(cell)
+            if cells and all_failed(table, label, cells):  # it measured nothing: more would neither
+                continue
             state = plan(
                 sweep.grid(curve), known, adaptive=sweep.adaptive(curve), bisections=sweep.bisections
             )
@@ -158,6 +163,13 @@ def run_sweep(
     prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
     for curve in sweep.curves():
         sweep.grid(curve)
+    per_cell = len(prepared.dataset.pair_ids()) * spec.repeats
+    if sweep.max_jobs is not None and sweep.max_jobs < per_cell:
+        raise ConfigError(
+            f"--max-jobs {sweep.max_jobs} is fewer than the {per_cell} jobs of one magnitude "
+            f"({per_cell // spec.repeats} pairs × {spec.repeats} repeats): the sweep would run nothing",
+            hint=f"--max-jobs {per_cell} or more",
+        )
     with started(prepared, execution) as executor:
         run_dir = run_dir or create_run_dir(Path(out_root), spec.label or f"sweep-{prepared.dataset.name}")
         info = run_info(prepared, argv, executor, execution, intervals)
@@ -200,6 +212,7 @@ def resume_sweep(
             replace(spec, perturb=[""]), concurrency=execution.concurrency, in_process=execution.in_process
         )
         check_resumable(run_dir, prepared, info, cells=False)
+        _check_room(run_dir, prepared, sweep, given=max_jobs is not None)
         intervals = saved_ci(info, ci, ci_method)
         with started(prepared, execution) as executor:
             info["spec"] = spec.to_dict()
@@ -216,6 +229,36 @@ def resume_sweep(
 
 def resume_command(run_dir: Path) -> str:
     return f"regbench sweep --resume {run_dir}"
+
+
+def _first_cell(jobs: Sequence[Job]) -> int:
+    """How many of ``jobs`` the first (label, cell) holds: the least a round can run (whole cells, as
+    :func:`_loop` keeps them)."""
+    if not jobs:
+        return 0
+    first = (jobs[0].label, jobs[0].cell)
+    return sum(1 for _ in itertools.takewhile(lambda j: (j.label, j.cell) == first, jobs))
+
+
+def _check_room(run_dir: Path, prepared: PreparedRun, sweep: SweepSpec, *, given: bool) -> None:
+    """Refuse a resume whose cap leaves no room for the next round's first cell (it would run nothing
+    and exit as if it had continued), saying how many jobs are recorded and what the next round needs."""
+    if sweep.max_jobs is None:
+        return
+    with RecordStore(run_dir / STORE, readonly=True) as store:
+        done = store.keys()
+        jobs = [job for job in _jobs(prepared, _proposals(store, prepared, sweep)) if job.key not in done]
+    if not jobs:
+        return
+    need = _first_cell(jobs)
+    if sweep.max_jobs - len(done) >= need:
+        return
+    cap = f"--max-jobs {sweep.max_jobs}" + ("" if given else " (saved with the sweep)")
+    raise ConfigError(
+        f"{run_dir}: {cap} leaves no room: {len(done)} jobs are recorded and the next magnitude needs "
+        f"{need} more, so the resume would run nothing",
+        hint=f"continue with a larger cap, e.g. --max-jobs {len(done) + len(jobs)} for the next round",
+    )
 
 
 def _loop(
