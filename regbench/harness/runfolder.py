@@ -48,6 +48,8 @@ def create_run_dir(out_root: Path, label: str) -> Path:
 
 def update_latest(run_dir: Path) -> None:
     """Point ``<out_root>/latest`` at ``run_dir`` (a relative link, replaced atomically)."""
+    # ``--resume results/latest`` names the link itself: point it at the folder it names, not at itself.
+    run_dir = Path(run_dir).resolve()
     link = run_dir.parent / "latest"
     tmp = run_dir.parent / f".latest-{run_dir.name}"
     try:
