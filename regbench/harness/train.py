@@ -12,19 +12,30 @@ The harness owns the data and the optimisation; the registrar owns the model and
   and the weights with the lowest validation pose error (or loss, ``select``) are written to ``out`` in
   the registrar's weight format, with a training card (``out`` with ``.card.json``) and a loss-curve
   PNG (``.loss.png``) beside it.
-* Resume: ``resume=True`` continues from ``out`` itself: its weights, epoch count, history and wall time
-  (the optimiser's moments restart). ``max_minutes`` stops at the first epoch end past the budget, so a
-  long training is a chain of short sessions. A resumed session may change the training perturbation or
-  the learning rate freely; if it changes what the validation numbers measure (the split, its
-  perturbation, the params, the batch size), the resumed checkpoint and the untrained network are first
-  measured again on the new split, so that "best" and "untrained" always refer to the split in use; the
-  session's entry in the card records both, and the curve marks the change.
+* Resume: every finished epoch also writes the training state (``NAME.train-state.pt``,
+  :mod:`regbench.harness.train_state`): the last epoch's full weights, Adam's moments, the global random
+  generators and the card. ``resume=True`` continues from it, so a resumed training takes exactly the
+  steps an uninterrupted one takes (the same losses, and at one thread the same weights bit for bit);
+  only the card's timings and its session list differ. A checkpoint from before the state existed
+  resumes from its best weights with fresh optimiser moments (with a warning). ``max_minutes`` stops at
+  the first epoch end past the budget, so a long training is a chain of short sessions. A resumed
+  session may change the training perturbation or the learning rate freely; if it changes what the
+  validation numbers measure (the split, its perturbation, the params, the batch size), the resumed
+  weights, the kept best checkpoint and the untrained network are first measured again on the new
+  split, so that "best" and "untrained" always refer to the split in use; the session's entry in the
+  card records the re-measurements, and the curve marks the change.
+* Stopping: the first SIGINT (Ctrl-C) or SIGTERM (a scheduler) stops at the next batch, drops the epoch
+  in progress and raises :class:`~regbench.harness.session.RunInterrupted` with the ``--resume``
+  command (exit 130); a second one ends the process at once. SIGKILL loses the epoch in progress only:
+  every file is replaced atomically.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
+import random
 import shlex
 import signal
 import threading
@@ -39,7 +50,7 @@ import numpy as np
 from regbench.dataset import Dataset
 from regbench.errors import ConfigError
 from regbench.harness.registry import dataset_class
-from regbench.harness.session import RunInterrupted, catch_sigint
+from regbench.harness.session import RunInterrupted
 from regbench.harness.specs import resolve
 from regbench.harness.train_card import (
     CONVERGED_POSE_ERROR,
@@ -50,11 +61,22 @@ from regbench.harness.train_card import (
     previous_card,
     validation_split,
 )
+from regbench.harness.train_state import (
+    TrainState,
+    atomic_write,
+    load_state,
+    remove_temps,
+    save_state,
+    set_rng_states,
+    state_path,
+)
 from regbench.perturb import PerturbationSpec, job_rng
 from regbench.registrar import Registrar
 from regbench.types import Pair
 
-__all__ = ["TrainOutcome", "TrainSpec", "card_path", "curve_path", "train"]
+__all__ = ["TrainOutcome", "TrainSpec", "card_path", "curve_path", "state_path", "train"]
+
+log = logging.getLogger("regbench")
 
 
 @dataclass
@@ -184,15 +206,17 @@ def resume_command(spec: TrainSpec) -> str:
 
 
 def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
-    """Train ``spec.registrar`` and write the best checkpoint, its card and loss curve (see module doc).
+    """Train ``spec.registrar`` and write the best checkpoint, its card, loss curve and the training state
+    of the last finished epoch (see module doc).
 
-    The first Ctrl-C stops at the next batch: the epoch in progress is dropped, the checkpoint and card
-    of the last finished epoch (epoch 0, the untrained network, at the least) stay as they are, and
+    The first SIGINT or SIGTERM stops at the next batch: the epoch in progress is dropped, the files of
+    the last finished epoch (epoch 0, the untrained network, at the least) stay as they are, and
     :class:`~regbench.harness.session.RunInterrupted` carries the ``--resume`` command.
     """
     _check_spec(spec)
     stop = threading.Event()
-    previous_handler = catch_sigint(stop, resume_command(spec))
+    caught: dict[str, str] = {}
+    restore = _catch_stop_signals(stop, caught, resume_command(spec))
 
     def checked(stage: str, done: int, total: int, loss: float) -> None:
         if stop.is_set():  # every batch and loaded pair reports here: the place to stop between them
@@ -202,32 +226,137 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
     try:
         return _train(spec, checked)
     except KeyboardInterrupt:
-        card = card_path(Path(spec.out))
-        if not card.is_file():
-            raise RunInterrupted(
-                Path(spec.out),
-                spec.command or resume_command(spec).removesuffix(" --resume"),
-                message="interrupted before the first epoch was written: there is nothing to resume",
-            ) from None
-        epoch = json.loads(card.read_text()).get("epochs")
-        raise RunInterrupted(
-            Path(spec.out),
-            resume_command(spec),
-            message=f"interrupted: the checkpoint and card of epoch {epoch} are {spec.out} and {card}",
-        ) from None
+        raise _interrupted(spec, caught.get("signal", "interrupt")) from None
     finally:
-        if previous_handler is not None:
-            signal.signal(signal.SIGINT, previous_handler)
+        restore()
+
+
+def _catch_stop_signals(stop: threading.Event, caught: dict[str, str], resume: str) -> Callable[[], None]:
+    """Make the first SIGINT or SIGTERM set ``stop`` (and name itself in ``caught["signal"]``); a second
+    ends the process at once, which loses nothing finished (every save is atomic). Returns what restores
+    the previous handlers (off the main thread there are no signals to catch)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    signals = (signal.SIGINT, signal.SIGTERM)
+
+    def handler(signum: int, frame: Any) -> None:
+        name = "interrupt" if signum == signal.SIGINT else signal.Signals(signum).name
+        caught.setdefault("signal", name)
+        stop.set()
+        for sig in signals:  # torch's native code cannot be interrupted safely: the second one kills
+            signal.signal(sig, signal.SIG_DFL)
+        log.warning(
+            "%s: stopping at the next batch, dropping the epoch in progress (again to stop now; the last "
+            "finished epoch is saved, continue with: %s)",
+            name,
+            resume,
+        )
+
+    previous = {sig: signal.signal(sig, handler) for sig in signals}
+
+    def restore() -> None:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+    return restore
+
+
+def _interrupted(spec: TrainSpec, name: str) -> RunInterrupted:
+    """What an interrupted training says: the last finished epoch and the command that continues it."""
+    out = Path(spec.out)
+    card = card_path(out)
+    by = "" if name == "interrupt" else f" by {name}"
+    if not card.is_file():
+        return RunInterrupted(
+            out,
+            spec.command or resume_command(spec).removesuffix(" --resume"),
+            message=f"interrupted{by} before the first epoch was written: there is nothing to resume",
+        )
+    epoch = json.loads(card.read_text()).get("epochs")
+    return RunInterrupted(
+        out,
+        resume_command(spec),
+        message=(
+            f"interrupted{by}: epoch {epoch} is the last finished one; its training state is "
+            f"{state_path(out)}, the best weights {out}, the card {card}"
+        ),
+    )
+
+
+def _resumed_state(out: Path, registrar_name: str) -> TrainState:
+    """The training state ``--resume`` continues from (its file exists), checked against the card."""
+    path = state_path(out)
+    state = load_state(path)
+    if state.card.get("registrar") != registrar_name:
+        raise ConfigError(
+            f"train --resume: {path} is a training of {state.card.get('registrar')!r}, "
+            f"not of {registrar_name!r}"
+        )
+    card = card_path(out)
+    try:  # the state is what a resume reads; a lost or broken card is rewritten from it
+        on_disk = previous_card(out).get("epochs")
+    except ConfigError:
+        on_disk = None
+    # The state is written before the card, so the card is at most one epoch behind, never ahead.
+    if isinstance(on_disk, int) and on_disk > state.epoch:
+        raise ConfigError(
+            f"train --resume: {card} is at epoch {on_disk} but {path} at epoch {state.epoch}: "
+            "they are not from the same training"
+        )
+    return state
+
+
+def _restore_training(
+    state: TrainState, module: Any, optimiser: Any, registrar: Registrar, path: Path
+) -> None:
+    """Put the last finished epoch's weights and Adam moments back (a ConfigError when they do not fit)."""
+    try:
+        module.load_state_dict(state.module)
+        optimiser.load_state_dict(state.optimiser)
+    except (RuntimeError, ValueError, KeyError) as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise ConfigError(
+            f"train --resume: {path} does not fit {registrar.name} with these params: {first}"
+        ) from exc
+
+
+def _seed_globals(seed: int) -> None:
+    """Seed every global generator a registrar's training hooks might draw from (torch, numpy's legacy
+    global, python's ``random``): a training is a function of its seed, and the state saves them all."""
+    import torch
+
+    torch.manual_seed(seed)
+    np.random.seed(np.random.SeedSequence(seed).generate_state(4))
+    random.seed(seed)
+
+
+def _save_weights(registrar: Registrar, out: Path, epoch: int) -> None:
+    """The registrar's weight file of ``epoch`` at ``out``, written atomically."""
+    atomic_write(
+        out, lambda tmp: registrar.save_weights(tmp, card={"epoch": epoch, "registrar": registrar.name})
+    )
 
 
 def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
-    import torch
 
     from regbench.torchops import Adam
 
     out = Path(spec.out)
-    previous = previous_card(out) if spec.resume else None
-    registrar, params = _build(spec, from_checkpoint=spec.resume)
+    remove_temps([out, card_path(out), curve_path(out), state_path(out)])  # what a killed save left
+    has_state = spec.resume and state_path(out).is_file()
+    previous = previous_card(out) if spec.resume and not has_state else None
+    # With a state the weights come from it; without one (an old training) from the best checkpoint.
+    registrar, params = _build(spec, from_checkpoint=spec.resume and not has_state)
+    resumed = _resumed_state(out, registrar.name) if has_state else None
+    if resumed is not None:
+        previous = resumed.card
+    elif spec.resume:
+        log.warning(
+            "train --resume: %s is missing (a training from an older regbench): continuing from the best "
+            "weights in %s with fresh optimiser moments, not as an uninterrupted training would",
+            state_path(out),
+            out,
+        )
     defaults = registrar.training_defaults
     epochs = spec.epochs if spec.epochs is not None else defaults.epochs
     batch_size = spec.batch_size or defaults.batch_size
@@ -240,17 +369,18 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
     )
     val_pert = PerturbationSpec.parse(val_text)
     registrar.setup(spec.device)
-    torch.manual_seed(spec.seed)
+    module = registrar.training_module()
+    trainable = [p for p in module.parameters() if p.requires_grad]
+    # torch.optim.Adam's update without the seconds its first construction spends importing torch._dynamo
+    optimiser = Adam([(trainable, lr)], weight_decay=weight_decay)
+    if resumed is not None:
+        _restore_training(resumed, module, optimiser, registrar, state_path(out))
+    _seed_globals(spec.seed)
 
     dataset = _open_dataset(spec)
     pairs = _load_pairs(dataset, spec.train_pairs + spec.val_pairs, progress)
     train_set, val_set = pairs[: spec.train_pairs], pairs[spec.train_pairs :]
     val_pairs = [val_pert.apply(p, job_rng(spec.seed, "val", i)) for i, p in enumerate(val_set)]
-
-    module = registrar.training_module()
-    trainable = [p for p in module.parameters() if p.requires_grad]
-    # torch.optim.Adam's update without the seconds its first construction spends importing torch._dynamo
-    optimiser = Adam([(trainable, lr)], weight_decay=weight_decay)
 
     history: list[EpochStats] = [EpochStats(**h) for h in (previous or {}).get("history", [])]
     start_epoch = len(history)
@@ -267,19 +397,11 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
         history.append(EpochStats(0, math.nan, val_loss, val_pose, 0.0, extras))
         start_epoch = 1
     elif previous is not None and previous.get("validation_split") != split:
-        # Numbers from another split are not comparable: measure the checkpoint being resumed and the
-        # untrained network (the @random control, same seed) again on this one.
-        val_loss, val_pose, extras = _validate(registrar, val_pairs, batch_size, spec.seed, progress)
-        best = {"epoch": best.get("epoch"), "val_loss": val_loss, "val_pose_error": val_pose}
-        control, _ = _build(spec, from_checkpoint=False)
-        control.setup(spec.device)
-        u_loss, u_pose, u_extras = _validate(control, val_pairs, batch_size, spec.seed, progress)
-        del control
-        remeasured = {
-            "new_validation_split": True,
-            "resumed_checkpoint": {"val_loss": val_loss, "val_pose_error": val_pose, "extras": extras},
-            "untrained": {"val_loss": u_loss, "val_pose_error": u_pose, "extras": u_extras},
-        }
+        # Numbers from another split are not comparable: measure the weights being resumed, the kept
+        # best checkpoint and the untrained network (the @random control, same seed) again on this one.
+        # (The weights resumed from an old training without a state are the best checkpoint's.)
+        resumed_epoch = history[-1].epoch if resumed is not None else best.get("epoch")
+        best, remeasured = _remeasure(spec, registrar, val_pairs, batch_size, best, resumed_epoch, progress)
 
     writer = CardWriter(
         spec,
@@ -300,17 +422,31 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
         split,
         remeasured,
     )
+
+    def commit(*, plot: bool = True) -> dict[str, Any]:
+        """Write the card of ``history`` (and its curve) and the training state: the state before the
+        card, so that the card is never ahead of what a resume continues from."""
+        card = writer.build(history, best)
+        if plot:
+            writer.write_curve(card)
+        save_state(state_path(out), module=module, optimiser=optimiser, card=card)
+        writer.write_card(card)
+        return card
+
+    if resumed is not None:  # the generators where the last finished epoch left them
+        set_rng_states(resumed.rng)
     card: dict[str, Any] | None = None
     if len(history) == 1 and previous is None:
         # Epoch 0 (the untrained network) is a finished epoch too: an interrupted first epoch resumes here.
-        registrar.save_weights(out, card={"epoch": 0, "registrar": registrar.name})
-        card = writer.write(history, best, plot=False)  # a curve of one point: drawn with the next epoch
+        _save_weights(registrar, out, 0)
+        card = commit(plot=False)  # a curve of one point: drawn with the next epoch
     for epoch in range(start_epoch, epochs + 1):
         t0 = time.perf_counter()
         order = job_rng(spec.seed, "order", epoch).permutation(len(train_set))
         losses: list[float] = []
         # A lone last pair would make a train-mode BatchNorm over the batch undefined: it waits an epoch.
         batches = [b for b in _batches(len(train_set), batch_size, order) if len(b) > 1] or [order]
+        progress(f"epoch {epoch}/{epochs}", 0, len(batches), math.nan)  # a stop during the save lands here
         for b, idx in enumerate(batches):
             chosen = [train_pert.apply(train_set[i], job_rng(spec.seed, "train", epoch, int(i))) for i in idx]
             batch = registrar.training_batch(chosen, job_rng(spec.seed, "resample", epoch, b))
@@ -326,22 +462,63 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
         history.append(stats)
         if (val_pose if spec.select == "pose_error" else val_loss) < best[f"val_{spec.select}"]:
             best = {"epoch": epoch, "val_loss": val_loss, "val_pose_error": val_pose}
-            registrar.save_weights(out, card={"epoch": epoch, "registrar": registrar.name})
+            _save_weights(registrar, out, epoch)
         elif not out.is_file():
-            registrar.save_weights(out, card={"epoch": epoch, "registrar": registrar.name})
-        # The card is rewritten after every epoch, so a stopped session leaves a consistent, resumable pair.
-        card = writer.write(history, best)
+            _save_weights(registrar, out, epoch)
+        # Rewritten after every epoch, so a stopped session leaves a consistent, resumable set of files.
+        card = commit()
         elapsed = time.perf_counter() - started
         if spec.max_minutes is not None and elapsed > 60 * spec.max_minutes and epoch < epochs:
             stopped_early = f"max-minutes {spec.max_minutes:g} reached after epoch {epoch}"
             break
     if card is None:  # no epoch ran (the target was already reached): the card of what is there
         if not out.is_file():
-            registrar.save_weights(out, card={"epoch": history[-1].epoch, "registrar": registrar.name})
-        card = writer.write(history, best)
+            _save_weights(registrar, out, history[-1].epoch)
+        card = commit()
     return TrainOutcome(
         card=card, checkpoint=out, finished=history[-1].epoch >= epochs, stopped_early=stopped_early
     )
+
+
+def _remeasure(
+    spec: TrainSpec,
+    registrar: Registrar,
+    val_pairs: list[Pair],
+    batch_size: int,
+    best: dict[str, Any],
+    resumed_epoch: int | None,
+    progress: Progress,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The best so far and the session's re-measurements on a new validation split.
+
+    ``registrar`` holds the weights being resumed (of ``resumed_epoch``); when the kept best checkpoint
+    is another epoch's, it is measured too, and the better of the two on the new split is the best so far
+    (written to ``spec.out`` when it is the resumed one)."""
+    val_loss, val_pose, extras = _validate(registrar, val_pairs, batch_size, spec.seed, progress)
+    resumed = {"epoch": resumed_epoch, "val_loss": val_loss, "val_pose_error": val_pose}
+    out = Path(spec.out)
+    new_best = resumed if best.get("epoch") is not None else {**resumed, "epoch": None}
+    if best.get("epoch") not in (None, resumed_epoch) and out.is_file():
+        kept, _ = _build(spec, from_checkpoint=True)
+        kept.setup(spec.device)
+        k_loss, k_pose, _ = _validate(kept, val_pairs, batch_size, spec.seed, progress)
+        del kept
+        kept_best = {"epoch": best["epoch"], "val_loss": k_loss, "val_pose_error": k_pose}
+        key = f"val_{spec.select}"
+        if kept_best[key] <= resumed[key]:
+            new_best = kept_best
+        else:
+            _save_weights(registrar, out, int(resumed_epoch or 0))
+    control, _ = _build(spec, from_checkpoint=False)
+    control.setup(spec.device)
+    u_loss, u_pose, u_extras = _validate(control, val_pairs, batch_size, spec.seed, progress)
+    del control
+    remeasured = {
+        "new_validation_split": True,
+        "resumed_checkpoint": {"val_loss": val_loss, "val_pose_error": val_pose, "extras": extras},
+        "untrained": {"val_loss": u_loss, "val_pose_error": u_pose, "extras": u_extras},
+    }
+    return new_best, remeasured
 
 
 def _validate(

@@ -3,7 +3,8 @@
 ``NAME.card.json`` holds the command of every session, the data (dataset, version, options, seed, the
 two splits and their perturbations), the optimiser, the per-epoch history, the untrained network's and
 the best epoch's validation numbers, the checkpoint's sha256 and size; ``NAME.loss.png`` the curves.
-It is rewritten after every epoch, so a stopped training always leaves a consistent, resumable pair.
+It is rewritten after every epoch (atomically), so a stopped training always leaves a consistent card;
+what a resume continues from is the training state beside it (:mod:`regbench.harness.train_state`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Any, Protocol
 
 from regbench.dataset import Dataset, file_sha256
 from regbench.errors import ConfigError
+from regbench.harness.train_state import atomic_write
 from regbench.perturb import PerturbationSpec
 from regbench.registrar import Registrar
 
@@ -75,8 +77,9 @@ def curve_path(checkpoint: Path) -> Path:
 
 @dataclass
 class CardWriter:
-    """What a training card records that stays fixed during one ``train`` call; :meth:`write` adds the
-    history and writes the card (``.card.json``) and the loss curve (``.loss.png``) beside ``out``."""
+    """What a training card records that stays fixed during one ``train`` call; :meth:`build` adds the
+    history, :meth:`write_card` and :meth:`write_curve` write the card (``.card.json``) and the loss
+    curve (``.loss.png``) beside ``out``."""
 
     spec: TrainSettings
     registrar: Registrar
@@ -96,10 +99,9 @@ class CardWriter:
     split: dict[str, Any]
     remeasured: dict[str, Any]
 
-    def write(self, history: list[EpochStats], best: dict[str, Any], *, plot: bool = True) -> dict[str, Any]:
-        """Write the card (and, with ``plot``, the loss curve) of ``history``; returns the card."""
-        from regbench.harness.plots import plot_training_curves
-
+    def build(self, history: list[EpochStats], best: dict[str, Any]) -> dict[str, Any]:
+        """The card of ``history`` (the checkpoint ``out`` must be written already: the card holds its
+        sha256)."""
         seconds = time.perf_counter() - self.started
         this = {
             "command": self.spec.command,
@@ -108,23 +110,29 @@ class CardWriter:
             **self.remeasured,
         }
         sessions = [*self.sessions, this]
-        card = self._card(history, best, self.wall_before + seconds, sessions)
-        # Atomically: a process killed while writing leaves the previous epoch's card, never half of one.
-        tmp = card_path(self.out).with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(card, indent=2, allow_nan=True) + "\n")
-        tmp.replace(card_path(self.out))
-        if not plot:
-            return card
-        title = f"regbench train {self.registrar.name}"
-        rows = [asdict(h) for h in history]
-        plot_training_curves(
-            rows,
+        return self._card(history, best, self.wall_before + seconds, sessions)
+
+    def write_curve(self, card: dict[str, Any]) -> None:
+        """Draw ``card``'s loss curves to ``.loss.png`` (atomically, like every file of an epoch)."""
+        from regbench.harness.plots import plot_training_curves
+
+        history = [EpochStats(**h) for h in card["history"]]
+        atomic_write(
             curve_path(self.out),
-            title=title,
-            best_epoch=best.get("epoch"),
-            splits=_validation_splits(history, sessions),
+            lambda tmp: plot_training_curves(
+                card["history"],
+                tmp,
+                title=f"regbench train {self.registrar.name}",
+                best_epoch=card["best"].get("epoch"),
+                splits=_validation_splits(history, card["sessions"]),
+            ),
         )
-        return card
+
+    def write_card(self, card: dict[str, Any]) -> None:
+        """Write ``card`` to ``.card.json``: atomically, so a process killed while writing leaves the
+        previous epoch's card, never half of one."""
+        text = json.dumps(card, indent=2, allow_nan=True) + "\n"
+        atomic_write(card_path(self.out), lambda tmp: tmp.write_text(text))
 
     def _card(
         self, history: list[EpochStats], best: dict[str, Any], wall: float, sessions: list[dict[str, Any]]
@@ -178,7 +186,7 @@ class CardWriter:
             "sha256": file_sha256(self.out),
             "size_bytes": self.out.stat().st_size,
             "device": self.spec.device,
-            "torch": torch.__version__,
+            "torch": str(torch.__version__),  # a str subclass: the state holds plain values
             "python": platform.python_version(),
         }
 

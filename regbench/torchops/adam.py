@@ -57,3 +57,29 @@ class Adam:
                 v.mul_(self.beta2).addcmul_(grad, grad, value=1 - self.beta2)
                 denom = (v.sqrt() / correction2_sqrt).add_(self.eps)
                 p.addcdiv_(m, denom, value=-lr / correction1)
+
+    def state_dict(self) -> dict[str, object]:
+        """The step count and both moments (in parameter order, on the CPU): what a resumed training
+        needs for the steps an uninterrupted one takes. The learning rates are not state (a resumed
+        session may change them)."""
+        params = [p for group, _ in self.groups for p in group]
+        return {
+            "steps": self.steps,
+            "m": [self._m[id(p)].detach().cpu().clone() for p in params],
+            "v": [self._v[id(p)].detach().cpu().clone() for p in params],
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore :meth:`state_dict`'s values into the moments of the same parameters (same order and
+        shapes); ValueError when they do not match."""
+        params = [p for group, _ in self.groups for p in group]
+        m, v = state["m"], state["v"]
+        if not (isinstance(m, list) and isinstance(v, list) and len(m) == len(v) == len(params)):
+            raise ValueError(f"Adam state: expected the moments of {len(params)} tensors")
+        for p, mk, vk in zip(params, m, v, strict=True):
+            if mk.shape != p.shape or vk.shape != p.shape:
+                shapes = f"{tuple(mk.shape)} for a parameter of shape {tuple(p.shape)}"
+                raise ValueError(f"Adam state: moments of shape {shapes}")
+            self._m[id(p)].copy_(mk)
+            self._v[id(p)].copy_(vk)
+        self.steps = int(state["steps"])  # type: ignore[call-overload]

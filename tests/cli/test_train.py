@@ -115,7 +115,7 @@ def test_ctrl_c_mid_epoch_keeps_the_last_finished_epoch_and_its_resume_command_w
     finished = card["epochs"]
     assert finished < 2 and [h["epoch"] for h in card["history"]] == list(range(finished + 1))
     assert card["sha256"] == hashlib.sha256((tmp_path / "net.pt").read_bytes()).hexdigest()
-    assert f"the checkpoint and card of epoch {finished}" in stderr
+    assert f"epoch {finished} is the last finished one" in stderr
     (command,) = [
         line.removeprefix("continue with: ") for line in stderr.splitlines() if line.startswith("continue")
     ]
