@@ -127,3 +127,51 @@ def test_ctrl_c_mid_epoch_keeps_the_last_finished_epoch_and_its_resume_command_w
     resumed = json.loads(card_file.read_text())
     assert [h["epoch"] for h in resumed["history"]] == [0, 1, 2]
     assert resumed["history"][: finished + 1] == card["history"]  # the kept epochs, as they were measured
+
+
+def test_resume_reads_the_training_state_and_says_what_is_wrong_with_it(cli: RunCli, tmp_path: Path) -> None:
+    """A broken state is a one-line error naming it; another registrar's state is refused; a training
+    without a state (from an older regbench) resumes from its best weights, with a warning saying so."""
+    assert cli("train", "pointnetlk-analytic", "--out", "net.pt", "--epochs", "1", *TINY).returncode == 0
+    state = tmp_path / "net.train-state.pt"
+    kept = state.read_bytes()
+    resume = ("train", "pointnetlk-analytic", "--out", "net.pt", "--epochs", "2", "--resume", *TINY)
+
+    state.write_bytes(kept[: len(kept) // 2])  # what a non-atomic save killed midway would leave
+    res = cli(*resume)
+    assert res.returncode == 1 and "net.train-state.pt is corrupt" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+    state.write_bytes(kept)
+    res = cli("train", "pointnetlk", "--out", "net.pt", "--epochs", "2", "--resume", *TINY)
+    assert res.returncode == 1 and "is a training of 'pointnetlk-analytic', not of 'pointnetlk'" in res.stderr
+
+    state.unlink()
+    res = cli(*resume)
+    assert res.returncode == 0, res.stderr
+    assert "net.train-state.pt is missing" in res.stderr and "fresh optimiser moments" in res.stderr
+    card = json.loads((tmp_path / "net.card.json").read_text())
+    assert [h["epoch"] for h in card["history"]] == [0, 1, 2] and state.is_file()
+
+
+def test_a_new_validation_split_keeps_best_and_checkpoint_consistent(cli: RunCli, tmp_path: Path) -> None:
+    """Resuming after a last epoch that is not the best, on a new validation split: the resumed (last)
+    weights and the kept best checkpoint are both measured on it, and "best" names the better of the two
+    with its own numbers; the checkpoint file holds that epoch's weights."""
+    assert cli("train", "pointnetlk", "--out", "a.pt", "--epochs", "3", *TINY).returncode == 0
+    before = json.loads((tmp_path / "a.card.json").read_text())
+    kept_epoch = before["best"]["epoch"]
+    assert kept_epoch < 3  # (seed 3: the last epoch is not the best, at one thread or two)
+    sha = before["sha256"]
+    wider = (*TINY[:2], "--val-pairs", "3", *TINY[4:])
+    res = cli("train", "pointnetlk", "--out", "a.pt", "--epochs", "3", "--resume", *wider)
+    assert res.returncode == 0, res.stderr
+    card = json.loads((tmp_path / "a.card.json").read_text())
+    resumed = card["sessions"][-1]["resumed_checkpoint"]
+    best = card["best"]
+    if best["epoch"] == kept_epoch:  # the kept checkpoint, measured itself: not the resumed weights' numbers
+        assert best["val_pose_error"] <= resumed["val_pose_error"]
+        assert best["val_pose_error"] != resumed["val_pose_error"] and card["sha256"] == sha
+    else:  # the resumed weights won on the new split: they are now the checkpoint
+        assert best["epoch"] == 3 and best["val_pose_error"] == resumed["val_pose_error"]
+        assert card["sha256"] != sha
