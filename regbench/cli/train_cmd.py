@@ -17,8 +17,11 @@ perturbs every training pair afresh each epoch (default: the registrar's trainin
 the weights with the lowest validation pose error (mean |G·igt − I|²_F; or --select loss) in --out, and
 writes a training card (OUT.card.json: the command, generator and seed, epochs, wall time, losses,
 sha256) and a loss curve (OUT.loss.png) beside it.
---resume continues from --out (a changed --val-pairs or --val-perturb re-measures the checkpoint and the
-untrained network on the new split first); --max-minutes stops at the first epoch end past the budget.
+Every finished epoch also writes OUT.train-state.pt (the last epoch's weights, optimiser and random
+state): --resume continues from it exactly as an uninterrupted training would (a changed --val-pairs or
+--val-perturb re-measures the weights and the untrained network on the new split first); Ctrl-C or
+SIGTERM stops at the next batch and prints the resume command; --max-minutes stops at the first epoch
+end past the budget.
 See docs/training.md for the card and the recipes of the shipped checkpoints.
 
 [bold]Examples[/bold]
@@ -169,7 +172,7 @@ def train_command(
             text = stage if loss != loss else f"{stage} loss {loss:.4g}"  # NaN while loading
             bar.bar.update(bar.task, completed=done, description=text)
 
-    try:  # Ctrl-C: train() keeps the last finished epoch and raises RunInterrupted with the --resume command
+    try:  # Ctrl-C / SIGTERM: train() keeps the last finished epoch, raises RunInterrupted with --resume
         outcome = train(spec, on_progress)
     finally:
         bar.stop()

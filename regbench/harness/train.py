@@ -60,6 +60,7 @@ from regbench.harness.train_card import (
     curve_path,
     previous_card,
     validation_split,
+    write_card,
 )
 from regbench.harness.train_state import (
     TrainState,
@@ -303,6 +304,8 @@ def _resumed_state(out: Path, registrar_name: str) -> TrainState:
             f"train --resume: {card} is at epoch {on_disk} but {path} at epoch {state.epoch}: "
             "they are not from the same training"
         )
+    if on_disk != state.epoch:  # killed between the two writes (or the card was lost): catch it up
+        write_card(out, state.card)
     return state
 
 

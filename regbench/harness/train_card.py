@@ -71,6 +71,13 @@ def card_path(checkpoint: Path) -> Path:
     return checkpoint.with_suffix(".card.json")
 
 
+def write_card(checkpoint: Path, card: dict[str, Any]) -> None:
+    """Write ``card`` beside ``checkpoint``: atomically, so a process killed while writing leaves the
+    previous epoch's card, never half of one."""
+    text = json.dumps(card, indent=2, allow_nan=True) + "\n"
+    atomic_write(card_path(checkpoint), lambda tmp: tmp.write_text(text))
+
+
 def curve_path(checkpoint: Path) -> Path:
     return checkpoint.with_suffix(".loss.png")
 
@@ -129,10 +136,8 @@ class CardWriter:
         )
 
     def write_card(self, card: dict[str, Any]) -> None:
-        """Write ``card`` to ``.card.json``: atomically, so a process killed while writing leaves the
-        previous epoch's card, never half of one."""
-        text = json.dumps(card, indent=2, allow_nan=True) + "\n"
-        atomic_write(card_path(self.out), lambda tmp: tmp.write_text(text))
+        """Write ``card`` to ``.card.json`` (:func:`write_card`)."""
+        write_card(self.out, card)
 
     def _card(
         self, history: list[EpochStats], best: dict[str, Any], wall: float, sessions: list[dict[str, Any]]

@@ -130,8 +130,9 @@ def test_ctrl_c_mid_epoch_keeps_the_last_finished_epoch_and_its_resume_command_w
 
 
 def test_resume_reads_the_training_state_and_says_what_is_wrong_with_it(cli: RunCli, tmp_path: Path) -> None:
-    """A broken state is a one-line error naming it; another registrar's state is refused; a training
-    without a state (from an older regbench) resumes from its best weights, with a warning saying so."""
+    """A broken state is a one-line error naming it; another registrar's state is refused; a lost card is
+    written again from the state; a training without a state (from an older regbench) resumes from its
+    best weights, with a warning saying so."""
     assert cli("train", "pointnetlk-analytic", "--out", "net.pt", "--epochs", "1", *TINY).returncode == 0
     state = tmp_path / "net.train-state.pt"
     kept = state.read_bytes()
@@ -145,6 +146,13 @@ def test_resume_reads_the_training_state_and_says_what_is_wrong_with_it(cli: Run
     state.write_bytes(kept)
     res = cli("train", "pointnetlk", "--out", "net.pt", "--epochs", "2", "--resume", *TINY)
     assert res.returncode == 1 and "is a training of 'pointnetlk-analytic', not of 'pointnetlk'" in res.stderr
+
+    card_file = tmp_path / "net.card.json"
+    card = card_file.read_text()
+    card_file.unlink()  # the state holds the card: a lost one is written again from it
+    res = cli("train", "pointnetlk-analytic", "--out", "net.pt", "--epochs", "1", "--resume", *TINY)
+    assert res.returncode == 0, res.stderr
+    assert json.loads(card_file.read_text())["history"] == json.loads(card)["history"]
 
     state.unlink()
     res = cli(*resume)
