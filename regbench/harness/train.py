@@ -341,7 +341,6 @@ def _save_weights(registrar: Registrar, out: Path, epoch: int) -> None:
 
 
 def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
-
     from regbench.torchops import Adam
 
     out = Path(spec.out)
