@@ -112,11 +112,26 @@ def main(argv: list[str] | None = None) -> int:
     return int(code or 0)  # click returns the code of a `typer.Exit` (e.g. after --help) in this mode
 
 
+def _interrupt_in_context(exc: BaseException, kind: type[BaseException]) -> BaseException | None:
+    """The first exception of type ``kind`` that ``exc`` was raised while handling, if any."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, kind):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__context__  # type: ignore[assignment]
+    return None
+
+
 def _exit_code(exc: BaseException) -> int:
     """Say what went wrong in one line and return the exit code (see the module doc)."""
     # The run lifecycle's errors live in the harness, which imports pandas; `--help` must not import it,
     # and when it was never imported none of its errors can have been raised.
     session = sys.modules.get("regbench.harness.session")
+    if session is not None and isinstance(exc, KeyboardInterrupt):
+        # A Ctrl-C while an interrupted run was being closed (its workers reaped): the run's own interrupt,
+        # with its resume command, is what the user needs to read.
+        exc = _interrupt_in_context(exc, session.RunInterrupted) or exc
     if session is not None and isinstance(exc, session.RunInterrupted):
         err.print(f"[yellow]{escape(exc.message)}[/yellow]", highlight=False)
         err.print(f"continue with: [bold]{escape(exc.resume_command)}[/bold]", highlight=False)

@@ -22,7 +22,7 @@ from regbench.errors import ConfigError
 from regbench.harness.execute import Outcome
 from regbench.harness.executors import Execution, Executor, open_executor, warm_up
 from regbench.harness.intervals import CiSpec, ci_spec, saved_ci
-from regbench.harness.plan import Job, PreparedRun, prepare
+from regbench.harness.plan import Job, PreparedRun, check_setups, prepare
 from regbench.harness.provenance import git_commit, machine, package_versions
 from regbench.harness.render import RENDERERS
 from regbench.harness.runfolder import create_run_dir, read_run_json, utc_now
@@ -37,6 +37,7 @@ from regbench.harness.session import (
 )
 from regbench.harness.store import JSON_COLUMNS, MATRIX_COLUMNS, SCHEMA_VERSION, RecordStore
 from regbench.harness.summaries import SUMMARY_INPUTS, combine_runs, load_run, summarize, wide_table
+from regbench.harness.watchdog import ISOLATE
 from regbench.success import SuccessCriterion, parse_success
 from regbench.types import Record
 
@@ -97,10 +98,14 @@ def run(
 
 @contextmanager
 def started(prepared: PreparedRun, execution: Execution) -> Iterator[Executor]:
-    """The executor of ``execution``, started (setups run), closed (workers reaped) however the body ends."""
+    """The executor of ``execution``, started (setups run), closed (workers reaped) however the body ends.
+
+    A registrar whose ``setup`` failed gets ``failed`` records and a warning; when every one failed,
+    ConfigError (nothing could be measured, so no folder is made)."""
     executor = open_executor(prepared, execution)
     try:
         executor.start()
+        check_setups(prepared)
         yield executor
     finally:
         executor.close()
@@ -358,6 +363,10 @@ def run_state(run_dir: Path | str) -> str | None:
         if pid is not None:
             return f"running: being written by regbench process {pid or '?'} now; {counts}"
         status = "stopped (its process ended without closing it, e.g. killed)"
+    elif status == "crashed" and isinstance(info.get("crash"), dict):  # its in-process watchdog's word
+        crash = info["crash"]
+        status += f" (its process died while running {crash.get('label')} on pair {crash.get('pair')})"
+        command += f" {ISOLATE}"  # in a worker process, such a crash is that job's failed record
     elif status == "crashed":
         status += f" (the traceback is in {run_dir / 'run.log'})"
     return f"incomplete run, {status}: {counts}; continue with: {command}"

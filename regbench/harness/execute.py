@@ -2,8 +2,11 @@
 
 The harness, not the registrar, measures time, catches failures and validates each output. A registrar
 that raises or returns something that is not a valid :class:`~regbench.types.Result` becomes a ``failed``
-record; a pair that cannot be loaded, or whose cloud is degenerate (fewer than 3 points, or all points
-equal), becomes a ``skipped`` record; the run goes on either way. Jobs run one at a time in this process
+record (so does one raising KeyboardInterrupt or SystemExit that no Ctrl-C caused: :func:`_real_interrupt`,
+and one whose ``setup`` failed); a pair that cannot be loaded, or whose cloud is degenerate (fewer than 3
+points, or all points equal), becomes a ``skipped`` record; a preprocessing stage that fails on a pair
+gives that pair's records (:class:`~regbench.harness.preprocess.StageError`: ``skipped`` when the stage
+refuses the input, ``failed`` otherwise); the run goes on either way. Jobs run one at a time in this process
 with ``--in-process`` (:func:`execute`); otherwise in worker processes
 (:mod:`regbench.harness.executors`), which run the same :class:`JobRunner`.
 """
@@ -27,7 +30,7 @@ from regbench.dataset import Dataset
 from regbench.errors import InvalidInputError, PairLoadError, RegbenchError
 from regbench.geometry import Normalizer, rigid_defect
 from regbench.harness.plan import NORMALIZERS, Job, PreparedRun
-from regbench.harness.preprocess import Pipeline, object_inliers, relative_outliers
+from regbench.harness.preprocess import Pipeline, StageError, object_inliers, relative_outliers
 from regbench.harness.runspec import RunSpec
 from regbench.harness.store import RecordStore
 from regbench.metrics import compute_metrics
@@ -84,6 +87,7 @@ def execute(
     setup_times: dict[str, float],
     on_record: ProgressCallback | None = None,
     stop: threading.Event | None = None,
+    watch: Callable[[Job | None], None] | None = None,
 ) -> Outcome:
     """Run every job whose key is not yet in ``store`` in this process; write each record as it finishes.
 
@@ -92,13 +96,18 @@ def execute(
     both give the same records. ``stop`` is the run session's Ctrl-C flag
     (:mod:`regbench.harness.session`): once set, the job in progress is recorded and KeyboardInterrupt is
     raised between jobs. The store holds every finished job exactly once (one transaction per record),
-    however the process ends.
+    however the process ends. ``watch`` is told each job before it runs and ``None`` once it has returned
+    (the in-process watchdog: :mod:`regbench.harness.watchdog`, which reports a job that killed this process).
     """
     outcome = Outcome(stop=stop)
-    runner = JobRunner(prepared, setup_times, outcome.warned)
+    runner = JobRunner(prepared, setup_times, outcome.warned, stop=stop)
     for unit in work_units(prepared, store.keys()):
         for job in unit:
+            if watch is not None:
+                watch(job)
             record, pair_skipped = runner.run(job)
+            if watch is not None:
+                watch(None)
             write_record(store, outcome, record, job, on_record, pair_skipped=pair_skipped)
             if stop is not None and stop.is_set():
                 raise KeyboardInterrupt
@@ -112,9 +121,17 @@ class JobRunner:
     """
 
     def __init__(
-        self, prepared: PreparedRun, setup_times: dict[str, float], warned: set[tuple[Any, ...]]
+        self,
+        prepared: PreparedRun,
+        setup_times: dict[str, float],
+        warned: set[tuple[Any, ...]],
+        *,
+        stop: threading.Event | None = None,
     ) -> None:
         self.prepared = prepared
+        #: The run session's Ctrl-C flag (in-process): a KeyboardInterrupt raised after it is set is the
+        #: user's, not the registrar's failure (:func:`_real_interrupt`).
+        self.stop = stop
         self.setup_times = setup_times
         self.warned = warned
         self.cells = {c.canonical(): c for c in prepared.cells}
@@ -129,7 +146,7 @@ class JobRunner:
             )
         self._base: tuple[str, Pair | Exception] | None = None
         self._cell: tuple[tuple[str, str, int], Pair | Exception] | None = None
-        self._ready: tuple[tuple[str, str, int, str], tuple[Pair, _Preprocessed]] | None = None
+        self._ready: tuple[tuple[str, str, int, str], tuple[Pair, _Preprocessed] | StageError] | None = None
         #: Called with a job's pair fields (T_init, T_gt, sizes, …) just before its registrar runs: a
         #: worker process sends them ahead, so a job that kills its worker still has them in its record.
         self.on_start: Callable[[dict[str, Any]], None] | None = None
@@ -170,19 +187,30 @@ class JobRunner:
         if isinstance(pair_or_exc, Exception):
             return _skipped_record(prepared, job, pair_or_exc), False
         ready_key = (*cell_key, job.preprocess)
-        if self._ready is None or self._ready[0] != ready_key:
+        first_of_ready = self._ready is None or self._ready[0] != ready_key
+        if first_of_ready:
             margin = 2.0 * (self.default_tau or 0.05)
-            ready = _preprocess(
-                pair_or_exc,
-                self.pipelines[job.preprocess],
-                margin=margin,
-                measure_ro=self.measure_ro,
-                seed=prepared.spec.seed,
-            )
+            try:
+                ready: tuple[Pair, _Preprocessed] | StageError = _preprocess(
+                    pair_or_exc,
+                    self.pipelines[job.preprocess],
+                    margin=margin,
+                    measure_ro=self.measure_ro,
+                    seed=prepared.spec.seed,
+                )
+            except StageError as exc:  # this pair's records say so; the run goes on
+                log.warning("pair %s, cell %r: %s", job.pair_id, job.cell, exc)
+                log.debug("traceback of the stage:\n%s", traceback.format_exc())
+                ready = exc
             self._ready = (ready_key, ready)
-        ready_pair, extra = self._ready[1]
+        ready = self._ready[1]
         setup_s = self.setup_times[job.label]
-        return _run_job(prepared, job, ready_pair, self.taus, setup_s, extra, self.on_start), False
+        if isinstance(ready, StageError):
+            record = _stage_record(prepared, job, ready, pair_or_exc, setup_s)
+            return record, first_of_ready and ready.status == "skipped"
+        ready_pair, extra = ready
+        record = _run_job(prepared, job, ready_pair, self.taus, setup_s, extra, self.on_start, self.stop)
+        return record, False
 
 
 def job_pair(
@@ -289,6 +317,33 @@ def _perturbation_values(pair: Pair) -> dict[str, Any]:
     return {k: v for k, v in pair.meta.items() if k.startswith("perturb:")}
 
 
+def _pair_fields(pair: Pair) -> dict[str, Any]:
+    """What every record of a job on ``pair`` (as perturbed, in metres) carries about it."""
+    return {
+        "perturbation": _perturbation_values(pair),
+        "meta": {k: v for k, v in pair.meta.items() if not k.startswith("perturb:")},
+        "T_init": pair.T_init,
+        "T_gt": pair.T_gt,
+        "scale": pair.scale,
+        "n_source": len(pair.source),
+        "n_target": len(pair.target),
+    }
+
+
+def _stage_record(prepared: PreparedRun, job: Job, exc: StageError, pair: Pair, setup_s: float) -> Record:
+    """The record of a job whose preprocessing failed on its pair (``skipped`` or ``failed``, with the
+    stage and the reason); it keeps the pair's fields as the preprocessing got it."""
+    return base_record(
+        prepared,
+        job,
+        status=exc.status,
+        error_type=exc.error_type,
+        error_message=exc.message,
+        time_setup_s=setup_s,
+        **_pair_fields(pair),
+    )
+
+
 @dataclass
 class _Preprocessed:
     """What preprocessing adds to each record of one (pair, cell, repeat, pipeline)."""
@@ -315,18 +370,22 @@ def _preprocess(
     Relative outliers need to know which points are the object: labels, else the target's oriented box
     carried into the source frame by the GT (inflated by ``margin`` metres). They are measured when the
     source is labelled or ``measure_ro`` (the run compares pipelines), and left out when neither labels
-    nor GT say what the object is.
+    nor GT say what the object is. StageError when a stage (or the measurement) fails on the pair, or a
+    stage leaves a cloud no registrar can use.
     """
     extra = _Preprocessed()
     ready = pair
     if pipeline:
         t0 = time.perf_counter()
-        ready, extra.stage_times, values = pipeline.run(pair, seed=seed)
+        ready, extra.stage_times, values = pipeline.run(pair, seed=seed, usable=True)
         extra.seconds = time.perf_counter() - t0
         extra.metrics = [MetricValue(name, v, _value_unit(name)) for name, v in values.items()]
     if measure_ro or pair.source.labels is not None:
-        before = object_inliers(pair, pair.source, margin=margin)
-        after = object_inliers(ready, ready.source, margin=margin)
+        try:
+            before = object_inliers(pair, pair.source, margin=margin)
+            after = object_inliers(ready, ready.source, margin=margin)
+        except Exception as exc:  # a cloud its box cannot be fitted to (e.g. overflowing coordinates)
+            raise StageError.from_exception("measuring relative outliers", "source", exc) from exc
         if before is not None and after is not None:
             ro_in, ro_out = relative_outliers(before), relative_outliers(after)
             extra.metrics += [
@@ -362,11 +421,12 @@ def _run_job(
     setup_s: float,
     extra: _Preprocessed,
     on_start: Callable[[dict[str, Any]], None] | None = None,
+    stop: threading.Event | None = None,
 ) -> Record:
     """Register one pair, validate the output and score it (in metres, whatever the registrar saw)."""
     registrar = prepared.built[job.label]
     rng = job_rng(prepared.spec.seed, "register", job.pair_id, job.cell, job.repeat)
-    seen, norm, meta = pair, None, {k: v for k, v in pair.meta.items() if not k.startswith("perturb:")}
+    seen, norm, meta = pair, None, _pair_fields(pair)["meta"]
     if prepared.spec.normalize:
         seen, norm = _normalized(pair, prepared.spec.normalize)
         # Under normalisation the pair scale is s: rte_norm is the error in normalised units.
@@ -376,16 +436,17 @@ def _run_job(
         if spec.has_lengths:  # lengths are written in metres: divide them by s for this pair
             registrar = spec.build(length_scale=1.0 / norm.scale)
     common: dict[str, Any] = {
-        "perturbation": _perturbation_values(pair),
+        **_pair_fields(pair),
         "meta": meta,
-        "T_init": pair.T_init,
-        "T_gt": pair.T_gt,
-        "scale": pair.scale,
-        "n_source": len(pair.source),
-        "n_target": len(pair.target),
         "time_setup_s": setup_s,
         "time_preprocess_s": extra.seconds,
     }
+    failure = prepared.setup_failures.get(job.label)
+    if failure is not None:  # its setup raised: it is never called (check_setups warned once)
+        return base_record(
+            prepared, job, status="failed", error_type=failure.error_type, error_message=failure.message,
+            **common,
+        )  # fmt: skip
     if registrar.info.needs_rgbd and not seen.has_rgbd:
         why = (
             "--normalize drops them (a scaled frame is no camera)"
@@ -411,16 +472,19 @@ def _run_job(
         T, fields = _checked_result(result)
         if norm is not None:
             T = norm.denormalize_transform(T)
-    except Exception as exc:  # a registrar's bug must not stop the run
+    except (Exception, KeyboardInterrupt, SystemExit) as exc:  # a registrar's bug must not stop the run
         elapsed = time.perf_counter() - t0
-        log.warning("%s on pair %s failed: %s: %s", job.label, job.pair_id, type(exc).__name__, exc)
+        if isinstance(exc, KeyboardInterrupt) and _real_interrupt(stop):
+            raise
+        error_type, reason = type(exc).__name__, _failure_message(exc)
+        log.warning("%s on pair %s failed: %s: %s", job.label, job.pair_id, error_type, reason)
         log.debug("traceback of %s:\n%s", job.key, traceback.format_exc())
         return base_record(
             prepared,
             job,
             status="failed",
-            error_type=type(exc).__name__,
-            error_message=str(exc),
+            error_type=error_type,
+            error_message=reason,
             time_register_s=elapsed,
             **common,
         )
@@ -438,6 +502,31 @@ def _run_job(
         **fields,
         **common,
     )
+
+
+def _real_interrupt(stop: threading.Event | None) -> bool:
+    """Whether a KeyboardInterrupt raised during a registrar's call may be a real Ctrl-C.
+
+    Under a run session (every CLI command) SIGINT never raises by itself: the session's handler sets
+    ``stop`` at the first and raises KeyboardInterrupt only at a second (:mod:`regbench.harness.session`);
+    workers ignore SIGINT altogether. So a KeyboardInterrupt is the user's when a SIGINT was received
+    (``stop`` is set) or Python's own handler is in force (library use without a session), and otherwise
+    the registrar raised it itself: that job's failure.
+    """
+    if stop is not None and stop.is_set():
+        return True
+    return signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def _failure_message(exc: BaseException) -> str:
+    """A failed record's reason: KeyboardInterrupt / SystemExit say that the registrar raised them (a
+    registrar must not end the run or the process); anything else is its own message."""
+    if isinstance(exc, SystemExit):
+        return f"the registrar raised SystemExit (sys.exit({exc.code!r})); a registrar must not end the run"
+    if isinstance(exc, KeyboardInterrupt):
+        detail = f": {exc}" if str(exc) else ""
+        return f"the registrar raised KeyboardInterrupt, and no Ctrl-C was received{detail}"
+    return str(exc)
 
 
 def _checked_result(result: object) -> tuple[np.ndarray, dict[str, Any]]:

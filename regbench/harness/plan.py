@@ -5,8 +5,10 @@ the dataset opened) and its list of :class:`Job` with stable keys. Nothing runs 
 
 from __future__ import annotations
 
+import logging
 import time
-from dataclasses import dataclass, replace
+import traceback
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from regbench.dataset import Dataset
@@ -21,6 +23,8 @@ from regbench.perturb import PerturbationSpec
 from regbench.registrar import Registrar
 from regbench.success import SuccessCriterion, parse_success
 
+log = logging.getLogger("regbench")
+
 
 @dataclass(frozen=True)
 class Job:
@@ -32,6 +36,16 @@ class Job:
     cell: str
     repeat: int
     preprocess: str = ""
+
+
+@dataclass(frozen=True)
+class SetupFailure:
+    """Why a registrar's ``setup`` raised: the exception's type name, the reason (``LABEL: setup failed:
+    …``) and its hint (a RegbenchError's). Small and picklable: a worker sends it to the parent."""
+
+    error_type: str
+    message: str
+    hint: str | None = None
 
 
 @dataclass
@@ -51,6 +65,9 @@ class PreparedRun:
     input_hash: str
     #: What was put in force for the run's threads (count and pinned cores), recorded in run.json.
     thread_setting: ThreadSetting | None = None
+    #: Label → why its ``setup`` raised (filled by :func:`setup_registrars`): its jobs become ``failed``
+    #: records and the other registrars run.
+    setup_failures: dict[str, SetupFailure] = field(default_factory=dict)
 
     def registrar_params(self) -> dict[str, Any]:
         """Label → recorded params, name and kind (for run.json)."""
@@ -167,18 +184,42 @@ def rebuild(light: PreparedRun) -> PreparedRun:
 
 
 def setup_registrars(prepared: PreparedRun) -> dict[str, float]:
-    """Call each registrar's ``setup`` once, timed apart from registration (seconds per label)."""
+    """Call each registrar's ``setup`` once, timed apart from registration (seconds per label).
+
+    A setup that raises does not stop the others: its label goes into ``prepared.setup_failures`` (the
+    exception's type and reason) and its jobs become ``failed`` records (:mod:`regbench.harness.execute`);
+    :func:`check_setups` refuses the run when no registrar could set up. KeyboardInterrupt and SystemExit
+    are not a setup's failure here (nothing runs yet: a Ctrl-C now stops before the run folder exists).
+    """
     times = {}
     for label, registrar in prepared.built.items():
         t0 = time.perf_counter()
         try:
             registrar.setup(prepared.devices[label])
-        except RegbenchError:
-            raise
         except Exception as exc:
-            raise ConfigError(f"{label}: setup failed: {type(exc).__name__}: {exc}") from exc
+            reason = exc.message if isinstance(exc, RegbenchError) else f"{type(exc).__name__}: {exc}"
+            hint = exc.hint if isinstance(exc, RegbenchError) else None
+            prepared.setup_failures[label] = SetupFailure(
+                type(exc).__name__, f"{label}: setup failed: {reason}", hint
+            )
+            log.debug("setup of %s failed:\n%s", label, traceback.format_exc())
         times[label] = time.perf_counter() - t0
     return times
+
+
+def check_setups(prepared: PreparedRun) -> None:
+    """After the executor started: ConfigError (the first reason) when every registrar's setup failed —
+    nothing could be measured — else one warning per registrar that failed (its jobs are recorded
+    ``failed`` with the reason, and the others run)."""
+    failures = prepared.setup_failures
+    if not failures:
+        return
+    if set(failures) >= set(prepared.registrars):
+        first = next(iter(failures.values()))
+        raise ConfigError(first.message, hint=first.hint)
+    for label, failure in failures.items():
+        n = sum(job.label == label for job in prepared.jobs)
+        log.warning("%s; its %d job(s) are recorded as failed, the other registrars run", failure.message, n)
 
 
 NORMALIZERS = {"unit-cube": Normalizer.unit_cube, "unit-sphere": Normalizer.unit_sphere}

@@ -29,13 +29,53 @@ from typing import Any
 
 import numpy as np
 
-from regbench.errors import ConfigError
+from regbench.errors import ConfigError, InvalidInputError, RegbenchError
 from regbench.geometry import nn_tree, transform_points
 from regbench.harness.gsfilter_stage import gsfilter_stage
+from regbench.registrar import require_registrable
 from regbench.suggest import did_you_mean
 from regbench.types import Pair, PointCloud
 
 StageFn = Callable[..., Any]
+
+
+class StageError(RegbenchError):
+    """A preprocessing stage failed on one pair: that pair's records say so (``status``, ``error_type``,
+    the message naming the stage and side) and the run goes on.
+
+    ``skipped`` when the stage refused its input (an :class:`~regbench.errors.InvalidInputError`: too few
+    points for it, values it cannot represent): the pair is not one this pipeline can take, as a pair that
+    cannot be loaded is skipped. ``failed`` for any other exception inside the stage, and for a stage that
+    left a cloud no registrar can use (empty, fewer than 3 points, all equal, collinear): that is the
+    pipeline's miss on the pair, so it counts against the pipeline's success rate as before, now named.
+    """
+
+    def __init__(self, message: str, *, status: str, error_type: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.error_type = error_type
+
+    @classmethod
+    def from_exception(cls, stage: str, side: str, exc: Exception) -> StageError:
+        """What ``exc``, raised by ``stage`` on the cloud of ``side``, makes of the pair's records."""
+        status = "skipped" if isinstance(exc, InvalidInputError) else "failed"
+        reason = exc.message if isinstance(exc, RegbenchError) else (str(exc) or type(exc).__name__)
+        message = f"preprocessing {stage} on the {side}: {reason}"
+        return cls(message, status=status, error_type=type(exc).__name__)
+
+
+def _check_usable(cloud: PointCloud, stage: str, side: str) -> None:
+    """StageError (``failed``) when ``stage`` left the cloud of ``side`` unusable for any registrar."""
+    try:
+        if len(cloud) > 1 and not np.ptp(cloud.points, axis=0).any():
+            raise InvalidInputError(f"the {side}: all {len(cloud)} points are equal")
+        require_registrable(cloud, f"the {side}")
+    except InvalidInputError as exc:
+        raise StageError(
+            f"preprocessing {stage} left a cloud no registrar can use: {exc.message}",
+            status="failed",
+            error_type="StageError",
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -115,6 +155,7 @@ def voxel_downsample(cloud: PointCloud, *, size: float = 0.01) -> PointCloud:
     if cloud.normals is not None:
         n = mean(cloud.normals)
         normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
     def mode(values: np.ndarray) -> np.ndarray:
         pairs, pair_counts = np.unique(np.stack([inverse, values], 1), axis=0, return_counts=True)
         order = np.lexsort((-pair_counts, pairs[:, 0]))  # per voxel, the most frequent value first
@@ -298,12 +339,16 @@ class Pipeline:
         ready, times, _ = self.run(pair)
         return ready, times
 
-    def run(self, pair: Pair, *, seed: int = 0) -> tuple[Pair, dict[str, float], dict[str, float]]:
+    def run(
+        self, pair: Pair, *, seed: int = 0, usable: bool = False
+    ) -> tuple[Pair, dict[str, float], dict[str, float]]:
         """The preprocessed pair, the seconds each stage took, and the values contextual stages report,
         keyed ``NAME_SIDE`` (e.g. ``gs_iou_source``; a later stage's value replaces an earlier one's).
 
         A contextual stage's random stream depends on ``seed``, the pair id, the stage's position and the
-        side only, so a record never depends on what ran before it.
+        side only, so a record never depends on what ran before it. With ``usable`` (a run's jobs), an
+        exception of a stage, or a cloud a stage left that no registrar can use, raises
+        :class:`StageError` naming the stage (``stage 2 (voxel:size=0.1:on=both)``) and the side.
         """
         times: dict[str, float] = {}
         values: dict[str, float] = {}
@@ -316,7 +361,15 @@ class Pipeline:
                     continue
                 rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(pair_key, k, side_index)))
                 context = StageContext(side, _camera_centres(pair, side), rng)
-                clouds[side], reported = stage.apply_with_values(clouds[side], context)
+                if not usable:
+                    clouds[side], reported = stage.apply_with_values(clouds[side], context)
+                else:
+                    where = f"stage {k + 1} ({stage.text()})"
+                    try:
+                        clouds[side], reported = stage.apply_with_values(clouds[side], context)
+                    except Exception as exc:  # the pair's records, not the run's end
+                        raise StageError.from_exception(where, side, exc) from exc
+                    _check_usable(clouds[side], where, side)
                 values |= {f"{name}_{side}": float(v) for name, v in reported.items()}
             times[f"{k}:{stage.name}"] = time.perf_counter() - t0
         return pair.replace(source=clouds["source"], target=clouds["target"]), times, values

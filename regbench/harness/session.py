@@ -12,9 +12,11 @@ keeps ``run.json``'s ``status`` true and opens the record store. The status it l
   :class:`UnexpectedError` names that file.
 
 Whatever the status, the exports of what was recorded are written, ``run.json`` gets ``ended`` and the
-record count, and ``<out_root>/latest`` points at the folder. A second Ctrl-C, a SIGKILL or a power cut
-ends the process at once: ``run.json`` then still says ``running``, the lock is gone with the process
-(:func:`lock_holder` tells the two apart) and every record written so far is in the store.
+record count, and ``<out_root>/latest`` points at the folder. A second Ctrl-C stops at once, without
+waiting for the jobs in progress, and still ends ``interrupted`` with the resume command (a Ctrl-C while
+the session records its end is ignored). A SIGKILL or a power cut ends the process at once: ``run.json``
+then still says ``running``, the lock is gone with the process (:func:`lock_holder` tells the two apart)
+and every record written so far is in the store.
 """
 
 from __future__ import annotations
@@ -140,22 +142,30 @@ def catch_sigint(stop: threading.Event, resume_command: str) -> Any:
     return signal.signal(signal.SIGINT, handler)
 
 
-def catch_stop_signals(stop: threading.Event, resume_command: str) -> Callable[[], None]:
-    """Like :func:`catch_sigint`, for SIGINT and SIGTERM alike (a cluster scheduler sends SIGTERM, and
-    SIGKILL a grace period later): the first of either sets ``stop``, a second ends the process at once
-    (with it the workers, which die with their fork server). Returns what restores the old handlers."""
+def catch_stop_signals(
+    stop: threading.Event, resume_command: str, closing: threading.Event | None = None
+) -> Callable[[], None]:
+    """The stop signals of a run session: SIGINT and SIGTERM alike (a cluster scheduler sends SIGTERM, and
+    SIGKILL a grace period later). The first of either sets ``stop`` (the work stops after the jobs in
+    progress); a second raises KeyboardInterrupt at once, so the run stops now without waiting for them
+    (the workers are killed; those jobs run again on resume) and still ends ``interrupted`` with the
+    resume command; once ``closing`` is set (the session is writing its last state) further ones are
+    ignored, so nothing can cut that short. Returns what restores the old handlers."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
     signals = (signal.SIGINT, signal.SIGTERM)
 
     def handler(signum: int, frame: Any) -> None:
+        name = "interrupt" if signum == signal.SIGINT else signal.Signals(signum).name
+        if closing is not None and closing.is_set():
+            return  # the session is recording how it ended: let it finish
+        if stop.is_set():
+            raise KeyboardInterrupt(f"{name} again: stopping now")
         stop.set()
-        for sig in signals:
-            signal.signal(sig, signal.SIG_DFL)
         log.warning(
             "%s: stopping after the jobs in progress (again to stop now; what is recorded is safe, "
             "continue with: %s)",
-            "interrupt" if signum == signal.SIGINT else signal.Signals(signum).name,
+            name,
             resume_command,
         )
 
@@ -202,6 +212,7 @@ class RunSession:
         self.with_store = with_store
         self.status = "complete"  # what a normal exit records; a caller may set e.g. "capped"
         self.stop = threading.Event()
+        self._closing = threading.Event()  # set while __exit__ records the end: stop signals wait
         self._store: RecordStore | None = None
         self._handler: logging.Handler | None = None
         self._restore_signals: Callable[[], None] | None = None
@@ -218,6 +229,7 @@ class RunSession:
             self._handler = attach_run_log(self.run_dir)
             self.info["status"] = "running"
             self.info["ended"] = None
+            self.info.pop("crash", None)  # an in-process watchdog's word on an earlier end
             self.info["resume_command"] = self.resume_command
             write_run_json(self.run_dir, self.info)
             if self.with_store:
@@ -234,13 +246,22 @@ class RunSession:
             raise KeyboardInterrupt
 
     def _catch_sigint(self) -> None:
-        self._restore_signals = catch_stop_signals(self.stop, self.resume_command)
+        self._restore_signals = catch_stop_signals(self.stop, self.resume_command, self._closing)
 
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        if self._restore_signals is not None:
-            self._restore_signals()
+        self._closing.set()  # a Ctrl-C from here on cannot cut the end short (its handler stays until then)
+        try:
+            self._close(exc_type, exc, tb)
+        finally:
+            if self._restore_signals is not None:
+                self._restore_signals()
+                self._restore_signals = None
+
+    def _close(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         raised: BaseException | None = None
         if exc is None:
             status = self.status

@@ -2,7 +2,8 @@
 records back and is the only writer of the record store (one transaction per record).
 
 * ``in-process`` (:class:`InProcess`, ``--in-process``): the jobs run in this process, one at a time; for
-  debugging (pdb, profilers). A registrar that crashes the interpreter ends the run.
+  debugging (pdb, profilers). A registrar that crashes the interpreter ends the run; its watchdog
+  (:mod:`regbench.harness.watchdog`) then says which job did and marks the folder ``crashed``.
 * ``local`` (:class:`~regbench.harness.executors.local.LocalPool`, the default): ``--jobs N`` worker
   processes, each isolated, so a crash, a hang (``--timeout``) or a memory blow-up (``--max-memory``) of one
   job becomes its ``failed`` / ``timeout`` record and the run goes on.
@@ -20,12 +21,14 @@ import re
 import threading
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 from regbench.errors import ConfigError
 from regbench.harness.execute import Outcome, ProgressCallback, execute
 from regbench.harness.plan import PreparedRun, setup_registrars
 from regbench.harness.store import RecordStore
+from regbench.harness.watchdog import Watchdog
 
 
 @dataclass(frozen=True)
@@ -151,6 +154,7 @@ class InProcess:
     def __init__(self, prepared: PreparedRun) -> None:
         self.prepared = prepared
         self.setup_times: dict[str, float] = {}
+        self.watchdog: Watchdog | None = None  # started with the first jobs, for their folder
         setting = prepared.thread_setting
         cores = None if setting is None else setting.pinned_cores
         self.pinned_cores = None if cores is None else list(cores)
@@ -167,10 +171,18 @@ class InProcess:
         on_record: ProgressCallback | None,
         stop: threading.Event | None,
     ) -> Outcome:
-        return execute(prepared, store, setup_times=self.setup_times, on_record=on_record, stop=stop)
+        folder = getattr(store, "path", None)
+        if self.watchdog is None and folder is not None:
+            self.watchdog = Watchdog(Path(folder).parent)
+        watch = None if self.watchdog is None else self.watchdog.job
+        return execute(
+            prepared, store, setup_times=self.setup_times, on_record=on_record, stop=stop, watch=watch
+        )
 
     def close(self) -> None:
-        pass
+        if self.watchdog is not None:
+            self.watchdog.close()
+            self.watchdog = None
 
 
 def warm_up(execution: Execution, methods: Sequence[str], variants: dict[str, dict[str, Any]]) -> None:

@@ -118,6 +118,7 @@ class DaskExecutor:
             if answer[0] == "setup_failed":
                 self.close()
                 raise ConfigError(answer[1], hint=answer[2])
+        self.prepared.setup_failures.update(answers[0][2])  # their jobs are failed records
         return answers[0][1]
 
     def _on_started(self, event: tuple[float, Any]) -> None:

@@ -132,12 +132,12 @@ def _publisher(digest: str) -> Any:
 
 def warm(digest: str) -> tuple[Any, ...]:
     """Start this thread's pool for the run (its registrars' ``setup`` runs in the pool's worker):
-    ``("ready", setup seconds per label)`` or ``("setup_failed", message, hint)``."""
+    ``("ready", setup seconds per label, failed setups)`` or ``("setup_failed", message, hint)``."""
     try:
         slot = _slot(digest)
     except RegbenchError as exc:
         return ("setup_failed", exc.message, exc.hint)
-    return ("ready", slot.setup_times)
+    return ("ready", slot.setup_times, slot.prepared.setup_failures)  # the pool's worker filled it in
 
 
 def run_unit(digest: str, jobs: list[Job], cells: list[PerturbationSpec]) -> UnitResult:

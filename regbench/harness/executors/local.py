@@ -156,6 +156,7 @@ class LocalPool:
                 raise ConfigError(message[1], hint=message[2])
             else:  # ready
                 worker.setup_times, cores = message[1], message[2]
+                self.prepared.setup_failures.update(message[3])  # its jobs are failed records
                 if cores is not None:
                     self.pinned_cores = sorted({*(self.pinned_cores or []), *cores})
                 return

@@ -87,7 +87,8 @@ def _serve(conn: Connection, plan: WorkerPlan) -> None:
         conn.send(("setup_failed", f"worker start-up failed: {type(exc).__name__}: {exc}{note}", None))
         return
     setting = prepared.thread_setting
-    conn.send(("ready", setup_times, None if setting is None else setting.pinned_cores))
+    cores = None if setting is None else setting.pinned_cores
+    conn.send(("ready", setup_times, cores, prepared.setup_failures))  # failed setups: failed records
     runner = JobRunner(prepared, setup_times, set())
     runner.on_start = lambda fields: conn.send(("started", fields))
     while True:
