@@ -9,6 +9,7 @@ its environment, so the test finds every process it started (fork server, worker
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -160,7 +161,8 @@ def test_a_second_ctrl_c_ends_the_run_and_its_workers_and_resume_runs_each_job_o
     tmp_path: Path,
 ) -> None:
     """Both workers are inside a long registrar call: the first SIGINT stops dispatching (and says how to
-    stop now), the second ends the parent at once, the workers with it; --resume records every job once."""
+    stop now), the second stops at once (the workers killed) and still ends interrupted with the resume
+    command; --resume records every job once."""
     site = tmp_path / "site"
     (site / "regbench_sleeper").mkdir(parents=True)
     (site / "regbench_sleeper" / "__init__.py").write_text(SLEEPER)
@@ -190,7 +192,8 @@ def test_a_second_ctrl_c_ends_the_run_and_its_workers_and_resume_runs_each_job_o
             time.sleep(0.1)
         assert parent.poll() is None, log_path.read_text()  # the first Ctrl-C waits for the running jobs
         parent.send_signal(signal.SIGINT)
-        assert parent.wait(timeout=60) == -signal.SIGINT  # not the 600 s the jobs would have taken
+        # Not the 600 s the jobs would have taken; and still the interrupted run's last word.
+        assert parent.wait(timeout=60) == 130, log_path.read_text()
     finally:
         if parent.poll() is None:
             parent.kill()
@@ -198,6 +201,8 @@ def test_a_second_ctrl_c_ends_the_run_and_its_workers_and_resume_runs_each_job_o
     assert not _none_left(mark), "a worker (or the fork server) outlived the second Ctrl-C"
     (run_dir,) = run_dirs(tmp_path / "stopped")
     assert len(load_run(run_dir).records) == 0  # both jobs were cut off; the third never started
+    assert f"continue with: regbench run --resume stopped/{run_dir.name}" in log_path.read_text().splitlines()
+    assert json.loads((run_dir / "run.json").read_text())["status"] == "interrupted"
 
     mark = f"{os.getpid()}-second-ctrl-c-resume"
     env = _env(mark, PYTHONPATH=str(site), REGBENCH_TEST_SLEEP_DIR=str(said))

@@ -208,8 +208,11 @@ def test_two_ctrl_cs_close_together_end_interrupted_with_the_resume_command(tmp_
         store = None if run_dir is None else run_dir / "records.sqlite"
         err = _interrupt_twice(tmp_path, args, store, after, gap)
         (run_dir,) = run_dirs(tmp_path / "out")
-        assert f"continue with: regbench run --resume {run_dir.relative_to(tmp_path)}" in err or (
-            f"continue with: regbench run --resume {run_dir}" in err
+        # The last word, on lines of its own (the first Ctrl-C's warning names the command too).
+        lines = err.splitlines()
+        assert any(ln.startswith("interrupted: the records written so far are in") for ln in lines), err
+        assert f"continue with: regbench run --resume out/{run_dir.name}" in lines or (
+            f"continue with: regbench run --resume {run_dir}" in lines
         ), (after, gap, err)
         info = json.loads((run_dir / "run.json").read_text())
         assert info["status"] == "interrupted", (after, gap, info["status"])

@@ -93,7 +93,7 @@ EXPECTED = {
     "bad-raises": ("failed", "RuntimeError", "deliberately broken"),
     "bad-segfault": ("failed", "WorkerDied", "worker died (SIGSEGV)"),
     "bad-os-exit": ("failed", "WorkerDied", "worker exited with exit code 1"),
-    "bad-sys-exit": ("failed", "WorkerDied", "worker exited with exit code 3"),
+    "bad-sys-exit": ("failed", "SystemExit", "raised SystemExit (sys.exit(3))"),  # a record, as in-process
     "bad-sleeps": ("timeout", "Timeout", "no result within --timeout 1 s"),
     "bad-hog": ("failed", "MemoryError", "over --max-memory 12G"),
 }
