@@ -81,7 +81,8 @@ def run(
 
     ``execution`` says how the jobs run (default: one isolated worker process; see
     :mod:`regbench.harness.executors`). Everything is validated and every registrar's ``setup`` has run
-    before the folder is made, so a bad flag or a failing setup leaves nothing behind.
+    before the folder is made, so a bad flag leaves nothing behind; a registrar whose setup failed gets
+    ``failed`` records (when every one failed, nothing runs and no folder is made).
     """
     spec = spec or RunSpec(**fields)
     intervals = ci_spec(ci, ci_method, seed=spec.seed)

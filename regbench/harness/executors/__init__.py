@@ -125,8 +125,8 @@ def format_size(value: int) -> str:
 class Executor(Protocol):
     """Runs jobs of a run and hands each record to the parent, which writes it.
 
-    ``start`` gets the executor ready (workers started, each registrar's ``setup`` run) before the run
-    folder exists, so a setup failure leaves nothing behind, and returns setup seconds per label;
+    ``start`` gets the executor ready (workers started, each registrar's ``setup`` run, a failed one
+    noted in ``prepared.setup_failures``) before the run folder exists, and returns setup seconds per label;
     ``run`` executes the jobs of ``prepared`` not yet in ``store`` (it may be called once per sweep
     round); ``close`` releases the workers. ``run`` raises KeyboardInterrupt once ``stop`` is set and the
     jobs in progress are recorded.

@@ -94,8 +94,9 @@ class LocalPool:
     # Workers
 
     def start(self) -> dict[str, float]:
-        """Start the workers and wait until each has run its registrars' ``setup``; ConfigError naming
-        the registrar when a setup fails. Returns the first worker's setup seconds per label."""
+        """Start the workers and wait until each has run its registrars' ``setup`` (a failed one goes into
+        ``prepared.setup_failures``); ConfigError when a worker cannot start. Returns the first worker's
+        setup seconds per label."""
         jobs, threads = self.execution.jobs, self.prepared.threads
         if jobs * threads > len(usable_cores()):
             log.warning(
