@@ -264,8 +264,22 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+#: The values a text parameter may take, checked when the pipeline is parsed (before any job), so a typo
+#: is one usage error rather than every pair's failed or skipped record.
+_CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
+    ("normals", "orient"): ("sensor", "+z", "none"),
+    ("gsfilter", "features"): ("auto", "7", "5"),
+}
+
+
 def _parse_value(stage: str, key: str, text: str, default: Any) -> Any:
     if isinstance(default, str):
+        choices = _CHOICES.get((stage, key))
+        if choices is not None and text not in choices:
+            raise ConfigError(
+                f"preprocessing stage {stage}: {key} must be one of {', '.join(choices)}, got {text!r}",
+                hint=did_you_mean(text, list(choices)),
+            )
         return text
     if isinstance(default, bool):
         if text.lower() not in ("0", "1", "true", "false"):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -225,3 +227,18 @@ def test_a_cloud_smaller_than_asked_is_used_whole_with_a_warning(tmp_path, caplo
     assert all(p["perturb:points_actual_source"] == 500 for p in data.records["perturbation"])
     warnings = [r.getMessage() for r in caplog.records if "fewer than the 2000" in r.getMessage()]
     assert len(warnings) == 4  # two pairs × source and target, once each
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("normals:orient=up", "orient must be one of sensor, +z, none"),
+        ("gsfilter:features=6", "features must be one of auto, 7, 5"),
+    ],
+)
+def test_a_text_parameter_outside_its_choices_is_a_usage_error_at_parse_time(
+    text: str, expected: str
+) -> None:
+    """Checked before any job: at run time every pair would become a failed or skipped record instead."""
+    with pytest.raises(ConfigError, match=re.escape(expected)):
+        Pipeline.parse(text)
