@@ -71,7 +71,11 @@ class Watchdog:
             self.proc = None
 
     def close(self) -> None:
-        """The run ended in order: close the pipe between jobs, so the watchdog leaves without a word."""
+        """The run ended in order (also when an exception left a job's message last): say so, and close
+        the pipe, so the watchdog leaves without a word."""
+        if self.proc is None:
+            return
+        self.job(None)
         if self.proc is None:
             return
         with suppress(OSError):
@@ -97,9 +101,10 @@ def watch(run_dir: Path, pid: int, messages: IO[bytes]) -> str | None:
     return report_death(run_dir, pid, current)
 
 
-def report_death(run_dir: Path, pid: int, job: dict[str, Any]) -> str:
+def report_death(run_dir: Path, pid: int, job: dict[str, Any]) -> str | None:
     """Mark ``run_dir`` crashed in ``job`` (when it still says ``running`` and nobody else writes it),
-    log and print the one line, and return it."""
+    log and print the one line, and return it; None, silent, when run.json says the process wrote its
+    own end after all."""
     command = _resume_command(run_dir)
     line = (
         f"error: the regbench process (pid {pid}) died while running {job['label']} on pair "
@@ -108,8 +113,9 @@ def report_death(run_dir: Path, pid: int, job: dict[str, Any]) -> str:
         f"crash is that job's failed record: continue with: {command}"
     )
     with _Locked(run_dir) as locked:
-        if locked:
-            _mark_crashed(run_dir, job, command)
+        if locked:  # else another process resumed it already; the death is still news
+            if not _mark_crashed(run_dir, job, command):
+                return None
             with suppress(OSError), open(run_dir / "run.log", "a") as log:
                 log.write(f"{utc_now()} ERROR {line}\n")
     print(line, file=sys.stderr, flush=True)
@@ -128,13 +134,15 @@ def _resume_command(run_dir: Path) -> str:
     return command if command.endswith(ISOLATE) else f"{command} {ISOLATE}"
 
 
-def _mark_crashed(run_dir: Path, job: dict[str, Any], command: str) -> None:
+def _mark_crashed(run_dir: Path, job: dict[str, Any], command: str) -> bool:
+    """Set run.json ``crashed`` in ``job``; False when it does not say ``running`` (the process wrote its
+    own end after all)."""
     try:
         info = json.loads((run_dir / RUN_JSON).read_text())
     except (OSError, ValueError):
-        return
-    if info.get("status") != "running":  # it wrote its own end after all
-        return
+        return True  # unreadable: nothing to mark, but the death is real
+    if info.get("status") != "running":
+        return False
     info["status"] = "crashed"
     info["ended"] = utc_now()
     info["resume_command"] = command
@@ -143,6 +151,7 @@ def _mark_crashed(run_dir: Path, job: dict[str, Any], command: str) -> None:
         "reason": "the regbench process died while running this job (--in-process: no isolation)",
     }
     write_run_json(run_dir, info)
+    return True
 
 
 #: Seconds to wait for the dead process's lock: the kernel closes a dying process's files one by one, so

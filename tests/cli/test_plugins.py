@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import textwrap
 from pathlib import Path
 
@@ -118,11 +119,15 @@ def test_plugin_shows_in_list_and_runs(cli: RunCli, plugin_site: dict[str, str],
     assert all(p == {"damping": 0.5} for p in mine["registrar_params"])
 
 
+@pytest.mark.parametrize("executor", [(), ("--in-process",)], ids=["workers", "in-process"])
 def test_unexpected_error_exits_2_with_traceback_in_run_log(
-    cli: RunCli, plugin_site: dict[str, str], tmp_path: Path
+    executor: tuple[str, ...], cli: RunCli, plugin_site: dict[str, str], tmp_path: Path
 ) -> None:
-    res = cli("run", "--methods", "identity", "--dataset", "exploding", env=plugin_site)
+    res = cli("run", "--methods", "identity", "--dataset", "exploding", *executor, env=plugin_site)
     assert res.returncode == 2, res.stderr
+    # In-process the bug ended a job, not the process: its watchdog has nothing to say.
+    assert "died while running" not in res.stderr
+    assert json.loads((tmp_path / "results" / "latest" / "run.json").read_text())["status"] == "crashed"
     (run_dir,) = run_dirs(tmp_path / "results")
     assert str((run_dir / "run.log").relative_to(tmp_path)) in res.stderr
     assert "Traceback" not in res.stderr
