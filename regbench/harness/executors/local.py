@@ -95,8 +95,9 @@ class LocalPool:
     # Workers
 
     def start(self) -> dict[str, float]:
-        """Start the workers and wait until each has run its registrars' ``setup``; ConfigError naming
-        the registrar when a setup fails. Returns the first worker's setup seconds per label."""
+        """Start the workers and wait until each has run its registrars' ``setup`` (a failed one goes into
+        ``prepared.setup_failures``); ConfigError when a worker cannot start. Returns the first worker's
+        setup seconds per label."""
         jobs, threads = self.execution.jobs, self.prepared.threads
         if jobs * threads > len(usable_cores()):
             log.warning(
@@ -159,6 +160,7 @@ class LocalPool:
                 raise ConfigError(message[1], hint=message[2])
             else:  # ready
                 worker.setup_times, cores = message[1], message[2]
+                self.prepared.setup_failures.update(message[3])  # its jobs are failed records
                 if cores is not None:
                     self.pinned_cores = sorted({*(self.pinned_cores or []), *cores})
                 self._arm(worker)
