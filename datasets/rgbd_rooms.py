@@ -24,32 +24,55 @@ then, with ``noise``, gets Kinect-like depth noise and holes from key (1, i, 1, 
 options; the recorded parameters are the ones applied (all 0 when ``photometric`` is off or for a
 disabled part).
 
+**Sensor realism** (all off by default; :class:`~regbench.datasets.gen.rgbd_render.Realism` and the
+module docstring of :mod:`~regbench.datasets.gen.rgbd_render` define each effect). Options, each 0 = off:
+``projector_baseline`` (m), ``flying_pixels`` (probability), ``noise_floor`` (m, with ``noise``),
+``range_dropout`` (m), ``invalid_border`` (fraction of the width), ``desaturation`` (fraction of chroma),
+``exposure`` (largest |α|, with ``photometric``), ``misregistration`` (px), ``blur`` (px),
+``motion_blur`` (px). ``realism = true`` sets every effect not given explicitly to :data:`REALISM`, the
+values measured on the shared SUN3D frames by ``bench/rooms_realism.py`` (docs/algorithms.md §6.7). The
+per-view draws come from keys (1, i, 3, view, k) (k = 0 flying pixels, 1 range dropout, 2 motion blur)
+and the pair's misregistration direction from (1, i, 3, 2), so no effect changes another's draws, the
+poses, the noise or the photometric draws; with every effect off the frames are bit-identical to the
+generator without them, and the records' options and input hash are unchanged.
+
 **Pair contents.** Clouds = ``frame.to_cloud()`` of each view (camera coordinates, coloured);
 ``source_rgbd``/``target_rgbd`` with their camera-to-world poses; T_gt = ``relative_pose`` (target ←
 source), exact; ``meta``: room, bin, overlap, rotation_deg, translation_m, noise, photometric;
-``extras``: ``source_photometric``/``target_photometric`` (α, β, vignetting, specular) and the room size.
+``extras``: ``source_photometric``/``target_photometric`` (α, β, vignetting, specular) and the room size,
+plus, with some sensor effect on, ``sensor``: the effect values and each view's draws (the misregistration
+shift (dx, dy) in px, the motion-blur length in px and angle in rad).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from numbers import Integral
+from dataclasses import asdict, dataclass, fields, replace
+from numbers import Integral, Real
 from typing import Any, ClassVar
 
 import numpy as np
 
 from regbench.dataset import Dataset, Modality, hash_generator
 from regbench.datasets.gen.rgbd_render import (
+    MAX_RANGE_M,
     CleanView,
     Photometric,
+    Realism,
     RoomCaster,
+    blur_image,
+    desaturate,
+    flying_pixels,
+    invalid_border,
     look_at,
     noisy_depth,
     overlap,
+    projector_shadow,
+    range_dropout,
     render_clean,
     scannet_intrinsics,
     shade,
+    shift_image,
     view_color,
 )
 from regbench.datasets.gen.rooms import Room, make_room
@@ -59,7 +82,7 @@ from regbench.geometry import axis_angle_rotation, make_transform, random_unit_v
 from regbench.rgbd import RGBDFrame, relative_pose
 from regbench.types import Pair
 
-__all__ = ["BINS", "MAX_TARGETS", "Bin", "RGBDRoomsDataset", "RoomPairViews"]
+__all__ = ["BINS", "EFFECT_BOUNDS", "MAX_TARGETS", "REALISM", "Bin", "RGBDRoomsDataset", "RoomPairViews"]
 
 DEFAULT_PAIRS = 30
 DEFAULT_RESOLUTION = 128
@@ -68,6 +91,36 @@ DEFAULT_ROOMS = 6
 MAX_TARGETS = 60
 _SOURCES_PER_TARGET = 8
 _CACHE = 8  # rooms kept with their ray casters
+#: The photometric draw's own largest |α| (Photometric.draw), which ``exposure`` rescales.
+_ALPHA_MAX = 0.4
+
+#: Accepted closed range [low, high] of each sensor effect option (units in :class:`Realism`).
+EFFECT_BOUNDS: dict[str, tuple[float, float]] = {
+    "projector_baseline": (0.0, 0.5),
+    "flying_pixels": (0.0, 1.0),
+    "noise_floor": (0.0, 0.1),
+    "range_dropout": (0.0, MAX_RANGE_M),
+    "invalid_border": (0.0, 0.2),
+    "desaturation": (0.0, 1.0),
+    "exposure": (0.0, _ALPHA_MAX),
+    "misregistration": (0.0, 8.0),
+    "blur": (0.0, 8.0),
+    "motion_blur": (0.0, 16.0),
+}
+
+#: ``realism = true``: effects set to what the shared SUN3D frames show at 128×128 (bench/rooms_realism.py).
+REALISM = Realism(
+    projector_baseline=0.075,
+    flying_pixels=0.8,
+    noise_floor=0.006,
+    range_dropout=3.5,
+    invalid_border=0.02,
+    desaturation=0.5,
+    exposure=0.05,
+    misregistration=0.5,
+    blur=0.0,
+    motion_blur=1.0,
+)
 
 
 @dataclass(frozen=True)
@@ -89,8 +142,8 @@ BIN_CHOICES = (*BINS, "both")
 
 @dataclass(frozen=True, eq=False)
 class RoomPairViews:
-    """Everything generated for one pair: its id, the room, both clean renders, the delivered frames and the
-    photometric parameters applied to each (source first)."""
+    """Everything generated for one pair: its id, the room, both clean renders, the delivered frames, the
+    photometric parameters applied to each (source first) and the sensor effects' record ({} when off)."""
 
     pair_id: str
     room_index: int
@@ -100,6 +153,7 @@ class RoomPairViews:
     frames: tuple[RGBDFrame, RGBDFrame]
     photometric: tuple[Photometric, Photometric]
     overlap: float
+    sensor: dict[str, Any]
 
 
 def _seeded(seed: int, *key: int) -> np.random.Generator:
@@ -129,6 +183,29 @@ def _resolution_option(value: object) -> tuple[int, int]:
     return int(sides[0]), int(sides[1])
 
 
+def _effect_option(name: str, value: object) -> float:
+    """A sensor effect's value, a number in its :data:`EFFECT_BOUNDS` range, else a one-line ConfigError."""
+    lo, hi = EFFECT_BOUNDS[name]
+    if isinstance(value, bool) or not isinstance(value, Real) or not lo <= float(value) <= hi:
+        raise ConfigError(f"rgbd-rooms: {name} must be a number in [{lo:g}, {hi:g}], got {value!r}")
+    return float(value)
+
+
+def _realism(realism: bool, given: dict[str, object]) -> Realism:
+    """The effects: each given value (checked), else the :data:`REALISM` value with ``realism``, else 0."""
+    values = {}
+    for f in fields(Realism):
+        value = given.get(f.name)
+        values[f.name] = (
+            _effect_option(f.name, value)
+            if value is not None
+            else getattr(REALISM, f.name)
+            if realism
+            else 0.0
+        )
+    return Realism(**values)
+
+
 def _depth_ok(view: CleanView, min_p10: float) -> bool:
     valid = view.depth > 0
     return valid.mean() >= 0.6 and float(np.percentile(view.depth[valid], 10)) >= min_p10
@@ -146,6 +223,10 @@ class RGBDRoomsDataset(Dataset):
         noise: Kinect-like depth noise and holes (default true; false = exact depth, no holes).
         photometric: per-view gain/bias, vignetting and highlights (default true).
         vignetting, specular: switch those two parts of ``photometric`` off alone (default true).
+        realism: the measured sensor effects, :data:`REALISM` (default false).
+        projector_baseline, flying_pixels, noise_floor, range_dropout, invalid_border, desaturation,
+        exposure, misregistration, blur, motion_blur: one sensor effect each (module docstring; default
+        0 = off, or the :data:`REALISM` value with ``realism``).
     """
 
     name: ClassVar[str] = "rgbd-rooms"
@@ -168,6 +249,17 @@ class RGBDRoomsDataset(Dataset):
         photometric: bool = True,
         vignetting: bool = True,
         specular: bool = True,
+        realism: bool = False,
+        projector_baseline: float | None = None,
+        flying_pixels: float | None = None,
+        noise_floor: float | None = None,
+        range_dropout: float | None = None,
+        invalid_border: float | None = None,
+        desaturation: float | None = None,
+        exposure: float | None = None,
+        misregistration: float | None = None,
+        blur: float | None = None,
+        motion_blur: float | None = None,
     ) -> None:
         n_pairs = _int_option("pairs", DEFAULT_PAIRS if pairs is None else pairs, 1)
         if points is not None:
@@ -182,6 +274,22 @@ class RGBDRoomsDataset(Dataset):
         self.photometric = _bool_option("photometric", photometric)
         self.vignetting = _bool_option("vignetting", vignetting)
         self.specular = _bool_option("specular", specular)
+        self.realism = _bool_option("realism", realism)
+        self.effects = _realism(
+            self.realism,
+            {
+                "projector_baseline": projector_baseline,
+                "flying_pixels": flying_pixels,
+                "noise_floor": noise_floor,
+                "range_dropout": range_dropout,
+                "invalid_border": invalid_border,
+                "desaturation": desaturation,
+                "exposure": exposure,
+                "misregistration": misregistration,
+                "blur": blur,
+                "motion_blur": motion_blur,
+            },
+        )
         self.K = scannet_intrinsics(*self.resolution)
         self._ids = tuple(f"{i:04d}-room{i % self.rooms:02d}-{self.pair_bin(i)}" for i in range(n_pairs))
         self._index = {pid: i for i, pid in enumerate(self._ids)}
@@ -251,22 +359,33 @@ class RGBDRoomsDataset(Dataset):
         room_index, which = index % self.rooms, self.pair_bin(index)
         caster = self.caster(room_index)
         clean = self._poses(index, caster, which, pair_id)
-        frames, params = [], []
+        fx = self.effects
+        shift = (0.0, 0.0)
+        if fx.misregistration > 0:
+            angle = float(_seeded(self.seed, 1, index, 3, 2).uniform(0.0, 2.0 * np.pi))
+            shift = (fx.misregistration * np.cos(angle), fx.misregistration * np.sin(angle))
+        frames, params, sensor = [], [], {}
         for view, (name, c) in enumerate(zip(("source", "target"), clean, strict=True)):
-            depth = noisy_depth(c.depth, _seeded(self.seed, 1, index, 1, view)) if self.noise else c.depth
+            depth = self._depth(c, caster, index, view)
             p = Photometric.draw(_seeded(self.seed, 1, index, 2, view))
             if not self.photometric:
                 p = Photometric()
             else:
+                if fx.exposure > 0:  # the same deviates, narrowed (unscaled when off: bit-identical)
+                    p = replace(
+                        p, alpha=p.alpha * fx.exposure / _ALPHA_MAX, beta=p.beta * fx.exposure / _ALPHA_MAX
+                    )
                 p = Photometric(
                     p.alpha,
                     p.beta,
                     p.vignetting if self.vignetting else 0.0,
                     p.specular if self.specular else 0.0,
                 )
-            color = view_color(c, caster.room, p)
+            color, drawn = self._color(c, caster.room, p, index, view, shift)
             frames.append(RGBDFrame(color, depth, self.K, c.T_world_cam, frame_id=f"{pair_id}/{name}"))
             params.append(p)
+            sensor[f"{name}_motion_blur"] = drawn
+        sensor = {**asdict(fx), "misregistration_px": list(shift), **sensor} if fx.any else {}
         return RoomPairViews(
             pair_id,
             room_index,
@@ -276,7 +395,43 @@ class RGBDRoomsDataset(Dataset):
             (frames[0], frames[1]),
             (params[0], params[1]),
             overlap(clean[0], clean[1]),
+            sensor,
         )
+
+    def _depth(self, c: CleanView, caster: RoomCaster, index: int, view: int) -> np.ndarray:
+        """The delivered (H, W) depth (m) of clean view ``c``: shadows, flying pixels, noise, dropout,
+        border (module docstring); exactly the old noise-or-clean depth with every effect off."""
+        fx, depth = self.effects, c.depth
+        if fx.projector_baseline > 0:
+            depth = np.where(projector_shadow(caster, c, fx.projector_baseline), 0.0, depth)
+        if fx.flying_pixels > 0:
+            depth = flying_pixels(depth, fx.flying_pixels, _seeded(self.seed, 1, index, 3, view, 0))
+        if self.noise:
+            depth = noisy_depth(depth, _seeded(self.seed, 1, index, 1, view), fx.noise_floor)
+        if fx.range_dropout > 0:
+            depth = range_dropout(depth, fx.range_dropout, _seeded(self.seed, 1, index, 3, view, 1))
+        if fx.invalid_border > 0:
+            depth = invalid_border(depth, fx.invalid_border)
+        return depth
+
+    def _color(
+        self, c: CleanView, room: Room, p: Photometric, index: int, view: int, shift: tuple[float, float]
+    ) -> tuple[np.ndarray, list[float]]:
+        """The delivered (H, W, 3) colour of clean view ``c`` and its motion blur [length px, angle rad]:
+        desaturation, the photometric change ``p``, misregistration by ``shift`` (dx, dy) px, blur."""
+        fx = self.effects
+        if fx.desaturation > 0:
+            c = replace(c, color=desaturate(c.color, fx.desaturation))
+        color = view_color(c, room, p)
+        if shift != (0.0, 0.0):
+            color = shift_image(color, *shift)
+        length = angle = 0.0
+        if fx.motion_blur > 0:
+            rng = _seeded(self.seed, 1, index, 3, view, 2)
+            length, angle = (float(x) for x in rng.uniform([0.0, 0.0], [fx.motion_blur, np.pi]))
+        if fx.blur > 0 or length > 0:
+            color = blur_image(color, fx.blur, length, angle)
+        return color, [length, angle]
 
     def load(self, pair_id: str) -> Pair:
         """Pair ``pair_id`` (``"0003-room03-low"``); PairLoadError for an unknown id or an unfillable bin."""
@@ -299,6 +454,7 @@ class RGBDRoomsDataset(Dataset):
             "source_photometric": v.photometric[0].as_dict(),
             "target_photometric": v.photometric[1].as_dict(),
             "room_size_m": v.room.size.tolist(),
+            **({"sensor": v.sensor} if v.sensor else {}),
         }
         return Pair(
             v.pair_id,
@@ -328,7 +484,12 @@ class RGBDRoomsDataset(Dataset):
             photometric=self.photometric,
             vignetting=self.vignetting,
             specular=self.specular,
+            **self._effect_options(),
         )
+
+    def _effect_options(self) -> dict[str, Any]:
+        """``realism`` and the effects, only when some effect is on (old records keep their hash)."""
+        return {"realism": self.realism, **asdict(self.effects)} if self.effects.any else {}
 
     def options(self) -> dict[str, Any]:
         return {
@@ -340,4 +501,5 @@ class RGBDRoomsDataset(Dataset):
             "photometric": self.photometric,
             "vignetting": self.vignetting,
             "specular": self.specular,
+            **self._effect_options(),
         }

@@ -25,6 +25,25 @@ k ~ U(0.15, 0.45), and view-dependent Blinn–Phong highlights S = s·s_surf·ma
 half vector between the directions to the light and to the camera, s ~ U(0.3, 0.8). With k = s = 0 the
 colour is exactly clip(exp(α)·I_clean + β, 0, 1); with every parameter 0 it is I_clean.
 
+**Sensor realism** (:class:`Realism`, off unless ``rgbd-rooms`` asks; each part 0 = off), applied per view:
+
+* depth, in this order: *projector shadow* (:func:`projector_shadow`): a pixel whose point cannot be seen
+  from a projector ``projector_baseline`` m along the camera's +x axis (a structured-light sensor's
+  emitter) has no depth — the bands beside occluding edges real Kinect-class frames show; *flying pixels*
+  (:func:`flying_pixels`): each pixel beside a depth step (a 4-neighbour > 10 % and > 5 cm away), with
+  probability ``flying_pixels``, moves along its ray to z_near + U(0, 1)·(z_far − z_near), a mixed return
+  between the two surfaces; then the noise of :func:`noisy_depth` with its ``floor``; then *range dropout*
+  (:func:`range_dropout`): beyond ``range_dropout`` m a pixel loses its depth with probability rising
+  linearly from 0 to 1 over the next :data:`DROPOUT_RAMP_M`; then an *invalid border* of
+  round(``invalid_border``·W) px on every side (the crop of a depth image registered to a colour camera);
+* colour: *desaturation* d removes part of the clean colour's chroma, I ← Y + (1 − d)·(I − Y) with Y the
+  mean of R, G, B (before the photometric change); *exposure* e > 0 narrows the photometric draws to
+  α ~ U(−e, e), β ~ U(−e/4, e/4) (the same deviates, scaled by e / 0.4); after the photometric change,
+  *misregistration*: the colour image resampled (bilinearly, edges clamped) at (u + dx, v + dy), a shift
+  of ``misregistration`` px in a direction drawn once per pair (the two views share the sensor's
+  calibration); then *blur*: a Gaussian of σ = ``blur`` px and a *motion blur* along a line of length
+  U(0, ``motion_blur``) px at a uniform angle, per view.
+
 **Overlap** (:func:`overlap`): the fraction of the source's valid pixels whose 3-D point, mapped into the
 target camera by T_gt, projects inside the target image (all four pixel centres around it in the image)
 in front of the camera, and is not occluded there: its depth is at most the largest valid target depth
@@ -39,22 +58,31 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import open3d as o3d
+from scipy import ndimage
 
 from regbench.datasets.gen.rooms import Room
 
 __all__ = [
+    "DROPOUT_RAMP_M",
     "MAX_RANGE_M",
     "SCANNET_FOCAL",
     "CleanView",
     "Photometric",
+    "Realism",
     "RoomCaster",
+    "blur_image",
+    "desaturate",
+    "flying_pixels",
     "kinect_sigma",
     "look_at",
     "noisy_depth",
     "overlap",
+    "projector_shadow",
+    "range_dropout",
     "render_clean",
     "scannet_intrinsics",
     "shade",
+    "shift_image",
     "view_color",
 ]
 
@@ -63,6 +91,8 @@ SCANNET_FOCAL = 577.6
 #: Depth beyond this (m) is not measured (a structured-light sensor's useful range).
 MAX_RANGE_M = 4.5
 _AMBIENT = 0.35
+#: Range dropout rises from 0 to certain over this many metres beyond its start.
+DROPOUT_RAMP_M = 1.5
 
 
 def scannet_intrinsics(height: int, width: int) -> np.ndarray:
@@ -118,6 +148,15 @@ class RoomCaster:
         hit = self._scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
         missed = ~np.isfinite(hit["t_hit"].numpy())
         return np.where(missed, -1, hit["primitive_ids"].numpy().astype(np.int64))
+
+    def hit_distance(self, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """(N,) distance (m) to the first hit along each unit ray from ``origin`` (3,), inf on a miss."""
+        rays = np.concatenate([np.broadcast_to(origin, directions.shape), directions], axis=1)
+        return (
+            self._scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"]
+            .numpy()
+            .astype(np.float64)
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -204,15 +243,18 @@ def shade(view: CleanView, room: Room) -> CleanView:
     return replace(view, color=np.clip(color, 0.0, 1.0).reshape(view.color.shape))
 
 
-def noisy_depth(depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def noisy_depth(depth: np.ndarray, rng: np.random.Generator, floor: float = 0.0) -> np.ndarray:
     """Kinect-like noise plus hole blobs on a clean (H, W) depth image in metres (module docstring).
 
-    Draws, in this order: the (H, W) normal deviates, the blob count, then centres and radii, so the
-    result is a pure function of ``depth`` and ``rng``'s state.
+    ``floor`` (m, ≥ 0) adds a range-independent part in quadrature: σ = √(kinect_sigma(z)² + floor²);
+    0 leaves σ exactly :func:`kinect_sigma`. Draws, in this order: the (H, W) normal deviates, the blob
+    count, then centres and radii, so the result is a pure function of ``depth``, ``floor`` and ``rng``'s
+    state.
     """
     h, w = depth.shape
     valid = depth > 0
-    noisy = np.where(valid, depth + kinect_sigma(depth) * rng.standard_normal((h, w)), 0.0)
+    sigma = kinect_sigma(depth) if floor == 0 else np.sqrt(kinect_sigma(depth) ** 2 + floor**2)
+    noisy = np.where(valid, depth + sigma * rng.standard_normal((h, w)), 0.0)
     n_blobs = int(rng.poisson(6.0 * h * w / 128.0**2))
     centres = rng.uniform([0.0, 0.0], [h, w], size=(n_blobs, 2))
     radii = rng.uniform(1.0, 3.5, n_blobs) * w / 128.0
@@ -298,3 +340,148 @@ def overlap(source: CleanView, target: CleanView, valid: np.ndarray | None = Non
     deepest = corners.max(axis=1)
     visible = inside & (deepest > 0) & (z <= deepest * 1.01 + 0.01)
     return float(np.count_nonzero(visible) / len(z))
+
+
+# ------------------------------------------------------------------------------------------------------
+# Sensor realism (module docstring), each part off at 0
+# ------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Realism:
+    """The sensor effects of one ``rgbd-rooms`` dataset (module docstring); every field 0 = that effect off.
+
+    Attributes:
+        projector_baseline: emitter offset along the camera's +x axis, metres (Kinect v1: 0.075).
+        flying_pixels: probability that a pixel beside a depth step gets a mixed depth, in [0, 1].
+        noise_floor: range-independent depth-noise std added in quadrature, metres.
+        range_dropout: depth (m) beyond which returns start to drop out (0 = never).
+        invalid_border: invalid band on every side as a fraction of the image width, in [0, 0.2].
+        desaturation: the fraction of the clean colour's chroma removed, in [0, 1].
+        exposure: the largest |α| of the photometric gain draw (β scaled alike); 0 = the generator's ±0.4.
+        misregistration: colour-to-depth shift in pixels of the delivered image.
+        blur: Gaussian blur std of the colour image in pixels.
+        motion_blur: longest motion-blur streak in pixels (each view draws U(0, this)).
+    """
+
+    projector_baseline: float = 0.0
+    flying_pixels: float = 0.0
+    noise_floor: float = 0.0
+    range_dropout: float = 0.0
+    invalid_border: float = 0.0
+    desaturation: float = 0.0
+    exposure: float = 0.0
+    misregistration: float = 0.0
+    blur: float = 0.0
+    motion_blur: float = 0.0
+
+    @property
+    def any(self) -> bool:
+        """True when some effect is on."""
+        return any(v != 0 for v in self.__dict__.values())
+
+
+def projector_shadow(caster: RoomCaster, view: CleanView, baseline: float) -> np.ndarray:
+    """(H, W) bool: pixels whose hit point the projector at camera (``baseline``, 0, 0) m cannot see.
+
+    A ray from the projector to the point that hits another triangle more than 1 cm + 0.5 % short of the
+    point is blocked (the tolerance keeps the point's own surface from shadowing itself).
+    """
+    valid = view.depth.reshape(-1) > 0
+    points = view.points.reshape(-1, 3)[valid]
+    origin = view.T_world_cam[:3, :3] @ np.array([baseline, 0.0, 0.0]) + view.T_world_cam[:3, 3]
+    to_point = points - origin
+    dist = np.linalg.norm(to_point, axis=1)
+    dirs = to_point / np.maximum(dist, 1e-12)[:, None]
+    t_hit = caster.hit_distance(origin, dirs)
+    blocked = t_hit < dist - (0.01 + 0.005 * dist)
+    out = np.zeros(valid.shape, dtype=bool)
+    out[np.flatnonzero(valid)[blocked]] = True
+    return out.reshape(view.shape)
+
+
+def flying_pixels(depth: np.ndarray, probability: float, rng: np.random.Generator) -> np.ndarray:
+    """``depth`` (H, W, m) with mixed returns at depth steps (module docstring).
+
+    A step is a 4-neighbour pair, both valid, differing by more than 10 % of the nearer and 5 cm. Each
+    pixel of a step takes the step with its deepest-differing neighbour; draws, in this order, (H, W)
+    uniforms for the choice and (H, W) uniforms for the mix, so the result is a pure function of the
+    inputs and ``rng``'s state.
+    """
+    h, w = depth.shape
+    pick, mix = rng.random((h, w)), rng.random((h, w))
+    other = np.zeros_like(depth)  # the neighbour across the largest step, 0 = none
+    padded = np.pad(depth, 1)
+    for dv, du in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        nb = padded[1 + dv : 1 + dv + h, 1 + du : 1 + du + w]
+        step = (depth > 0) & (nb > 0) & (np.abs(nb - depth) > np.maximum(0.1 * np.minimum(nb, depth), 0.05))
+        better = step & (np.abs(nb - depth) > np.abs(other - depth) * (other > 0))
+        other = np.where(better, nb, other)
+    hit = (other > 0) & (pick < probability)
+    near, far = np.minimum(depth, other), np.maximum(depth, other)
+    return np.where(hit, near + mix * (far - near), depth)
+
+
+def range_dropout(depth: np.ndarray, start: float, rng: np.random.Generator) -> np.ndarray:
+    """``depth`` with far returns dropped: P(lost) = clip((z − start) / :data:`DROPOUT_RAMP_M`, 0, 1).
+
+    Draws (H, W) uniforms."""
+    lost = rng.random(depth.shape) < np.clip((depth - start) / DROPOUT_RAMP_M, 0.0, 1.0)
+    return np.where(lost, 0.0, depth)
+
+
+def invalid_border(depth: np.ndarray, fraction: float) -> np.ndarray:
+    """``depth`` with a band of round(fraction·W) px set to 0 on every side."""
+    b = round(fraction * depth.shape[1])
+    if b == 0:
+        return depth
+    out = np.zeros_like(depth)
+    out[b:-b, b:-b] = depth[b:-b, b:-b]
+    return out
+
+
+def desaturate(color: np.ndarray, loss: float) -> np.ndarray:
+    """(H, W, 3) ``color`` with a fraction ``loss`` of its chroma removed: Y + (1 − loss)·(I − Y)."""
+    grey = color.mean(axis=-1, keepdims=True)
+    return grey + (1.0 - loss) * (color - grey)
+
+
+def shift_image(color: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    """(H, W, 3) ``color`` resampled bilinearly at (u + dx, v + dy), edges clamped (pixels)."""
+    h, w = color.shape[:2]
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    coords = [v + dy, u + dx]
+    return np.stack(
+        [ndimage.map_coordinates(color[..., c], coords, order=1, mode="nearest") for c in range(3)], -1
+    )
+
+
+def _line_kernel(length: float, angle: float) -> np.ndarray:
+    """A normalised 2-D kernel: a segment of ``length`` px at ``angle`` rad, bilinearly splatted."""
+    r = int(np.ceil(length / 2.0)) + 1
+    kernel = np.zeros((2 * r + 1, 2 * r + 1))
+    n = max(2, int(np.ceil(4 * length)) + 1)
+    t = np.linspace(-length / 2.0, length / 2.0, n)
+    x, y = r + t * np.cos(angle), r + t * np.sin(angle)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    for dy, dx, wgt in (
+        (0, 0, (1 - fx) * (1 - fy)),
+        (0, 1, fx * (1 - fy)),
+        (1, 0, (1 - fx) * fy),
+        (1, 1, fx * fy),
+    ):
+        np.add.at(kernel, (y0 + dy, x0 + dx), wgt)
+    return kernel / kernel.sum()
+
+
+def blur_image(color: np.ndarray, sigma: float, length: float, angle: float) -> np.ndarray:
+    """(H, W, 3) ``color`` blurred by a Gaussian of std ``sigma`` px, then along a line of ``length`` px at
+    ``angle`` rad (either 0 = skipped); borders replicate the edge pixels."""
+    out = color
+    if sigma > 0:
+        out = ndimage.gaussian_filter(out, sigma=(sigma, sigma, 0.0), mode="nearest")
+    if length > 0:
+        k = _line_kernel(length, angle)
+        out = np.stack([ndimage.convolve(out[..., c], k, mode="nearest") for c in range(3)], -1)
+    return np.clip(out, 0.0, 1.0)
