@@ -47,7 +47,7 @@ shift (dx, dy) in px, the motion-blur length in px and angle in rad).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from numbers import Integral, Real
 from typing import Any, ClassVar
 
@@ -153,7 +153,7 @@ class RoomPairViews:
     frames: tuple[RGBDFrame, RGBDFrame]
     photometric: tuple[Photometric, Photometric]
     overlap: float
-    sensor: dict[str, Any]
+    sensor: dict[str, Any] = field(default_factory=dict)
 
 
 def _seeded(seed: int, *key: int) -> np.random.Generator:
