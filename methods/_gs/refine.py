@@ -85,17 +85,50 @@ def view_loss(
     return color + (rendered - depth).abs().reshape(-1).index_select(0, idx).mean()
 
 
+def render_agreement(
+    in_p: Render,
+    in_q: Render,
+    depth_p: torch.Tensor,
+    depth_q: torch.Tensor,
+    sil_threshold: float = 0.95,
+    tol_m: float = 0.03,
+    tol_rel: float = 0.03,
+) -> tuple[float, float]:
+    """(coverage, inliers) of a cross rendering: how far the views agree at the pose they were rendered at.
+
+    Over both views together: ``coverage`` is the share of the observed pixels (D > 0) whose rendered
+    silhouette exceeds ``sil_threshold`` (the rendering's estimate of the overlap), ``inliers`` the share of
+    those covered pixels whose rendered depth R_D / S is within ``tol_m + tol_rel · D`` metres of D. An
+    empty coverage gives (0, 0). ``in_p`` / ``in_q`` are renders into P and Q, depths (H, W) in metres.
+    """
+    covered = inliers = observed = 0
+    for render, depth in ((in_p, depth_p), (in_q, depth_q)):
+        valid = depth > 0
+        sil = render.silhouette.detach()
+        mask = (sil > sil_threshold) & valid
+        residual = (render.depth.detach() / sil.clamp(min=1e-6) - depth).abs()
+        observed += int(valid.sum())
+        covered += int(mask.sum())
+        inliers += int((mask & (residual <= tol_m + tol_rel * depth)).sum())
+    return covered / max(observed, 1), inliers / max(covered, 1)
+
+
 @dataclass(frozen=True)
 class RefineResult:
     """Outcome of :func:`refine_pose`.
 
     Attributes:
-        T: (4, 4) float64 refined pose, P-frame → Q-frame; exactly T⁰ when the guard rejected the result.
+        T: (4, 4) float64 refined pose, P-frame → Q-frame; exactly T⁰ when the refinement was rejected.
         losses: L_gs at ξ = 0 first, then after every Adam step (the last entry is the final loss).
         seconds: wall time of the whole stage (Gaussian construction included).
         iterations: Adam steps taken.
-        accepted: False when the final loss was not lower than the initial one (T is then T⁰).
+        accepted: whether the refined pose was kept (``verdict`` says why not; T is then T⁰).
         photometric: (α_P, β_P, α_Q, β_Q) at the end, detached (each () or (C,)).
+        verdict: ``accepted``, or the first acceptance check that failed: ``no-overlap`` (the views cover
+            too little of each other), ``no-decrease`` (the final loss is not below the initial one),
+            ``loss`` (the final loss is above ``max_loss``), ``inliers`` (too few depth inliers).
+        coverage_initial, coverage_final, inliers_initial, inliers_final: :func:`render_agreement` at T⁰ and
+            at the final (unguarded) pose.
     """
 
     T: torch.Tensor
@@ -104,6 +137,35 @@ class RefineResult:
     iterations: int
     accepted: bool
     photometric: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+    verdict: str = "accepted"
+    coverage_initial: float = 0.0
+    coverage_final: float = 0.0
+    inliers_initial: float = 0.0
+    inliers_final: float = 0.0
+
+
+def verdict_of(
+    losses: list[float],
+    coverage: float,
+    inliers: float,
+    max_loss: float | None = None,
+    min_inliers: float | None = None,
+    min_coverage: float | None = None,
+) -> str:
+    """GRPA's acceptance rule at the final pose (docs/algorithms.md §6.5): ``accepted`` or the failed check.
+
+    ``losses`` as in :class:`RefineResult`; ``coverage`` and ``inliers`` of the final pose
+    (:func:`render_agreement`). A ``None`` bound is not checked; the loss must always go down.
+    """
+    if min_coverage is not None and coverage < min_coverage:
+        return "no-overlap"
+    if not losses[-1] < losses[0]:
+        return "no-decrease"
+    if max_loss is not None and losses[-1] > max_loss:
+        return "loss"
+    if min_inliers is not None and inliers < min_inliers:
+        return "inliers"
+    return "accepted"
 
 
 def refine_pose(
@@ -125,6 +187,9 @@ def refine_pose(
     tol: float = 1e-5,
     opacity: float = 0.5,
     settings: RasterSettings | None = None,
+    max_loss: float | None = None,
+    min_inliers: float | None = None,
+    min_coverage: float | None = None,
 ) -> RefineResult:
     """Refine T⁰ (P-frame → Q-frame, x_Q = R x_P + t) by Adam on L_gs = L^P + L^Q.
 
@@ -146,6 +211,9 @@ def refine_pose(
         tol: stop once ‖Δξ‖ of a step is below this.
         opacity: initial opacity of every Gaussian (0.5 = sigmoid(0)).
         settings: rasteriser constants.
+        max_loss, min_inliers, min_coverage: the acceptance rule (:func:`verdict_of`); the refined pose is
+            kept only when its final L_gs is below the initial one and each given bound holds at the final
+            pose, else T⁰ is returned. ``None`` (the defaults) checks only that the loss went down.
     """
     start = time.perf_counter()
     dtype, device = rgb_p.dtype, rgb_p.device
@@ -163,11 +231,14 @@ def refine_pose(
     optimiser = Adam([([omega], lr_rot), ([v], lr_trans), (photo, lr_photo)])
 
     masks: list[torch.Tensor | None] = [None, None]
+    agreement: list[tuple[float, float]] = []  # (coverage, inliers) at T⁰, then at the final pose
 
-    def loss_at() -> torch.Tensor:
+    def loss_at(measure: bool = False) -> torch.Tensor:
         # The pose is composed in float64 and only then cast to the rendering dtype.
         T = (se3_exp(torch.cat((omega, v))) @ T0_64).to(dtype)
         in_p, in_q = cross_render(gp, gq, T, K_p, K_q, size_p, size_q, settings)
+        if measure or not agreement:
+            agreement.append(render_agreement(in_p, in_q, depth_p, depth_q, sil_threshold))
         if use_sil_mask and masks[0] is None:
             # Frozen at T⁰: every iterate is scored on the same pixels, so the losses (and the guard) compare
             # like with like, and moving the views apart cannot shrink the mask to lower its mean.
@@ -184,6 +255,8 @@ def refine_pose(
         optimiser.zero_grad()
         loss = loss_at()
         losses.append(float(loss.detach()))
+        if not loss.requires_grad:
+            break  # the views do not cover each other at T⁰ (empty masks): nothing to refine
         loss.backward()
         before = torch.cat((omega, v)).detach().clone()
         optimiser.step()
@@ -191,9 +264,11 @@ def refine_pose(
         if float(torch.linalg.vector_norm(torch.cat((omega, v)).detach() - before)) < tol:
             break
     with torch.no_grad():
-        losses.append(float(loss_at()))
+        losses.append(float(loss_at(measure=True)))
         T_final = se3_exp(torch.cat((omega, v))) @ T0_64
-    accepted = losses[-1] < losses[0]
+    (cov0, in0), (cov1, in1) = agreement[0], agreement[-1]
+    verdict = verdict_of(losses, cov1, in1, max_loss, min_inliers, min_coverage)
+    accepted = verdict == "accepted"
     photometric = tuple(x.detach().clone() if per_channel else x.detach()[0].clone() for x in photo)
     return RefineResult(
         T=T_final.detach() if accepted else T0_64.clone(),
@@ -202,4 +277,9 @@ def refine_pose(
         iterations=steps,
         accepted=accepted,
         photometric=photometric,  # type: ignore[arg-type]
+        verdict=verdict,
+        coverage_initial=cov0,
+        coverage_final=cov1,
+        inliers_initial=in0,
+        inliers_final=in1,
     )

@@ -27,6 +27,10 @@ from regbench.rgbd import RGBDFrame
 from regbench.types import PointCloud, Result
 
 SEED_CONFIDENCES = ("weights", "eigenvector")
+#: GRPA's acceptance rule (docs/algorithms.md §6.5): chosen on rgbd-rooms seed 40, checked on the real frames.
+GRPA_MAX_LOSS = 0.6
+GRPA_MIN_INLIERS = 0.5
+GRPA_MIN_COVERAGE = 0.05
 
 
 def _switches(ro: bool, gl: bool, grpa: bool) -> dict[str, bool]:
@@ -66,6 +70,13 @@ class OGUPCR(TorchDevice, Registrar):
             of ``image_size``: the rasteriser's cost grows with the pixel count. ``None``: the same size.
             64 by default: on the SUN3D pairs of ``bench/ogupcr.py`` it refines as far as 128 px does, at
             about a fifth of the time (docs/algorithms.md §6.5).
+        grpa_max_loss, grpa_min_inliers, grpa_min_coverage: GRPA's acceptance rule (docs/algorithms.md §6.5,
+            chosen on ``rgbd-rooms`` seed 40): the refined pose is kept only when its final rendering loss
+            L_gs is below the initial one and at most ``grpa_max_loss``, at least ``grpa_min_inliers`` of
+            the pixels the views cover of each other agree in depth (within 3 cm + 3 %), and they cover at
+            least ``grpa_min_coverage`` of each other's valid pixels. Otherwise the pre-GRPA pose is
+            returned, ``converged`` is False and ``grpa_verdict`` names the failed check. ``None`` skips
+            a bound.
         device: ``cpu`` | ``cuda[:N]``; ``None`` uses the device given to :meth:`setup`.
     """
 
@@ -142,6 +153,9 @@ class OGUPCR(TorchDevice, Registrar):
         grpa_lr_trans: float = 2e-3,
         grpa_lr_photo: float = 1e-2,
         grpa_size: int | None = 64,
+        grpa_max_loss: float | None = GRPA_MAX_LOSS,
+        grpa_min_inliers: float | None = GRPA_MIN_INLIERS,
+        grpa_min_coverage: float | None = GRPA_MIN_COVERAGE,
         device: str | None = None,
     ) -> None:
         self.ro = ro
@@ -182,6 +196,9 @@ class OGUPCR(TorchDevice, Registrar):
         self.grpa_lr_trans = grpa_lr_trans
         self.grpa_lr_photo = grpa_lr_photo
         self.grpa_size = grpa_size
+        self.grpa_max_loss = grpa_max_loss
+        self.grpa_min_inliers = grpa_min_inliers
+        self.grpa_min_coverage = grpa_min_coverage
         self.device = device
 
     # -- parameters -------------------------------------------------------------------------------------
@@ -203,6 +220,14 @@ class OGUPCR(TorchDevice, Registrar):
         counts = "normal_max_nn feature_max_nn color_bins num_corres num_final ro_subsets k1 k2"
         for name in (*counts.split(), "procrustes_subsets"):
             require_positive(getattr(self, name), name, integer=True)
+        if self.grpa_max_loss is not None:
+            require_positive(self.grpa_max_loss, "grpa_max_loss")
+        for name in ("grpa_min_inliers", "grpa_min_coverage"):
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0
+            ):
+                raise ConfigError(f"parameter {name}: expected a fraction in [0, 1] or None, got {value!r}")
         for name in ("ro_ratio", "seed_ratio", "procrustes_ratio"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < value <= 1.0:
@@ -286,9 +311,9 @@ class OGUPCR(TorchDevice, Registrar):
         src, tgt = self._prepared(source_frame, "source"), self._prepared(target_frame, "target")
         T_cam, diagnostics, times = self.register_frames(src, tgt, rng=rng, device=device)
         T = target_frame.T_cloud_cam @ T_cam @ np.linalg.inv(source_frame.T_cloud_cam)
-        return Result(
-            T=T, converged=bool(diagnostics["n_final"] >= 3), diagnostics=diagnostics, stage_times=times
-        )
+        # With GRPA on, a rejected refinement means the rendering disagrees with the pose: not converged.
+        converged = diagnostics["n_final"] >= 3 and bool(diagnostics.get("grpa_accepted", True))
+        return Result(T=T, converged=bool(converged), diagnostics=diagnostics, stage_times=times)
 
     def _prepared(self, frame: RGBDFrame, role: str) -> RGBDFrame:
         if self.image_size is not None and frame.shape != (self.image_size, self.image_size):
@@ -413,13 +438,25 @@ class OGUPCR(TorchDevice, Registrar):
                 lr_rot=float(self.grpa_lr_rot),
                 lr_trans=float(self.grpa_lr_trans),
                 lr_photo=float(self.grpa_lr_photo),
+                max_loss=_optional_float(self.grpa_max_loss),
+                min_inliers=_optional_float(self.grpa_min_inliers),
+                min_coverage=_optional_float(self.grpa_min_coverage),
             )
             T_cam = refined.T.detach().cpu().numpy().astype(np.float64)
             diag.update(
                 grpa_accepted=bool(refined.accepted),
+                grpa_verdict=refined.verdict,
+                # Which stage's pose this is: GRPA's, or (rejected) the pose GRPA started from.
+                pose_from="grpa" if refined.accepted else ("gl" if self.gl else "procrustes"),
                 grpa_loss_initial=float(refined.losses[0]),
                 grpa_loss_final=float(refined.losses[-1]),
+                grpa_coverage=float(refined.coverage_final),
+                grpa_inliers=float(refined.inliers_final),
                 grpa_iterations=int(refined.iterations),
             )
         lap("grpa")
         return T_cam, diag, times
+
+
+def _optional_float(value: float | None) -> float | None:
+    return None if value is None else float(value)

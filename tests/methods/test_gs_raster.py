@@ -23,7 +23,14 @@ from regbench.methods._gs.raster import (
     splat_pairs,
     window_grid,
 )
-from regbench.methods._gs.refine import adapt, cross_render, inverse_rigid, refine_pose
+from regbench.methods._gs.refine import (
+    adapt,
+    cross_render,
+    inverse_rigid,
+    refine_pose,
+    render_agreement,
+    verdict_of,
+)
 from regbench.methods._lk.se3 import se3_exp
 
 H, W = 24, 32
@@ -527,3 +534,49 @@ def test_grpa_adam_follows_torch_adam() -> None:
     theirs = run(lambda a, b: torch.optim.Adam([a, b], lr=1e-2, weight_decay=0.05))
     torch.testing.assert_close(decayed, theirs, rtol=1e-12, atol=1e-14)
     assert not torch.allclose(decayed, run(lambda a, b: Adam([([a, b], 1e-2)])))  # and it acts
+
+
+def test_refinement_from_views_that_do_not_overlap_returns_initial_pose() -> None:
+    """A start so wrong that neither view lands in the other (empty masks) is rejected, not a crash."""
+    rgb_p, depth_p, rgb_q, depth_q = (x.float() for x in _scene())
+    T0 = torch.tensor(_rigid(np.array([0.0, math.pi / 2, 0.0]), np.array([50.0, 0.0, 0.0])) @ T_TRUE)
+    for bounds in ({}, {"min_coverage": 0.05, "max_loss": 1.0, "min_inliers": 0.5}):
+        res = refine_pose(rgb_p, depth_p, rgb_q, depth_q, RK, T0, iterations=5, **bounds)
+        assert not res.accepted and torch.equal(res.T, T0) and res.iterations == 0
+        assert res.coverage_initial == res.coverage_final == 0.0 and res.inliers_final == 0.0
+        assert res.verdict == ("no-overlap" if bounds else "no-decrease")
+
+
+def test_render_agreement_tells_the_true_pose_from_a_wrong_one() -> None:
+    """At the true pose most of the plane is covered and agrees in depth; 25 cm along the view axis,
+    the coverage stays but hardly a pixel agrees (the tolerance is 3 cm + 3 % of ~2.2 m, ~10 cm)."""
+    rgb_p, depth_p, rgb_q, depth_q = _scene()
+    gp, gq = from_rgbd(rgb_p, depth_p, RK), from_rgbd(rgb_q, depth_q, RK)
+    size = tuple(depth_p.shape)
+    coverage, inliers = render_agreement(
+        *cross_render(gp, gq, torch.tensor(T_TRUE), RK, RK, size, size), depth_p, depth_q
+    )
+    assert coverage > 0.6 and inliers > 0.95
+    shifted = torch.tensor(_rigid(np.zeros(3), np.array([0.0, 0.0, 0.25])) @ T_TRUE)
+    far_cov, far_in = render_agreement(*cross_render(gp, gq, shifted, RK, RK, size, size), depth_p, depth_q)
+    assert far_cov > 0.5 and far_in < 0.1
+
+
+@pytest.mark.parametrize(
+    ("losses", "coverage", "inliers", "verdict"),
+    [
+        ([1.0, 0.4], 0.5, 0.8, "accepted"),
+        ([1.0, 0.4], 0.01, 0.8, "no-overlap"),
+        ([0.4, 0.4], 0.5, 0.8, "no-decrease"),
+        ([1.0, 0.7], 0.5, 0.8, "loss"),
+        ([1.0, 0.4], 0.5, 0.3, "inliers"),
+    ],
+)
+def test_each_acceptance_check_can_reject(
+    losses: list[float], coverage: float, inliers: float, verdict: str
+) -> None:
+    assert verdict_of(losses, coverage, inliers, max_loss=0.6, min_inliers=0.5, min_coverage=0.05) == verdict
+    # Without bounds only the decrease is checked.
+    assert verdict_of(losses, coverage, inliers) == (
+        "no-decrease" if verdict == "no-decrease" else "accepted"
+    )

@@ -78,6 +78,9 @@ def test_presets_resolve_to_the_six_table_3_switch_sets() -> None:
         ("k2", 40),
         ("num_corres", 2.5),
         ("grpa_iterations", -1),
+        ("grpa_max_loss", -0.5),
+        ("grpa_min_inliers", 1.5),
+        ("grpa_min_coverage", True),
         ("device", "tpu"),
     ],
 )

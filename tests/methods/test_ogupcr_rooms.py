@@ -55,7 +55,10 @@ def test_each_switch_changes_the_result_and_grpa_keeps_its_guard_on_the_low_room
         ocid = _run(pair, grpa=False)
         changes["ro"] += _changed(ocid, _run(pair, ro=False, grpa=False))
         changes["gl"] += _changed(ocid, _run(pair, gl=False, grpa=False))
-        full = _run(pair)
+        # The acceptance bounds hold for GRPA's default 25 steps at 64 px; after FAST's 3 steps the loss is
+        # still high (the photometric gains have barely adapted), so only the guard is checked here
+        # (the bounds: test_ogupcr_grpa.py).
+        full = _run(pair, grpa_max_loss=None, grpa_min_inliers=None, grpa_min_coverage=None)
         d = full.diagnostics
         # The guard: GRPA either lowered L_gs and moved the pose, or kept the OCID pose exactly.
         assert d["grpa_loss_final"] <= d["grpa_loss_initial"] or not d["grpa_accepted"], pair.pair_id
