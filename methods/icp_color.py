@@ -17,11 +17,10 @@ from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
-import open3d as o3d
 
 from regbench.errors import ConfigError, InvalidInputError
 from regbench.geometry import as_rigid_transform
-from regbench.methods._open3d import as_transform, normal_search_param, to_o3d
+from regbench.methods._open3d import colored_icp, to_o3d
 from regbench.registrar import (
     Registrar,
     RegistrarInfo,
@@ -30,8 +29,6 @@ from regbench.registrar import (
     require_registrable,
 )
 from regbench.types import PointCloud, Result
-
-_reg = o3d.pipelines.registration
 
 
 def _sequence(value: Any, name: str, *, integer: bool) -> list[float]:
@@ -112,13 +109,6 @@ class ColoredICP(Registrar):
         require_non_negative(self.relative_fitness, "relative_fitness")
         require_non_negative(self.relative_rmse, "relative_rmse")
 
-    def _level(self, cloud: o3d.geometry.PointCloud, radius: float) -> o3d.geometry.PointCloud:
-        down = cloud.voxel_down_sample(radius)
-        down.estimate_normals(
-            normal_search_param(float(self.normal_factor) * radius, int(self.normal_max_nn))
-        )
-        return down
-
     def register(
         self, source: PointCloud, target: PointCloud, *, init: np.ndarray, rng: np.random.Generator
     ) -> Result:
@@ -141,42 +131,28 @@ class ColoredICP(Registrar):
         T = as_rigid_transform(init, "init")
         src = to_o3d(source, with_normals=False, with_colors=True)
         tgt = to_o3d(target, with_normals=False, with_colors=True)
-        estimation = _reg.TransformationEstimationForColoredICP(lambda_geometric=float(self.lambda_geometric))
-        result = None
-        levels_run, converged = 0, True
-        for factor, iterations in zip(self.level_factors, self.max_iterations, strict=True):
-            radius = float(factor) * float(self.voxel_size)
-            src_down, tgt_down = self._level(src, radius), self._level(tgt, radius)
-            if len(src_down.points) < 3 or len(tgt_down.points) < 3:
-                continue  # the voxel is coarser than the cloud: nothing to align at this level
-            criteria = _reg.ICPConvergenceCriteria(
-                relative_fitness=float(self.relative_fitness),
-                relative_rmse=float(self.relative_rmse),
-                max_iteration=int(iterations),
-            )
-            try:
-                level = _reg.registration_colored_icp(src_down, tgt_down, radius, T, estimation, criteria)
-            except RuntimeError as exc:  # Open3D raises when an iterate has lost every correspondence
-                if "correspondence" not in str(exc).lower():
-                    raise
-                level = None
-            if level is None or level.fitness == 0.0:
-                # The level diverged (on noisy single-frame depth the photometric Gauss-Newton step can
-                # jump far away): keep the previous level's estimate and say so, rather than report it.
-                converged = False
-                break
-            result, T = level, as_transform(level.transformation)
-            levels_run += 1
+        out = colored_icp(
+            src,
+            tgt,
+            T,
+            [float(f) * float(self.voxel_size) for f in self.level_factors],
+            [int(i) for i in self.max_iterations],
+            normal_factor=float(self.normal_factor),
+            normal_max_nn=int(self.normal_max_nn),
+            lambda_geometric=float(self.lambda_geometric),
+            relative_fitness=float(self.relative_fitness),
+            relative_rmse=float(self.relative_rmse),
+        )
         # As with icp, Open3D reports neither the stopping reason nor the iteration count; ``converged`` is
         # False only when a level diverged and the estimate is the previous level's.
         return Result(
-            T=as_transform(T),
-            converged=converged,
+            T=out.T,
+            converged=out.converged,
             iterations=None,
             diagnostics={
-                "fitness": float(result.fitness) if result is not None else 0.0,
-                "inlier_rmse": float(result.inlier_rmse) if result is not None else 0.0,
-                "n_correspondences": len(result.correspondence_set) if result is not None else 0,
-                "levels_run": levels_run,
+                "fitness": out.fitness,
+                "inlier_rmse": out.inlier_rmse,
+                "n_correspondences": out.n_correspondences,
+                "levels_run": out.levels_run,
             },
         )

@@ -16,6 +16,7 @@ import torch
 
 from regbench.errors import ConfigError, InvalidInputError
 from regbench.methods._gs.refine import refine_pose
+from regbench.methods._open3d import colored_icp, to_o3d
 from regbench.methods._torch import TorchDevice, device_type, require_available
 from regbench.methods.ogupcr.descriptors import COLOR_NORMALIZE, COLOR_SPACES, pixel_descriptors
 from regbench.methods.ogupcr.matching import LOWE_MODES, top_k_both_ways
@@ -31,6 +32,11 @@ SEED_CONFIDENCES = ("weights", "eigenvector")
 GRPA_MAX_LOSS = 0.6
 GRPA_MIN_INLIERS = 0.5
 GRPA_MIN_COVERAGE = 0.05
+#: A final geometric refinement on the full-resolution clouds after GRPA (``final_icp``).
+FINAL_ICP = (None, "color")
+#: The coloured-ICP schedule of ``final_icp = "color"``: icp-color's levels (4, 2, 1) × the voxel.
+FINAL_ICP_LEVELS = (4.0, 2.0, 1.0)
+FINAL_ICP_ITERATIONS = (50, 30, 14)
 
 
 def _switches(ro: bool, gl: bool, grpa: bool) -> dict[str, bool]:
@@ -77,6 +83,9 @@ class OGUPCR(TorchDevice, Registrar):
             least ``grpa_min_coverage`` of each other's valid pixels. Otherwise the pre-GRPA pose is
             returned, ``converged`` is False and ``grpa_verdict`` names the failed check. ``None`` skips
             a bound.
+        final_icp: ``None`` (default) or ``color``: after GRPA, refine with multi-scale coloured ICP
+            (Park et al. 2017, Open3D; the clouds as given, at full resolution, with colours) at levels
+            4, 2 and 1 × ``final_icp_voxel`` (m); ``converged`` then also needs every level to converge.
         device: ``cpu`` | ``cuda[:N]``; ``None`` uses the device given to :meth:`setup`.
     """
 
@@ -95,6 +104,7 @@ class OGUPCR(TorchDevice, Registrar):
         "gl_distance",
         "nms_radius",
         "inlier_tau",
+        "final_icp_voxel",
     )
     presets: ClassVar[dict[str, Preset]] = {
         "baseline": Preset(
@@ -106,6 +116,10 @@ class OGUPCR(TorchDevice, Registrar):
         "gl": Preset(_switches(False, True, False), doc="Table 3 row 4: GL only"),
         "ro": Preset(_switches(True, False, False), doc="Table 3 row 5: RO only"),
         "full": Preset(_switches(True, True, True), doc="Table 3 row 6: RO + GL + GRPA (the defaults)"),
+        "icp-color": Preset(
+            {"final_icp": "color"},
+            doc="the defaults, then coloured ICP (8/4/2 cm levels) on the full-resolution clouds",
+        ),
         "code": Preset(
             {"overlap_tau": 0.0375, "overlap_side": "target"},
             doc="the released code's values where they differ from the paper: τ 3.75 cm, target-side overlap",
@@ -156,6 +170,8 @@ class OGUPCR(TorchDevice, Registrar):
         grpa_max_loss: float | None = GRPA_MAX_LOSS,
         grpa_min_inliers: float | None = GRPA_MIN_INLIERS,
         grpa_min_coverage: float | None = GRPA_MIN_COVERAGE,
+        final_icp: str | None = None,
+        final_icp_voxel: float = 0.02,
         device: str | None = None,
     ) -> None:
         self.ro = ro
@@ -199,6 +215,8 @@ class OGUPCR(TorchDevice, Registrar):
         self.grpa_max_loss = grpa_max_loss
         self.grpa_min_inliers = grpa_min_inliers
         self.grpa_min_coverage = grpa_min_coverage
+        self.final_icp = final_icp
+        self.final_icp_voxel = final_icp_voxel
         self.device = device
 
     # -- parameters -------------------------------------------------------------------------------------
@@ -211,6 +229,7 @@ class OGUPCR(TorchDevice, Registrar):
         require_positive(self.grpa_size, "grpa_size", allow_none=True, integer=True)
         positive = (
             "voxel_size normal_factor feature_factor overlap_tau gl_distance nms_radius inlier_tau "
+            "final_icp_voxel "
             "grpa_lr_rot grpa_lr_trans grpa_lr_photo"
         )
         for name in positive.split():
@@ -270,6 +289,8 @@ class OGUPCR(TorchDevice, Registrar):
                 raise ConfigError(
                     f"parameter {name}: expected one of {', '.join(allowed)}, got {getattr(self, name)!r}"
                 )
+        if self.final_icp not in FINAL_ICP:
+            raise ConfigError(f"parameter final_icp: expected none or color, got {self.final_icp!r}")
         if self.k2 > self.k1:
             raise ConfigError(f"parameter k2: must not exceed k1 = {self.k1}, got {self.k2!r}")
         if self.device is not None:
@@ -308,12 +329,37 @@ class OGUPCR(TorchDevice, Registrar):
         self.check_params()
         device = self._device()
         require_available(device)
+        if self.final_icp is not None:  # before any work: the final stage needs coloured clouds
+            for role, cloud in (("source", source), ("target", target)):
+                if cloud.colors is None or len(cloud) < 3:
+                    raise InvalidInputError(
+                        f"{role}: og-upcr's final_icp = {self.final_icp} needs a coloured cloud of 3+ points"
+                    )
         src, tgt = self._prepared(source_frame, "source"), self._prepared(target_frame, "target")
         T_cam, diagnostics, times = self.register_frames(src, tgt, rng=rng, device=device)
         T = target_frame.T_cloud_cam @ T_cam @ np.linalg.inv(source_frame.T_cloud_cam)
         # With GRPA on, a rejected refinement means the rendering disagrees with the pose: not converged.
         converged = diagnostics["n_final"] >= 3 and bool(diagnostics.get("grpa_accepted", True))
+        if self.final_icp == "color":
+            clock = time.perf_counter()
+            T, icp_converged = self._final_icp(source, target, T, diagnostics)
+            converged = converged and icp_converged
+            times["icp"] = time.perf_counter() - clock
         return Result(T=T, converged=bool(converged), diagnostics=diagnostics, stage_times=times)
+
+    def _final_icp(
+        self, source: PointCloud, target: PointCloud, T: np.ndarray, diag: dict[str, Any]
+    ) -> tuple[np.ndarray, bool]:
+        """Coloured ICP from ``T`` (4×4, cloud coordinates) on the clouds: (refined T, converged)."""
+        out = colored_icp(
+            to_o3d(source, with_normals=False, with_colors=True),
+            to_o3d(target, with_normals=False, with_colors=True),
+            T,
+            [f * float(self.final_icp_voxel) for f in FINAL_ICP_LEVELS],
+            FINAL_ICP_ITERATIONS,
+        )
+        diag.update(icp_fitness=out.fitness, icp_inlier_rmse=out.inlier_rmse, icp_levels_run=out.levels_run)
+        return out.T, out.converged
 
     def _prepared(self, frame: RGBDFrame, role: str) -> RGBDFrame:
         if self.image_size is not None and frame.shape != (self.image_size, self.image_size):

@@ -16,10 +16,11 @@ import pytest
 import torch
 
 from regbench.datasets.rgbd_rooms import RGBDRoomsDataset
+from regbench.errors import ConfigError, InvalidInputError
 from regbench.geometry import se3_exp
 from regbench.methods._gs.refine import RefineResult, refine_pose
 from regbench.methods.ogupcr import OGUPCR
-from regbench.types import Pair, Result
+from regbench.types import Pair, PointCloud, Result
 
 SEED = 5  # not the fitting seed (40), nor a seed of the other og-upcr tests (0, 7, 11, 12)
 RULE = OGUPCR()  # the default acceptance bounds
@@ -149,3 +150,40 @@ def test_records_carry_the_rendering_confidence(tmp_path: Path) -> None:
         assert {"grpa_loss_final", "grpa_inliers", "grpa_coverage", "grpa_verdict", "pose_from"} <= set(d)
         assert isinstance(d["grpa_loss_final"], float) and 0.0 <= d["grpa_inliers"] <= 1.0
         assert bool(row["converged"]) == d["grpa_accepted"] == (d["grpa_verdict"] == "accepted")
+
+
+def test_the_icp_color_preset_refines_the_pose_on_the_full_clouds() -> None:
+    """og-upcr@icp-color runs coloured ICP after GRPA: an ``icp`` stage, its diagnostics, and on seeded
+    high-overlap pairs where og-upcr lands near the truth a pose at least as close (mean RTE lower)."""
+    from regbench.harness.specs import resolve
+
+    reg = resolve("og-upcr@icp-color").build()
+    assert isinstance(reg, OGUPCR) and reg.final_icp == "color" and OGUPCR().final_icp is None
+    errors = {"plain": [], "icp": []}
+    for pair in [p for p in _pairs() if p.pair_id.endswith("high")]:
+        plain, icp = _register(pair), _register(pair, final_icp="color")
+        assert "icp" in icp.stage_times and "icp" not in plain.stage_times
+        assert icp.diagnostics["icp_levels_run"] == 3 and icp.diagnostics["icp_fitness"] > 0.3
+        assert pair.T_gt is not None
+        for name, res in (("plain", plain), ("icp", icp)):
+            errors[name].append(float(np.linalg.norm(res.T[:3, 3] - pair.T_gt[:3, 3])))
+    assert all(e < 0.10 for e in errors["plain"]), errors  # the premise: og-upcr lands near the truth
+    assert all(e < 0.10 for e in errors["icp"]) and np.mean(errors["icp"]) < np.mean(errors["plain"]), errors
+
+
+def test_the_final_icp_needs_coloured_clouds() -> None:
+    pair = _pairs()[0]
+    bare = PointCloud(np.asarray(pair.source.points))
+    reg = OGUPCR(**{**FAST, "final_icp": "color"})  # type: ignore[arg-type]
+    assert pair.source_rgbd is not None and pair.target_rgbd is not None
+    with pytest.raises(InvalidInputError, match="source: og-upcr's final_icp = color needs a coloured cloud"):
+        reg.register_rgbd(
+            bare,
+            pair.target,
+            pair.source_rgbd,
+            pair.target_rgbd,
+            init=np.eye(4),
+            rng=np.random.default_rng(0),
+        )
+    with pytest.raises(ConfigError, match="final_icp"):
+        OGUPCR(final_icp="gicp").check_params()
