@@ -16,6 +16,7 @@ import torch
 
 from regbench.errors import ConfigError, InvalidInputError
 from regbench.methods._gs.refine import refine_pose
+from regbench.methods._open3d import colored_icp, to_o3d
 from regbench.methods._torch import TorchDevice, device_type, require_available
 from regbench.methods.ogupcr.descriptors import COLOR_NORMALIZE, COLOR_SPACES, pixel_descriptors
 from regbench.methods.ogupcr.matching import LOWE_MODES, top_k_both_ways
@@ -27,6 +28,15 @@ from regbench.rgbd import RGBDFrame
 from regbench.types import PointCloud, Result
 
 SEED_CONFIDENCES = ("weights", "eigenvector")
+#: GRPA's acceptance rule (docs/algorithms.md §6.5): chosen on rgbd-rooms seed 40, checked on the real frames.
+GRPA_MAX_LOSS = 0.6
+GRPA_MIN_INLIERS = 0.5
+GRPA_MIN_COVERAGE = 0.05
+#: A final geometric refinement on the full-resolution clouds after GRPA (``final_icp``).
+FINAL_ICP = (None, "color")
+#: The coloured-ICP schedule of ``final_icp = "color"``: icp-color's levels (4, 2, 1) × the voxel.
+FINAL_ICP_LEVELS = (4.0, 2.0, 1.0)
+FINAL_ICP_ITERATIONS = (50, 30, 14)
 
 
 def _switches(ro: bool, gl: bool, grpa: bool) -> dict[str, bool]:
@@ -66,6 +76,16 @@ class OGUPCR(TorchDevice, Registrar):
             of ``image_size``: the rasteriser's cost grows with the pixel count. ``None``: the same size.
             64 by default: on the SUN3D pairs of ``bench/ogupcr.py`` it refines as far as 128 px does, at
             about a fifth of the time (docs/algorithms.md §6.5).
+        grpa_max_loss, grpa_min_inliers, grpa_min_coverage: GRPA's acceptance rule (docs/algorithms.md §6.5,
+            chosen on ``rgbd-rooms`` seed 40): the refined pose is kept only when its final rendering loss
+            L_gs is below the initial one and at most ``grpa_max_loss``, at least ``grpa_min_inliers`` of
+            the pixels the views cover of each other agree in depth (within 3 cm + 3 %), and they cover at
+            least ``grpa_min_coverage`` of each other's valid pixels. Otherwise the pre-GRPA pose is
+            returned, ``converged`` is False and ``grpa_verdict`` names the failed check. ``None`` skips
+            a bound.
+        final_icp: ``None`` (default) or ``color``: after GRPA, refine with multi-scale coloured ICP
+            (Park et al. 2017, Open3D; the clouds as given, at full resolution, with colours) at levels
+            4, 2 and 1 × ``final_icp_voxel`` (m); ``converged`` then also needs every level to converge.
         device: ``cpu`` | ``cuda[:N]``; ``None`` uses the device given to :meth:`setup`.
     """
 
@@ -84,6 +104,7 @@ class OGUPCR(TorchDevice, Registrar):
         "gl_distance",
         "nms_radius",
         "inlier_tau",
+        "final_icp_voxel",
     )
     presets: ClassVar[dict[str, Preset]] = {
         "baseline": Preset(
@@ -95,6 +116,10 @@ class OGUPCR(TorchDevice, Registrar):
         "gl": Preset(_switches(False, True, False), doc="Table 3 row 4: GL only"),
         "ro": Preset(_switches(True, False, False), doc="Table 3 row 5: RO only"),
         "full": Preset(_switches(True, True, True), doc="Table 3 row 6: RO + GL + GRPA (the defaults)"),
+        "icp-color": Preset(
+            {"final_icp": "color"},
+            doc="the defaults, then coloured ICP (8/4/2 cm levels) on the full-resolution clouds",
+        ),
         "code": Preset(
             {"overlap_tau": 0.0375, "overlap_side": "target"},
             doc="the released code's values where they differ from the paper: τ 3.75 cm, target-side overlap",
@@ -142,6 +167,11 @@ class OGUPCR(TorchDevice, Registrar):
         grpa_lr_trans: float = 2e-3,
         grpa_lr_photo: float = 1e-2,
         grpa_size: int | None = 64,
+        grpa_max_loss: float | None = GRPA_MAX_LOSS,
+        grpa_min_inliers: float | None = GRPA_MIN_INLIERS,
+        grpa_min_coverage: float | None = GRPA_MIN_COVERAGE,
+        final_icp: str | None = None,
+        final_icp_voxel: float = 0.02,
         device: str | None = None,
     ) -> None:
         self.ro = ro
@@ -182,6 +212,11 @@ class OGUPCR(TorchDevice, Registrar):
         self.grpa_lr_trans = grpa_lr_trans
         self.grpa_lr_photo = grpa_lr_photo
         self.grpa_size = grpa_size
+        self.grpa_max_loss = grpa_max_loss
+        self.grpa_min_inliers = grpa_min_inliers
+        self.grpa_min_coverage = grpa_min_coverage
+        self.final_icp = final_icp
+        self.final_icp_voxel = final_icp_voxel
         self.device = device
 
     # -- parameters -------------------------------------------------------------------------------------
@@ -194,6 +229,7 @@ class OGUPCR(TorchDevice, Registrar):
         require_positive(self.grpa_size, "grpa_size", allow_none=True, integer=True)
         positive = (
             "voxel_size normal_factor feature_factor overlap_tau gl_distance nms_radius inlier_tau "
+            "final_icp_voxel "
             "grpa_lr_rot grpa_lr_trans grpa_lr_photo"
         )
         for name in positive.split():
@@ -203,6 +239,14 @@ class OGUPCR(TorchDevice, Registrar):
         counts = "normal_max_nn feature_max_nn color_bins num_corres num_final ro_subsets k1 k2"
         for name in (*counts.split(), "procrustes_subsets"):
             require_positive(getattr(self, name), name, integer=True)
+        if self.grpa_max_loss is not None:
+            require_positive(self.grpa_max_loss, "grpa_max_loss")
+        for name in ("grpa_min_inliers", "grpa_min_coverage"):
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0
+            ):
+                raise ConfigError(f"parameter {name}: expected a fraction in [0, 1] or None, got {value!r}")
         for name in ("ro_ratio", "seed_ratio", "procrustes_ratio"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < value <= 1.0:
@@ -245,6 +289,8 @@ class OGUPCR(TorchDevice, Registrar):
                 raise ConfigError(
                     f"parameter {name}: expected one of {', '.join(allowed)}, got {getattr(self, name)!r}"
                 )
+        if self.final_icp not in FINAL_ICP:
+            raise ConfigError(f"parameter final_icp: expected none or color, got {self.final_icp!r}")
         if self.k2 > self.k1:
             raise ConfigError(f"parameter k2: must not exceed k1 = {self.k1}, got {self.k2!r}")
         if self.device is not None:
@@ -283,12 +329,37 @@ class OGUPCR(TorchDevice, Registrar):
         self.check_params()
         device = self._device()
         require_available(device)
+        if self.final_icp is not None:  # before any work: the final stage needs coloured clouds
+            for role, cloud in (("source", source), ("target", target)):
+                if cloud.colors is None or len(cloud) < 3:
+                    raise InvalidInputError(
+                        f"{role}: og-upcr's final_icp = {self.final_icp} needs a coloured cloud of 3+ points"
+                    )
         src, tgt = self._prepared(source_frame, "source"), self._prepared(target_frame, "target")
         T_cam, diagnostics, times = self.register_frames(src, tgt, rng=rng, device=device)
         T = target_frame.T_cloud_cam @ T_cam @ np.linalg.inv(source_frame.T_cloud_cam)
-        return Result(
-            T=T, converged=bool(diagnostics["n_final"] >= 3), diagnostics=diagnostics, stage_times=times
+        # With GRPA on, a rejected refinement means the rendering disagrees with the pose: not converged.
+        converged = diagnostics["n_final"] >= 3 and bool(diagnostics.get("grpa_accepted", True))
+        if self.final_icp == "color":
+            clock = time.perf_counter()
+            T, icp_converged = self._final_icp(source, target, T, diagnostics)
+            converged = converged and icp_converged
+            times["icp"] = time.perf_counter() - clock
+        return Result(T=T, converged=bool(converged), diagnostics=diagnostics, stage_times=times)
+
+    def _final_icp(
+        self, source: PointCloud, target: PointCloud, T: np.ndarray, diag: dict[str, Any]
+    ) -> tuple[np.ndarray, bool]:
+        """Coloured ICP from ``T`` (4×4, cloud coordinates) on the clouds: (refined T, converged)."""
+        out = colored_icp(
+            to_o3d(source, with_normals=False, with_colors=True),
+            to_o3d(target, with_normals=False, with_colors=True),
+            T,
+            [f * float(self.final_icp_voxel) for f in FINAL_ICP_LEVELS],
+            FINAL_ICP_ITERATIONS,
         )
+        diag.update(icp_fitness=out.fitness, icp_inlier_rmse=out.inlier_rmse, icp_levels_run=out.levels_run)
+        return out.T, out.converged
 
     def _prepared(self, frame: RGBDFrame, role: str) -> RGBDFrame:
         if self.image_size is not None and frame.shape != (self.image_size, self.image_size):
@@ -413,13 +484,25 @@ class OGUPCR(TorchDevice, Registrar):
                 lr_rot=float(self.grpa_lr_rot),
                 lr_trans=float(self.grpa_lr_trans),
                 lr_photo=float(self.grpa_lr_photo),
+                max_loss=_optional_float(self.grpa_max_loss),
+                min_inliers=_optional_float(self.grpa_min_inliers),
+                min_coverage=_optional_float(self.grpa_min_coverage),
             )
             T_cam = refined.T.detach().cpu().numpy().astype(np.float64)
             diag.update(
                 grpa_accepted=bool(refined.accepted),
+                grpa_verdict=refined.verdict,
+                # Which stage's pose this is: GRPA's, or (rejected) the pose GRPA started from.
+                pose_from="grpa" if refined.accepted else ("gl" if self.gl else "procrustes"),
                 grpa_loss_initial=float(refined.losses[0]),
                 grpa_loss_final=float(refined.losses[-1]),
+                grpa_coverage=float(refined.coverage_final),
+                grpa_inliers=float(refined.inliers_final),
                 grpa_iterations=int(refined.iterations),
             )
         lap("grpa")
         return T_cam, diag, times
+
+
+def _optional_float(value: float | None) -> float | None:
+    return None if value is None else float(value)
