@@ -78,6 +78,14 @@ class TrainingDefaults:
         perturbation: the perturbation spec drawn afresh for every training pair and epoch
             (:class:`~regbench.perturb.PerturbationSpec` syntax).
         val_perturbation: the validation pairs' spec (drawn once per pair); ``None``: as training.
+        dataset, dataset_options: the training data unless ``--dataset`` / ``--option`` say otherwise.
+        train_pairs, val_pairs: the two splits' sizes unless given.
+        select: what picks the kept epoch unless given: ``pose_error`` or ``loss``.
+        ground_truth: whether training may read a pair's ``T_gt``. ``False`` (unsupervised): the pose
+            error is validation monitoring only, and ``select = "pose_error"`` is refused.
+        params: params ``train`` sets on the registrar before the user's (e.g. the learned backbone).
+        quick: what ``train --quick`` changes (``TrainSpec`` fields: sizes, epochs, ``dataset_options``
+            and ``params`` merged under the user's); empty: the registrar has no quick profile.
     """
 
     batch_size: int = 16
@@ -87,6 +95,14 @@ class TrainingDefaults:
     max_iter: int = 10
     perturbation: str = "rotate=0..45,translate=0..0.3"
     val_perturbation: str | None = None
+    dataset: str = "synthetic"
+    dataset_options: Mapping[str, Any] = field(default_factory=dict)
+    train_pairs: int = 512
+    val_pairs: int = 256  # the mean pose error is heavy-tailed: 64 pairs disagree by tens of per cent
+    select: str = "pose_error"
+    ground_truth: bool = True
+    params: Mapping[str, Any] = field(default_factory=dict)
+    quick: Mapping[str, Any] = field(default_factory=dict)
 
 
 class Registrar:

@@ -10,9 +10,11 @@ from typing import Annotated
 
 import typer
 
-HELP = """Train a learned registrar (pointnetlk, pointnetlk-analytic, fmr) on generated pairs.
+HELP = """Train a learned registrar (pointnetlk, pointnetlk-analytic, fmr) or og-upcr's learned backbone.
 
-Draws --train-pairs + --val-pairs pairs from --dataset (default: the procedural shapes of 'synthetic'),
+Draws --train-pairs + --val-pairs pairs from --dataset (default: the registrar's; the procedural shapes
+of 'synthetic' for pointnetlk and fmr, RGB-D view pairs of 'rgbd-rooms' for og-upcr, which also trains on
+your own sequences with --dataset rgbd:FOLDER_OR_LIST and never reads their ground truth),
 perturbs every training pair afresh each epoch (default: the registrar's training perturbation), keeps
 the weights with the lowest validation pose error (mean |G·igt − I|²_F; or --select loss) in --out, and
 writes a training card (OUT.card.json: the command, generator and seed, epochs, wall time, losses,
@@ -29,6 +31,8 @@ See docs/training.md for the card and the recipes of the shipped checkpoints.
   regbench train pointnetlk --out my-pointnetlk.pt --epochs 10
   regbench train fmr --out fmr.pt --option families=furniture --param num_points=512 --max-minutes 30
   regbench train pointnetlk --out my-pointnetlk.pt --epochs 20 --resume
+  regbench train og-upcr --out og.pt --quick
+  regbench train og-upcr --out og.pt --dataset rgbd:my-sequence --threads 1 --max-minutes 60
   regbench run --methods pointnetlk --param pointnetlk.weights=my-pointnetlk.pt
 """
 
@@ -49,8 +53,8 @@ def _key_values(items: list[str] | None, flag: str) -> dict[str, object]:
 def _check_options(
     *,
     out: Path,
-    train_pairs: int,
-    val_pairs: int,
+    train_pairs: int | None,
+    val_pairs: int | None,
     epochs: int | None,
     batch_size: int | None,
     lr: float | None,
@@ -88,15 +92,20 @@ def _check_options(
 def train_command(
     name: Annotated[str, typer.Argument(help="The registrar to train (NAME or NAME@PRESET).")],
     out: Annotated[Path, typer.Option(help="Checkpoint to write (and to resume from).")],
-    dataset: Annotated[str, typer.Option("--dataset", "-d", help="Dataset of training pairs.")] = "synthetic",
+    dataset: Annotated[
+        str | None,
+        typer.Option("--dataset", "-d", help="Training data, NAME or NAME:ROOT (default: the registrar's)."),
+    ] = None,
     option: Annotated[
         list[str] | None, typer.Option(help="Dataset option KEY=VALUE, repeatable (e.g. points=2048).")
     ] = None,
     param: Annotated[
         list[str] | None, typer.Option(help="Registrar param KEY=VALUE, repeatable (e.g. num_points=512).")
     ] = None,
-    train_pairs: Annotated[int, typer.Option(help="Training pairs.")] = 512,
-    val_pairs: Annotated[int, typer.Option(help="Validation pairs (a fixed perturbation each).")] = 256,
+    train_pairs: Annotated[int | None, typer.Option(help="Training pairs (default: registrar's).")] = None,
+    val_pairs: Annotated[
+        int | None, typer.Option(help="Validation pairs, fixed perturbation each (default: registrar's).")
+    ] = None,
     epochs: Annotated[int | None, typer.Option(help="Total epochs (default: the registrar's).")] = None,
     batch_size: Annotated[int | None, typer.Option(help="Pairs per step.")] = None,
     lr: Annotated[float | None, typer.Option(help="Adam learning rate.")] = None,
@@ -113,8 +122,12 @@ def train_command(
     max_minutes: Annotated[float | None, typer.Option(help="Stop at the first epoch end past this.")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from --out and its card.")] = False,
     select: Annotated[
-        str, typer.Option(help="Best epoch by validation pose_error (default) or loss.")
-    ] = "pose_error",
+        str | None,
+        typer.Option(help="Best epoch by validation pose_error or loss (default: the registrar's)."),
+    ] = None,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="The registrar's quick profile (a smoke test).")
+    ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     from regbench.cli.console import err
@@ -138,12 +151,17 @@ def train_command(
         import torch
 
         torch.set_num_threads(threads)
+    options = _key_values(option, "--option")
+    if dataset is not None:  # NAME:ROOT, as `regbench run --dataset` reads it
+        dataset, _, root = dataset.partition(":")
+        if root:
+            options = {"root": root, **options}
     spec = TrainSpec(
         registrar=name,
         out=out,
         params=_key_values(param, "--param"),
-        dataset=dataset,
-        dataset_options=_key_values(option, "--option"),
+        dataset=dataset or None,
+        dataset_options=options,
         train_pairs=train_pairs,
         val_pairs=val_pairs,
         epochs=epochs,
@@ -157,6 +175,7 @@ def train_command(
         max_minutes=max_minutes,
         resume=resume,
         select=select,
+        quick=quick,
         command=shlex.join(["regbench", *sys.argv[1:]]),
     )
     bar = Progress(quiet)
@@ -177,6 +196,7 @@ def train_command(
     finally:
         bar.stop()
     card = outcome.card
+    pose = "val pose error (GT, monitoring only)" if "ground_truth" in card else "val pose error"
     new_splits = {int(x["epochs"][0]): x for x in card["sessions"] if x.get("new_validation_split")}
     for h in card["history"]:
         if h["epoch"] in new_splits:  # numbers above and below this line are not comparable
@@ -195,13 +215,14 @@ def train_command(
         )
         stdout.print(
             f"epoch {h['epoch']:>3}  train {h['train_loss']:.5g}  val {h['val_loss']:.5g}  "
-            f"val pose error {h['val_pose_error']:.5g}{spread}",
+            f"{pose} {h['val_pose_error']:.5g}{spread}",
             highlight=False,
         )
     best = card["best"]
+    # An unsupervised training keeps the epoch of the lowest validation loss, and says that one.
+    key, what = ("val_loss", "val loss") if "ground_truth" in card else ("val_pose_error", "val pose error")
     stdout.print(
-        f"best epoch {best['epoch']}: val pose error {best['val_pose_error']:.5g} "
-        f"(untrained {card['untrained']['val_pose_error']:.5g})",
+        f"best epoch {best['epoch']}: {what} {best[key]:.5g} (untrained {card['untrained'][key]:.5g})",
         highlight=False,
     )
     if outcome.stopped_early:

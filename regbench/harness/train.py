@@ -41,7 +41,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -88,8 +88,10 @@ class TrainSpec:
         registrar: a registrar label (``NAME`` or ``NAME@PRESET``); it must be ``trainable``.
         params: params set on it (e.g. ``{"num_points": 512}``).
         out: the checkpoint to write (and, with ``resume``, to continue from).
-        dataset: dataset name; ``dataset_options`` its options (e.g. families, points).
-        train_pairs, val_pairs: sizes of the two splits.
+        dataset: dataset name (default: the registrar's ``training_defaults.dataset``, e.g. ``synthetic``);
+            ``dataset_options`` its options (e.g. families, points; merged over the registrar's defaults
+            when the dataset is its default one).
+        train_pairs, val_pairs: sizes of the two splits (default: the registrar's).
         epochs: total epochs (a resumed run continues up to this count).
         batch_size, lr, weight_decay: default to the registrar's ``training_defaults``.
         perturbation: spec of the training perturbation (default: the registrar's).
@@ -98,18 +100,21 @@ class TrainSpec:
         seed: data seed (perturbations, order, resampling) and the random init (``weights_seed``).
         device: torch device.
         max_minutes: stop at the first epoch end after this much wall time in this call.
-        select: what picks the best epoch: ``pose_error`` (validation mean ‖G·igt − I‖²_F, default:
-            comparable across networks and losses) or ``loss`` (the registrar's own validation loss).
+        select: what picks the best epoch: ``pose_error`` (validation mean ‖G·igt − I‖²_F, the default
+            of the supervised registrars: comparable across networks and losses) or ``loss`` (the
+            registrar's own validation loss; the default, and the only choice, of a registrar that trains
+            without ground truth).
+        quick: the registrar's quick profile (``training_defaults.quick``) for every field left unset.
         command: the command line, recorded in the card.
     """
 
     registrar: str
     out: Path
     params: dict[str, Any] = field(default_factory=dict)
-    dataset: str = "synthetic"
+    dataset: str | None = None
     dataset_options: dict[str, Any] = field(default_factory=dict)
-    train_pairs: int = 512
-    val_pairs: int = 256  # the mean pose error is heavy-tailed: 64 pairs disagree by tens of per cent
+    train_pairs: int | None = None
+    val_pairs: int | None = None
     epochs: int | None = None
     batch_size: int | None = None
     lr: float | None = None
@@ -120,7 +125,8 @@ class TrainSpec:
     device: str = "cpu"
     max_minutes: float | None = None
     resume: bool = False
-    select: str = "pose_error"
+    select: str | None = None
+    quick: bool = False
     command: str = ""
 
 
@@ -154,15 +160,64 @@ def _check_spec(spec: TrainSpec) -> None:
         raise ConfigError(f"train: max-minutes must be > 0, got {spec.max_minutes!r}")
 
 
-def _build(spec: TrainSpec, *, from_checkpoint: bool) -> tuple[Registrar, dict[str, Any]]:
-    rspec = resolve(spec.registrar)
+def _trainable_class(label: str) -> type[Registrar]:
+    """The one registrar class ``label`` names; a ConfigError for a chain or an untrainable one."""
+    rspec = resolve(label)
     if len(rspec.steps) != 1:
-        raise ConfigError(f"train: {spec.registrar!r} is a chain; train one registrar at a time")
+        raise ConfigError(f"train: {label!r} is a chain; train one registrar at a time")
     step = rspec.steps[0]
     if not getattr(step.cls, "trainable", False):
         raise ConfigError(
-            f"train: {step.name!r} is not trainable", hint="trainable: the registrars of kind 'learned'"
+            f"train: {step.name!r} is not trainable",
+            hint="trainable: the registrars of kind 'learned', and og-upcr (its learned backbone)",
         )
+    return step.cls
+
+
+def resolve_spec(spec: TrainSpec) -> TrainSpec:
+    """``spec`` with every unset field filled in from the registrar's ``training_defaults`` (its quick
+    profile first, with ``quick``); a ConfigError when the combination cannot train."""
+    cls = _trainable_class(spec.registrar)
+    defaults = cls.training_defaults
+    fields: dict[str, Any] = {}
+    params, options = dict(spec.params), dict(spec.dataset_options)
+    dataset = spec.dataset or defaults.dataset
+    if dataset == defaults.dataset:  # the registrar's options belong to its own dataset only
+        options = {**defaults.dataset_options, **options}
+    if spec.quick:
+        if not defaults.quick:
+            raise ConfigError(f"train --quick: {cls.name!r} has no quick profile; give the sizes instead")
+        quick = dict(defaults.quick)
+        params = {**quick.pop("params", {}), **params}
+        quick_options = quick.pop("dataset_options", {})
+        if dataset == defaults.dataset:
+            options = {**options, **quick_options, **spec.dataset_options}
+        fields = {k: v for k, v in quick.items() if getattr(spec, k) is None}
+    resolved = replace(spec, **fields)
+    select = resolved.select or defaults.select
+    if select == "pose_error" and not defaults.ground_truth:
+        raise ConfigError(
+            f"train: {cls.name} trains without ground truth, so --select pose_error (the kept epoch "
+            "picked by the GT pose error) is refused",
+            hint="use --select loss (the default); the pose error is reported for monitoring only",
+        )
+    return replace(
+        resolved,
+        dataset=dataset,
+        dataset_options=options,
+        params=params,
+        train_pairs=resolved.train_pairs if resolved.train_pairs is not None else defaults.train_pairs,
+        val_pairs=resolved.val_pairs if resolved.val_pairs is not None else defaults.val_pairs,
+        select=select,
+    )
+
+
+def _build(spec: TrainSpec, *, from_checkpoint: bool) -> tuple[Registrar, dict[str, Any]]:
+    rspec = resolve(spec.registrar)
+    _trainable_class(spec.registrar)
+    step = rspec.steps[0]
+    for key, value in step.cls.training_defaults.params.items():  # e.g. og-upcr's learned backbone
+        rspec.set_param(key, value)
     for key, value in spec.params.items():
         rspec.set_param(key, value)
     # Training starts from the seeded random init (or, resuming, from the checkpoint).
@@ -181,15 +236,34 @@ def _open_dataset(spec: TrainSpec) -> Dataset:
         raise ConfigError(f"dataset {spec.dataset!r}: {exc}") from exc
 
 
-def _load_pairs(dataset: Dataset, count: int, progress: Progress) -> list[Pair]:
+def _load_pairs(dataset: Dataset, count: int, progress: Progress, rgbd_for: str | None) -> list[Pair]:
+    """The first ``count`` pairs; with ``rgbd_for`` (a registrar that trains on RGB-D frames) each must
+    carry its frames, checked as it loads, so a dataset of clouds fails at its first pair."""
     ids = list(dataset.pair_ids())
     if len(ids) < count:
         raise ConfigError(f"train: dataset {dataset.name!r} has {len(ids)} pairs, {count} are needed")
     pairs = []
     for k, pair_id in enumerate(ids[:count]):
-        pairs.append(dataset.load(pair_id))
+        pair = dataset.load(pair_id)
+        if rgbd_for is not None and not pair.has_rgbd:
+            raise ConfigError(
+                f"train {rgbd_for}: dataset {dataset.name!r} has no RGB-D frames (pair {pair_id!r}), and "
+                f"{rgbd_for} trains on RGB-D view pairs",
+                hint="use --dataset rgbd-rooms, or --dataset rgbd:FOLDER (or a pair list .csv/.toml)",
+            )
+        pairs.append(pair)
         progress("loading pairs", k + 1, count, math.nan)
     return pairs
+
+
+def _require_frames(pairs: list[Pair], registrar: Registrar, what: str) -> None:
+    """A registrar that trains on RGB-D frames refuses a perturbation that drops them (noise, crops…)."""
+    if registrar.info.needs_rgbd and not all(p.has_rgbd for p in pairs):
+        raise ConfigError(
+            f"train {registrar.name}: the {what} drops the pairs' RGB-D frames (only rigid motions keep "
+            "them)",
+            hint="give an empty perturbation or rotate/translate only",
+        )
 
 
 def _mean(values: list[float]) -> float:
@@ -214,6 +288,7 @@ def train(spec: TrainSpec, progress: Progress = _noop) -> TrainOutcome:
     the last finished epoch (epoch 0, the untrained network, at the least) stay as they are, and
     :class:`~regbench.harness.session.RunInterrupted` carries the ``--resume`` command.
     """
+    spec = resolve_spec(spec)
     _check_spec(spec)
     stop = threading.Event()
     caught: dict[str, str] = {}
@@ -380,9 +455,11 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
     _seed_globals(spec.seed)
 
     dataset = _open_dataset(spec)
-    pairs = _load_pairs(dataset, spec.train_pairs + spec.val_pairs, progress)
+    rgbd_for = registrar.name if registrar.info.needs_rgbd else None
+    pairs = _load_pairs(dataset, spec.train_pairs + spec.val_pairs, progress, rgbd_for)
     train_set, val_set = pairs[: spec.train_pairs], pairs[spec.train_pairs :]
     val_pairs = [val_pert.apply(p, job_rng(spec.seed, "val", i)) for i, p in enumerate(val_set)]
+    _require_frames(val_pairs, registrar, f"validation perturbation {val_pert.canonical()!r}")
 
     history: list[EpochStats] = [EpochStats(**h) for h in (previous or {}).get("history", [])]
     start_epoch = len(history)
@@ -451,6 +528,7 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
         progress(f"epoch {epoch}/{epochs}", 0, len(batches), math.nan)  # a stop during the save lands here
         for b, idx in enumerate(batches):
             chosen = [train_pert.apply(train_set[i], job_rng(spec.seed, "train", epoch, int(i))) for i in idx]
+            _require_frames(chosen, registrar, f"training perturbation {train_pert.canonical()!r}")
             batch = registrar.training_batch(chosen, job_rng(spec.seed, "resample", epoch, b))
             module.train()
             terms = registrar.training_loss(batch, train=True)

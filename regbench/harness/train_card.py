@@ -193,6 +193,19 @@ class CardWriter:
             "device": self.spec.device,
             "torch": str(torch.__version__),  # a str subclass: the state holds plain values
             "python": platform.python_version(),
+            **self._ground_truth(),
+        }
+
+    def _ground_truth(self) -> dict[str, str]:
+        """For a registrar that trains without labels: what its pose error is (nothing otherwise, so the
+        supervised registrars' cards are as they were)."""
+        if self.registrar.training_defaults.ground_truth:
+            return {}
+        return {
+            "ground_truth": (
+                "monitoring only: val_pose_error and the gt_* extras compare the validation estimates "
+                "with the pairs' T_gt; no loss, step or kept-epoch choice reads it"
+            )
         }
 
 
