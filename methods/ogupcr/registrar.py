@@ -8,6 +8,7 @@ cloud coordinates.
 from __future__ import annotations
 
 import math
+import textwrap
 import time
 from typing import Any, ClassVar
 
@@ -18,6 +19,7 @@ from regbench.errors import ConfigError, InvalidInputError
 from regbench.methods._gs.refine import refine_pose
 from regbench.methods._torch import TorchDevice, device_type, require_available
 from regbench.methods.ogupcr.descriptors import COLOR_NORMALIZE, COLOR_SPACES, pixel_descriptors
+from regbench.methods.ogupcr.learned import VERSUS_POINTMBF, LearnedBackbone, learned_presets
 from regbench.methods.ogupcr.matching import LOWE_MODES, top_k_both_ways
 from regbench.methods.ogupcr.overlap import OVERLAP_SIDES, RO_MODES, random_overlap
 from regbench.methods.ogupcr.procrustes import randomized_procrustes
@@ -33,11 +35,12 @@ def _switches(ro: bool, gl: bool, grpa: bool) -> dict[str, bool]:
     return {"ro": ro, "gl": gl, "grpa": grpa}
 
 
-class OGUPCR(TorchDevice, Registrar):
-    """OG-UPCR (ICCV 2025) on two RGB-D frames, with **hand-crafted** descriptors (FPFH + colour histogram).
+class OGUPCR(LearnedBackbone, TorchDevice, Registrar):
+    """OG-UPCR (ICCV 2025) on two RGB-D frames; by default with **hand-crafted** descriptors (FPFH + colour
+    histogram, ``descriptors = "handcrafted"``), with ``@learned*`` on regbench's learned backbone (below).
 
-    The paper's learned PointMBF backbone is replaced by training-free FPFH ‖ colour descriptors, so this
-    measures the seed's correspondence and refinement stages, not its learned features. With no training,
+    The default replaces the paper's learned PointMBF backbone by training-free FPFH ‖ colour descriptors, so
+    it measures the seed's correspondence and refinement stages, not its learned features. At registration
     "GRPA off" means no test-time refinement (the point renderer matters only to the training loss).
 
     Args:
@@ -67,6 +70,13 @@ class OGUPCR(TorchDevice, Registrar):
             64 by default: on the SUN3D pairs of ``bench/ogupcr.py`` it refines as far as 128 px does, at
             about a fifth of the time (docs/algorithms.md §6.5).
         device: ``cpu`` | ``cuda[:N]``; ``None`` uses the device given to :meth:`setup`.
+        descriptors: ``handcrafted`` (FPFH ‖ colour, the default) or ``learned`` (the network below).
+        network: the learned backbone's variant, ``urr`` | ``fusion-lite`` | ``urr-rgb``.
+        weights: ``default`` (the checkpoint regbench ships; none yet), ``random`` (seeded random init,
+            ``weights_seed``: the @learned-random control) or the path of a ``regbench train og-upcr``
+            checkpoint. Read only with ``descriptors = "learned"``.
+        train_renderer, train_corres: training only: the loss's renderer (``None``: GRPA's Gaussian
+            rasteriser when ``grpa``, else the point renderer) and its matches per direction (UR&R's 200).
     """
 
     name: ClassVar[str] = "og-upcr"
@@ -143,6 +153,12 @@ class OGUPCR(TorchDevice, Registrar):
         grpa_lr_photo: float = 1e-2,
         grpa_size: int | None = 64,
         device: str | None = None,
+        descriptors: str = "handcrafted",
+        network: str = "urr",
+        weights: str = "default",
+        weights_seed: int = 0,
+        train_renderer: str | None = None,
+        train_corres: int = 200,
     ) -> None:
         self.ro = ro
         self.gl = gl
@@ -183,6 +199,12 @@ class OGUPCR(TorchDevice, Registrar):
         self.grpa_lr_photo = grpa_lr_photo
         self.grpa_size = grpa_size
         self.device = device
+        self.descriptors = descriptors
+        self.network = network
+        self.weights = weights
+        self.weights_seed = weights_seed
+        self.train_renderer = train_renderer
+        self.train_corres = train_corres
 
     # -- parameters -------------------------------------------------------------------------------------
 
@@ -249,10 +271,14 @@ class OGUPCR(TorchDevice, Registrar):
             raise ConfigError(f"parameter k2: must not exceed k1 = {self.k1}, got {self.k2!r}")
         if self.device is not None:
             device_type(self.device)
+        self.check_backbone_params()
 
     def setup(self, device: str = "cpu") -> None:
-        """Remember ``device`` for runs with ``device=None``; fail early if it is not available."""
+        """Remember ``device`` for runs with ``device=None``; fail early if it is not available. The
+        learned backbone loads its weights here."""
         self._use_setup_device(device)
+        if self.descriptors == "learned":
+            self.load_backbone()
 
     # -- registration -----------------------------------------------------------------------------------
 
@@ -286,6 +312,7 @@ class OGUPCR(TorchDevice, Registrar):
         src, tgt = self._prepared(source_frame, "source"), self._prepared(target_frame, "target")
         T_cam, diagnostics, times = self.register_frames(src, tgt, rng=rng, device=device)
         T = target_frame.T_cloud_cam @ T_cam @ np.linalg.inv(source_frame.T_cloud_cam)
+        diagnostics.update(self.backbone_diagnostics())  # empty for the hand-crafted descriptors
         return Result(
             T=T, converged=bool(diagnostics["n_final"] >= 3), diagnostics=diagnostics, stage_times=times
         )
@@ -299,6 +326,8 @@ class OGUPCR(TorchDevice, Registrar):
         return frame
 
     def _descriptors(self, frame: RGBDFrame) -> np.ndarray:
+        if self.descriptors == "learned":
+            return self.learned_descriptors(frame)
         return pixel_descriptors(
             frame.camera_points(),
             frame.color.reshape(-1, 3),
@@ -423,3 +452,8 @@ class OGUPCR(TorchDevice, Registrar):
             )
         lap("grpa")
         return T_cam, diag, times
+
+
+# The learned backbone: its presets (Table 3 on it, its random control) and what differs from PointMBF.
+OGUPCR.presets = {**OGUPCR.presets, **learned_presets(OGUPCR.presets)}
+OGUPCR.__doc__ = f"{OGUPCR.__doc__}\n{textwrap.indent(VERSUS_POINTMBF, '    ')}\n"

@@ -460,6 +460,9 @@ def _train(spec: TrainSpec, progress: Progress) -> TrainOutcome:
     train_set, val_set = pairs[: spec.train_pairs], pairs[spec.train_pairs :]
     val_pairs = [val_pert.apply(p, job_rng(spec.seed, "val", i)) for i, p in enumerate(val_set)]
     _require_frames(val_pairs, registrar, f"validation perturbation {val_pert.canonical()!r}")
+    if registrar.info.needs_rgbd and train_set:  # before epoch 0: epoch 0's key is no training draw
+        probe = train_pert.apply(train_set[0], job_rng(spec.seed, "train", 0, 0))
+        _require_frames([probe], registrar, f"training perturbation {train_pert.canonical()!r}")
 
     history: list[EpochStats] = [EpochStats(**h) for h in (previous or {}).get("history", [])]
     start_epoch = len(history)
