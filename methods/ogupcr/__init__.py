@@ -3,9 +3,10 @@
 Modules, one stage each: :mod:`.descriptors` (hand-crafted FPFH + colour, standing in for the learned
 backbone), :mod:`.matching` (Lowe weights, top-k both ways), :mod:`.procrustes` (weighted and randomized
 weighted Procrustes), :mod:`.overlap` (RO), :mod:`.sc2` (GL) and :mod:`.registrar` (the ``og-upcr``
-registrar, its switches and presets). GRPA is :func:`regbench.methods._gs.refine.refine_pose`. Not yet used
-by the registrar: :mod:`.network` (the learned descriptor network) and :mod:`.unsupervised` (its training
-loss; docs/algorithms.md §6.10).
+registrar, its switches and presets). GRPA is :func:`regbench.methods._gs.refine.refine_pose`. The learned
+backbone (``descriptors = "learned"``, the ``@learned*`` presets, ``regbench train og-upcr``): :mod:`.network`
+(the descriptor network), :mod:`.unsupervised` (its training loss; docs/algorithms.md §6.10) and
+:mod:`.learned` (checkpoints, descriptors for the registrar, the training hooks).
 """
 
 from regbench.methods.ogupcr.registrar import OGUPCR
