@@ -204,3 +204,27 @@ def test_info_names_the_handcrafted_default_and_what_differs_from_pointmbf(cli: 
     assert "What differs from PointMBF" in text and "KPConv" in text
     for name in ("learned", "learned-random", "learned-baseline", "learned-ocid", "learned-full"):
         assert f"og-upcr@{name}:" in text
+
+
+@pytest.mark.slow
+def test_a_resumed_training_equals_the_uninterrupted_one(
+    cli: RunCli, tmp_path: Path, pair_lists: tuple[Path, Path]
+) -> None:
+    """1 epoch, then ``--resume`` to 2, gives the losses and weights of 2 epochs at once (one thread)."""
+    data = ("--dataset", f"rgbd:{pair_lists[0]}")
+    once = SHORT  # 2 epochs
+    first = tuple("1" if SHORT[i - 1] == "--epochs" else a for i, a in enumerate(SHORT))
+    assert cli("train", "og-upcr", "--out", "whole.pt", *data, *once).returncode == 0
+    assert cli("train", "og-upcr", "--out", "parts.pt", *data, *first).returncode == 0
+    res = cli("train", "og-upcr", "--out", "parts.pt", *data, *once, "--resume")
+    assert res.returncode == 0, res.stderr
+    whole, parts = _card(tmp_path / "whole.card.json"), _card(tmp_path / "parts.card.json")
+
+    def kept(card: dict) -> str:
+        return json.dumps([{k: v for k, v in h.items() if k != "seconds"} for h in card["history"]])
+
+    assert kept(whole) == kept(parts) and len(parts["sessions"]) == 2
+    states = [
+        torch.load(tmp_path / f"{n}.train-state.pt", weights_only=True)["module"] for n in ("whole", "parts")
+    ]
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
