@@ -193,6 +193,8 @@ class LearnedBackbone:
         val_perturbation="",
         dataset="rgbd-rooms",
         dataset_options={"photometric": True, "rooms": 24},
+        # One epoch of these took 554 s at one thread on the 2-core development machine under load 7-10
+        # (docs/training.md); UR&R trains far longer on ScanNet.
         train_pairs=128,
         val_pairs=32,
         select="loss",
