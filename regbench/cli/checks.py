@@ -84,8 +84,8 @@ def check_run_folder(run_dir: Path, flag: str = "--resume") -> None:
         RunSpec.from_dict(info.get("spec", {}))
     except ConfigError as exc:  # hand-edited or from another version: say which file
         raise ConfigError(f"{run_dir / RUN_JSON} is corrupt: {exc.message}") from exc
-    if (run_dir / STORE).is_file():
-        RecordStore(run_dir / STORE).close()
+    if (run_dir / STORE).is_file():  # read-only: a file that is no record store is refused, never rewritten
+        RecordStore(run_dir / STORE, readonly=True).close()
 
 
 def check_study_file(path: Path) -> None:

@@ -115,3 +115,29 @@ def test_a_reader_refuses_a_store_that_is_not_one_and_leaves_it_unchanged(
     (line,) = res.stderr.strip().splitlines()
     assert line.startswith(f"error: {store} is not a regbench record store ({says})"), line
     assert _state(store) == before
+
+
+@pytest.mark.parametrize("bad", list(BAD))
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_a_resume_refuses_a_store_that_is_not_one_and_leaves_it_unchanged(
+    command: str, bad: str, cli: RunCli, tmp_path: Path
+) -> None:
+    """``--resume`` writes the store, so it must check it first: a file that is no record store (emptied,
+    another program's SQLite file, its tables dropped) is refused in one line, not re-initialised."""
+    if command == "run":
+        assert cli(*RUN).returncode == 0
+    else:
+        args = ("sweep", "--methods", "identity", "--vary", "rotation", "--pairs", "2", "--points", "300")
+        assert cli(*args, "--bisections", "0", "--in-process", "--quiet").returncode == 0, "sweep"
+    (run,) = run_dirs(tmp_path / "results")
+    store = run / "records.sqlite"
+    make, says = BAD[bad]
+    make(store)
+    for extra in run.glob("records.sqlite-*"):
+        extra.unlink()
+    before = _state(store)
+    res = cli(command, "--resume", str(run), "--quiet")
+    assert res.returncode == 1, res.stdout + res.stderr
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith(f"error: {store} is not a regbench record store ({says})"), line
+    assert _state(store) == before
