@@ -18,15 +18,13 @@ target view, ``T_gt = inv(T_world_target) @ T_world_source`` (target ← source)
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from regbench.cloud import PointCloud
 from regbench.errors import InvalidInputError
 from regbench.geometry import as_rigid_transform, transform_points
-
-if TYPE_CHECKING:
-    from regbench.types import PointCloud
 
 
 def _image(value: Any, name: str, *, channels: int | None) -> np.ndarray:
@@ -132,8 +130,6 @@ class RGBDFrame:
 
     def to_cloud(self) -> PointCloud:
         """The valid pixels as a coloured cloud in the pair's cloud coordinates (metres), row-major order."""
-        from regbench.types import PointCloud  # types imports this module; the cloud type is needed late
-
         keep = self.valid.reshape(-1)
         pts = self.camera_points()[keep]
         return PointCloud(transform_points(self.T_cloud_cam, pts), colors=self.color.reshape(-1, 3)[keep])

@@ -28,16 +28,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 
 from regbench.harness import bootstrap as bs
+from regbench.harness.curves import Curve
 from regbench.harness.intervals import CiSpec, group_seed
-
-if TYPE_CHECKING:
-    from regbench.harness.sweep import Curve
 
 
 class BreakdownInterval(NamedTuple):

@@ -9,12 +9,10 @@ torch) load on first use, so runs without the stage do not pay for them.
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from regbench.harness.stage_context import StageContext
 from regbench.types import PointCloud
-
-if TYPE_CHECKING:
-    from regbench.harness.preprocess import StageContext
 
 
 def gsfilter_stage(

@@ -32,6 +32,7 @@ import numpy as np
 from regbench.errors import ConfigError, InvalidInputError, RegbenchError
 from regbench.geometry import nn_tree, transform_points
 from regbench.harness.gsfilter_stage import gsfilter_stage
+from regbench.harness.stage_context import StageContext
 from regbench.registrar import require_registrable
 from regbench.suggest import did_you_mean
 from regbench.types import Pair, PointCloud
@@ -76,16 +77,6 @@ def _check_usable(cloud: PointCloud, stage: str, side: str) -> None:
             status="failed",
             error_type="StageError",
         ) from None
-
-
-@dataclass(frozen=True)
-class StageContext:
-    """What a contextual stage (``StageDef.contextual``) gets besides its cloud: the side it cleans, the
-    pair's camera centres on that side ((C,3) or None) and a random stream of its own."""
-
-    side: str
-    cameras: np.ndarray | None
-    rng: np.random.Generator
 
 
 def statistical_outlier_removal(

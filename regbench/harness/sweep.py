@@ -26,6 +26,7 @@ import pandas as pd
 
 from regbench.errors import ConfigError
 from regbench.harness.breakdown_ci import breakdown_interval
+from regbench.harness.curves import Curve
 from regbench.harness.intervals import CiSpec
 from regbench.harness.summaries import success_column
 from regbench.success import SuccessCriterion
@@ -41,50 +42,11 @@ GRIDS: dict[str, tuple[float, ...]] = {
     "outliers": (0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2),
     "overlap": (0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1),  # less overlap is harder
 }
-UNITS = {
-    "rotation": "deg",
-    "translation": "scale",
-    "noise": "scale",
-    "outliers": "ratio",
-    "points": "points",
-    "overlap": "ratio",
-}
 
 
 def _round(m: float) -> float:
     """Magnitudes are kept to 6 significant digits so cell strings (job keys) are stable."""
     return float(f"{m:.6g}")
-
-
-@dataclass(frozen=True)
-class Curve:
-    """One success-vs-magnitude curve: ``quantity`` (rotation, translation, …), an axis, a sign."""
-
-    quantity: str
-    axis: str = ""  # x | y | z for per-axis curves, "" for a random axis / direction
-    sign: int = 1
-
-    @property
-    def name(self) -> str:
-        """``rx+``, ``tz-``, or the varied quantity (``rotation``, ``noise``, …)."""
-        if self.axis:
-            return f"{self.quantity[0]}{self.axis}{'+' if self.sign > 0 else '-'}"
-        return self.quantity
-
-    @property
-    def unit(self) -> str:
-        return UNITS[self.quantity]
-
-    def cell(self, m: float) -> str:
-        """The perturbation spec of magnitude ``m`` on this curve."""
-        value = self.sign * m
-        if self.quantity == "rotation":
-            return f"rotate={value:g}" + (f",rotate_axis={self.axis}" if self.axis else "")
-        if self.quantity == "translation":
-            return f"translate={value:g}" + (f",translate_dir={self.axis}" if self.axis else "")
-        if self.quantity == "points":
-            return f"points={int(m)}"
-        return f"{self.quantity}={m:g}"
 
 
 def curves_for(axes: Sequence[str], vary: Sequence[str]) -> list[Curve]:

@@ -71,6 +71,82 @@ def harness_allowed(name: str) -> bool:
     return not (top[0] == "regbench" and len(top) > 1 and top[1] in ("methods", "datasets", "cli"))
 
 
+def module_names(src: Path, package: str) -> dict[str, Path]:
+    """Dotted module name → file for every ``*.py`` under ``src``, the folder of ``package``."""
+    names = {}
+    for path in sorted(src.rglob("*.py")):
+        parts = list(path.relative_to(src).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        names[".".join([package, *parts])] = path
+    return names
+
+
+def _known(name: str, files: dict[str, Path]) -> str | None:
+    """The longest prefix of ``name`` that is a module of the package (None: outside it)."""
+    while name and name not in files:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
+def import_graph(src: Path, package: str) -> dict[str, set[str]]:
+    """Module → the modules of ``package`` it imports, from every import statement anywhere in the file:
+    at the top, inside functions (lazy) and under ``if TYPE_CHECKING:`` (``ast.walk`` visits them all).
+
+    ``from pkg import name`` is an edge to ``pkg.name`` when that is a module, else to ``pkg``. The
+    implicit import of a module's parent packages is not an edge (every module would depend on
+    ``regbench/__init__``), as in import-linter's graph.
+    """
+    files = module_names(src, package)
+    graph: dict[str, set[str]] = {}
+    for name, path in files.items():
+        targets: set[str | None] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets.update(_known(a.name, files) for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                for a in node.names:
+                    sub = f"{node.module}.{a.name}"
+                    targets.add(sub if sub in files else _known(node.module, files))
+        graph[name] = {t for t in targets if t and t != name}
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted: the cycles."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(found)
+
+
 def test_the_floor_folders_exist() -> None:
     assert CORE_FILES and HARNESS_FILES
     assert {"harness", "cli"} <= SUBPACKAGES
@@ -175,3 +251,44 @@ def test_torchops_imports_only_the_core_numpy_scipy_and_torch() -> None:
     assert files
     bad = {str(p.relative_to(ROOT)): floor_violations(p, allowed) for p in files}
     assert not {k: v for k, v in bad.items() if v}
+
+
+def test_no_import_cycles_inside_regbench() -> None:
+    """No two modules under regbench/ (core, harness, cli, cleaning, torchops) import each other, directly
+    or through others, counting lazy imports inside functions and ``if TYPE_CHECKING:`` ones."""
+    graph = import_graph(ROOT / "regbench", "regbench")
+    assert "regbench.harness.executors.local" in graph and graph["regbench.harness.api"]
+    assert import_cycles(graph) == []
+
+
+PLANTED_CIRCLES = {
+    "top-level": {"a.py": "from pkg.b import x\n", "b.py": "import pkg.a\nx = 1\n"},
+    "lazy": {"a.py": "def f():\n    from pkg import b\n", "b.py": "from pkg.a import f\n"},
+    "type-checking": {
+        "a.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg.b import B\n",
+        "b.py": "from pkg.a import A\n",
+    },
+    "through-three": {"a.py": "import pkg.b\n", "b.py": "import pkg.c\n", "c.py": "from pkg import a\n"},
+    "package-and-child": {
+        "sub/__init__.py": "def open_it():\n    from pkg.sub.child import C\n",
+        "sub/child.py": "from pkg.sub import open_it\n",
+    },
+}
+
+
+@pytest.mark.parametrize("kind", sorted(PLANTED_CIRCLES))
+def test_the_cycle_check_catches_a_planted_circle(tmp_path: Path, kind: str) -> None:
+    """Each kind of circle planted in a tmp package is found, with exactly its modules; the same tree
+    with the closing import removed has none (so the check is not reporting every tree)."""
+    files = {"__init__.py": "", **PLANTED_CIRCLES[kind]}
+    for rel, text in files.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text)
+        if "/" in rel:  # a subpackage needs its __init__.py to count as one
+            (tmp_path / rel).parent.joinpath("__init__.py").touch()
+    cycles = import_cycles(import_graph(tmp_path, "pkg"))
+    names = {"pkg." + r.removesuffix(".py").removesuffix("/__init__").replace("/", ".") for r in files}
+    assert cycles == [sorted(names - {"pkg.__init__"})]
+    last = list(PLANTED_CIRCLES[kind])[-1]
+    (tmp_path / last).write_text("x = 1\n")  # the import that closed the circle is gone
+    assert import_cycles(import_graph(tmp_path, "pkg")) == []

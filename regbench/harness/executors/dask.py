@@ -31,7 +31,7 @@ from typing import Any
 
 from regbench.errors import ConfigError, RegbenchError
 from regbench.harness.execute import Outcome, ProgressCallback, base_record, work_units, write_record
-from regbench.harness.executors import Execution
+from regbench.harness.executors.execution import Execution
 from regbench.harness.plan import Job, PreparedRun, for_worker
 from regbench.harness.registry import entry_tables
 from regbench.harness.store import RecordStore

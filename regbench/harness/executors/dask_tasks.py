@@ -37,7 +37,7 @@ from typing import Any
 from distributed import WorkerPlugin
 
 from regbench.errors import RegbenchError
-from regbench.harness.executors import Execution
+from regbench.harness.executors.execution import Execution
 from regbench.harness.executors.local import LocalPool
 from regbench.harness.plan import Job, PreparedRun, open_dataset
 from regbench.harness.registry import PluginEntry, adopt_entry_tables

@@ -30,7 +30,8 @@ from typing import Any
 
 from regbench.errors import ConfigError
 from regbench.harness.execute import Outcome, ProgressCallback, base_record, work_units, write_record
-from regbench.harness.executors import Execution, forkserver, format_size
+from regbench.harness.executors import forkserver
+from regbench.harness.executors.execution import Execution, format_size
 from regbench.harness.executors.memory import MemoryWatch, Watched, human_size, workable_limit
 from regbench.harness.executors.worker import WorkerPlan, describe_exit
 from regbench.harness.plan import Job, PreparedRun, for_worker
