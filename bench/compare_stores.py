@@ -12,6 +12,11 @@
 - ``resumed``: a run stopped by a real SIGINT (sent to its process group, as Ctrl-C does) after its first
   records, then ``regbench run --resume``; the script fails if the SIGINT did not leave it ``interrupted``.
 
+Every command runs on one core (``--core``, default: the first this process may use): the jobs then get
+one thread each. With more, Open3D's ICP sums its correspondences in parallel, in an order that changes
+from run to run, and two runs of main differ in the last bits of T_est, inlier_rmse and the metrics
+(measured: 10 of 13 stores differ at 2 threads, none at 1), so bit-identity is only defined at 1 thread.
+
 ``compare`` pairs the record stores (``records.sqlite``) of two such folders by their path with the
 run-folder timestamps taken out, and compares them record by record (``job_key``) and field by field,
 metrics per (job, metric, param), and the store's ``meta`` table. It prints one verdict line per store and
@@ -71,12 +76,20 @@ def regbench_exe(checkout: Path, given: str | None) -> str:
     return str(own) if own.is_file() else (shutil.which("regbench") or "regbench")
 
 
+CORE: set[int] = set()  # the one core every command runs on (set by produce)
+
+
+def _pinned() -> None:
+    """In the child before exec: one usable core, so regbench's default thread count is 1."""
+    os.sched_setaffinity(0, CORE)
+
+
 def _run(cmd: list[str], cwd: Path, log: Path) -> None:
     t0 = time.perf_counter()
     with log.open("a") as fh:
         fh.write("$ " + " ".join(cmd) + "\n")
         fh.flush()
-        res = subprocess.run(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT)
+        res = subprocess.run(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, preexec_fn=_pinned)
     print(f"  {time.perf_counter() - t0:6.1f} s  {' '.join(cmd[1:4])} …  rc={res.returncode}", flush=True)
     if res.returncode != 0:
         sys.exit(f"failed (rc {res.returncode}): {' '.join(cmd)}; see {log}")
@@ -96,7 +109,9 @@ def interrupted_run(exe: str, cwd: Path, out: Path, log: Path) -> None:
     with log.open("a") as fh:
         fh.write("$ " + " ".join(cmd) + f"  (SIGINT after {INTERRUPT_AFTER} records)\n")
         fh.flush()
-        proc = subprocess.Popen(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_pinned
+        )
         deadline = time.monotonic() + 600
         while proc.poll() is None and time.monotonic() < deadline:
             stores = list(out.glob("*/records.sqlite"))
@@ -113,11 +128,13 @@ def interrupted_run(exe: str, cwd: Path, out: Path, log: Path) -> None:
     _run([exe, "run", "--resume", str(run_dir), "-q"], cwd, log)
 
 
-def produce(out: Path, checkout: Path, exe: str, *, studies: bool) -> None:
-    """Write the guard's run folders into ``out`` (which must not exist yet)."""
+def produce(out: Path, checkout: Path, exe: str, *, studies: bool, core: int | None = None) -> None:
+    """Write the guard's run folders into ``out`` (which must not exist yet), every command on ``core``."""
+    CORE.clear()
+    CORE.add(min(os.sched_getaffinity(0)) if core is None else core)
     out.mkdir(parents=True)
     log = out / "produce.log"
-    print(f"producing into {out} with {exe} (cwd {checkout})", flush=True)
+    print(f"producing into {out} with {exe} (cwd {checkout}, core {min(CORE)})", flush=True)
     _run([exe, "run", "--out", str(out / "run"), "-q"], checkout, log)
     _run([exe, "sweep", *SWEEP_ARGS, "--out", str(out / "sweep"), "-q"], checkout, log)
     interrupted_run(exe, checkout, out / "resumed", log)
@@ -226,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkout", type=Path, default=ROOT, help="repository to run from (its studies/)")
     p.add_argument("--regbench", help="regbench executable (default: CHECKOUT/.venv/bin/regbench)")
     p.add_argument("--skip-studies", action="store_true", help="leave out the studies (a quick check)")
+    p.add_argument("--core", type=int, help="the core every command runs on (default: the first usable)")
     c = sub.add_parser("compare", help="compare the record stores of two produced folders")
     c.add_argument("a", type=Path)
     c.add_argument("b", type=Path)
@@ -235,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     checkout = args.checkout.resolve()
     t0 = time.perf_counter()
     exe = regbench_exe(checkout, args.regbench)
-    produce(args.out.resolve(), checkout, exe, studies=not args.skip_studies)
+    produce(args.out.resolve(), checkout, exe, studies=not args.skip_studies, core=args.core)
     print(f"produced in {time.perf_counter() - t0:.0f} s")
     return 0
 
