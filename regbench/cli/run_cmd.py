@@ -23,6 +23,17 @@ from regbench.cli.progress import Progress
 if TYPE_CHECKING:
     from regbench.harness.runspec import RunSpec
 
+PREPROCESS_HELP = (
+    "Preprocessing pipeline applied to each pair before the registrar, e.g. "
+    "'sor:nb_neighbors=20:std_ratio=2,voxel:size=0.01'; 'none' for none."
+)
+#: ``--preprocess`` of run (several pipelines, each its own jobs) and sweep (one pipeline per sweep); both
+#: go through :func:`build_spec`, so a flag and a config's ``[run] preprocess`` are read the same way.
+Preprocess = Annotated[
+    list[str] | None,
+    typer.Option(help=PREPROCESS_HELP + " Repeat for several pipelines (each its own jobs)."),
+]
+
 HELP = """Run registrars on a dataset and write records and summary tables.
 
 With no arguments it runs the built-in default suite: identity, icp and icp-plane on 24 synthetic
@@ -88,14 +99,7 @@ def run_command(
             "repeat the flag for several cells; 'none' for none."
         ),
     ] = None,
-    preprocess: Annotated[
-        list[str] | None,
-        typer.Option(
-            help="Preprocessing pipeline applied to each pair before the registrar, e.g. "
-            "'sor:nb_neighbors=20:std_ratio=2,voxel:size=0.01'; repeat for several pipelines (each its own "
-            "jobs); 'none' for none."
-        ),
-    ] = None,
+    preprocess: Preprocess = None,
     out: Annotated[Path, typer.Option(help="Root folder of run folders.")] = Path("results"),
     config: Annotated[Path | None, typer.Option(help="Run config (TOML); flags override it.")] = None,
     param: Annotated[list[str] | None, typer.Option(help="LABEL.KEY=VALUE, repeatable.")] = None,

@@ -18,6 +18,7 @@ from regbench.cli.exec_options import (
     Scheduler,
     Timeout,
 )
+from regbench.cli.run_cmd import PREPROCESS_HELP
 
 HELP = """Sweep a perturbation until each registrar stops succeeding, and report breakdown values.
 
@@ -64,6 +65,9 @@ def sweep_command(
     normalize: Annotated[str | None, typer.Option(help="unit-cube (Surfside) or unit-sphere.")] = None,
     param: Annotated[list[str] | None, typer.Option(help="LABEL.KEY=VALUE, repeatable.")] = None,
     config: Annotated[Path | None, typer.Option(help="Run config (TOML); flags override it.")] = None,
+    preprocess: Annotated[
+        list[str] | None, typer.Option(help=PREPROCESS_HELP + " One pipeline per sweep.")
+    ] = None,
     max_jobs: Annotated[
         int | None, typer.Option(help="Cap on the number of jobs; says what it left out.")
     ] = None,
@@ -123,6 +127,7 @@ def sweep_command(
             "--repeats": repeats,
             "--normalize": normalize,
             "--config": config,
+            "--preprocess": preprocess,
             "--threads": threads,
             "--pin-cores": pin_cores or None,
             "--label": label,
@@ -169,7 +174,7 @@ def sweep_command(
             seed=seed,
             repeats=repeats,
             perturb=None,
-            preprocess=None,
+            preprocess=preprocess,
             tau=None,
             success=success,
             threads=threads,

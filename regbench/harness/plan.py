@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import time
 import traceback
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -82,6 +83,36 @@ def job_key(label: str, dataset: str, pair_id: str, cell: str, repeat: int, prep
     return f"{label}|{dataset}|{pair_id}|{cell}|{preprocess}|r{repeat}"
 
 
+def plan_jobs(
+    dataset: str,
+    pair_ids: Sequence[str],
+    labels: Sequence[str],
+    cells: Sequence[str],
+    repeats: int,
+    pipelines: Sequence[str],
+) -> list[Job]:
+    """Every job of ``labels`` × ``cells`` (canonical perturbation specs) × ``pipelines`` (canonical
+    preprocessing pipelines, ``""``: none) on each pair, ``repeats`` times: the one planner of runs and
+    sweeps, so no kind of run can leave a dimension out of its job keys.
+
+    Pair by pair, then cell, repeat, pipeline and label (the order a run has always executed in); a
+    sweep plans each (label, cell) of a round with one call, keeping a cell's jobs together.
+    """
+    return [
+        Job(job_key(label, dataset, pid, cell, r, pre), label, pid, cell, r, pre)
+        for pid in pair_ids
+        for cell in cells
+        for r in range(repeats)
+        for pre in pipelines
+        for label in labels
+    ]
+
+
+def pipeline_ids(prepared: PreparedRun) -> list[str]:
+    """The canonical ids of a prepared run's preprocessing pipelines (``""``: none), in its order."""
+    return [p.canonical() for p in prepared.pipelines]
+
+
 def _check_device(device: str) -> None:
     if device == "cpu":
         return
@@ -139,14 +170,7 @@ def prepare(spec: RunSpec, *, concurrency: int = 1, in_process: bool = True) -> 
         raise ConfigError(
             "two --preprocess pipelines are the same after normalisation", hint=", ".join(pre_ids)
         )
-    jobs = [
-        Job(job_key(label, dataset.name, pid, cell, r, pre), label, pid, cell, r, pre)
-        for pid in dataset.pair_ids()
-        for cell in cell_ids
-        for r in range(spec.repeats)
-        for pre in pre_ids
-        for label in labels
-    ]
+    jobs = plan_jobs(dataset.name, dataset.pair_ids(), labels, cell_ids, spec.repeats, pre_ids)
     devices = {
         label: (spec.device if spec.device.split(":")[0] in reg.info.devices else "cpu")
         for label, reg in built.items()

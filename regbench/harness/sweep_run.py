@@ -22,7 +22,7 @@ from regbench.errors import ConfigError
 from regbench.harness.api import run_info, started, write_records_csv
 from regbench.harness.executors import Execution, Executor, warm_up
 from regbench.harness.intervals import CiSpec, ci_spec, saved_ci
-from regbench.harness.plan import Job, PreparedRun, job_key, prepare
+from regbench.harness.plan import Job, PreparedRun, pipeline_ids, plan_jobs, prepare
 from regbench.harness.render import RENDERERS
 from regbench.harness.runfolder import STORE, create_run_dir, read_run_json, utc_now
 from regbench.harness.runspec import RunSpec
@@ -127,13 +127,24 @@ def _proposals(store: RecordStore, prepared: PreparedRun, sweep: SweepSpec) -> l
 
 
 def _jobs(prepared: PreparedRun, wanted: Sequence[tuple[str, str]]) -> list[Job]:
-    ds = prepared.dataset
+    """The jobs of the (label, cell) pairs ``wanted``, each cell's together, planned by the runs' planner
+    (so they carry the sweep's preprocessing pipeline like a run's jobs do)."""
+    ds, pipelines = prepared.dataset, pipeline_ids(prepared)
     return [
-        Job(job_key(label, ds.name, pid, cell, r), label, pid, cell, r)
+        job
         for label, cell in wanted
-        for pid in ds.pair_ids()
-        for r in range(prepared.spec.repeats)
+        for job in plan_jobs(ds.name, ds.pair_ids(), [label], [cell], prepared.spec.repeats, pipelines)
     ]
+
+
+def _one_pipeline(prepared: PreparedRun) -> None:
+    """A sweep's success rates are per (registrar, magnitude): one preprocessing pipeline per sweep."""
+    if len(prepared.pipelines) > 1:
+        raise ConfigError(
+            f"a sweep runs one preprocessing pipeline, got {len(prepared.pipelines)}: "
+            + ", ".join(p or "none" for p in pipeline_ids(prepared)),
+            hint="run one sweep per pipeline (--label tells them apart)",
+        )
 
 
 def run_sweep(
@@ -161,6 +172,7 @@ def run_sweep(
     if spec.points is None and sweep.point_counts:
         spec = replace(spec, points=max(sweep.point_counts))
     prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
+    _one_pipeline(prepared)
     for curve in sweep.curves():
         sweep.grid(curve)
     per_cell = len(prepared.dataset.pair_ids()) * spec.repeats
@@ -211,6 +223,7 @@ def resume_sweep(
         prepared = prepare(
             replace(spec, perturb=[""]), concurrency=execution.concurrency, in_process=execution.in_process
         )
+        _one_pipeline(prepared)
         check_resumable(run_dir, prepared, info, cells=False)
         _check_room(run_dir, prepared, sweep, given=max_jobs is not None)
         intervals = saved_ci(info, ci, ci_method)
