@@ -20,8 +20,10 @@ from run to run, and two runs of main differ in the last bits of T_est, inlier_r
 ``compare`` pairs the record stores (``records.sqlite``) of two such folders by their path with the
 run-folder timestamps taken out, and compares them record by record (``job_key``) and field by field,
 metrics per (job, metric, param), and the store's ``meta`` table. It prints one verdict line per store and
-exits 1 on any difference, a missing store or a missing/extra record. Only the fields in ``EXCLUDED_*``
-below are left out; each says why. Floats are compared by ``repr`` (bit-identical; NaN equals NaN).
+exits 1 on any difference, a missing store or a missing/extra record. Only the record fields and metrics
+in ``EXCLUDED_*`` below are left out, each with its reason; paths, pids, hosts and the git commit live
+in run.json, not in the store, so they need no exclusion. Floats are compared by ``repr`` (bit-identical;
+NaN equals NaN).
 Everything else in a folder (run.json, CSVs, plots) is not compared: it holds times, paths and argv.
 """
 
@@ -42,19 +44,22 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Record columns that legitimately differ between two runs of the same spec on the same machine.
+#: Record columns that legitimately differ between two runs of the same spec on the same machine (measured
+#: on main: these four and nothing else). ``seq`` (write order) is compared: every command here runs one
+#: job at a time, so a change in it is a change in the order jobs are planned or run.
 EXCLUDED_RECORD_FIELDS = {
     "time_setup_s": "wall time of the registrar's setup",
     "time_register_s": "wall time of the registration",
     "time_preprocess_s": "wall time of the preprocessing",
     "stage_times": "per-stage wall times (JSON of seconds)",
-    "seq": "write order: with worker processes the jobs finish in any order",
 }
-#: Metrics whose values are wall times (the gsfilter stage records its cleaning time as a metric).
-EXCLUDED_METRIC = re.compile(r"(^|_)time(_|$)")
-#: Keys inside the JSON text columns (diagnostics, meta, perturbation, registrar_params) that are wall
-#: times, pids, paths or hosts. Matched against every nested key.
-EXCLUDED_JSON_KEY = re.compile(r"(^|_)(time|times|seconds|pid|host|hostname|path|elapsed)(_s)?$")
+#: Metrics whose values are wall times: the gsfilter stage records its cleaning time per side.
+EXCLUDED_METRICS = {
+    "gs_time_source": "wall time of the gsfilter stage on the source",
+    "gs_time_target": "wall time of the gsfilter stage on the target",
+}
+#: The JSON text columns, compared as parsed values (no key of theirs is left out: none holds a time,
+#: pid, path or host today; add such a key here, with its reason, if one ever does).
 JSON_FIELDS = ("registrar_params", "perturbation", "diagnostics", "meta")
 #: Run-folder names start with a UTC timestamp (``20261224T200739Z_label``); stores are paired without it.
 TIMESTAMP = re.compile(r"\d{8}T\d{6}Z_")
@@ -158,8 +163,9 @@ def stores_of(folder: Path) -> dict[str, Path]:
 
 
 def _scrub(value: Any) -> Any:
+    """A parsed JSON value with its floats as ``repr`` (bit-exact, NaN equal to NaN)."""
     if isinstance(value, dict):
-        return {k: _scrub(v) for k, v in value.items() if not EXCLUDED_JSON_KEY.search(str(k))}
+        return {k: _scrub(v) for k, v in value.items()}
     if isinstance(value, list):
         return [_scrub(v) for v in value]
     return repr(value) if isinstance(value, float) else value
@@ -184,7 +190,7 @@ def load_store(path: Path) -> tuple[dict[str, dict[str, Any]], dict[str, list[tu
         }
         metrics: dict[str, list[tuple]] = {}
         for row in db.execute("SELECT job_key, metric, param, unit, value FROM metrics"):
-            if not EXCLUDED_METRIC.search(row["metric"]):
+            if row["metric"] not in EXCLUDED_METRICS:
                 metrics.setdefault(row["job_key"], []).append(
                     (row["metric"], repr(row["param"]), row["unit"], repr(row["value"]))
                 )

@@ -64,6 +64,7 @@ def test_identical_stores_pass(produced: Path, tmp_path: Path, capsys) -> None:
     [
         ("UPDATE records SET T_est = replace(T_est, '1.0', '1.0000000000000002') WHERE rowid = 1", "T_est"),
         ("UPDATE records SET status = 'failed' WHERE rowid = 2", "status"),
+        ("UPDATE records SET seq = seq + 100 WHERE rowid = 2", "seq"),
         ("UPDATE metrics SET value = value + 1e-12 WHERE rowid = 1", "metrics"),
         ("UPDATE records SET diagnostics = '{\"iters\": 3}' WHERE rowid = 1", "diagnostics"),
         ("DELETE FROM records WHERE rowid = 1", "record only in A"),
@@ -81,13 +82,16 @@ def test_a_planted_difference_fails(produced: Path, tmp_path: Path, capsys, sql:
 
 
 def test_only_the_listed_fields_are_left_out(produced: Path, tmp_path: Path) -> None:
-    """Wall times and write order may differ; a missing store on one side is a failure."""
+    """Wall times (record fields and the gsfilter time metrics) may differ; a missing store on one side
+    is a failure."""
     guard = _guard()
     a, b, store = _copy(produced, tmp_path)
-    _edit(store, "UPDATE records SET time_register_s = 99, seq = seq + 100, stage_times = '{\"x\": 1}'")
+    _edit(store, "UPDATE records SET time_register_s = 99, stage_times = '{\"x\": 1}'")
+    _edit(store, "INSERT INTO metrics SELECT job_key, 'gs_time_source', 1.5, 's', NULL FROM records LIMIT 1")
     assert guard.compare(a, b) == 0
     assert set(guard.EXCLUDED_RECORD_FIELDS) == {
-        "time_setup_s", "time_register_s", "time_preprocess_s", "stage_times", "seq"
+        "time_setup_s", "time_register_s", "time_preprocess_s", "stage_times"
     }  # fmt: skip
+    assert set(guard.EXCLUDED_METRICS) == {"gs_time_source", "gs_time_target"}
     shutil.rmtree(b / "run")
     assert guard.compare(a, b) == 1
