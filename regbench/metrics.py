@@ -88,6 +88,22 @@ METRICS: dict[str, MetricSpec] = {
 }
 
 
+#: Registrar-declared values (``RegistrarInfo.values``) of the stores read in this process: name →
+#: direction. Filled by :meth:`RecordStore.metrics_frame`; summaries show these like metrics.
+REGISTRAR_VALUES: dict[str, str] = {}
+
+
+def declare_values(directions: dict[str, str]) -> None:
+    """Note registrar-declared values (name → ``lower`` / ``higher``) so summaries and tables show them."""
+    REGISTRAR_VALUES.update(directions)
+
+
+def metric_direction(name: str) -> str | None:
+    """``lower`` / ``higher`` for a built-in metric or a registrar-declared value, else None."""
+    spec = METRICS.get(name)
+    return spec.direction if spec else REGISTRAR_VALUES.get(name)
+
+
 def metric_key(metric: str, param: float | None) -> str:
     """The column name of a metric in wide tables: ``name``, or ``name@param`` (e.g. ``hit_rate@0.05``)."""
     return (

@@ -34,6 +34,21 @@ KINDS: tuple[str, ...] = ("local", "global", "learned", "baseline", "control")
 
 
 @dataclass(frozen=True)
+class ValueSpec:
+    """A per-record number a registrar reports in ``Result.values`` (e.g. a confidence).
+
+    Stored as a metric row of the record (``name``, its value, ``unit``), summarised like a metric
+    (``NAME_mean`` / ``NAME_median`` / ``NAME_p90``) with ``direction`` saying which way is better. A
+    0/1 value's mean is a share (e.g. how often a check accepted).
+    """
+
+    name: str
+    unit: str
+    direction: Literal["lower", "higher"]
+    doc: str = ""
+
+
+@dataclass(frozen=True)
 class RegistrarInfo:
     """What the harness needs to know about a registrar before it runs it.
 
@@ -46,6 +61,7 @@ class RegistrarInfo:
         uses_colors, needs_rgbd: reads colours / RGB-D frames.
         deterministic: same inputs, rng and thread count give the same output.
         devices: the devices it can run on (``"cpu"``, ``"cuda"``).
+        values: the numbers its ``Result.values`` may carry (:class:`ValueSpec`); empty: none.
     """
 
     kind: Kind
@@ -55,6 +71,7 @@ class RegistrarInfo:
     needs_rgbd: bool = False
     deterministic: bool = True
     devices: tuple[str, ...] = ("cpu",)
+    values: tuple[ValueSpec, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -346,6 +346,8 @@ class Result:
         iterations: iterations used, when the method iterates.
         diagnostics: flat JSON-able extras (fitness, inlier counts, estimated scale…).
         stage_times: seconds per internal stage (e.g. ``{"features": 0.1}``), optional.
+        values: per-record numbers the tables report (e.g. a confidence), each declared with its unit
+            and direction in ``RegistrarInfo.values``; stored as metric rows of the record.
     """
 
     T: np.ndarray
@@ -353,16 +355,22 @@ class Result:
     iterations: int | None = None
     diagnostics: dict[str, Scalar] = field(default_factory=dict)
     stage_times: dict[str, float] = field(default_factory=dict)
+    values: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
 class MetricValue:
-    """One row of the long metrics table: ``metric`` of a record, at ``param`` (e.g. τ) when it has one."""
+    """One row of the long metrics table: ``metric`` of a record, at ``param`` (e.g. τ) when it has one.
+
+    ``direction`` (``lower`` / ``higher``) is set on a registrar's declared value only: the store keeps it
+    once per metric name, so reports know the value and which way is better.
+    """
 
     metric: str
     value: float
     unit: str
     param: float | None = None
+    direction: str | None = None
 
 
 @dataclass

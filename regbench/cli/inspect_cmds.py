@@ -114,8 +114,11 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
         if reason:
             out.print(f"[yellow]unavailable here[/yellow]: {escape(reason)}")
         out.print(inspect.cleandoc(cls.__doc__ or ""))
-        flags = {k: v for k, v in vars(cls.info).items() if k != "kind"}
+        flags = {k: v for k, v in vars(cls.info).items() if k not in ("kind", "values")}
         out.print("info: " + ", ".join(f"{k}={v}" for k, v in flags.items()))
+        for value in cls.info.values:  # what its records carry besides the metrics
+            better = f"{value.unit}, {value.direction} is better"
+            out.print(f"value [bold]{value.name}[/bold] ({better}): {value.doc}")
         _print_params(cls.param_defaults())
         for preset_name, preset in cls.presets.items():
             out.print(f"preset [bold]{name}@{preset_name}[/bold]: {preset.doc} {dict(preset.params)}")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import itertools
 import logging
 import os
+import re
 import signal
 import threading
 import time
@@ -33,9 +34,9 @@ from regbench.harness.plan import NORMALIZERS, Job, PreparedRun
 from regbench.harness.preprocess import Pipeline, StageError, object_inliers, relative_outliers
 from regbench.harness.runspec import RunSpec
 from regbench.harness.store import RecordStore
-from regbench.metrics import compute_metrics
+from regbench.metrics import METRICS, compute_metrics
 from regbench.perturb import PerturbationSpec, job_rng, subsample
-from regbench.registrar import require_registrable
+from regbench.registrar import RegistrarInfo, require_registrable
 from regbench.types import MetricValue, Pair, Record, Result
 
 log = logging.getLogger("regbench")
@@ -470,6 +471,7 @@ def _run_job(
             result = registrar.register(seen.source, seen.target, init=seen.T_init.copy(), rng=rng)
         elapsed = time.perf_counter() - t0
         T, fields = _checked_result(result)
+        values = _checked_values(result, registrar.info, job.label)
         if norm is not None:
             T = norm.denormalize_transform(T)
     except (Exception, KeyboardInterrupt, SystemExit) as exc:  # a registrar's bug must not stop the run
@@ -498,7 +500,7 @@ def _run_job(
         status="ok",
         T_est=T,
         time_register_s=elapsed,
-        metrics=[*compute_metrics(pair, T, taus=taus), *extra.metrics],
+        metrics=[*compute_metrics(pair, T, taus=taus), *extra.metrics, *values],
         **fields,
         **common,
     )
@@ -554,6 +556,43 @@ def _checked_result(result: object) -> tuple[np.ndarray, dict[str, Any]]:
         "diagnostics": dict(result.diagnostics),
         "stage_times": dict(result.stage_times),
     }
+
+
+_VALUE_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
+
+
+def _checked_values(result: Result, info: RegistrarInfo, label: str) -> list[MetricValue]:
+    """``Result.values`` as metric rows (unit and direction from ``info.values``), in declared order;
+    InvalidOutputError (a ``failed`` record) naming ``label`` when a value is undeclared, not a real
+    number, or its declaration is malformed or shadows a built-in metric. No values: no rows."""
+    values = result.values
+    if not isinstance(values, dict):
+        raise InvalidOutputError(f"{label}: Result.values must be a dict, got {type(values).__name__}")
+    if not values:
+        return []
+    specs = {spec.name: spec for spec in info.values}
+    undeclared = [name for name in values if name not in specs]
+    if undeclared:
+        raise InvalidOutputError(
+            f"{label}: Result.values {', '.join(map(repr, undeclared))} not declared in its "
+            f"RegistrarInfo.values (declared: {', '.join(specs) or 'none'})"
+        )
+    out = []
+    for name, spec in specs.items():
+        if name not in values:
+            continue
+        if not _VALUE_NAME.match(name) or name in METRICS or spec.direction not in ("lower", "higher"):
+            raise InvalidOutputError(
+                f"{label}: RegistrarInfo.values declares {name!r} ({spec.direction}): a value needs a "
+                "lowercase name (a-z, 0-9, _) that is no built-in metric and direction lower or higher"
+            )
+        value = values[name]
+        if not isinstance(value, int | float | np.integer | np.floating):  # bool is an int: 0 / 1
+            raise InvalidOutputError(
+                f"{label}: Result.values[{name!r}] must be a real number, got {type(value).__name__}"
+            )
+        out.append(MetricValue(name, float(value), spec.unit, direction=spec.direction))
+    return out
 
 
 class InvalidOutputError(RegbenchError):

@@ -30,7 +30,7 @@ import pandas as pd
 from regbench.harness.api import report, run_state
 from regbench.harness.render import best_rows, format_value
 from regbench.harness.runfolder import distinct_runs, run_labels
-from regbench.harness.summaries import SUMMARY_METRICS, load_run, success_column, wide_table
+from regbench.harness.summaries import is_summary_metric, load_run, success_column, wide_table
 from regbench.success import SuccessCriterion, parse_success
 
 #: The record columns the records table reads (besides the metrics).
@@ -217,7 +217,7 @@ def _records(
     frame["status"] = wide["status"]
     frame["success"] = success_column(wide, criterion)
     for col in wide.columns:
-        if col.split("@", 1)[0] in SUMMARY_METRICS:
+        if is_summary_metric(col.split("@", 1)[0]):
             frame[col] = wide[col]
     for col in ("n_source", "n_target", "time_register_s"):
         frame[col] = wide[col]

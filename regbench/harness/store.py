@@ -19,6 +19,7 @@ from urllib.parse import quote
 import numpy as np
 
 from regbench.errors import ConfigError
+from regbench.metrics import declare_values
 from regbench.types import Record
 
 if TYPE_CHECKING:
@@ -105,6 +106,9 @@ def decode_matrices(texts: pd.Series) -> list[np.ndarray | None]:
     stacked = iter(np.array(rows, dtype=np.float64).reshape(-1, 4, 4)) if rows else iter(())
     return [None if v is None else next(stacked) for v in parsed]
 
+
+#: Meta key prefix of a registrar-declared value's direction (``value:NAME`` → ``lower`` / ``higher``).
+VALUE_KEY = "value:"
 
 #: The tables every regbench store holds (a read-only open checks for them instead of creating them).
 TABLES = ("meta", "records", "metrics")
@@ -234,6 +238,11 @@ class RecordStore:
                     for m in record.metrics
                 ],
             )
+            # A registrar's declared value: its direction once per name (no row for any other metric).
+            db.executemany(
+                "INSERT OR IGNORE INTO meta VALUES (?, ?)",
+                sorted({(VALUE_KEY + m.metric, m.direction) for m in record.metrics if m.direction}),
+            )
 
     def records_frame(self, columns: Sequence[str] | None = None, *, decode: bool = True) -> pd.DataFrame:
         """Records as a DataFrame in write order: every column, or only ``columns`` (names of
@@ -270,7 +279,14 @@ class RecordStore:
         if unknown:
             raise ValueError(f"unknown metric column(s): {', '.join(unknown)}")
         selected = "*" if columns is None else ", ".join(columns)
-        return pd.read_sql_query(f"SELECT {selected} FROM metrics", self._db)
+        frame = pd.read_sql_query(f"SELECT {selected} FROM metrics", self._db)
+        declare_values(self.value_directions())  # so summaries show them, whichever run they read
+        return frame
+
+    def value_directions(self) -> dict[str, str]:
+        """The registrar-declared values (``Result.values``) these records hold: name → direction."""
+        rows = self._db.execute("SELECT key, value FROM meta WHERE key LIKE ?", (VALUE_KEY + "%",))
+        return {key[len(VALUE_KEY) :]: direction for key, direction in rows}
 
     def close(self) -> None:
         self._db.close()

@@ -65,7 +65,7 @@ from regbench.harness.summaries import (
     wide_table,
 )
 from regbench.harness.sweep_run import SweepSpec
-from regbench.metrics import METRICS
+from regbench.metrics import METRICS, metric_direction
 from regbench.success import PRESETS, SuccessCriterion
 
 if TYPE_CHECKING:
@@ -163,7 +163,7 @@ def load_study(path: Path, *, quick: bool = False) -> Study:
             )
         if spec.stat not in _STATS:
             raise ConfigError(f"study {path}: table {spec.name!r}: stat must be one of {', '.join(_STATS)}")
-        _check_table(spec, path)
+        _check_table(spec, path, _declared_values(runs[spec.run]) if spec.run else ())
         tables.append(spec)
     return Study(
         str(data.get("name", path.stem)), str(data.get("description", "")), runs, tables, path, sweeps
@@ -207,10 +207,23 @@ _RECORD_VALUES = {
 _METRIC_NAMES = tuple(dict.fromkeys([*METRICS, *SUMMARY_METRICS, *GSFILTER_METRICS]))
 
 
-def _check_table(spec: TableSpec, path: Path) -> None:
-    """What a table names that can be checked before any run: its values (metrics, ``name@param``, or
-    numeric record columns) and, for a sweep table, every column (breakdown.csv's are fixed). A run
-    table's rows and columns may name a dataset's meta keys, known only from its records."""
+def _declared_values(spec: RunSpec) -> tuple[str, ...]:
+    """The values (``RegistrarInfo.values``) the run's single-step registrars declare."""
+    from regbench.harness.specs import resolve
+
+    names: dict[str, None] = {}
+    for label in spec.methods:
+        steps = resolve(label, spec.variants).steps
+        if len(steps) == 1:  # a chain's Result carries no values
+            names.update(dict.fromkeys(v.name for v in steps[0].cls.info.values))
+    return tuple(names)
+
+
+def _check_table(spec: TableSpec, path: Path, declared: tuple[str, ...] = ()) -> None:
+    """What a table names that can be checked before any run: its values (metrics, ``name@param``,
+    numeric record columns, or values its run's registrars declare) and, for a sweep table, every
+    column (breakdown.csv's are fixed). A run table's rows and columns may name a dataset's meta keys,
+    known only from its records."""
     where = f"study {path}: table {spec.name!r}"
     if not spec.values:
         raise ConfigError(f"{where}: values is empty", hint='e.g. values = ["rre_deg"]')
@@ -246,7 +259,7 @@ def _check_table(spec: TableSpec, path: Path) -> None:
                 f"{where}: stat does not apply to a summary table (each column names its statistic)",
                 hint='e.g. values = ["rre_deg_median"]',
             )
-        bad = [v for v in spec.values if not _is_summary_column(v)]
+        bad = [v for v in spec.values if not _is_summary_column(v, declared)]
         if bad:
             raise ConfigError(
                 f"{where}: no summary column {', '.join(map(repr, bad))}",
@@ -256,7 +269,8 @@ def _check_table(spec: TableSpec, path: Path) -> None:
         return
     for value in spec.values:
         name, at, param = value.partition("@")
-        ok = value in _RECORD_VALUES or (name in _METRIC_NAMES and (not at or _is_number(param)))
+        known = name in _METRIC_NAMES or name in declared
+        ok = value in _RECORD_VALUES or (known and (not at or _is_number(param)))
         if not ok:
             raise ConfigError(
                 f"{where}: value {value!r} is neither a metric (NAME or NAME@PARAM) nor a numeric record "
@@ -270,12 +284,14 @@ _SUMMARY_FIXED = {"n", "n_ok", "success", "n_source_median", "n_target_median", 
 _SUMMARY_STAT = re.compile(r"^(?P<metric>[a-z0-9_]+?)(?:@(?P<param>[^_]+))?_(?:mean|median|p90)$")
 
 
-def _is_summary_column(value: str) -> bool:
-    """Whether some criterion's summary can hold ``value``; the run's own criterion is checked later."""
+def _is_summary_column(value: str, declared: tuple[str, ...] = ()) -> bool:
+    """Whether some criterion's summary can hold ``value`` (``declared``: the run's registrars' values);
+    the run's own criterion is checked later."""
     if value in _SUMMARY_FIXED or any(value in _criterion_columns(c) for c in PRESETS.values()):
         return True
     m = _SUMMARY_STAT.match(value)
-    return bool(m) and m["metric"] in SUMMARY_METRICS and (m["param"] is None or _is_number(m["param"]))
+    known = m and (m["metric"] in SUMMARY_METRICS or m["metric"] in declared)
+    return bool(known) and (m["param"] is None or _is_number(m["param"]))
 
 
 def _criterion_columns(criterion: SuccessCriterion) -> set[str]:
@@ -564,7 +580,7 @@ def _direction(col: Any) -> str | None:
     name = str(value).split("@", 1)[0]
     if name.startswith("time_"):
         return "lower"
-    return METRICS[name].direction if name in METRICS else column_direction(str(value))
+    return metric_direction(name) or column_direction(str(value))
 
 
 def _best(table: pd.DataFrame) -> dict[Any, set[int]]:

@@ -22,7 +22,7 @@ from regbench.errors import ConfigError
 from regbench.harness.intervals import CiSpec, Kind, group_intervals
 from regbench.harness.runfolder import read_run_json
 from regbench.harness.store import RecordStore
-from regbench.metrics import METRICS, metric_key
+from regbench.metrics import METRICS, REGISTRAR_VALUES, metric_direction, metric_key
 from regbench.success import SuccessCriterion
 
 #: Metrics summarised with mean / median / p90, in table order.
@@ -206,7 +206,7 @@ def summarize(
         for optional in ("cell", "preprocess"):  # shown only when a run has several
             if optional not in df.columns or df[optional].fillna("").nunique() <= 1:
                 keys.remove(optional)
-    metric_cols = [c for c in df.columns if c.split("@", 1)[0] in SUMMARY_METRICS]
+    metric_cols = [c for c in df.columns if is_summary_metric(c.split("@", 1)[0])]
     # Every column a group needs, as one array each; a group is then a set of row positions (in write
     # order, so each mean sums in the same order as over the group's own frame).
     ok_rows = (df["status"] == "ok").to_numpy()
@@ -343,8 +343,13 @@ def column_direction(column: str) -> str | None:
     if column.startswith("time_s"):
         return "lower"
     name = column.rsplit("_", 1)[0].split("@", 1)[0]
-    spec = METRICS.get(name)
-    return spec.direction if spec else None
+    return metric_direction(name)
+
+
+def is_summary_metric(name: str) -> bool:
+    """Whether summaries show mean / median / p90 of metric ``name``: :data:`SUMMARY_METRICS` and the
+    registrar-declared values of the stores read (``RegistrarInfo.values``)."""
+    return name in SUMMARY_METRICS or name in REGISTRAR_VALUES
 
 
 def combine_runs(runs: list[RunData]) -> pd.DataFrame:
