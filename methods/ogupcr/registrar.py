@@ -25,7 +25,7 @@ from regbench.methods.ogupcr.matching import LOWE_MODES, top_k_both_ways
 from regbench.methods.ogupcr.overlap import OVERLAP_SIDES, RO_MODES, random_overlap
 from regbench.methods.ogupcr.procrustes import randomized_procrustes
 from regbench.methods.ogupcr.sc2 import sc2_register
-from regbench.registrar import Preset, Registrar, RegistrarInfo, require_positive
+from regbench.registrar import Preset, Registrar, RegistrarInfo, ValueSpec, require_positive
 from regbench.rgbd import RGBDFrame
 from regbench.types import PointCloud, Result
 
@@ -107,6 +107,13 @@ class OGUPCR(LearnedBackbone, TorchDevice, Registrar):
         needs_rgbd=True,
         deterministic=True,
         devices=("cpu", "cuda"),
+        # With GRPA on: the refinement's confidence, for the tables (docs/algorithms.md §6.5).
+        values=(
+            ValueSpec(
+                "grpa_loss", "1", "lower", "GRPA's final rendering loss L_gs (masked L1, colour + depth)"
+            ),
+            ValueSpec("grpa_accepted", "1", "higher", "1 when GRPA's acceptance rule kept the refined pose"),
+        ),
     )
     length_params: ClassVar[tuple[str, ...]] = (
         "voxel_size",
@@ -372,7 +379,15 @@ class OGUPCR(LearnedBackbone, TorchDevice, Registrar):
             T, icp_converged = self._final_icp(source, target, T, diagnostics)
             converged = converged and icp_converged
             times["icp"] = time.perf_counter() - clock
-        return Result(T=T, converged=bool(converged), diagnostics=diagnostics, stage_times=times)
+        values = {}
+        if "grpa_loss_final" in diagnostics:  # GRPA ran: its final loss and verdict as table values
+            values = {
+                "grpa_loss": float(diagnostics["grpa_loss_final"]),
+                "grpa_accepted": float(bool(diagnostics["grpa_accepted"])),
+            }
+        return Result(
+            T=T, converged=bool(converged), diagnostics=diagnostics, stage_times=times, values=values
+        )
 
     def _final_icp(
         self, source: PointCloud, target: PointCloud, T: np.ndarray, diag: dict[str, Any]

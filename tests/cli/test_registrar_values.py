@@ -173,3 +173,38 @@ def test_bad_values_fail_their_records_naming_the_registrar(
     assert set(good["status"]) == {"ok"}  # the run went on
     wide = wide_table(load_run(run_dir).records, load_run(run_dir).metrics)
     assert not {"centroid_gap", "confidence"} & set(wide.columns)  # nothing of a failed record is kept
+
+
+def test_study_tables_report_declared_values(site: Path, tmp_path: Path, fresh: None) -> None:
+    """A study's run table may name a declared value (its mean per group) and its summary table the
+    value's summary columns; a name no registrar of the run declares is still refused before any run."""
+    from regbench.errors import ConfigError
+    from regbench.harness.study import run_study
+
+    runs = (
+        '[[runs]]\nname = "a"\nmethods = ["identity", "values-scored"]\n'
+        '[runs.dataset]\nname = "synthetic"\npairs = 6\npoints = 300\nseed = 3\n[runs.run]\nthreads = 1\n'
+    )
+    study = tmp_path / "s.toml"
+    study.write_text(
+        runs + '[[tables]]\nname = "gap"\nrun = "a"\nrows = ["registrar"]\nvalues = ["centroid_gap"]\n'
+        '[[tables]]\nname = "share"\nrun = "a"\nsummary = true\nrows = ["registrar"]\n'
+        'values = ["source_right_mean", "centroid_gap_median"]\n'
+    )
+    result = run_study(study, out_root=tmp_path / "results", ci=0)
+    (run_dir,) = result.study_dir.glob("*_a")  # the run's own folder inside the study
+    wide = wide_table(load_run(run_dir).records, load_run(run_dir).metrics)
+    scored = wide[wide["registrar_label"] == "values-scored"]
+    tables = result.study_dir / "tables"
+    gap = pd.read_csv(tables / "gap.csv", index_col=0)
+    assert gap.loc["values-scored", "centroid_gap"] == pytest.approx(scored["centroid_gap"].mean())
+    assert np.isnan(gap.loc["identity", "centroid_gap"])
+    share = pd.read_csv(tables / "share.csv", index_col=0)
+    assert share.loc["values-scored", "source_right_mean"] == pytest.approx(scored["source_right"].mean())
+    assert share.loc["values-scored", "centroid_gap_median"] == pytest.approx(scored["centroid_gap"].median())
+
+    study.write_text(
+        runs + '[[tables]]\nname = "t"\nrun = "a"\nrows = ["registrar"]\nvalues = ["centroid_gapp"]\n'
+    )
+    with pytest.raises(ConfigError, match="value 'centroid_gapp' is neither"):
+        run_study(study, out_root=tmp_path / "again")

@@ -128,28 +128,43 @@ def test_a_rejected_refinement_returns_the_pre_grpa_pose_and_says_so() -> None:
 
 def test_records_carry_the_rendering_confidence(tmp_path: Path) -> None:
     """`regbench run --dataset rgbd-rooms --methods og-upcr --pairs 2`: each record holds the final
-    rendering loss, the depth agreement, the coverage and the verdict, and converged is the verdict."""
+    rendering loss, the depth agreement, the coverage and the verdict, and converged is the verdict;
+    the loss and the verdict (0/1) are also values of the record, summarised as ``grpa_loss_median`` and
+    ``grpa_accepted_mean`` (the accepted share), and a run without GRPA has none."""
     from regbench.harness import api
     from regbench.harness.executors import Execution
     from regbench.harness.summaries import load_run
 
     result = api.run(
-        methods=["og-upcr"],
+        methods=["og-upcr", "og-upcr@ocid"],  # @ocid: GRPA off, so no GRPA values
         dataset="rgbd-rooms",
         dataset_options={"resolution": 64},
         pairs=2,
-        params=[f"og-upcr.{k}={v}" for k, v in FAST.items()],
+        params=[f"{label}.{k}={v}" for label in ("og-upcr", "og-upcr@ocid") for k, v in FAST.items()],
         threads=1,
         out_root=tmp_path / "results",
         execution=Execution(in_process=True),
     )
-    records = load_run(result.run_dir).records
-    assert list(records["status"]) == ["ok", "ok"]
-    for _, row in records.iterrows():
+    run = load_run(result.run_dir)
+    records = run.records.set_index("job_key")
+    assert list(records["status"]) == ["ok"] * 4
+    values = run.metrics[run.metrics["metric"].isin(["grpa_loss", "grpa_accepted"])]
+    assert set(records.loc[values["job_key"], "registrar_label"]) == {"og-upcr"}  # none without GRPA
+    value = values.set_index(["job_key", "metric"])["value"]
+    for key, row in records[records["registrar_label"] == "og-upcr"].iterrows():
         d = row["diagnostics"]
         assert {"grpa_loss_final", "grpa_inliers", "grpa_coverage", "grpa_verdict", "pose_from"} <= set(d)
         assert isinstance(d["grpa_loss_final"], float) and 0.0 <= d["grpa_inliers"] <= 1.0
         assert bool(row["converged"]) == d["grpa_accepted"] == (d["grpa_verdict"] == "accepted")
+        # The confidence is a value of the record the tables report, equal to the diagnostics.
+        assert value[key, "grpa_loss"] == d["grpa_loss_final"]
+        assert value[key, "grpa_accepted"] == float(d["grpa_accepted"])
+    summary = result.summary.set_index("registrar")
+    own = records[records["registrar_label"] == "og-upcr"]["diagnostics"]
+    losses = [d["grpa_loss_final"] for d in own]
+    assert summary.loc["og-upcr", "grpa_loss_median"] == pytest.approx(np.median(losses))
+    assert summary.loc["og-upcr", "grpa_accepted_mean"] == np.mean([d["grpa_accepted"] for d in own])
+    assert np.isnan(summary.loc["og-upcr@ocid", "grpa_loss_median"])
 
 
 def test_the_icp_color_preset_refines_the_pose_on_the_full_clouds() -> None:
