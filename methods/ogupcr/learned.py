@@ -253,7 +253,8 @@ class LearnedBackbone:
             raise ConfigError(
                 f"og-upcr: no shipped checkpoint of the learned backbone yet ({shipped_weights()} is absent)",
                 hint="train one with `regbench train og-upcr --out og-upcr.pt` and pass "
-                "--param weights=og-upcr.pt, or use og-upcr@learned-random (the untrained control)",
+                "--param og-upcr@learned.weights=og-upcr.pt (LABEL.weights for another preset), or use "
+                "og-upcr@learned-random (the untrained control)",
             )
 
     def architecture(self) -> dict[str, Any]:
