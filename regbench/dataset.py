@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
+from regbench.datacache import fetched_root, how_to_get
 from regbench.errors import DatasetError, PairLoadError
 from regbench.types import Pair
 
@@ -145,6 +146,8 @@ class RootedDataset(Dataset):
     ) -> None:
         super().__init__(pairs=pairs, points=points, seed=seed)
         self.root: Path | None = None
+        if root is None and not self.root_optional:
+            root = _fetched_or_explain(self.name, self.root_expects)
         if root is not None or not self.root_optional:
             self.root = check_root(self.name, root, self.root_kind, self.root_expects)
 
@@ -158,6 +161,20 @@ class RootedDataset(Dataset):
 
     def options(self) -> dict[str, Any]:
         return {**super().options(), "root": None if self.root is None else str(self.root)}
+
+
+def _fetched_or_explain(dataset: str, expects: str) -> Path:
+    """The fetched copy of ``dataset`` (``regbench data fetch``) when a root is not given.
+
+    Raises:
+        DatasetError: ``"<dataset>: needs root = <expects>"``, followed, when the data catalogue lists
+            ``dataset``, by the one line saying how to fetch it.
+    """
+    fetched = fetched_root(dataset)
+    if fetched is not None:
+        return fetched
+    how = how_to_get(dataset)
+    raise DatasetError(f"{dataset}: needs root = {expects}" + (f"; {how}" if how else ""))
 
 
 def check_root(dataset: str, root: str | Path | None, kind: RootKind, expects: str) -> Path:

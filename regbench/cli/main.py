@@ -56,6 +56,7 @@ def _register_commands() -> None:
     # Command modules import the harness lazily inside their functions, so `--help` stays fast.
     from regbench.cli import (
         compare_cmd,
+        data_cmd,
         inspect_cmds,
         report_cmd,
         run_cmd,
@@ -74,6 +75,7 @@ def _register_commands() -> None:
     app.command("show", help=show_cmd.HELP)(show_cmd.show_command)
     app.command("list", help=inspect_cmds.LIST_HELP)(inspect_cmds.list_command)
     app.command("info", help=inspect_cmds.INFO_HELP)(inspect_cmds.info_command)
+    app.add_typer(data_cmd.app, name="data", help=data_cmd.HELP)
 
 
 _register_commands()
