@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -105,6 +106,7 @@ def _fetch_file(
     import requests
 
     part = partial_dir() / entry.name / f"{spec.name}.part"
+    pooch.get_logger().setLevel(logging.ERROR)  # progress and errors are reported here, in one line
     failures = []
     for url in spec.urls:
         try:
@@ -118,11 +120,12 @@ def _fetch_file(
             )
         except requests.HTTPError as exc:
             failures.append(f"{url}: HTTP {exc.response.status_code if exc.response is not None else '?'}")
-        except (requests.ConnectionError, requests.Timeout, OSError) as exc:
+        except (requests.RequestException, OSError) as exc:  # refused, timed out, cut short
             failures.append(f"{url}: {_reason(exc)}")
-        except ValueError as exc:  # pooch: the hash does not match; the bytes are bad, drop them
+        except ValueError:  # pooch: the hash does not match; the bytes are bad, drop them
+            got = _hash_file(part, spec.hash.split(":")[0]) if spec.hash and part.exists() else "?"
             part.unlink(missing_ok=True)
-            failures.append(f"{url}: checksum mismatch ({_reason(exc)})")
+            failures.append(f"{url}: checksum mismatch (expected {spec.hash}, got {got})")
         else:
             part.unlink(missing_ok=True)
             return Path(path if isinstance(path, str) else folder / spec.name)
