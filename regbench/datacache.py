@@ -31,6 +31,7 @@ __all__ = [
     "catalogue",
     "catalogue_path",
     "dataset_dir",
+    "fetched_files",
     "fetched_root",
     "how_to_get",
     "missing_line",
@@ -170,6 +171,16 @@ def fetched_root(name: str) -> Path | None:
     path = Path(root)
     path = path if path.is_absolute() else dataset_dir(name) / path
     return path if path.exists() else None
+
+
+def fetched_files(name: str) -> Path | None:
+    """The folder holding the catalogue files of a fetched / registered ``name`` (None: not fetched)."""
+    try:
+        where = json.loads((dataset_dir(name) / MANIFEST).read_text()).get("files_in", ".")
+    except (OSError, ValueError, AttributeError):
+        return None
+    path = Path(where)
+    return path if path.is_absolute() else dataset_dir(name) / path
 
 
 def how_to_get(name: str) -> str | None:

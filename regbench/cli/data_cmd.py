@@ -67,19 +67,15 @@ def fetch_command(
     ] = None,
     dest: Annotated[
         Path | None,
-        typer.Option("--dest", help="The cache folder to use (default: REGBENCH_DATA or the platform's)."),
+        typer.Option("--dest", help="Download into DIR/NAME instead of the cache (the cache records where)."),
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Download NAME into the cache (mirrors in order, checksums checked, a cut download resumed), or
     register your copy with --from."""
-    import os
-
     from regbench.cli.console import err, escape, out
     from regbench.harness import datafetch
 
-    if dest is not None:
-        os.environ["REGBENCH_DATA"] = str(dest.expanduser())
     if source is not None:
         root, checks = datafetch.register(name, source)
         _print_checks(checks)
@@ -92,7 +88,7 @@ def fetch_command(
             err.print(f"  {number}. {escape(step)}", highlight=False)
         raise typer.Exit(1)
     with _DownloadBar(quiet) as bar:
-        root = datafetch.fetch(name, progress=bar.update)
+        root = datafetch.fetch(name, progress=bar.update, dest=dest)
     out.print(f"fetched {name}: {escape(str(root))}", highlight=False)
 
 
@@ -107,16 +103,14 @@ def verify_command(
 ) -> None:
     """Check a copy file by file against the catalogue's checksums: one table of which files match, differ,
     are missing or have no published checksum. Exits 1 when any file differs or is missing."""
-    from regbench.datacache import catalogue, dataset_dir
+    from regbench.datacache import catalogue, dataset_dir, fetched_files, missing_line
     from regbench.errors import DatasetError
     from regbench.harness import datafetch
 
     entries = catalogue()
     if name is None and target in entries:
-        entry, where = entries[target], dataset_dir(target)
+        entry, where = entries[target], fetched_files(target) or dataset_dir(target)
         if not where.is_dir():
-            from regbench.datacache import missing_line
-
             raise DatasetError(missing_line(target))
     else:
         where = Path(target).expanduser()

@@ -80,11 +80,12 @@ class _ResumingDownloader:
         return None
 
 
-def fetch(name: str, progress: ProgressFn | None = None) -> Path:
-    """Download every file of ``name`` into the cache, verify it, unpack it, and write the manifest.
+def fetch(name: str, progress: ProgressFn | None = None, dest: Path | None = None) -> Path:
+    """Download every file of ``name`` into the cache (or ``dest/<name>``), verify it, unpack it, and
+    write the manifest (always in the cache, so a dataset given no root finds a copy kept elsewhere).
 
-    Returns the folder the dataset plug-in reads. Files already in the cache with the right hash are
-    not downloaded again.
+    Returns the folder the dataset plug-in reads. Files already there with the right hash are not
+    downloaded again.
 
     Raises:
         DatasetError: one line naming the dataset, the file, each URL tried and why it failed, and the
@@ -93,10 +94,10 @@ def fetch(name: str, progress: ProgressFn | None = None) -> Path:
     entry = find_entry(name)
     if not entry.auto:
         raise DatasetError(f"{name}: no automatic download ({entry.licence}): {' '.join(entry.steps)}")
-    folder = dataset_dir(name)
+    folder = dataset_dir(name) if dest is None else dest.expanduser() / name
     for spec in entry.files:
         _fetch_file(entry, spec, folder, progress)
-    return _write_manifest(entry, folder / entry.root)
+    return _write_manifest(entry, folder / entry.root, elsewhere=dest is not None, files_in=dest and folder)
 
 
 def _fetch_file(
@@ -156,14 +157,18 @@ def _unpacker(spec: CatalogueFile):
     raise DatasetError(f"{spec.name}: the catalogue asks to unpack it, but it is not a zip or tar archive")
 
 
-def _write_manifest(entry: CatalogueEntry, root: Path, registered_from: Path | None = None) -> Path:
+def _write_manifest(
+    entry: CatalogueEntry, root: Path, elsewhere: bool = False, files_in: Path | None = None
+) -> Path:
+    """Record ``root`` (absolute when ``elsewhere``: a copy outside the cache) as the copy of ``entry``,
+    and the folder its catalogue files are in (``files_in``; None: the dataset folder), for ``verify``."""
     folder = dataset_dir(entry.name)
     folder.mkdir(parents=True, exist_ok=True)
     manifest = {
         "name": entry.name,
-        "root": str(root.resolve() if registered_from else root.relative_to(folder)),
+        "root": str(root.resolve() if elsewhere else root.relative_to(folder)),
+        "files_in": str(files_in.resolve()) if files_in is not None else ".",
         "files": {f.name: f.hash for f in entry.files},
-        "from": None if registered_from is None else str(registered_from),
     }
     tmp = folder / f"{MANIFEST}.tmp"
     tmp.write_text(json.dumps(manifest, indent=2) + "\n")
@@ -224,7 +229,7 @@ def register(name: str, source: Path) -> tuple[Path, list[FileCheck]]:
         raise DatasetError(f"{name}: --from {source} not found")
     checks = verify(entry, source)
     if source.is_dir() and all(c.status == "missing" for c in checks):
-        return _write_manifest(entry, source, registered_from=source), checks
+        return _write_manifest(entry, source, elsewhere=True, files_in=source), checks
     bad = [f"{c.name} {c.status}" for c in checks if c.bad]
     if bad:
         raise DatasetError(

@@ -324,9 +324,25 @@ def test_from_a_local_copy_file_and_folder(catalogue: Fixture, cli, tmp_path: Pa
     assert res.returncode == 0, res.stderr
     assert cli("data", "path", "3dmatch").stdout.strip() == str(catalogue.cache / "3dmatch" / SCENE)
     (copy / "demo.zip").write_bytes(b"not the archive")
-    res = cli("data", "fetch", "demo", "--from", str(copy / "demo.zip"), "--dest", str(tmp_path / "other"))
+    (catalogue.cache / "demo" / ".regbench-dataset.json").unlink()
+    res = cli("data", "fetch", "demo", "--from", str(copy / "demo.zip"))
     assert res.returncode == 1 and "demo.zip differs" in res.stderr and "nothing registered" in res.stderr
-    assert not (tmp_path / "other").exists()
+    assert cli("data", "path", "demo").returncode == 1
+
+
+def test_dest_downloads_elsewhere_and_the_cache_records_it(catalogue: Fixture, cli, tmp_path: Path) -> None:
+    from regbench.datasets.threedmatch import ThreeDMatchDataset
+
+    res = cli("data", "fetch", "3dmatch", "--dest", str(tmp_path / "big-disk"), "-q")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "big-disk" / "3dmatch" / f"{SCENE}.zip").is_file()
+    assert not (catalogue.cache / "3dmatch" / f"{SCENE}.zip").exists()
+    assert ThreeDMatchDataset().root == (tmp_path / "big-disk" / "3dmatch" / SCENE).resolve()
+    res = cli("data", "verify", "3dmatch")
+    assert res.returncode == 0 and _rows(res.stdout) == {
+        f"{SCENE}.zip": "ok",
+        f"{SCENE}-evaluation.zip": "ok",
+    }
 
 
 def test_manual_dataset_prints_steps_and_registers_a_folder(catalogue: Fixture, cli, tmp_path: Path) -> None:
