@@ -78,3 +78,11 @@ def pytest_configure(config: pytest.Config) -> None:
     if count > len(cores):
         return  # more workers than cores: nothing to give each one alone
     os.sched_setaffinity(0, {cores[int(worker[2:]) % len(cores)]})
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_data_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """No test reads the user's data cache (``regbench data``): a dataset given no root would otherwise
+    find a copy fetched on this machine. Tests that fetch set their own cache and catalogue."""
+    os.environ["REGBENCH_DATA"] = str(tmp_path_factory.mktemp("regbench-data"))
+    os.environ.pop("REGBENCH_CATALOGUE", None)
