@@ -79,6 +79,12 @@ def fetch_command(
     if source is not None:
         root, checks = datafetch.register(name, source)
         _print_checks(checks)
+        if checks and all(c.status == "missing" for c in checks):
+            err.print(
+                f"warning: {escape(str(source))} holds none of the catalogue's files (an unpacked copy?): "
+                "registered in place without a checksum check",
+                highlight=False,
+            )
         out.print(f"registered {name}: {escape(str(root))}", highlight=False)
         return
     entry = datafetch.find_entry(name)

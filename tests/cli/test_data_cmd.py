@@ -323,6 +323,11 @@ def test_from_a_local_copy_file_and_folder(catalogue: Fixture, cli, tmp_path: Pa
     res = cli("data", "fetch", "3dmatch", "--from", str(copy))
     assert res.returncode == 0, res.stderr
     assert cli("data", "path", "3dmatch").stdout.strip() == str(catalogue.cache / "3dmatch" / SCENE)
+    unpacked = tmp_path / "unpacked"
+    unpacked.mkdir()
+    res = cli("data", "fetch", "3dmatch", "--from", str(unpacked))
+    assert res.returncode == 0 and "registered in place without a checksum check" in res.stderr
+    assert cli("data", "path", "3dmatch").stdout.strip() == str(unpacked.resolve())
     (copy / "demo.zip").write_bytes(b"not the archive")
     (catalogue.cache / "demo" / ".regbench-dataset.json").unlink()
     res = cli("data", "fetch", "demo", "--from", str(copy / "demo.zip"))
