@@ -42,9 +42,9 @@ let it go on; the reasons are then printed as warnings.
 [bold]Examples[/bold]
 
   regbench compare results/latest --baseline icp
-  regbench compare RUN --baseline identity --metric success,rre_deg_median,rte_m_mean --ci 0.9
+  regbench compare RUN --baseline identity --metric success,rre_deg_median
   regbench compare OLD_RUN NEW_RUN --format csv > diff.csv
-  regbench compare OLD_RUN NEW_RUN --gate "success>-0.02,rre_deg_median<+10%"
+  regbench compare OLD NEW --gate "success>-0.02,rre_deg_median<+10%"
 """
 
 _SHOWN = (

@@ -100,6 +100,7 @@ def _registrar_summary(name: str) -> tuple[str, str]:
 
 def info_command(name: Annotated[str, typer.Argument(help="A registrar or dataset name.")]) -> None:
     from regbench.cli.console import escape, out
+    from regbench.cli.helptext import render
     from regbench.errors import UnknownNameError
     from regbench.harness.registry import dataset_class, dataset_entries, registrar_class, registrar_entries
     from regbench.suggest import did_you_mean
@@ -113,7 +114,7 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
         reason = cls.unavailable()
         if reason:
             out.print(f"[yellow]unavailable here[/yellow]: {escape(reason)}")
-        out.print(inspect.cleandoc(cls.__doc__ or ""))
+        out.print(render(cls.__doc__))
         flags = {k: v for k, v in vars(cls.info).items() if k not in ("kind", "values")}
         out.print("info: " + ", ".join(f"{k}={v}" for k, v in flags.items()))
         for value in cls.info.values:  # what its records carry besides the metrics
@@ -130,7 +131,7 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
             f"[bold]{name}[/bold]  dataset ({cls.modality}, version {cls.version}) from "
             f"{entry.distribution}, {entry.target}"
         )
-        out.print(inspect.cleandoc(cls.__doc__ or ""))
+        out.print(render(cls.__doc__))
         out.print(
             f"default success: {cls.default_success}; default perturbation: "
             f"{cls.default_perturbation or 'none'}"
@@ -151,6 +152,7 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
 def _print_params(defaults: dict[str, Any]) -> None:
     from regbench.cli.console import out
 
+    out.print()  # the table title starts a section of its own
     table = Table(title="parameters", title_justify="left")
     table.add_column("name")
     table.add_column("default")

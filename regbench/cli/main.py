@@ -16,20 +16,24 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+import typer.core
 
 from regbench import __version__
 from regbench.cli.console import err, escape, out
+from regbench.cli.helptext import HelpCommand, HelpGroup
 from regbench.errors import RegbenchError
 
 app = typer.Typer(
     name="regbench",
     help="Benchmark rigid point-cloud registration methods on your data.\n\n"
     "Run the built-in default suite:  regbench run\n\n"
-    "Compare ICP variants on your own pairs:  regbench run --methods icp,icp-plane --dataset files:pairs.csv",
+    "Compare ICP variants on your own pairs:\n\n"
+    "  regbench run --methods icp,icp-plane --dataset files:pairs.csv",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
     rich_markup_mode="rich",
+    cls=HelpGroup,
 )
 
 #: Recent typer releases bundle their own copy of click, so ``click.ClickException`` is not what they raise;
@@ -77,6 +81,17 @@ def _register_commands() -> None:
 
 
 _register_commands()
+
+
+def _help_that_reads_well() -> None:
+    """Every command (those above and any registered later in this module) renders its help through
+    :class:`~regbench.cli.helptext.HelpCommand`: paragraphs unwrapped, no flag metavars, option panels."""
+    for info in app.registered_commands:
+        if info.cls in (None, typer.core.TyperCommand):  # a command that chose its own class keeps it
+            info.cls = HelpCommand
+
+
+_help_that_reads_well()
 
 
 def _setup_console_logging(quiet: bool) -> None:

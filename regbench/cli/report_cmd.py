@@ -27,9 +27,9 @@ curve whose crossing under the new criterion needs magnitudes that were never ru
   regbench report results/latest --success 3dmatch
   regbench report results/latest --ci 0         # no intervals
   regbench report RUN_A RUN_B --format tex > table.tex
-  regbench report results/latest --out paper/  # writes summary.{csv,md,tex}
-  regbench report SWEEP_RUN --success "rre_deg<2,rte_norm<0.01" --out strict/  # breakdown + curves under it
-  regbench report results/latest --html page/  # page/index.html: open it in a browser, no server needed
+  regbench report results/latest --out paper/   # summary.{csv,md,tex}
+  regbench report SWEEP_RUN --success "rre_deg<2,rte_norm<0.01" --out strict/
+  regbench report results/latest --html page/   # open page/index.html
 
 --html DIR writes one static page, DIR/index.html, with its pictures under DIR/img/: provenance, the
 summary tables (click a column to sort), a sweep's breakdown table, curves and bars, the per-pair records

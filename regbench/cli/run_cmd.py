@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 PREPROCESS_HELP = (
     "Preprocessing pipeline applied to each pair before the registrar, e.g. "
-    "'sor:nb_neighbors=20:std_ratio=2,voxel:size=0.01'; 'none' for none."
+    "'voxel:size=0.01' or 'sor:std_ratio=2,voxel:size=0.01'; 'none' for none."
 )
 #: ``--preprocess`` of run (several pipelines, each its own jobs) and sweep (one pipeline per sweep); both
 #: go through :func:`build_spec`, so a flag and a config's ``[run] preprocess`` are read the same way.
@@ -43,13 +43,22 @@ pairs of 5k points (rotation 0–20° about random axes, translation up to 5% of
 
   regbench run
   regbench run --methods icp,icp-plane --pairs 8 --points 2000
-  regbench run --methods icp --dataset files:pairs.csv --success 3dmatch --tau 0.05
-  regbench run --methods icp --param icp.max_correspondence_distance=0.05 --perturb rotate=30
+  regbench run -m icp --dataset files:pairs.csv --success 3dmatch --tau 0.05
+  regbench run -m og-upcr --dataset rgbd:my-sequence --dataset-option gap=4
+  regbench run -m icp --param icp.max_correspondence_distance=0.05
+  regbench run -m icp --perturb rotate=30 --perturb rotate=60
   regbench run --config study.toml --repeats 3
-  regbench run --methods icp,fgr --jobs 2 --threads 1 --timeout 60 --max-memory 4G
+  regbench run -m icp,fgr --jobs 2 --threads 1 --timeout 60 --max-memory 4G
   regbench run --resume results/latest
-  regbench run --methods icp --ci 0.9 --ci-method percentile   # intervals on every rate and median
+  regbench run -m icp --ci 0.9 --ci-method percentile
 """
+
+DATASET_OPTION_HELP = (
+    "Dataset option KEY=VALUE, repeatable, e.g. gap=4 (rgbd): a key of the config's [dataset] table, "
+    'checked the same way; VALUE is read as a TOML value (4, 0.5, true, "text"), else as text.'
+)
+#: ``--dataset-option`` of run and sweep: a ``[dataset]`` key of a run config, given on the command line.
+DatasetOption = Annotated[list[str] | None, typer.Option("--dataset-option", help=DATASET_OPTION_HELP)]
 
 _SPEC_FLAGS = (
     "methods",
@@ -82,6 +91,7 @@ def run_command(
             "--dataset", "-d", help="NAME or NAME:PATH, e.g. files:pairs.csv, 3dmatch:DIR, stanford:DIR."
         ),
     ] = None,
+    dataset_option: DatasetOption = None,
     pairs: Annotated[int | None, typer.Option(help="Use only the first N pairs.")] = None,
     points: Annotated[
         int | None,
@@ -167,6 +177,7 @@ def run_command(
     flags = {
         "methods": methods,
         "dataset": dataset,
+        "dataset_option": dataset_option,
         "pairs": pairs,
         "points": points,
         "seed": seed,
@@ -227,6 +238,10 @@ def build_spec(*, config: Path | None, param: list[str] | None, **flags: Any) ->
     from regbench.harness.runspec import RunSpec, load_config, split_list
 
     fields: dict[str, Any] = load_config(config) if config is not None else {}
+    if flags.get("dataset_option"):  # over the config's [dataset] keys; the flags below win over both
+        given = dataset_option_fields(flags["dataset_option"])
+        options = {**fields.get("dataset_options", {}), **given.pop("dataset_options", {})}
+        fields.update(given, **({"dataset_options": options} if options else {}))
     if flags["methods"] is not None:
         fields["methods"] = split_list(flags["methods"])
     if flags["dataset"] is not None:
@@ -245,6 +260,30 @@ def build_spec(*, config: Path | None, param: list[str] | None, **flags: Any) ->
     if param:
         fields["params"] = [*fields.get("params", []), *param]
     return RunSpec(**fields)
+
+
+def dataset_option_fields(items: list[str]) -> dict[str, Any]:
+    """RunSpec fields of ``--dataset-option KEY=VALUE`` flags, read as the ``[dataset]`` table of a run
+    config is (:func:`~regbench.harness.runspec.config_fields`): the same keys, checks and errors.
+
+    VALUE is a TOML value (``4``, ``0.5``, ``true``, ``"a b"``, ``[1, 2]``); anything else is text, so
+    ``layout=flat`` needs no quotes. A relative ``root`` stays relative to the working directory.
+    """
+    import tomllib
+
+    from regbench.errors import ConfigError
+    from regbench.harness.runspec import config_fields
+
+    table: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--dataset-option {item!r}: expected KEY=VALUE, e.g. gap=4")
+        try:
+            table[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            table[key.strip()] = value.strip()
+    return config_fields({"dataset": table}, base=Path(), where="--dataset-option")
 
 
 def _parse_taus(text: str) -> list[float]:

@@ -35,8 +35,9 @@ seed, so the same command writes the same pictures.
 [bold]Examples[/bold]
 
   regbench show results/latest --pair 0003-primitives
-  regbench show results/latest --pair 0003-primitives --registrar icp --color-by error --out figs/
-  regbench show scan.ply --preprocess sor:nb_neighbors=20:std_ratio=2,voxel:size=0.01
+  regbench show results/latest --pair 0003-primitives --registrar icp
+  regbench show results/latest --pair 0003-primitives --color-by error
+  regbench show scan.ply --preprocess sor:std_ratio=2,voxel:size=0.01
 """
 
 

@@ -18,7 +18,7 @@ from regbench.cli.exec_options import (
     Scheduler,
     Timeout,
 )
-from regbench.cli.run_cmd import PREPROCESS_HELP
+from regbench.cli.run_cmd import PREPROCESS_HELP, DatasetOption
 
 HELP = """Sweep a perturbation until each registrar stops succeeding, and report breakdown values.
 
@@ -31,9 +31,9 @@ larger --max-jobs).
 
 [bold]Examples[/bold]
 
-  regbench sweep --methods icp,cpd --axes rx,ry,rz,tx,ty,tz --points 2000 --pairs 4 --repeats 2
-  regbench sweep --methods icp,cpd --vary points --points 1000,2000,5000
-  regbench sweep --methods icp --vary rotation --normalize unit-cube --success surfside
+  regbench sweep -m icp,cpd --axes rx,ry,rz,tx,ty,tz --points 2000 --pairs 4
+  regbench sweep -m icp,cpd --vary points --points 1000,2000,5000
+  regbench sweep --vary rotation --normalize unit-cube --success surfside
   regbench sweep --resume results/latest --success 3dmatch
 """
 
@@ -43,6 +43,7 @@ def sweep_command(
         str | None, typer.Option("--methods", "-m", help="Registrar labels, comma-separated.")
     ] = None,
     dataset: Annotated[str | None, typer.Option("--dataset", "-d", help="NAME or NAME:PATH.")] = None,
+    dataset_option: DatasetOption = None,
     axes: Annotated[str | None, typer.Option(help="Per-axis curves, both signs: rx,ry,rz,tx,ty,tz.")] = None,
     vary: Annotated[
         str | None,
@@ -120,6 +121,7 @@ def sweep_command(
         saved = {
             "--methods": methods,
             "--dataset": dataset,
+            "--dataset-option": dataset_option,
             "--axes": axes,
             "--vary": vary,
             "--pairs": pairs,
@@ -169,6 +171,7 @@ def sweep_command(
             param=param,
             methods=methods,
             dataset=dataset,
+            dataset_option=dataset_option,
             pairs=pairs,
             points=None if point_counts else (counts[0] if counts else None),
             seed=seed,

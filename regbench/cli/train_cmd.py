@@ -29,11 +29,11 @@ See docs/training.md for the card and the recipes of the shipped checkpoints.
 [bold]Examples[/bold]
 
   regbench train pointnetlk --out my-pointnetlk.pt --epochs 10
-  regbench train fmr --out fmr.pt --option families=furniture --param num_points=512 --max-minutes 30
+  regbench train fmr --out fmr.pt --dataset-option families=furniture
   regbench train pointnetlk --out my-pointnetlk.pt --epochs 20 --resume
   regbench train og-upcr --out og.pt --quick
-  regbench train og-upcr --out og.pt --dataset rgbd:my-sequence --threads 1 --max-minutes 60
-  regbench run --methods pointnetlk --param pointnetlk.weights=my-pointnetlk.pt
+  regbench train og-upcr --out og.pt --dataset rgbd:my-seq --max-minutes 60
+  regbench run -m pointnetlk --param pointnetlk.weights=my-pointnetlk.pt
 """
 
 
@@ -97,7 +97,12 @@ def train_command(
         typer.Option("--dataset", "-d", help="Training data, NAME or NAME:ROOT (default: the registrar's)."),
     ] = None,
     option: Annotated[
-        list[str] | None, typer.Option(help="Dataset option KEY=VALUE, repeatable (e.g. points=2048).")
+        list[str] | None,
+        typer.Option(
+            "--dataset-option",
+            "--option",
+            help="Dataset option KEY=VALUE, repeatable (e.g. points=2048); --option is the old name.",
+        ),
     ] = None,
     param: Annotated[
         list[str] | None, typer.Option(help="Registrar param KEY=VALUE, repeatable (e.g. num_points=512).")
@@ -151,7 +156,7 @@ def train_command(
         import torch
 
         torch.set_num_threads(threads)
-    options = _key_values(option, "--option")
+    options = _key_values(option, "--dataset-option")
     if dataset is not None:  # NAME:ROOT, as `regbench run --dataset` reads it
         dataset, _, root = dataset.partition(":")
         if root:
