@@ -54,7 +54,7 @@ pairs of 5k points (rotation 0–20° about random axes, translation up to 5% of
 """
 
 DATASET_OPTION_HELP = (
-    "Dataset option KEY=VALUE, repeatable, e.g. gap=4 (rgbd): a key of the config's [dataset] table, "
+    "Dataset option KEY=VALUE, repeatable, e.g. gap=4 (rgbd): a key of the config's \\[dataset] table, "
     'checked the same way; VALUE is read as a TOML value (4, 0.5, true, "text"), else as text.'
 )
 #: ``--dataset-option`` of run and sweep: a ``[dataset]`` key of a run config, given on the command line.
@@ -105,7 +105,7 @@ def run_command(
         list[str] | None,
         typer.Option(
             help="Perturbation cell, e.g. "
-            "'rotate=0..20,translate=0..0.05,noise=0.002'; "
+            "'rotate=0..20,noise=0.002'; "
             "repeat the flag for several cells; 'none' for none."
         ),
     ] = None,

@@ -143,6 +143,7 @@ def test_run_panels_hold_the_right_options(tmp_path: Path) -> None:
     assert "--dataset-option" in panels["Data"] and "--methods" in panels["Methods"]
     assert "--jobs" in panels["Execution"] and "--ci-method" in panels["Statistics"]
     assert "--out" in panels["Output"] and "--help" in panels["Output"]
+    assert "[dataset] table" in " ".join(panels["Data"].split())  # markup-like text is shown, not eaten
 
 
 def test_shell_completion_is_offered(tmp_path: Path) -> None:
