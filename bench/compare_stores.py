@@ -198,8 +198,12 @@ def load_store(path: Path) -> tuple[dict[str, dict[str, Any]], dict[str, list[tu
     return records, {k: sorted(v) for k, v in metrics.items()}, meta
 
 
-def diff_stores(a: Path, b: Path, limit: int = 5) -> list[str]:
-    """Differences between two stores, one line each (empty: identical up to the exclusions)."""
+def diff_stores(a: Path, b: Path, limit: int = 5, *, write_order: bool = True) -> list[str]:
+    """Differences between two stores, one line each (empty: identical up to the exclusions).
+
+    ``write_order=False`` leaves ``seq`` out: for a killed and resumed run against an uninterrupted one,
+    whose records must be equal but whose write order need not be (a resumed sweep plans the rest of
+    the interrupted round together with the next magnitudes)."""
     ra, ma, meta_a = load_store(a)
     rb, mb, meta_b = load_store(b)
     out = [f"meta {k}: {meta_a.get(k)!r} != {meta_b.get(k)!r}" for k in sorted(meta_a.keys() | meta_b.keys())
@@ -208,6 +212,8 @@ def diff_stores(a: Path, b: Path, limit: int = 5) -> list[str]:
     out += [f"record only in B: {k}" for k in sorted(rb.keys() - ra.keys())]
     for key in sorted(ra.keys() & rb.keys()):
         for name in ra[key]:
+            if name == "seq" and not write_order:
+                continue
             if ra[key][name] != rb[key].get(name):
                 out.append(f"{key}: {name}: {str(ra[key][name])[:120]} != {str(rb[key].get(name))[:120]}")
         if ma.get(key, []) != mb.get(key, []):

@@ -36,11 +36,13 @@ def _regbench(cwd: Path, *args: str, kill_after: int | None = None) -> subproces
 
 
 def _diff(a: Path, b: Path) -> list[str]:
-    """bench/compare_stores.py's record-by-record, field-by-field differences of two run folders."""
+    """bench/compare_stores.py's record-by-record, field-by-field differences of two run folders, but for
+    the write order (``seq``): a resumed sweep writes the rest of its interrupted round beside the next
+    magnitudes, so the same records come in another order."""
     spec = importlib.util.spec_from_file_location("compare_stores", ROOT / "bench" / "compare_stores.py")
     guard = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(guard)
-    return guard.diff_stores(a / "records.sqlite", b / "records.sqlite")
+    return guard.diff_stores(a / "records.sqlite", b / "records.sqlite", write_order=False)
 
 
 def _only(folder: Path) -> Path:

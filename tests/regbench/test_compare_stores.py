@@ -95,3 +95,16 @@ def test_only_the_listed_fields_are_left_out(produced: Path, tmp_path: Path) -> 
     assert set(guard.EXCLUDED_METRICS) == {"gs_time_source", "gs_time_target"}
     shutil.rmtree(b / "run")
     assert guard.compare(a, b) == 1
+
+
+def test_write_order_is_left_out_only_when_asked(produced: Path, tmp_path: Path) -> None:
+    """``write_order=False`` (a resumed run against an uninterrupted one) ignores ``seq`` alone: the same
+    store with its records renumbered passes, a changed value beside it still fails."""
+    guard = _guard()
+    a, _, store = _copy(produced, tmp_path)
+    _edit(store, "UPDATE records SET seq = seq + 100 WHERE rowid = 2")
+    (left,) = a.rglob("records.sqlite")
+    assert guard.diff_stores(left, store) != []
+    assert guard.diff_stores(left, store, write_order=False) == []
+    _edit(store, "UPDATE records SET status = 'failed' WHERE rowid = 2")
+    assert [line for line in guard.diff_stores(left, store, write_order=False) if "status" in line]
