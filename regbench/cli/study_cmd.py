@@ -30,7 +30,7 @@ Each run becomes an ordinary run folder inside the study folder (so `regbench re
   regbench study studies/tof.toml --quick
   regbench study studies/tof.toml --out paper-results
   regbench study studies/tof.toml --quick --resume results/latest
-  regbench study studies/tof.toml --jobs 2 --threads 1 --timeout 600
+  regbench study studies/tof.toml --jobs 2 --timeout 600
   regbench study studies/tof.toml --quick --ci 0   # no bootstrap intervals
 
 The execution flags (--jobs, --timeout, --max-memory, --recycle-workers, --in-process, --executor,

@@ -180,3 +180,48 @@ def test_shell_completion_is_offered(tmp_path: Path) -> None:
 )
 def test_unwrap(source: str, shown: str) -> None:
     assert unwrap(source) == shown
+
+
+def _commands() -> dict[str, object]:
+    """``regbench …`` prefix → click command, for every command and group subcommand of the app."""
+    import typer.main
+
+    from regbench.cli.main import app
+
+    root = typer.main.get_command(app)
+    context = type(root).context_class
+    out: dict[str, object] = {}
+    for name in root.list_commands(context(root)):
+        cmd = root.get_command(context(root), name)
+        out[name] = cmd
+        if hasattr(cmd, "list_commands"):  # a group (typer vendors its own click classes)
+            for sub in cmd.list_commands(context(cmd)):
+                out[f"{name} {sub}"] = cmd.get_command(context(cmd), sub)
+    return out
+
+
+def test_every_example_in_the_help_uses_only_options_its_command_has() -> None:
+    """An example line ``regbench CMD …`` in any help text names no flag that CMD lacks (``study``'s
+    showed ``--threads``, which it does not take). A line is checked against the longest command
+    prefix it starts with, so ``regbench data fetch …`` in ``data``'s help is checked against ``fetch``."""
+    import shlex
+
+    commands = _commands()
+    wrong = []
+    for cmd in commands.values():
+        text = "\n".join(filter(None, (cmd.help, cmd.epilog)))
+        for line in text.splitlines():
+            words = line.strip().split()
+            if words[:1] != ["regbench"]:
+                continue
+            prefix = next((" ".join(words[1:n]) for n in (3, 2) if " ".join(words[1:n]) in commands), None)
+            if prefix is None:
+                continue
+            target = commands[prefix]
+            known = {opt for p in target.params for opt in (*p.opts, *p.secondary_opts)}
+            known |= {"--help"}
+            for token in shlex.split(line, comments=True):
+                flag = token.split("=", 1)[0]
+                if flag.startswith("-") and flag not in known:
+                    wrong.append(f"{prefix}: {flag} in {line.strip()!r}")
+    assert wrong == []
