@@ -1,6 +1,8 @@
 """Per-stage time of the ``og-upcr`` registrar on real RGB-D pairs (issue 12, item 4).
 
-    python bench/ogupcr.py                          # all on (@full), 128×128, the four SUN3D pairs
+    python bench/ogupcr.py                          # all on (@full), 128×128, the four SUN3D pairs, both
+                                                    # backbones (FPFH ‖ colour and the learned network)
+    python bench/ogupcr.py --backbone handcrafted   # the hand-crafted one alone, as before
     python bench/ogupcr.py --preset ocid --threads 2 --repeats 2
     python bench/ogupcr.py --grpa-iterations 10 --grpa-size 64
 
@@ -57,8 +59,9 @@ import numpy as np
 from PIL import Image
 
 from regbench.geometry import rotation_error_deg
-from regbench.harness.specs import resolve
+from regbench.harness.specs import apply_param_overrides, resolve
 from regbench.harness.threads import apply_threads
+from regbench.methods.ogupcr.learned import shipped_weights
 from regbench.rgbd import RGBDFrame, relative_pose
 
 FOLDER = "3dmatch-rgbd-sun3d-studyroom-nvblox"
@@ -80,10 +83,52 @@ def load(root: Path, frame: int) -> RGBDFrame:
     return RGBDFrame(rgb, depth, K, np.loadtxt(f"{stem}.pose.txt"), frame_id=f"{frame:06d}")
 
 
+def build(label: str, args: argparse.Namespace):
+    """The registrar of ``label`` with the run's size, GRPA settings and (learned backbone) weights."""
+    spec = resolve(label)
+    if "learned" in label and args.weights is not None:
+        apply_param_overrides({label: spec}, [f"{label}.weights={args.weights}"])
+    reg = spec.build()
+    reg.image_size = args.size
+    if args.grpa_iterations is not None:
+        reg.grpa_iterations = args.grpa_iterations
+    if args.grpa_size is not None:
+        reg.grpa_size = args.grpa_size
+    reg.check_params()
+    reg.setup(args.device)
+    return reg
+
+
+def labels(preset: str, backbone: str) -> list[str]:
+    """The og-upcr labels to time: ``preset`` on the hand-crafted backbone, on the learned one, or both."""
+    learned = "learned" if preset == "full" else f"learned-{preset}"
+    if preset.startswith("learned"):
+        return [f"og-upcr@{preset}"]
+    return {
+        "handcrafted": [f"og-upcr@{preset}"],
+        "learned": [f"og-upcr@{learned}"],
+        "both": [f"og-upcr@{preset}", f"og-upcr@{learned}"],
+    }[backbone]
+
+
 def main() -> int:
     fmt = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
-    parser.add_argument("--preset", default="full")
+    parser.add_argument(
+        "--preset", default="full", help="a Table 3 preset: full, baseline, ocid, gl, ro, grpa"
+    )
+    parser.add_argument(
+        "--backbone",
+        choices=("handcrafted", "learned", "both"),
+        default="both",
+        help="both: the preset on FPFH ‖ colour and on the learned net, interleaved per pair, with ratios",
+    )
+    parser.add_argument(
+        "--weights",
+        default=None,
+        help="the learned backbone's weights: default (the shipped checkpoint), random, or a path; "
+        "the times do not depend on them (default: the shipped file, else random)",
+    )
     parser.add_argument("--size", type=int, default=128, help="image_size (square, K rescaled)")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--threads", type=int, default=2)
@@ -106,42 +151,51 @@ def main() -> int:
     if not root.exists():
         print(f"bench/ogupcr.py: the SUN3D frames are not present at {root} (set REGBENCH_SHARED_DATA)")
         return 1
-    reg = resolve(f"og-upcr@{args.preset}").build()
+    if args.weights is None and not shipped_weights().is_file():
+        args.weights = "random"
+    regs = {label: build(label, args) for label in labels(args.preset, args.backbone)}
     apply_threads(args.threads)  # torch, Open3D (FPFH), BLAS/OpenMP pools (all loaded by now), as a run does
-    reg.image_size = args.size
-    if args.grpa_iterations is not None:
-        reg.grpa_iterations = args.grpa_iterations
-    if args.grpa_size is not None:
-        reg.grpa_size = args.grpa_size
-    reg.check_params()
-    reg.setup(args.device)
     frames = {i: load(root, i).resized(args.size) for i in sorted({i for pair in PAIRS for i in pair})}
     header = f"{'pair':>9} {'seed':>4} " + " ".join(f"{s:>11}" for s in STAGES) + "   total   RRE°    RTE m"
-    print(
-        f"og-upcr@{args.preset}  {args.size}×{args.size}  grpa {reg.grpa_iterations} iterations at "
-        f"{reg.grpa_size or args.size} px  threads {args.threads}  device {args.device}  clock {args.clock}"
-    )
+    for label, reg in regs.items():
+        weights = f"  weights {reg.weights}" if reg.descriptors == "learned" else ""
+        print(
+            f"{label}  {args.size}×{args.size}  grpa {reg.grpa_iterations} iterations at "
+            f"{reg.grpa_size or args.size} px  threads {args.threads}  device {args.device}  "
+            f"clock {args.clock}{weights}"
+        )
     print(header)
-    rows: list[list[float]] = []
+    rows: dict[str, list[list[float]]] = {label: [] for label in regs}
     for a, b in PAIRS:
         src, tgt = frames[a], frames[b]
         G = relative_pose(src, tgt)
         assert G is not None
         for seed in range(args.repeats):
-            start = time.perf_counter()
-            res = reg.register_rgbd(
-                src.to_cloud(), tgt.to_cloud(), src, tgt, init=np.eye(4), rng=np.random.default_rng(seed)
-            )
-            total = time.perf_counter() - start
-            rre = rotation_error_deg(res.T[:3, :3], G[:3, :3])
-            rte = float(np.linalg.norm(res.T[:3, 3] - G[:3, 3]))
-            row = [res.stage_times.get(s, 0.0) for s in STAGES] + [total, rre, rte]
-            rows.append(row)
-            cells = " ".join(f"{v:11.2f}" for v in row[: len(STAGES)])
-            print(f"{a:>4}-{b:<4} {seed:>4} {cells} {total:7.2f} {rre:6.2f} {rte:8.3f}", flush=True)
-    med = [statistics.median(col) for col in zip(*rows, strict=True)]
-    cells = " ".join(f"{v:11.2f}" for v in med[: len(STAGES)])
-    print(f"{'median':>14} {cells} {med[-3]:7.2f} {med[-2]:6.2f} {med[-1]:8.3f}")
+            for label, reg in regs.items():  # interleaved, so a drift of the machine's speed hits both
+                start = time.perf_counter()
+                res = reg.register_rgbd(
+                    src.to_cloud(), tgt.to_cloud(), src, tgt, init=np.eye(4), rng=np.random.default_rng(seed)
+                )
+                total = time.perf_counter() - start
+                rre = rotation_error_deg(res.T[:3, :3], G[:3, :3])
+                rte = float(np.linalg.norm(res.T[:3, 3] - G[:3, 3]))
+                row = [res.stage_times.get(s, 0.0) for s in STAGES] + [total, rre, rte]
+                rows[label].append(row)
+                cells = " ".join(f"{v:11.2f}" for v in row[: len(STAGES)])
+                tag = f"  {label}" if len(regs) > 1 else ""
+                print(f"{a:>4}-{b:<4} {seed:>4} {cells} {total:7.2f} {rre:6.2f} {rte:8.3f}{tag}", flush=True)
+    medians = {label: [statistics.median(col) for col in zip(*r, strict=True)] for label, r in rows.items()}
+    print(header)
+    for label, med in medians.items():
+        cells = " ".join(f"{v:11.2f}" for v in med[: len(STAGES)])
+        print(f"{'median':>14} {cells} {med[-3]:7.2f} {med[-2]:6.2f} {med[-1]:8.3f}  {label}")
+    if len(medians) == 2:
+        (base, base_med), (other, other_med) = medians.items()
+        ratios = [
+            o / b if b > 0 else float("nan") for o, b in zip(other_med[:-2], base_med[:-2], strict=True)
+        ]
+        cells = " ".join(f"{v:11.2f}" for v in ratios[: len(STAGES)])
+        print(f"{'ratio':>14} {cells} {ratios[-1]:7.2f}  {other} / {base} (median seconds)")
     return 0
 
 
