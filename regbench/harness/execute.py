@@ -13,9 +13,7 @@ with ``--in-process`` (:func:`execute`); otherwise in worker processes
 
 from __future__ import annotations
 
-import itertools
 import logging
-import os
 import re
 import signal
 import threading
@@ -259,12 +257,6 @@ def _warn_if_fewer_points(pair: Pair, warned: set[tuple[Any, ...]]) -> None:
             )
 
 
-#: Test-only hook of the kill tests (tests/cli/test_kill_resume.py): when set to N, the process SIGKILLs
-#: itself right after writing its N-th record, so that a kill lands at a chosen moment inside a round.
-KILL_AFTER_ENV = "REGBENCH_TEST_SIGKILL_AFTER_RECORDS"
-_written_here = itertools.count(1)
-
-
 def write_record(
     store: RecordStore,
     outcome: Outcome,
@@ -276,8 +268,6 @@ def write_record(
 ) -> None:
     """Store one record (one transaction) and count it; every executor writes through here."""
     store.add(record)
-    if (kill_after := os.environ.get(KILL_AFTER_ENV)) and next(_written_here) >= int(kill_after):
-        os.kill(os.getpid(), signal.SIGKILL)
     outcome.written += 1
     outcome.failed += record.status == "failed"
     outcome.timeouts += record.status == "timeout"

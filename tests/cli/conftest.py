@@ -21,6 +21,17 @@ def regbench_argv(*args: str) -> list[str]:
 
 RunCli = Callable[..., subprocess.CompletedProcess]
 
+#: The kill tests' hook (tests/cli/killhook/sitecustomize.py): a regbench subprocess started with
+#: :func:`kill_after_env` SIGKILLs itself right after writing its N-th record.
+KILL_AFTER_ENV = "REGBENCH_TEST_SIGKILL_AFTER_RECORDS"
+KILL_HOOK = Path(__file__).resolve().parent / "killhook"
+
+
+def kill_after_env(records: int) -> dict[str, str]:
+    """Environment entries that make a ``regbench`` subprocess SIGKILL itself right after its
+    ``records``-th stored record (the hook rides on ``PYTHONPATH``, which the tests otherwise clear)."""
+    return {KILL_AFTER_ENV: str(records), "PYTHONPATH": str(KILL_HOOK)}
+
 
 @pytest.fixture
 def cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]) -> RunCli:

@@ -24,11 +24,10 @@ import pytest
 
 from regbench.cli.main import main
 from regbench.errors import ConfigError
-from regbench.harness.execute import KILL_AFTER_ENV
 from regbench.harness.session import RunLock
 from regbench.harness.store import RecordStore
 
-from .conftest import RunCli, regbench_argv, run_dirs
+from .conftest import RunCli, kill_after_env, regbench_argv, run_dirs
 
 BASE = ("--methods", "identity,icp", "--pairs", "4", "--points", "300", "--in-process", "--quiet")
 RULES = "success>-0.02,rre_deg_median<+10%"
@@ -104,7 +103,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
                 out[name] = _run(root, name)
     finally:
         os.chdir(cwd)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {KILL_AFTER_ENV: "3"}
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | kill_after_env(3)
     argv = regbench_argv("run", *BASE, "--out", str(root / "killed"))
     assert subprocess.run(argv, env=env, capture_output=True).returncode == -signal.SIGKILL
     (out["killed"],) = run_dirs(root / "killed")

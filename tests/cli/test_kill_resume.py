@@ -2,8 +2,8 @@
 records: the same job keys, each once, the same estimate per key, and ``complete``.
 
 The kills are real SIGKILLs of real ``regbench`` processes, at seeded moments: the test-only hook
-``REGBENCH_TEST_SIGKILL_AFTER_RECORDS=N`` (read in regbench.harness.execute) makes the process kill
-itself right after its N-th record, so the moment is chosen, not raced for.
+``REGBENCH_TEST_SIGKILL_AFTER_RECORDS=N`` (tests/cli/killhook, see conftest.kill_after_env) makes the
+process kill itself right after its N-th record, so the moment is chosen, not raced for.
 """
 
 from __future__ import annotations
@@ -18,13 +18,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from regbench.harness.execute import KILL_AFTER_ENV
 from regbench.harness.runspec import RunSpec
 from regbench.harness.study import run_study
 from regbench.harness.summaries import load_run
 from regbench.harness.sweep_run import SweepSpec, run_sweep
 
-from .conftest import regbench_argv, run_dirs
+from .conftest import KILL_AFTER_ENV, kill_after_env, regbench_argv, run_dirs
 
 PAIRS = 3  # records per (label, cell): a kill after a number of records not divisible by 3 splits a cell
 SWEEP = ("--methods", "identity,icp", "--vary", "rotation", "--pairs", str(PAIRS), "--points", "300")
@@ -39,7 +38,7 @@ SWEEP += IN_PROCESS
 def _regbench(cwd: Path, *args: str, kill_after: int | None = None) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", KILL_AFTER_ENV)}
     if kill_after is not None:
-        env[KILL_AFTER_ENV] = str(kill_after)
+        env |= kill_after_env(kill_after)
     return subprocess.run(regbench_argv(*args), cwd=cwd, env=env, capture_output=True, text=True)
 
 

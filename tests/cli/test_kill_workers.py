@@ -2,9 +2,10 @@
 recorded exactly once, the records equal an uninterrupted run's, and no worker outlives its parent.
 
 The kills are real SIGKILLs of real ``regbench`` processes: the test-only hook
-``REGBENCH_TEST_SIGKILL_AFTER_RECORDS=N`` (regbench.harness.execute) makes the parent kill itself right
-after writing its N-th record, while the other worker is still busy. Each process tree carries a marker in
-its environment, so the test finds every process it started (fork server, workers) by pid in /proc.
+``REGBENCH_TEST_SIGKILL_AFTER_RECORDS=N`` (tests/cli/killhook, see conftest.kill_after_env) makes the
+parent kill itself right after writing its N-th record, while the other worker is still busy. Each process
+tree carries a marker in its environment, so the test finds every process it started (fork server,
+workers) by pid in /proc.
 """
 
 from __future__ import annotations
@@ -21,11 +22,10 @@ import pandas as pd
 import pytest
 
 from regbench.harness import api
-from regbench.harness.execute import KILL_AFTER_ENV
 from regbench.harness.executors import Execution
 from regbench.harness.summaries import load_run
 
-from .conftest import regbench_argv, run_dirs
+from .conftest import KILL_AFTER_ENV, kill_after_env, regbench_argv, run_dirs
 from .test_workers import write_bad_plugins
 
 MARK = "REGBENCH_TEST_PROCESS_MARK"
@@ -44,7 +44,7 @@ def _env(mark: str, **extra: str) -> dict[str, str]:
 
 def _regbench(cwd: Path, *args: str, mark: str, kill_after: int | None = None) -> int:
     """Run regbench with its output in files (not pipes: an orphan would hold a pipe open); exit code."""
-    env = _env(mark, **({} if kill_after is None else {KILL_AFTER_ENV: str(kill_after)}))
+    env = _env(mark, **({} if kill_after is None else kill_after_env(kill_after)))
     with open(cwd / f"{mark}.log", "w") as log:
         return subprocess.run(regbench_argv(*args), cwd=cwd, env=env, stdout=log, stderr=log).returncode
 

@@ -11,9 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from regbench.harness.execute import KILL_AFTER_ENV
-
-from .conftest import RunCli, run_dirs
+from .conftest import RunCli, kill_after_env, run_dirs
 
 RUN = ("run", "--methods", "identity,icp", "--pairs", "2", "--points", "300", "--in-process", "--quiet")
 PAIR = "0000-primitives"
@@ -57,7 +55,7 @@ def test_a_reader_leaves_a_good_store_byte_for_byte_as_it_was(
     which a writable open would fold into records.sqlite (a checkpoint) when it closes."""
     run, other = good_runs
     if killed:
-        res = cli(*RUN, "--out", "killed", env={KILL_AFTER_ENV: "3"})
+        res = cli(*RUN, "--out", "killed", env=kill_after_env(3))
         assert res.returncode == -signal.SIGKILL, res.stderr
         (run,) = run_dirs(tmp_path / "killed")
         assert (run / "records.sqlite-wal").stat().st_size > 0

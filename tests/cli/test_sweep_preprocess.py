@@ -17,10 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from regbench.harness.execute import KILL_AFTER_ENV
 from regbench.harness.summaries import load_run
 
-from .conftest import regbench_argv, run_dirs
+from .conftest import KILL_AFTER_ENV, kill_after_env, regbench_argv, run_dirs
 
 ROOT = Path(__file__).resolve().parents[2]
 VOXEL = "voxel:size=0.02:on=both"  # the canonical id of voxel:size=0.02
@@ -31,7 +30,7 @@ SWEEP += ("--seed", "5", "--threads", "1", "--in-process", "--ci", "0", "-q")
 def _regbench(cwd: Path, *args: str, kill_after: int | None = None) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", KILL_AFTER_ENV)}
     if kill_after is not None:
-        env[KILL_AFTER_ENV] = str(kill_after)
+        env |= kill_after_env(kill_after)
     return subprocess.run(regbench_argv(*args), cwd=cwd, env=env, capture_output=True, text=True)
 
 
