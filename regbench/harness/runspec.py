@@ -6,6 +6,8 @@ A spec is plain data: it is resolved from flags and an optional TOML config (fla
 
 from __future__ import annotations
 
+import os
+import re
 import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -231,10 +233,14 @@ def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, 
     if "methods" in data:
         out["methods"] = _strings(data["methods"], f"{where}: methods", split=True)
     if "params" in data:
-        out["params"] = [_param_relative_to(p, base) for p in _strings(data["params"], f"{where}: params")]
+        params = _strings(data["params"], f"{where}: params")
+        out["params"] = [_param_relative_to(p, base, f"{where}: params") for p in params]
     if "registrars" in data:
         out["variants"] = {
-            label: {k: _path_relative_to(v, base) if k == "weights" else v for k, v in table.items()}
+            label: {
+                k: _path_relative_to(v, base, f"{where}: [registrars.{label}] {k}") if k == "weights" else v
+                for k, v in table.items()
+            }
             if isinstance(table, dict)
             else table
             for label, table in data["registrars"].items()
@@ -246,6 +252,7 @@ def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, 
         root = ds.pop("root")
         if not isinstance(root, str):
             raise ConfigError(f"{where}: [dataset] root must be a path (a string), got {root!r}")
+        root = expand_env(root, f"{where}: [dataset] root")
         out["dataset_root"] = str(Path(root) if Path(root).is_absolute() else base / root)
     for key in ("pairs", "points", "seed"):
         if key in ds:
@@ -274,19 +281,45 @@ def config_fields(data: dict[str, Any], *, base: Path, where: str) -> dict[str, 
 _WEIGHT_KEYWORDS = ("default", "random")
 
 
-def _path_relative_to(value: Any, base: Path) -> Any:
+_ENV_REFERENCE = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?::-([^}]*))?\}")
+
+
+def expand_env(value: str, where: str) -> str:
+    """``${NAME}`` and ``${NAME:-default}`` in a config path, from the environment (a set but empty
+    variable counts as unset, as in the shell), so one study file serves every machine, e.g.
+    ``root = "${REGBENCH_SHARED_DATA:-../../shared/data}/open3d-redwood-livingroom1-rgbd"``.
+    ConfigError naming the variable when it is unset and has no default."""
+
+    def one(match: re.Match[str]) -> str:
+        name, default = match.group(1), match.group(2)
+        found = os.environ.get(name)
+        if found:
+            return found
+        if default is None:
+            raise ConfigError(
+                f"{where}: {value!r} uses ${{{name}}}, which is not set",
+                hint=f"set {name}, or write ${{{name}:-DEFAULT}} in the file",
+            )
+        return default
+
+    return _ENV_REFERENCE.sub(one, value)
+
+
+def _path_relative_to(value: Any, base: Path, where: str = "config file") -> Any:
     """A relative ``weights`` path in a config file names a file beside it, as a dataset ``root`` does
-    (on the command line, ``--param weights=…`` stays relative to the working directory)."""
-    if not isinstance(value, str) or not value or value in _WEIGHT_KEYWORDS or Path(value).is_absolute():
+    (on the command line, ``--param weights=…`` stays relative to the working directory); ``${NAME}``
+    references are expanded first (:func:`expand_env`)."""
+    if not isinstance(value, str) or not value or value in _WEIGHT_KEYWORDS:
         return value
-    return str(base / value)
+    value = expand_env(value, where)
+    return value if Path(value).is_absolute() else str(base / value)
 
 
-def _param_relative_to(param: str, base: Path) -> str:
+def _param_relative_to(param: str, base: Path, where: str = "config file") -> str:
     """``[label.]weights=PATH`` with PATH resolved by :func:`_path_relative_to`; other params unchanged."""
     key, sep, value = param.partition("=")
     if sep and key.strip().rsplit(".", 1)[-1] == "weights":
-        return f"{key}={_path_relative_to(value.strip(), base)}"
+        return f"{key}={_path_relative_to(value.strip(), base, where)}"
     return param
 
 

@@ -339,8 +339,7 @@ def test_ogupcr_study_full_profile_selects_the_shared_frame_pairs() -> None:
     assert set(runs) == {"rooms", *expected}
     for name, pair_ids in expected.items():
         root = Path(runs[name].dataset_root or "")
-        if shared(root.name).resolve() != root.resolve():
-            pytest.skip(f"the shared data ({shared()}) is not the study file's ../../shared/data")
+        assert shared(root.name).resolve() == root.resolve()  # $REGBENCH_SHARED_DATA, else ../shared/data
         assert list(open_dataset(runs[name]).pair_ids()) == pair_ids, name
 
 
