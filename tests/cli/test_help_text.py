@@ -200,28 +200,53 @@ def _commands() -> dict[str, object]:
     return out
 
 
-def test_every_example_in_the_help_uses_only_options_its_command_has() -> None:
-    """An example line ``regbench CMD …`` in any help text names no flag that CMD lacks (``study``'s
-    showed ``--threads``, which it does not take). A line is checked against the longest command
-    prefix it starts with, so ``regbench data fetch …`` in ``data``'s help is checked against ``fetch``."""
+def _wrong_flags(lines: list[str], commands: dict[str, object]) -> list[str]:
+    """Each ``regbench CMD …`` line's flags that CMD lacks, as ``"CMD: FLAG in LINE"``; a line is checked
+    against the longest command prefix it starts with (``regbench data fetch …`` against ``fetch``)."""
     import shlex
 
-    commands = _commands()
     wrong = []
-    for cmd in commands.values():
-        text = "\n".join(filter(None, (cmd.help, cmd.epilog)))
-        for line in text.splitlines():
-            words = line.strip().split()
-            if words[:1] != ["regbench"]:
-                continue
-            prefix = next((" ".join(words[1:n]) for n in (3, 2) if " ".join(words[1:n]) in commands), None)
-            if prefix is None:
-                continue
-            target = commands[prefix]
-            known = {opt for p in target.params for opt in (*p.opts, *p.secondary_opts)}
-            known |= {"--help"}
-            for token in shlex.split(line, comments=True):
-                flag = token.split("=", 1)[0]
-                if flag.startswith("-") and flag not in known:
-                    wrong.append(f"{prefix}: {flag} in {line.strip()!r}")
-    assert wrong == []
+    for line in lines:
+        words = line.strip().split()
+        if words[:1] != ["regbench"]:
+            continue
+        prefix = next((" ".join(words[1:n]) for n in (3, 2) if " ".join(words[1:n]) in commands), None)
+        if prefix is None:
+            continue
+        target = commands[prefix]
+        known = {opt for p in target.params for opt in (*p.opts, *p.secondary_opts)} | {"--help"}
+        try:
+            tokens = shlex.split(line, comments=True)
+        except ValueError:  # an unclosed quote: a line continued below; check what can be split
+            tokens = line.split("#", 1)[0].split()
+        for token in tokens:
+            flag = token.split("=", 1)[0]
+            if flag.startswith("-") and flag not in known:
+                wrong.append(f"{prefix}: {flag} in {line.strip()!r}")
+    return wrong
+
+
+def test_every_example_in_the_help_uses_only_options_its_command_has() -> None:
+    """An example line ``regbench CMD …`` in any help text names no flag that CMD lacks (``study``'s
+    showed ``--threads``, which it does not take)."""
+    commands = _commands()
+    lines = [
+        line
+        for cmd in commands.values()
+        for line in "\n".join(filter(None, (cmd.help, cmd.epilog))).splitlines()
+    ]
+    assert _wrong_flags(lines, commands) == []
+
+
+def test_every_command_line_of_the_readme_and_the_docs_uses_real_flags() -> None:
+    """The same for every ``regbench …`` line in the README's and the docs' code blocks (a line continued
+    with a backslash is joined first), so a renamed flag cannot stay in a copy-paste example."""
+    import re
+
+    root = Path(__file__).resolve().parents[2]
+    lines = []
+    for doc in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        for block in re.findall(r"```(?:bash|sh|console)?\n(.*?)```", doc.read_text(), flags=re.S):
+            lines += [line.lstrip("$ ") for line in block.replace("\\\n", " ").splitlines()]
+    assert sum(line.startswith("regbench ") for line in lines) > 25  # the blocks are found
+    assert _wrong_flags(lines, _commands()) == []
