@@ -6,6 +6,11 @@ used too. A ``gt.log`` block ``i j n`` + T is T_i←j (verified on redkitchen 21
 docs/data-sources.md §7), so
 the pair's source is fragment j, its target fragment i and T_gt = T. Only pairs with both fragments on
 disk are listed.
+
+Two options serve the registration-recall protocol (docs/protocols.md): ``consecutive = false`` leaves out
+the pairs of adjacent fragments (j − i = 1), which the 3DMatch toolbox and Predator's ``benchmark`` do not
+count; ``fragments = DIR`` (relative to ``root``) is a further folder of fragments, so that a folder holding
+only a benchmark's ``gt.log`` / ``gt.info`` (e.g. a 3DLoMatch list) can be read against fragments elsewhere.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ import numpy as np
 from regbench.dataset import Modality, RootedDataset, RootKind
 from regbench.datasets.io.clouds import read_cloud
 from regbench.datasets.io.matrices import read_info, read_log, rigid_transform
-from regbench.errors import DatasetError, InvalidInputError, PairLoadError
+from regbench.errors import ConfigError, DatasetError, InvalidInputError, PairLoadError
 from regbench.types import Pair
 
 __all__ = ["ThreeDMatchDataset"]
@@ -37,6 +42,11 @@ class ThreeDMatchDataset(RootedDataset):
 
     Pair ids are ``f"{i}-{j}"`` (gt.log order). ``pair.extras["gt_info"]`` holds the 6×6 information
     matrix when ``gt.info`` has the block; ``pair.meta["overlap"]`` the value from ``gt_overlap.log``.
+
+    Args:
+        consecutive: keep the pairs of adjacent fragments (j = i + 1); false for the recall protocol.
+        fragments: another folder of ``cloud_bin_<k>`` files, relative to ``root`` when not absolute;
+            fragments in ``root`` and beside ``gt.log`` come first.
 
     Raises:
         DatasetError: from ``__init__`` when ``root`` is missing, holds no (or several) ``gt.log`` files,
@@ -57,9 +67,15 @@ class ThreeDMatchDataset(RootedDataset):
         pairs: int | None = None,
         points: int | None = None,
         seed: int = 0,
+        consecutive: bool = True,
+        fragments: str | Path | None = None,
     ) -> None:
         super().__init__(root, pairs=pairs, points=points, seed=seed)
         assert self.root is not None
+        if not isinstance(consecutive, bool):
+            raise ConfigError(f"3dmatch: consecutive must be true or false, got {consecutive!r}")
+        self.consecutive = consecutive
+        self.fragments_dir = None if fragments is None else _fragments_dir(self.root, fragments)
         self._log = _find_gt_log(self.root)
         self._info = self._log.with_name("gt.info")
         self._overlap_log = self._log.with_name("gt_overlap.log")
@@ -67,14 +83,18 @@ class ThreeDMatchDataset(RootedDataset):
             blocks = read_log(self._log)
         except PairLoadError as exc:
             raise DatasetError(exc.message) from exc
-        self._fragments = _find_fragments(list(dict.fromkeys([self.root, self._log.parent])))
+        folders = [self.root, self._log.parent, *([self.fragments_dir] if self.fragments_dir else [])]
+        self._fragments = _find_fragments(list(dict.fromkeys(folders)))
+        if not consecutive:  # the recall protocol counts only pairs of non-adjacent fragments
+            blocks = [b for b in blocks if b[1] - b[0] > 1]
         listed = [(i, j, T) for i, j, _, T in blocks if i in self._fragments and j in self._fragments]
         self._n_blocks = len(blocks)
         if not listed:
             have = ", ".join(str(k) for k in sorted(self._fragments)) or "none"
+            which = "" if consecutive else " non-consecutive"
             raise DatasetError(
-                f"{self._log}: none of its {len(blocks)} pairs has both fragments on disk "
-                f"(fragments found in {self.root}: {have})"
+                f"{self._log}: none of its {len(blocks)}{which} pairs has both fragments on disk "
+                f"(fragments found in {', '.join(map(str, dict.fromkeys(folders)))}: {have})"
             )
         listed = listed[:pairs] if pairs is not None else listed
         self._pairs = {f"{i}-{j}": (i, j, T) for i, j, T in listed}
@@ -115,20 +135,30 @@ class ThreeDMatchDataset(RootedDataset):
         """0.05 m: two 2.5 cm voxels of the 3DMatch fragments."""
         return _TAU_M
 
+    def options(self) -> dict[str, Any]:
+        return {
+            **super().options(),
+            "consecutive": self.consecutive,
+            "fragments": None if self.fragments_dir is None else str(self.fragments_dir),
+        }
+
     def describe(self) -> dict[str, Any]:
         return {
             **super().describe(),
             "scene": self._scene(),
             "gt_log": str(self._log),
             "gt_blocks": self._n_blocks,
-            "note": f"{len(self._pairs)} of {self._n_blocks} gt.log pairs have both fragments on disk",
+            "note": f"{len(self._pairs)} of {self._n_blocks}{'' if self.consecutive else ' non-consecutive'} "
+            "gt.log pairs have both fragments on disk",
         }
 
     # -- lazily read side files -----------------------------------------------------------------------
 
     def _scene(self) -> str:
         name = self._log.parent.name
-        return name.removeprefix("benchmark_3DMatch_") if self._log.parent != self.root else self.root.name
+        # Predator's benchmark_3DMatch_<scene>/, or the Princeton <scene>-evaluation/ archive's folder.
+        scene = name.removeprefix("benchmark_3DMatch_").removesuffix("-evaluation")
+        return scene if self._log.parent != self.root else self.root.name
 
     def _info_table(self) -> dict[tuple[int, int], np.ndarray]:
         if self._infos is None:
@@ -153,6 +183,17 @@ def _find_gt_log(root: Path) -> Path:
         names = ", ".join(str(p.parent.name) for p in found)
         raise DatasetError(f"{root}: several gt.log files ({names}); point root at one scene")
     return found[0]
+
+
+def _fragments_dir(root: Path, value: str | Path) -> Path:
+    """The ``fragments`` option as a folder (relative to ``root``), or a DatasetError naming it."""
+    if not isinstance(value, str | Path):
+        raise ConfigError(f"3dmatch: fragments must be a folder path, got {value!r}")
+    path = Path(value).expanduser()
+    path = path if path.is_absolute() else root / path
+    if not path.is_dir():
+        raise DatasetError(f"3dmatch: fragments folder {path} not found (relative paths are taken from root)")
+    return path
 
 
 def _find_fragments(folders: list[Path]) -> dict[int, Path]:

@@ -50,13 +50,16 @@ class SummaryColumn:
 
     Either an accuracy column (``rule`` set: the fraction of counted records meeting it, in [0, 1], with
     failed records as misses, like ``success``) or a statistic (``metric`` and ``stat``, ``mean`` or
-    ``median``, over ok records) named ``<metric>_<stat>``.
+    ``median``, over ok records) named ``<metric>_<stat>``; with ``successful``, over the ok records that
+    are successes under the criterion only (named ``<metric>_success_<stat>``: the 3DMatch papers' RRE and
+    RTE of the registered pairs).
     """
 
     name: str
     rule: Rule | None = None
     metric: str | None = None
     stat: str | None = None
+    successful: bool = False
 
 
 @dataclass(frozen=True)
@@ -152,7 +155,16 @@ PRESETS: dict[str, SuccessCriterion] = {
             "surfside", "rre_deg<5,rte_norm<0.01", "Surfside (seed 001): RRE < 5° and normalised RTE < 0.01"
         ),
         _preset("3dmatch", "rre_deg<15,rte_m<0.3", "DGR/PointDSC style recall: RRE < 15° and RTE < 0.3 m"),
-        _preset("3dmatch-rr", "rmse_3dmatch_m<0.2", "classic 3DMatch recall: gt.info RMSE < 0.2 m"),
+        SuccessCriterion(
+            "3dmatch-rr",
+            parse_rules("rmse_3dmatch_m<0.2"),
+            "classic 3DMatch recall: gt.info RMSE < 0.2 m; RRE / RTE of the recalled pairs",
+            tuple(
+                SummaryColumn(f"{metric}_success_{stat}", metric=metric, stat=stat, successful=True)
+                for metric in ("rre_deg", "rte_m")
+                for stat in ("mean", "median")
+            ),
+        ),
         _preset("kitti", "rre_deg<5,rte_m<2", "KITTI odometry pairs: RRE < 5° and RTE < 2 m"),
         *_urr_presets(),
     )

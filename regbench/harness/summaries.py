@@ -233,7 +233,8 @@ def summarize(
                 row[column.name] = _fraction(fractions[column.name][where])
             else:
                 assert column.metric is not None and column.stat is not None
-                row[column.name] = _stat(numbers[column.metric][ok], column.stat)
+                counted = ok[fractions["success"][ok] == 1.0] if column.successful else ok
+                row[column.name] = _stat(numbers[column.metric][counted], column.stat)
         for col in metric_cols:
             for stat in _STATS:
                 if f"{col}_{stat}" not in row:
@@ -260,6 +261,7 @@ def _interval_columns(
 ) -> dict[str, tuple[np.ndarray, Kind]]:
     """Summary column → (record values (N,), NaN where a record does not count; its statistic): the
     fractions, and every mean and median, counted over the records the summary counts them over."""
+
     def ok_only(values: np.ndarray) -> np.ndarray:
         return np.where(ok_rows, values, np.nan)
 
@@ -270,7 +272,10 @@ def _interval_columns(
         if column.rule is not None:
             out[column.name] = (fractions[column.name], "mean")
         elif column.metric is not None and column.stat in ("mean", "median"):
-            out[column.name] = (ok_only(numbers[column.metric]), column.stat)  # type: ignore[assignment]
+            values = ok_only(numbers[column.metric])
+            if column.successful:  # only the records that succeed count
+                values = np.where(fractions["success"] == 1.0, values, np.nan)
+            out[column.name] = (values, column.stat)  # type: ignore[assignment]
     for col in metric_cols:
         for stat in ("mean", "median"):
             out.setdefault(f"{col}_{stat}", (ok_only(numbers[col]), stat))  # type: ignore[arg-type]
@@ -342,7 +347,7 @@ def column_direction(column: str) -> str | None:
         return "higher"
     if column.startswith("time_s"):
         return "lower"
-    name = column.rsplit("_", 1)[0].split("@", 1)[0]
+    name = column.rsplit("_", 1)[0].split("@", 1)[0].removesuffix("_success")
     return metric_direction(name)
 
 

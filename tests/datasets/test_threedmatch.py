@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from regbench.datasets.threedmatch import ThreeDMatchDataset
-from regbench.errors import DatasetError, PairLoadError
+from regbench.errors import ConfigError, DatasetError, PairLoadError
 from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
 
 from ..conftest import shared
@@ -207,3 +207,34 @@ def test_real_pair_21_34_convention(tmp_path: Path) -> None:
     wrong_way = (tree.query(transform_points(invert(pair.T_gt), pair.source.points))[0] < 0.05).mean()
     assert hit == pytest.approx(0.247, abs=0.005)  # docs/data-sources.md §7
     assert wrong_way < 0.01
+
+
+def test_consecutive_false_keeps_only_pairs_of_non_adjacent_fragments(scene: Path) -> None:
+    """The recall protocol's pairs (j − i > 1): 0-1 is left out, 0-2 kept; 1-5 has no fragment 5."""
+    assert ThreeDMatchDataset(scene).pair_ids() == ["0-1", "0-2"]
+    ds = ThreeDMatchDataset(scene, consecutive=False)
+    assert ds.pair_ids() == ["0-2"]
+    assert ds.options()["consecutive"] is False
+    with pytest.raises(ConfigError, match="consecutive must be true or false"):
+        ThreeDMatchDataset(scene, consecutive="no")  # type: ignore[arg-type]
+
+
+def test_fragments_folder_is_read_against_a_benchmark_only_root(scene: Path, tmp_path: Path) -> None:
+    """A folder with only gt.log / gt.info (a 3DLoMatch list) reads its fragments from ``fragments``,
+    relative to the root."""
+    lists = tmp_path / "lists" / "test-scene"
+    lists.mkdir(parents=True)
+    (lists / "gt.log").write_text(log_text([(0, 2, relative(0, 2))]))
+    with pytest.raises(DatasetError, match="none of its 1 pairs"):
+        ThreeDMatchDataset(lists)
+    ds = ThreeDMatchDataset(lists, fragments="../..")
+    assert ds.pair_ids() == ["0-2"] and ds.describe()["scene"] == "test-scene"
+    pair = ds.load("0-2")
+    assert np.allclose(transform_points(pair.T_gt, pair.source.points), pair.target.points)
+    with pytest.raises(DatasetError, match=r"fragments folder .* not found"):
+        ThreeDMatchDataset(lists, fragments="nowhere")
+
+
+def test_the_princeton_evaluation_folder_names_the_scene(scene: Path) -> None:
+    (scene / "benchmark_3DMatch_test-scene").rename(scene / "kitchen-evaluation")
+    assert ThreeDMatchDataset(scene).describe()["scene"] == "kitchen"
