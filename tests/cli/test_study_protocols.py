@@ -1,0 +1,220 @@
+"""The public-protocol studies (issue 25): studies/3dmatch.toml and studies/modelnet40.toml.
+
+Each ``--quick`` profile runs end to end on the shared data (skipped, naming the folder, without it); each
+full profile is loaded and resolved against a data cache the test builds (``REGBENCH_DATA`` points at a
+fresh folder per session, tests/conftest.py), in the layout ``regbench data fetch`` leaves: the dataset
+folder, its manifest, and a tiny fixture in place of the download. Nothing reaches the network.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from regbench.datacache import MANIFEST, dataset_dir
+from regbench.errors import DatasetError
+from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
+from regbench.harness.plan import prepare
+from regbench.harness.study import load_study, record_table, run_study
+from regbench.testing import asymmetric_fixture
+
+from ..conftest import shared
+from .conftest import RunCli, run_dirs
+
+STUDIES = Path(__file__).resolve().parents[2] / "studies"
+METHODS_3DMATCH = {"frr", "frr-icp", "fgr", "frr+gicp"}
+METHODS_MODELNET = {"pointnetlk", "fmr", "icp", "fgr"}
+
+
+def values_of(table: pd.DataFrame) -> pd.DataFrame:
+    """A table CSV's value columns, without the ``_lo`` / ``_hi`` interval bounds."""
+    return table[[c for c in table.columns if not c.split(" / ")[0].endswith(("_lo", "_hi"))]]
+
+
+def register_in_cache(name: str, root: Path) -> None:
+    """Write the manifest ``regbench data fetch`` writes once a copy is verified (root inside the folder)."""
+    folder = dataset_dir(name)
+    manifest = {"name": name, "root": str(root.relative_to(folder)), "files_in": ".", "files": {}}
+    (folder / MANIFEST).write_text(json.dumps(manifest))
+
+
+@pytest.fixture
+def empty_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("REGBENCH_DATA", str(cache))
+    return cache
+
+
+# -- 3DMatch -------------------------------------------------------------------------------------------
+
+
+def write_log(path: Path, blocks: list[tuple[int, int, np.ndarray]]) -> None:
+    lines = []
+    for i, j, M in blocks:
+        lines.append(f"{i}\t{j}\t6")
+        lines += ["\t".join(f"{v:.12f}" for v in row) for row in M]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def fixture_scene(folder: Path) -> None:
+    """Six fragments of one asymmetric object (1 m, 600 points each, independent samplings), each in its
+    own frame, with the gt.log of every pair (T_i←j) and an information matrix per pair: the layout of a
+    Princeton scene archive plus its -evaluation archive."""
+    folder.mkdir(parents=True)
+    rng = np.random.default_rng(3)
+    poses = [
+        make_transform(axis_angle_rotation(rng.normal(size=3), rng.uniform(0, np.pi)), rng.uniform(-1, 1, 3))
+        for _ in range(6)
+    ]
+    for k, pose in enumerate(poses):
+        points = transform_points(invert(pose), asymmetric_fixture(600, seed=k).points)
+        np.save(folder / f"cloud_bin_{k}.npy", points)
+    pairs = [(i, j) for i in range(6) for j in range(i + 1, 6)]
+    evaluation = folder / "fixture-evaluation"
+    evaluation.mkdir()
+    write_log(evaluation / "gt.log", [(i, j, invert(poses[i]) @ poses[j]) for i, j in pairs])
+    # An information matrix of the 3DMatch form, Σ [I | −[p]×]ᵀ[I | −[p]×] over the object's points.
+    pts = asymmetric_fixture(200, seed=9).points
+    info = np.zeros((6, 6))
+    for p in pts:
+        skew = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
+        J = np.hstack([np.eye(3), -skew])
+        info += J.T @ J
+    write_log(evaluation / "gt.info", [(i, j, info) for i, j in pairs])
+
+
+def test_3dmatch_full_profile_resolves_from_the_data_cache(empty_cache: Path) -> None:
+    study = load_study(STUDIES / "3dmatch.toml")
+    (spec,) = study.runs.values()
+    assert spec.dataset == "3dmatch" and spec.dataset_root is None  # the cache's copy, not a path
+    assert spec.success == "3dmatch-rr" and set(spec.methods) == METHODS_3DMATCH
+    with pytest.raises(DatasetError, match=r"regbench data fetch 3dmatch"):  # one line, how to get it
+        prepare(spec)
+    fixture_scene(dataset_dir("3dmatch") / "scene")
+    register_in_cache("3dmatch", dataset_dir("3dmatch") / "scene")
+    dataset = prepare(spec).dataset
+    ids = list(dataset.pair_ids())
+    assert len(ids) == 10  # the 15 gt.log pairs less the 5 of adjacent fragments
+    assert all(int(j) - int(i) > 1 for i, j in (pid.split("-") for pid in ids))
+
+
+@pytest.mark.slow
+def test_3dmatch_full_profile_runs_on_a_cached_fixture(empty_cache: Path, tmp_path: Path) -> None:
+    """The full profile end to end on a fixture copy: recall and the recalled pairs' errors are what the
+    records say under the protocol's rule."""
+    fixture_scene(dataset_dir("3dmatch") / "scene")
+    register_in_cache("3dmatch", dataset_dir("3dmatch") / "scene")
+    result = run_study(STUDIES / "3dmatch.toml", out_root=tmp_path / "results")
+    tables = result.study_dir / "tables"
+    recall = values_of(pd.read_csv(tables / "registration_recall.csv", index_col=0))
+    assert set(recall.index) == METHODS_3DMATCH
+    assert list(recall.columns) == [
+        "n", "success", "rre_deg_success_mean", "rre_deg_success_median", "rte_m_success_mean",
+        "rte_m_success_median", "rmse_3dmatch_m_median", "time_s_median",
+    ]  # fmt: skip
+    records = record_table(result.run_dirs["3dmatch"])
+    for label, row in recall.iterrows():
+        mine = records[records["registrar"] == label]
+        assert row["n"] == len(mine) == 10
+        recalled = mine[(mine["status"] == "ok") & (mine["rmse_3dmatch_m"] < 0.2)]
+        assert row["success"] == pytest.approx(len(recalled) / len(mine))
+        if len(recalled):
+            assert row["rre_deg_success_mean"] == pytest.approx(recalled["rre_deg"].mean())
+            assert row["rte_m_success_mean"] == pytest.approx(recalled["rte_m"].mean())
+        else:
+            assert np.isnan(row["rre_deg_success_mean"])
+    assert recall["success"].max() > 0  # a 1 m object of 600 points is within reach of FPFH + RANSAC
+    by_scene = values_of(pd.read_csv(tables / "recall_by_scene.csv", index_col=0))
+    assert list(by_scene.columns) == ["success / fixture"]  # fixture-evaluation/: the Princeton layout
+
+
+@pytest.mark.slow
+def test_3dmatch_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
+    shared("3dmatch-redkitchen-predator/cloud_bin_21.npy")
+    res = cli("study", str(STUDIES / "3dmatch.toml"), "--quick")
+    assert res.returncode == 0, res.stderr
+    (study_dir,) = run_dirs(tmp_path / "results")
+    tables = study_dir / "tables"
+    for name in ("registration_recall", "recall_by_scene"):
+        for ext in ("csv", "md", "tex"):
+            assert (tables / f"{name}.{ext}").is_file(), (name, ext)
+    recall = values_of(pd.read_csv(tables / "registration_recall.csv", index_col=0))
+    assert set(recall.index) == METHODS_3DMATCH
+    assert (recall["n"] == 1).all()  # the one 3DLoMatch pair, 21 ↔ 34
+    assert recall["success"].isin([0.0, 1.0]).all()
+    assert (recall["rmse_3dmatch_m_median"] > 0).all()  # scored through the real gt.info block
+    by_scene = values_of(pd.read_csv(tables / "recall_by_scene.csv", index_col=0))
+    assert list(by_scene.columns) == ["success / 7-scenes-redkitchen"]
+
+
+# -- ModelNet40 ----------------------------------------------------------------------------------------
+
+
+def fixture_hdf5(folder: Path) -> dict[str, int]:
+    """A PointNet-layout HDF5 test file of six shapes: two each of airplane (half1), laptop and xbox
+    (half2), 300 points each; returns the count per category."""
+    h5py = pytest.importorskip("h5py", reason="h5py (the `modelnet` extra) reads the HDF5 release")
+    from regbench.datasets.modelnet40 import CATEGORIES
+
+    folder.mkdir(parents=True)
+    (folder / "shape_names.txt").write_text("\n".join(CATEGORIES) + "\n")
+    labels = [CATEGORIES.index(c) for c in ("airplane", "laptop", "xbox", "airplane", "laptop", "xbox")]
+    data = np.stack([asymmetric_fixture(300, seed=k).points for k in range(len(labels))]).astype(np.float32)
+    with h5py.File(folder / "ply_data_test0.h5", "w") as f:
+        f["data"] = data
+        f["label"] = np.array(labels, dtype=np.uint8).reshape(-1, 1)
+    return {"airplane": 2, "laptop": 2, "xbox": 2}
+
+
+def test_modelnet40_full_profile_resolves_from_the_data_cache(empty_cache: Path) -> None:
+    study = load_study(STUDIES / "modelnet40.toml")
+    assert set(study.runs) == {"clean", "noisy"}
+    for spec in study.runs.values():
+        assert spec.dataset == "modelnet40" and spec.dataset_root is None
+        assert set(spec.methods) == METHODS_MODELNET
+        assert spec.dataset_options["categories"] == "half2"
+        assert len(spec.perturb or []) == 6
+    assert all("noise=0.01" in p for p in study.runs["noisy"].perturb or [])
+    assert not any("noise" in p for p in study.runs["clean"].perturb or [])
+    with pytest.raises(DatasetError, match=r"regbench data fetch modelnet40"):
+        prepare(study.runs["clean"])
+    fixture_hdf5(dataset_dir("modelnet40") / "modelnet40_ply_hdf5_2048")
+    register_in_cache("modelnet40", dataset_dir("modelnet40") / "modelnet40_ply_hdf5_2048")
+    dataset = prepare(study.runs["clean"]).dataset
+    ids = list(dataset.pair_ids())
+    assert len(ids) == 4 and all(pid.split("/")[0] in {"laptop", "xbox"} for pid in ids)  # unseen only
+    pair = dataset.load(ids[0])
+    assert pair.source.points.shape == (1024, 3)  # 300 samples drawn with replacement up to 1024
+    extent = pair.source.points.max(axis=0) - pair.source.points.min(axis=0)
+    assert extent.max() <= 1.0 + 1e-9  # OnUnitCube, then the draw: a sample of the unit-extent shape
+    assert np.abs(pair.source.points.mean(axis=0)).max() < 0.05  # centred before the draw, not after
+    assert np.array_equal(pair.source.points, pair.target.points) and np.allclose(pair.T_gt, np.eye(4))
+
+
+@pytest.mark.slow
+def test_modelnet40_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
+    shared("modelnet40-samples")
+    res = cli("study", str(STUDIES / "modelnet40.toml"), "--quick")
+    assert res.returncode == 0, res.stderr
+    (study_dir,) = run_dirs(tmp_path / "results")
+    info = json.loads((study_dir / "run.json").read_text())
+    assert info["profile"] == "quick" and set(info["runs"]) == {"clean", "noisy"}
+    tables = study_dir / "tables"
+    for run in ("clean", "noisy"):
+        success = values_of(pd.read_csv(tables / f"{run}_success.csv", index_col=0))
+        assert set(success.index) == METHODS_MODELNET
+        assert len(success.columns) == 2 and all(c.startswith("success / ") for c in success.columns)
+        assert all(("noise=0.01" in c) == (run == "noisy") for c in success.columns)
+        assert ((success >= 0) & (success <= 1)).all().all()
+        errors = values_of(pd.read_csv(tables / f"{run}_errors.csv", index_col=0))
+        assert set(errors.index) == METHODS_MODELNET
+        assert (errors["n"] == 8).all()  # 4 shared shapes × 2 angles
+        assert (errors["rre_deg_median"] <= 180).all() and (errors["rre_deg_mean"] >= 0).all()
+    # The clean source is the target's own points moved; a 30° start is within what the shipped
+    # PointNetLK weights solve (the learned study's test holds the same of its synthetic shapes).
+    clean = values_of(pd.read_csv(tables / "clean_success.csv", index_col=0))
+    assert clean.filter(like="rotate=30").loc["pointnetlk"].iloc[0] >= 0.5
