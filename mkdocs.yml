@@ -32,6 +32,7 @@ nav:
       - Statistics: statistics.md
       - Training: training.md
       - Data sources: data-sources.md
+      - Public protocols: protocols.md
       - SfM folder layout: sfm-layout.md
       - ToF folder layout: tof-layout.md
   - Architecture: architecture.md
