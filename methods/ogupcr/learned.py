@@ -184,8 +184,8 @@ class LearnedBackbone:
     name: ClassVar[str]
     trainable: ClassVar[bool] = True
     training_defaults: ClassVar[TrainingDefaults] = TrainingDefaults(
-        batch_size=8,  # UR&R's and PointMBF's batch, lr and weight decay (docs/algorithms.md §6.6)
-        lr=1e-4,
+        batch_size=8,  # UR&R's and PointMBF's batch and weight decay (docs/algorithms.md §6.6)
+        lr=1e-3,  # 10× UR&R's 1e-4: ~320 CPU steps, not ScanNet's many thousands (docs/training.md)
         weight_decay=1e-6,
         epochs=20,
         max_iter=0,  # no inner iterations: one forward pass per view
