@@ -59,8 +59,8 @@ import numpy as np
 from PIL import Image
 
 from regbench.geometry import rotation_error_deg
-from regbench.harness.specs import apply_param_overrides, resolve
-from regbench.harness.threads import apply_threads
+from regbench.harness.spec.specs import apply_param_overrides, resolve
+from regbench.harness.spec.threads import apply_threads
 from regbench.methods.ogupcr.learned import shipped_weights
 from regbench.rgbd import RGBDFrame, relative_pose
 

@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from regbench.harness import api
-from regbench.harness.executors import Execution
-from regbench.harness.plan import prepare
-from regbench.harness.runspec import RunSpec
-from regbench.harness.summaries import load_run
+from regbench.harness.run.executors import Execution
+from regbench.harness.run.plan import prepare
+from regbench.harness.spec.runspec import RunSpec
+from regbench.harness.stats.summaries import load_run
 from regbench.metrics import compute_metrics
 from regbench.perturb import job_rng
 

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from regbench.harness import api
-from regbench.harness.store import RecordStore
+from regbench.harness.run.store import RecordStore
 from regbench.types import MetricValue, Record
 
 #: The console script of the interpreter running this (its own regbench).

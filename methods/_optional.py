@@ -42,7 +42,7 @@ def run_threads(num_threads: int | None) -> int:
     """The thread count to hand a library: ``num_threads``, or the run's ``--threads`` when ``None``.
 
     The harness writes the run's thread count to ``OMP_NUM_THREADS`` in every process before registrars
-    build (regbench.harness.threads); outside a run this falls back to the cores this process may use.
+    build (regbench.harness.spec.threads); outside a run this falls back to the cores this process may use.
     """
     if num_threads is not None:
         return int(num_threads)

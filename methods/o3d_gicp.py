@@ -8,7 +8,7 @@ neighbours when a cloud has no normals, but with the neighbourhood a recorded pa
 handed to Open3D ready-made are used raw, without ε: raw k-NN covariances of a sampled surface are
 singular and the solve returns NaN, measured on the conformance fixture.) Open3D's ``transformation``
 maps source → target, our convention. Its thread pool is the run's ``--threads``
-(regbench.harness.threads sizes it).
+(regbench.harness.spec.threads sizes it).
 """
 
 from __future__ import annotations

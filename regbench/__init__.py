@@ -18,9 +18,10 @@ _LAZY = {
     "run": "regbench.harness.api",
     "report": "regbench.harness.api",
     "resume": "regbench.harness.api",
-    "show_run": "regbench.harness.show",
-    "preview_cloud": "regbench.harness.show",
-    "Execution": "regbench.harness.executors",  # how jobs run: regbench.run(..., execution=Execution(jobs=2))
+    "show_run": "regbench.harness.report.show",
+    "preview_cloud": "regbench.harness.report.show",
+    # how jobs run: regbench.run(..., execution=Execution(jobs=2))
+    "Execution": "regbench.harness.run.executors",
 }
 
 

@@ -9,11 +9,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Where a doc's relative path may start: the repository's folders, and the harness's, whose modules the
-#: docs name relative to regbench/harness/ (``executors/local.py``).
+#: docs name relative to regbench/harness/ (``run/plan.py``) or its run/ room (``executors/local.py``).
 BASES = {
     **{name: ROOT for name in ("regbench", "methods", "datasets", "tests", "bench", "studies", "docs")},
     **{name: ROOT / "regbench" for name in ("harness", "cli", "cleaning", "torchops")},
-    "executors": ROOT / "regbench" / "harness",
+    "executors": ROOT / "regbench" / "harness" / "run",
+    **{name: ROOT / "regbench" / "harness" for name in ("spec", "run", "stats", "report", "campaigns", "train")},
     "gen": ROOT / "datasets",
     "ogupcr": ROOT / "methods",
 }

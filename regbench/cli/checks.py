@@ -73,9 +73,9 @@ def check_out_file(path: Path, flag: str = "--out") -> None:
 
 def check_run_folder(run_dir: Path, flag: str = "--resume") -> None:
     """A run folder to continue: its run.json and records.sqlite can be read (else which one is corrupt)."""
-    from regbench.harness.runfolder import RUN_JSON, STORE, read_run_json
-    from regbench.harness.runspec import RunSpec
-    from regbench.harness.store import RecordStore
+    from regbench.harness.run.runfolder import RUN_JSON, STORE, read_run_json
+    from regbench.harness.run.store import RecordStore
+    from regbench.harness.spec.runspec import RunSpec
 
     if not run_dir.is_dir():
         raise ConfigError(f"{flag} {run_dir}: not a folder", hint="e.g. --resume results/latest")
@@ -91,7 +91,7 @@ def check_run_folder(run_dir: Path, flag: str = "--resume") -> None:
 def check_study_file(path: Path) -> None:
     """The shape of a study file: ``[[runs]]``, ``[[sweeps]]`` and ``[[tables]]`` are arrays of tables
     with string names (the harness checks each table's keys and values when it reads them)."""
-    from regbench.harness.runspec import read_toml
+    from regbench.harness.spec.runspec import read_toml
 
     data = read_toml(path)
     for key in ("runs", "sweeps", "tables"):

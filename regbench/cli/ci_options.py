@@ -27,6 +27,6 @@ CiMethod = Annotated[
 
 def check_ci(level: float | None, method: str | None) -> None:
     """ConfigError for a level outside [0, 1) or an unknown method, before anything runs."""
-    from regbench.harness.intervals import ci_spec
+    from regbench.harness.stats.intervals import ci_spec
 
     ci_spec(level, method, seed=0)

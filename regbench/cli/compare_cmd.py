@@ -10,7 +10,7 @@ import typer
 if TYPE_CHECKING:
     import pandas as pd
 
-    from regbench.harness.compare import Comparison
+    from regbench.harness.stats.compare import Comparison
 
 HELP = """Compare registrars record by record: within one run, or the same registrars across runs.
 
@@ -100,8 +100,8 @@ def compare_command(
 ) -> None:
     from regbench.cli.console import err, escape
     from regbench.errors import ConfigError
-    from regbench.harness.compare import compare_runs
-    from regbench.harness.gate import evaluate, parse_gate
+    from regbench.harness.stats.compare import compare_runs
+    from regbench.harness.stats.gate import evaluate, parse_gate
 
     if fmt not in (None, "csv"):
         raise ConfigError(f"--format {fmt!r} is not one compare writes", hint="csv, or leave it out")
@@ -155,7 +155,7 @@ def _check_sides(base: Path, new: Path, *, allow_incomplete: bool, allow_mismatc
     """The gate's checks of the two runs: a FAIL line per reason not allowed (then exit 1), a warning
     line per reason allowed by its flag."""
     from regbench.cli.console import err, escape
-    from regbench.harness.gate import run_problems
+    from regbench.harness.stats.gate import run_problems
 
     allowed = {"incomplete": allow_incomplete, "mismatch": allow_mismatch}
     blocking = False
@@ -176,7 +176,7 @@ def _check_sides(base: Path, new: Path, *, allow_incomplete: bool, allow_mismatc
 def _warn_incomplete(runs: list[Path]) -> None:
     """A warning line per compared run that is incomplete (a plain comparison still goes on)."""
     from regbench.cli.console import err, escape
-    from regbench.harness.gate import completeness
+    from regbench.harness.stats.gate import completeness
 
     for run in runs:
         if (run / "run.json").is_file():

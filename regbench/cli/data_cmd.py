@@ -74,7 +74,7 @@ def fetch_command(
     """Download NAME into the cache (mirrors in order, checksums checked, a cut download resumed), or
     register your copy with --from."""
     from regbench.cli.console import err, escape, out
-    from regbench.harness import datafetch
+    from regbench.harness.run import datafetch
 
     if source is not None:
         root, checks = datafetch.register(name, source)
@@ -111,7 +111,7 @@ def verify_command(
     are missing or have no published checksum. Exits 1 when any file differs or is missing."""
     from regbench.datacache import catalogue, dataset_dir, fetched_files, missing_line
     from regbench.errors import DatasetError
-    from regbench.harness import datafetch
+    from regbench.harness.run import datafetch
 
     entries = catalogue()
     if name is None and target in entries:
@@ -145,7 +145,7 @@ def path_command(name: Annotated[str, typer.Argument(help="A catalogue name.")])
     from regbench.cli.console import out
     from regbench.datacache import fetched_root, missing_line
     from regbench.errors import DatasetError
-    from regbench.harness.datafetch import find_entry
+    from regbench.harness.run.datafetch import find_entry
 
     find_entry(name)
     root = fetched_root(name)

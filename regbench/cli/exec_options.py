@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 if TYPE_CHECKING:
-    from regbench.harness.executors import Execution
+    from regbench.harness.run.executors import Execution
 
 Jobs = Annotated[
     int | None,
@@ -78,8 +78,8 @@ def build_execution(
     executor: str | None = None,
     scheduler: str | None = None,
 ) -> Execution:
-    """The :class:`~regbench.harness.executors.Execution` of the flags (ConfigError naming a bad one)."""
-    from regbench.harness.executors import Execution, parse_size
+    """The :class:`~regbench.harness.run.executors.Execution` of the flags (ConfigError naming a bad one)."""
+    from regbench.harness.run.executors import Execution, parse_size
 
     return Execution(
         jobs=1 if jobs is None else jobs,

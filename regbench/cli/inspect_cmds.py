@@ -23,8 +23,8 @@ INFO_HELP = """Describe one registrar or dataset: its parameters with defaults, 
 def list_command() -> None:
     from regbench.cli.console import escape, out
     from regbench.errors import ConfigError
-    from regbench.harness.preprocess import STAGES
-    from regbench.harness.registry import dataset_class, dataset_entries, registrar_entries
+    from regbench.harness.spec.preprocess import STAGES
+    from regbench.harness.spec.registry import dataset_class, dataset_entries, registrar_entries
     from regbench.metrics import METRICS
     from regbench.perturb import SPEC_KEYS
     from regbench.success import PRESETS
@@ -86,7 +86,7 @@ def _registrar_summary(name: str) -> tuple[str, str]:
     """(kind, presets) of a registrar for the list; a broken plug-in says why instead."""
     from regbench.cli.console import escape
     from regbench.errors import ConfigError
-    from regbench.harness.registry import registrar_class
+    from regbench.harness.spec.registry import registrar_class
 
     try:
         cls = registrar_class(name)
@@ -102,7 +102,12 @@ def info_command(name: Annotated[str, typer.Argument(help="A registrar or datase
     from regbench.cli.console import escape, out
     from regbench.cli.helptext import render
     from regbench.errors import UnknownNameError
-    from regbench.harness.registry import dataset_class, dataset_entries, registrar_class, registrar_entries
+    from regbench.harness.spec.registry import (
+        dataset_class,
+        dataset_entries,
+        registrar_class,
+        registrar_entries,
+    )
     from regbench.suggest import did_you_mean
 
     if name in registrar_entries():

@@ -144,7 +144,7 @@ def _exit_code(exc: BaseException) -> int:
     """Say what went wrong in one line and return the exit code (see the module doc)."""
     # The run lifecycle's errors live in the harness, which imports pandas; `--help` must not import it,
     # and when it was never imported none of its errors can have been raised.
-    session = sys.modules.get("regbench.harness.session")
+    session = sys.modules.get("regbench.harness.run.session")
     if session is not None and isinstance(exc, KeyboardInterrupt):
         # A Ctrl-C while an interrupted run was being closed (its workers reaped): the run's own interrupt,
         # with its resume command, is what the user needs to read.

@@ -83,7 +83,7 @@ def commands_page() -> str:
 
 def plugins_page() -> str:
     """reference/plugins.md: ``regbench list`` and ``regbench info`` of every registrar and dataset."""
-    from regbench.harness.registry import dataset_entries, registrar_entries
+    from regbench.harness.spec.registry import dataset_entries, registrar_entries
 
     parts = [
         "# Registrars, datasets and metrics\n",

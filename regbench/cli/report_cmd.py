@@ -64,9 +64,9 @@ def report_command(
     from regbench.cli.console import out as stdout
     from regbench.cli.tables import breakdown_text, print_summary, warn_no_breakdown
     from regbench.harness import api
-    from regbench.harness.render import RENDERERS
-    from regbench.harness.sweep import NO_BREAKDOWN
-    from regbench.harness.sweep_run import is_sweep_folder, rescore_sweep
+    from regbench.harness.report.render import RENDERERS
+    from regbench.harness.report.sweep_report import is_sweep_folder, rescore_sweep
+    from regbench.harness.stats.sweep import NO_BREAKDOWN
 
     check_ci(ci, ci_method)
     summaries = tuple(f"summary.{name}" for name in RENDERERS)
@@ -114,7 +114,7 @@ def report_command(
                 highlight=False,
             )
     if html is not None:
-        from regbench.harness.html_report import write_html_report
+        from regbench.harness.report.html_report import write_html_report
 
         try:
             page = write_html_report(runs, html, success=success, ci=ci, ci_method=ci_method)

@@ -21,7 +21,7 @@ from regbench.cli.exec_options import (
 from regbench.cli.progress import Progress
 
 if TYPE_CHECKING:
-    from regbench.harness.runspec import RunSpec
+    from regbench.harness.spec.runspec import RunSpec
 
 PREPROCESS_HELP = (
     "Preprocessing pipeline applied to each pair before the registrar, e.g. "
@@ -235,7 +235,7 @@ def run_command(
 
 def build_spec(*, config: Path | None, param: list[str] | None, **flags: Any) -> RunSpec:
     """Merge a TOML config and flags (flags win) into a RunSpec."""
-    from regbench.harness.runspec import RunSpec, load_config, split_list
+    from regbench.harness.spec.runspec import RunSpec, load_config, split_list
 
     fields: dict[str, Any] = load_config(config) if config is not None else {}
     if flags.get("dataset_option"):  # over the config's [dataset] keys; the flags below win over both
@@ -264,7 +264,7 @@ def build_spec(*, config: Path | None, param: list[str] | None, **flags: Any) ->
 
 def dataset_option_fields(items: list[str]) -> dict[str, Any]:
     """RunSpec fields of ``--dataset-option KEY=VALUE`` flags, read as the ``[dataset]`` table of a run
-    config is (:func:`~regbench.harness.runspec.config_fields`): the same keys, checks and errors.
+    config is (:func:`~regbench.harness.spec.runspec.config_fields`): the same keys, checks and errors.
 
     VALUE is a TOML value (``4``, ``0.5``, ``true``, ``"a b"``, ``[1, 2]``); anything else is text, so
     ``layout=flat`` needs no quotes. A relative ``root`` stays relative to the working directory.
@@ -272,7 +272,7 @@ def dataset_option_fields(items: list[str]) -> dict[str, Any]:
     import tomllib
 
     from regbench.errors import ConfigError
-    from regbench.harness.runspec import config_fields
+    from regbench.harness.spec.runspec import config_fields
 
     table: dict[str, Any] = {}
     for item in items:

@@ -69,7 +69,7 @@ def study_command(
     from regbench.cli.exec_options import build_execution, given_flags
     from regbench.cli.progress import Progress
     from regbench.harness import api
-    from regbench.harness.study import run_study
+    from regbench.harness.campaigns.study import run_study
 
     def with_progress(title: str, call: Any, target: Any, **kwargs: Any) -> Any:
         """One study run (``api.run`` or ``api.resume``) under its own titled progress bar."""

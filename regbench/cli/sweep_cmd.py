@@ -103,8 +103,9 @@ def sweep_command(
     from regbench.cli.run_cmd import build_spec
     from regbench.cli.tables import breakdown_text, warn_no_breakdown
     from regbench.errors import ConfigError
-    from regbench.harness.runspec import split_list
-    from regbench.harness.sweep_run import SweepSpec, parse_ints, resume_sweep, run_sweep
+    from regbench.harness.campaigns.sweep_run import parse_ints, resume_sweep, run_sweep
+    from regbench.harness.spec.runspec import split_list
+    from regbench.harness.stats.sweep import SweepSpec
 
     check_ci(ci, ci_method)
     progress = Progress(quiet)

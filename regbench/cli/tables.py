@@ -6,7 +6,7 @@ import pandas as pd
 from rich.table import Table
 from rich.text import Text
 
-from regbench.harness.render import format_bounds, format_value, interval_columns
+from regbench.harness.report.render import format_bounds, format_value, interval_columns
 
 #: Summary columns shown on the console, when present.
 CONSOLE_COLUMNS = (
@@ -105,7 +105,7 @@ def breakdown_text(breakdown: pd.DataFrame) -> str:
 def warn_no_breakdown(breakdown: pd.DataFrame) -> None:
     """A warning line on stderr per curve whose every job failed (its row has no breakdown value)."""
     from regbench.cli.console import err, escape
-    from regbench.harness.sweep import NO_BREAKDOWN
+    from regbench.harness.stats.sweep import NO_BREAKDOWN
 
     if breakdown.empty or "note" not in breakdown.columns:
         return

@@ -39,7 +39,7 @@ See docs/training.md for the card and the recipes of the shipped checkpoints.
 
 def _key_values(items: list[str] | None, flag: str) -> dict[str, object]:
     from regbench.errors import ConfigError
-    from regbench.harness.specs import parse_value
+    from regbench.harness.spec.specs import parse_value
 
     out: dict[str, object] = {}
     for item in items or []:
@@ -66,7 +66,7 @@ def _check_options(
     """One-line ConfigErrors for option values training cannot use, before torch or any data is loaded."""
     from regbench.cli.checks import check_out_file
     from regbench.errors import ConfigError
-    from regbench.harness.runspec import MAX_SEED, check_threads
+    from regbench.harness.spec.runspec import MAX_SEED, check_threads
 
     for flag, value in (
         ("--train-pairs", train_pairs),
@@ -138,7 +138,7 @@ def train_command(
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
     from regbench.cli.progress import Progress
-    from regbench.harness.train import TrainSpec, card_path, curve_path, train
+    from regbench.harness.train.train import TrainSpec, card_path, curve_path, train
 
     _check_options(
         out=out,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from regbench.geometry import axis_angle_rotation, make_transform, transform_points
-from regbench.harness.summaries import load_run
+from regbench.harness.stats.summaries import load_run
 
 from .conftest import RunCli, run_dirs
 

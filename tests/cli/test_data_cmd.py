@@ -245,7 +245,7 @@ def test_fetch_shows_progress_and_the_dataset_reads_the_cache(catalogue: Fixture
 
 
 def test_progress_callback_counts_up_to_the_size(catalogue: Fixture) -> None:
-    from regbench.harness.datafetch import fetch
+    from regbench.harness.run.datafetch import fetch
 
     seen: list[tuple[str, int, int | None]] = []
     fetch("big", progress=lambda name, done, total: seen.append((name, done, total)))

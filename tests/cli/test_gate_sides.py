@@ -24,8 +24,8 @@ import pytest
 
 from regbench.cli.main import main
 from regbench.errors import ConfigError
-from regbench.harness.session import RunLock
-from regbench.harness.store import RecordStore
+from regbench.harness.run.session import RunLock
+from regbench.harness.run.store import RecordStore
 
 from .conftest import RunCli, kill_after_env, regbench_argv, run_dirs
 

@@ -18,10 +18,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from regbench.harness.runspec import RunSpec
-from regbench.harness.study import run_study
-from regbench.harness.summaries import load_run
-from regbench.harness.sweep_run import SweepSpec, run_sweep
+from regbench.harness.campaigns.study import run_study
+from regbench.harness.campaigns.sweep_run import run_sweep
+from regbench.harness.spec.runspec import RunSpec
+from regbench.harness.stats.summaries import load_run
+from regbench.harness.stats.sweep import SweepSpec
 
 from .conftest import KILL_AFTER_ENV, kill_after_env, regbench_argv, run_dirs
 

@@ -22,8 +22,8 @@ import pandas as pd
 import pytest
 
 from regbench.harness import api
-from regbench.harness.executors import Execution
-from regbench.harness.summaries import load_run
+from regbench.harness.run.executors import Execution
+from regbench.harness.stats.summaries import load_run
 
 from .conftest import KILL_AFTER_ENV, kill_after_env, regbench_argv, run_dirs
 from .test_workers import write_bad_plugins

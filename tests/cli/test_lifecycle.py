@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 
 from regbench.cli.main import main
-from regbench.harness.session import RunLock
-from regbench.harness.store import RecordStore
-from regbench.harness.summaries import load_run
+from regbench.harness.run.session import RunLock
+from regbench.harness.run.store import RecordStore
+from regbench.harness.stats.summaries import load_run
 
 from .conftest import run_dirs
 

@@ -21,9 +21,9 @@ import pandas as pd
 import pytest
 
 from regbench.cli.main import main
-from regbench.harness import registry
-from regbench.harness.executors import parse_size
-from regbench.harness.summaries import load_run
+from regbench.harness.run.executors import parse_size
+from regbench.harness.spec import registry
+from regbench.harness.stats.summaries import load_run
 
 from .conftest import run_dirs
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from regbench.harness.summaries import load_run, wide_table
+from regbench.harness.stats.summaries import load_run, wide_table
 
 from .conftest import RunCli, run_dirs
 

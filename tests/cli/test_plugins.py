@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from regbench.harness.summaries import load_run
+from regbench.harness.stats.summaries import load_run
 
 from .conftest import RunCli, run_dirs
 

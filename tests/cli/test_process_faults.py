@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regbench.harness.summaries import load_run
+from regbench.harness.stats.summaries import load_run
 
 from .conftest import RunCli, regbench_argv, run_dirs
 

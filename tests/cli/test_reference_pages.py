@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 
 from regbench.cli.reference import command_names, commands_page, plugins_page, render
-from regbench.harness.registry import dataset_entries, registrar_entries
+from regbench.harness.spec.registry import dataset_entries, registrar_entries
 
 
 def test_the_command_reference_is_each_commands_help() -> None:

@@ -20,8 +20,8 @@ import pytest
 
 from regbench import metrics
 from regbench.cli.main import main
-from regbench.harness import registry
-from regbench.harness.summaries import column_direction, load_run, wide_table
+from regbench.harness.spec import registry
+from regbench.harness.stats.summaries import column_direction, load_run, wide_table
 
 from .conftest import run_dirs
 
@@ -98,7 +98,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 def fresh(monkeypatch: pytest.MonkeyPatch) -> None:
     """No store read yet in this process: what a new ``regbench report`` process starts with."""
     monkeypatch.setattr(metrics, "REGISTRAR_VALUES", {})
-    import regbench.harness.summaries as summaries
+    import regbench.harness.stats.summaries as summaries
 
     monkeypatch.setattr(summaries, "REGISTRAR_VALUES", metrics.REGISTRAR_VALUES)
 
@@ -179,7 +179,7 @@ def test_study_tables_report_declared_values(site: Path, tmp_path: Path, fresh: 
     """A study's run table may name a declared value (its mean per group) and its summary table the
     value's summary columns; a name no registrar of the run declares is still refused before any run."""
     from regbench.errors import ConfigError
-    from regbench.harness.study import run_study
+    from regbench.harness.campaigns.study import run_study
 
     runs = (
         '[[runs]]\nname = "a"\nmethods = ["identity", "values-scored"]\n'

@@ -19,8 +19,8 @@ import pytest
 
 from regbench.cli.main import main
 from regbench.harness.api import run as api_run
-from regbench.harness.runspec import RunSpec
-from regbench.harness.summaries import load_run
+from regbench.harness.spec.runspec import RunSpec
+from regbench.harness.stats.summaries import load_run
 
 from .conftest import regbench_argv, run_dirs
 

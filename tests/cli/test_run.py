@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from regbench.harness.runspec import usable_cores
-from regbench.harness.summaries import load_run, wide_table
+from regbench.harness.spec.runspec import usable_cores
+from regbench.harness.stats.summaries import load_run, wide_table
 
 from .conftest import RunCli, run_dirs
 

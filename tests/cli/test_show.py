@@ -13,7 +13,7 @@ from PIL import Image
 
 from regbench.cli.show_cmd import HELP
 from regbench.harness import api
-from regbench.harness.views import CELL_PX, HEADER_PX, LEFT_PX, VIEWS, figure_pixels
+from regbench.harness.report.views import CELL_PX, HEADER_PX, LEFT_PX, VIEWS, figure_pixels
 
 from .conftest import RunCli
 

@@ -10,12 +10,12 @@ import pytest
 from PIL import Image
 
 from regbench.harness import api
-from regbench.harness.executors import Execution
-from regbench.harness.orthoviews import _PAD_TOP, _PANEL, ortho_figure_pixels, pair_orthophotos
-from regbench.harness.replay import open_run_dataset, rebuild_pair
-from regbench.harness.show import ShowCase, ShowOptions, draw_pair_orthophotos
-from regbench.harness.summaries import load_run
-from regbench.harness.views import CELL_PX, HEADER_PX, LEFT_PX
+from regbench.harness.report.orthoviews import _PAD_TOP, _PANEL, ortho_figure_pixels, pair_orthophotos
+from regbench.harness.report.show import ShowCase, ShowOptions, draw_pair_orthophotos
+from regbench.harness.report.views import CELL_PX, HEADER_PX, LEFT_PX
+from regbench.harness.run.executors import Execution
+from regbench.harness.run.replay import open_run_dataset, rebuild_pair
+from regbench.harness.stats.summaries import load_run
 from regbench.types import Pair, PointCloud
 
 from .conftest import RunCli
@@ -118,7 +118,7 @@ def test_ortho_flags_on_a_cloud_file_are_one_error_line(cli: RunCli, tmp_path: P
 def test_map_ground_frame_finds_a_tilted_ground_and_keeps_the_map_north_up() -> None:
     """Ground tilted 10° about world y under a box: the frame's z is the ground's normal, ground points
     sit at height 0, the box above it, and x is world x on the plane (north-up)."""
-    from regbench.harness.orthoviews import map_ground_frame
+    from regbench.harness.report.orthoviews import map_ground_frame
 
     rng = np.random.default_rng(4)
     a = np.deg2rad(10.0)
@@ -138,7 +138,7 @@ def test_map_ground_frame_finds_a_tilted_ground_and_keeps_the_map_north_up() -> 
 def test_ortho_scores_rate_the_registered_source_above_the_unregistered_one(sfm_run: Path) -> None:
     """The study's orthophoto table on the icp run: one row per ok record, the registered (est) and
     ground-truth orthophotos closer to the target's than the unregistered one, on the rebuilt pair."""
-    from regbench.harness.orthoscores import SCORE_COLUMNS, ortho_scores
+    from regbench.harness.report.orthoscores import SCORE_COLUMNS, ortho_scores
 
     scores = ortho_scores(sfm_run)
     assert len(scores) == len(load_run(sfm_run).records) == 1

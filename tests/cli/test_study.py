@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness.study import (
+from regbench.harness.campaigns.study import (
     TableSpec,
     build_table,
     load_study,
@@ -216,7 +216,7 @@ def test_user_epochs_through_the_surfside_pipeline(tmp_path: Path) -> None:
     import numpy as np
 
     from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
-    from regbench.harness.study import run_study
+    from regbench.harness.campaigns.study import run_study
 
     colmap = shared("sfm-maupertuis-drone-colmap/colmap/reconstruction")
     from regbench.datasets.io.sfm_models import read_colmap
@@ -326,7 +326,7 @@ def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path)
 def test_ogupcr_study_full_profile_selects_the_shared_frame_pairs() -> None:
     """The full profile's real-frame runs open the shared frames the study file names (relative to the
     file) and select the seed-style pairs: Redwood gap 1 and 2, SUN3D 0–1–2, 0–2 and the wide 0–116–422."""
-    from regbench.harness.plan import open_dataset
+    from regbench.harness.run.plan import open_dataset
 
     runs = load_study(STUDIES / "ogupcr.toml").runs
     expected = {
@@ -423,8 +423,8 @@ def test_summary_tables_carry_the_runs_bootstrap_intervals(tmp_path: Path) -> No
     ``--ci 0`` (here on resume, which rebuilds the tables) turns them off in both, and a later resume
     keeps the study's setting."""
     from regbench.cli.main import main
-    from regbench.harness import bootstrap as bs
-    from regbench.harness.intervals import group_seed
+    from regbench.harness.stats import bootstrap as bs
+    from regbench.harness.stats.intervals import group_seed
 
     study = tmp_path / "s.toml"
     study.write_text(_CI_STUDY)
@@ -481,7 +481,7 @@ def test_a_bad_ci_level_stops_a_study_before_any_run(tmp_path: Path) -> None:
 def test_a_pivoted_summary_table_keeps_each_bound_beside_its_value() -> None:
     """With ``columns``, each value's bounds follow it within the same column key, and Markdown folds
     them into that cell (bounds are never ranked as values)."""
-    from regbench.harness.intervals import CiSpec
+    from regbench.harness.stats.intervals import CiSpec
 
     rng = np.random.default_rng(0)
     n = 24

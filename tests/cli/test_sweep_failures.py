@@ -14,8 +14,8 @@ import pandas as pd
 import pytest
 
 from regbench.cli.main import main
-from regbench.harness.store import RecordStore
-from regbench.harness.sweep import Curve, breakdown_rows
+from regbench.harness.run.store import RecordStore
+from regbench.harness.stats.sweep import Curve, breakdown_rows
 
 from .conftest import run_dirs
 from .test_workers import bad_plugins  # noqa: F401  (the fixture)

@@ -1,5 +1,5 @@
 """Sweeps and studies whose configs set ``[run] preprocess`` plan their jobs like runs do (one planner,
-regbench.harness.plan.plan_jobs): they run, survive a SIGKILL inside a round, resume and finish with the
+regbench.harness.run.plan.plan_jobs): they run, survive a SIGKILL inside a round, resume and finish with the
 same records, field by field, as an uninterrupted one (bench/compare_stores.py's comparison).
 
 The kills use the test-only hook of test_kill_resume.py (``REGBENCH_TEST_SIGKILL_AFTER_RECORDS``).
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from regbench.harness.summaries import load_run
+from regbench.harness.stats.summaries import load_run
 
 from .conftest import KILL_AFTER_ENV, kill_after_env, regbench_argv, run_dirs
 
@@ -179,4 +179,4 @@ def test_jobs_are_built_only_by_the_planner() -> None:
         calls = [n for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.Call)]
         if any(getattr(c.func, "id", getattr(c.func, "attr", "")) == "Job" for c in calls):
             builders.append(str(path.relative_to(ROOT)))
-    assert builders == ["regbench/harness/plan.py"]
+    assert builders == ["regbench/harness/run/plan.py"]

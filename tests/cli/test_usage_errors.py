@@ -18,9 +18,9 @@ import pytest
 
 from regbench.cli import console
 from regbench.cli.main import main
-from regbench.harness.registry import _entries
-from regbench.harness.runspec import usable_cores
-from regbench.harness.store import RecordStore
+from regbench.harness.run.store import RecordStore
+from regbench.harness.spec.registry import _entries
+from regbench.harness.spec.runspec import usable_cores
 
 from .conftest import RunCli
 

@@ -21,7 +21,7 @@ import pytest
 from regbench.datasets import perturbations, rgbd_rooms, sfm_epochs, synthetic, tof
 from regbench.datasets.options import MAX_PAIRS
 from regbench.errors import ConfigError, RegbenchError
-from regbench.harness.registry import dataset_class
+from regbench.harness.spec.registry import dataset_class
 
 GENERATORS = ("synthetic", "sfm-epochs", "gs-scenes", "tof", "rgbd-rooms", "perturbations")
 

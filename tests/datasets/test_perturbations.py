@@ -307,7 +307,7 @@ def test_corrupt_shape_is_a_pair_load_error(tmp_path: Path, files: tuple[Path, P
 
 
 def test_registered_entry_point() -> None:
-    from regbench.harness.registry import dataset_class, dataset_entries
+    from regbench.harness.spec.registry import dataset_class, dataset_entries
 
     if "perturbations" not in dataset_entries():
         pytest.skip("the 'perturbations' entry point is not registered in this install (pyproject.toml)")

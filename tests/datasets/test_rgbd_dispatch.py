@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regbench.harness.execute import execute
-from regbench.harness.plan import prepare, setup_registrars
-from regbench.harness.registry import dataset_entries
-from regbench.harness.runspec import RunSpec
-from regbench.harness.store import RecordStore
+from regbench.harness.run.execute import execute
+from regbench.harness.run.plan import prepare, setup_registrars
+from regbench.harness.run.store import RecordStore
+from regbench.harness.spec.registry import dataset_entries
+from regbench.harness.spec.runspec import RunSpec
 from regbench.registrar import Registrar, RegistrarInfo
 from regbench.types import Result
 

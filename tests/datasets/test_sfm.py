@@ -495,7 +495,7 @@ def test_user_epochs_through_the_runner(tmp_path: Path) -> None:
     """The two epochs run through the harness as a user's own data; a corrupt model then stops the run
     before any job, leaving no run folder."""
     from regbench.harness import api
-    from regbench.harness.registry import dataset_entries
+    from regbench.harness.spec.registry import dataset_entries
 
     if "sfm" not in dataset_entries():
         pytest.skip("the 'sfm' entry point is not registered in this install (pyproject.toml)")

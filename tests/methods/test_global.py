@@ -10,7 +10,7 @@ import open3d as o3d
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness.specs import apply_param_overrides, resolve
+from regbench.harness.spec.specs import apply_param_overrides, resolve
 from regbench.methods.fgr import FastGlobalRegistration
 from regbench.methods.frr import FPFHRansac, FPFHRansacICP
 from regbench.metrics import rre_deg, rte_m
@@ -218,7 +218,7 @@ def test_redkitchen_low_overlap_pair_is_an_ok_record_and_a_3dmatch_miss(tmp_path
         taus=[0.05],
         out_root=tmp_path / "results",
     )
-    from regbench.harness.summaries import load_run
+    from regbench.harness.stats.summaries import load_run
 
     records = load_run(result.run_dir).records
     assert list(records["status"]) == ["ok"]

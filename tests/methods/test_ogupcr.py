@@ -12,7 +12,7 @@ import torch
 
 from regbench.errors import ConfigError, InvalidInputError
 from regbench.geometry import rotation_error_deg, se3_exp
-from regbench.harness.specs import resolve
+from regbench.harness.spec.specs import resolve
 from regbench.methods.ogupcr import OGUPCR
 from regbench.rgbd import RGBDFrame, relative_pose
 from regbench.types import Result

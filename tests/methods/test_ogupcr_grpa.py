@@ -132,8 +132,8 @@ def test_records_carry_the_rendering_confidence(tmp_path: Path) -> None:
     the loss and the verdict (0/1) are also values of the record, summarised as ``grpa_loss_median`` and
     ``grpa_accepted_mean`` (the accepted share), and a run without GRPA has none."""
     from regbench.harness import api
-    from regbench.harness.executors import Execution
-    from regbench.harness.summaries import load_run
+    from regbench.harness.run.executors import Execution
+    from regbench.harness.stats.summaries import load_run
 
     result = api.run(
         methods=["og-upcr", "og-upcr@ocid"],  # @ocid: GRPA off, so no GRPA values
@@ -170,7 +170,7 @@ def test_records_carry_the_rendering_confidence(tmp_path: Path) -> None:
 def test_the_icp_color_preset_refines_the_pose_on_the_full_clouds() -> None:
     """og-upcr@icp-color runs coloured ICP after GRPA: an ``icp`` stage, its diagnostics, and on seeded
     high-overlap pairs where og-upcr lands near the truth a pose at least as close (mean RTE lower)."""
-    from regbench.harness.specs import resolve
+    from regbench.harness.spec.specs import resolve
 
     reg = resolve("og-upcr@icp-color").build()
     assert isinstance(reg, OGUPCR) and reg.final_icp == "color" and OGUPCR().final_icp is None

@@ -17,7 +17,7 @@ import pytest
 
 from regbench.errors import ConfigError
 from regbench.geometry import axis_angle_rotation, make_transform, rotation_error_deg
-from regbench.harness.specs import resolve
+from regbench.harness.spec.specs import resolve
 from regbench.methods import gicp as gicp_module
 from regbench.methods import kiss as kiss_module
 from regbench.methods._optional import optional_import, run_threads

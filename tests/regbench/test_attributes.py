@@ -9,7 +9,7 @@ import pytest
 
 from regbench.errors import InvalidInputError
 from regbench.geometry import axis_angle_rotation, make_transform
-from regbench.harness.preprocess import voxel_downsample
+from regbench.harness.spec.preprocess import voxel_downsample
 from regbench.perturb import add_outliers
 from regbench.types import Pair, PointCloud
 

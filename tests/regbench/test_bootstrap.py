@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from regbench.harness import bootstrap as bs
+from regbench.harness.stats import bootstrap as bs
 
 
 def expanded(values: np.ndarray, codes: np.ndarray, weights: np.ndarray) -> np.ndarray:

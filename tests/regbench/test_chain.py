@@ -8,8 +8,8 @@ import copy
 import numpy as np
 import pytest
 
-from regbench.harness.chain import Chain, chain_class, step_keys
-from regbench.harness.specs import resolve
+from regbench.harness.spec.chain import Chain, chain_class, step_keys
+from regbench.harness.spec.specs import resolve
 from regbench.registrar import RegistrarInfo
 from regbench.testing import asymmetric_fixture
 

@@ -9,10 +9,10 @@ import pytest
 from scipy import stats as sps
 
 from regbench.errors import ConfigError, UnknownNameError
-from regbench.harness.compare import compare_runs, holm, mcnemar, parse_stat
-from regbench.harness.gate import evaluate, parse_gate
-from regbench.harness.runfolder import write_run_json
-from regbench.harness.store import RecordStore
+from regbench.harness.run.runfolder import write_run_json
+from regbench.harness.run.store import RecordStore
+from regbench.harness.stats.compare import compare_runs, holm, mcnemar, parse_stat
+from regbench.harness.stats.gate import evaluate, parse_gate
 from regbench.types import MetricValue, Record
 
 PAIRS, REPEATS = 16, 2

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from regbench.harness.api import run
-from regbench.harness.executors import Execution
+from regbench.harness.run.executors import Execution
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from regbench.geometry import axis_angle_rotation, make_transform, transform_points
-from regbench.harness.execute import execute
-from regbench.harness.plan import prepare, setup_registrars
-from regbench.harness.runspec import RunSpec
-from regbench.harness.store import RecordStore
+from regbench.harness.run.execute import execute
+from regbench.harness.run.plan import prepare, setup_registrars
+from regbench.harness.run.store import RecordStore
+from regbench.harness.spec.runspec import RunSpec
 from regbench.registrar import Registrar
 from regbench.types import Result
 

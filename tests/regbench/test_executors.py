@@ -10,8 +10,8 @@ import pytest
 
 from regbench.errors import ConfigError
 from regbench.harness import api
-from regbench.harness.executors import Execution, format_size, parse_size
-from regbench.harness.summaries import load_run
+from regbench.harness.run.executors import Execution, format_size, parse_size
+from regbench.harness.stats.summaries import load_run
 
 SPEC = {"methods": ["identity", "icp"], "pairs": 3, "points": 300, "seed": 4, "threads": 1}
 
@@ -69,6 +69,6 @@ def test_bad_sizes_and_settings_are_one_line_errors() -> None:
 def test_the_fork_server_preloads_what_every_job_imports() -> None:
     """scipy.spatial (every job's metrics) is imported once in the fork server, not in each worker's first
     job (~0.3 s each; measured in bench/parallel.py as harness cost per job)."""
-    from regbench.harness.executors import forkserver
+    from regbench.harness.run.executors import forkserver
 
     assert "scipy.spatial" in forkserver.preload()

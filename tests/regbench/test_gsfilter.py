@@ -10,7 +10,7 @@ from regbench.cleaning.classifier import train_classifier
 from regbench.datasets.gs_scenes import GSScenesDataset
 from regbench.errors import ConfigError, InvalidInputError
 from regbench.gaussians import GS_CLASS, is_primary
-from regbench.harness.preprocess import Pipeline
+from regbench.harness.spec.preprocess import Pipeline
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -15,12 +15,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from regbench.harness import api, html_report
-from regbench.harness.executors import Execution
-from regbench.harness.html_report import _table, write_html_report
-from regbench.harness.runspec import RunSpec
-from regbench.harness.show import show_run
-from regbench.harness.sweep_run import SweepSpec, run_sweep
+from regbench.harness import api
+from regbench.harness.campaigns.sweep_run import run_sweep
+from regbench.harness.report import html_report
+from regbench.harness.report.html_report import _table, write_html_report
+from regbench.harness.report.show import show_run
+from regbench.harness.run.executors import Execution
+from regbench.harness.spec.runspec import RunSpec
+from regbench.harness.stats.sweep import SweepSpec
 
 
 @pytest.fixture(scope="module")
@@ -277,7 +279,7 @@ def test_page_in_headless_chromium(plain_run: Path, sweep_run: Path, tmp_path: P
 
 
 def test_run_labels_are_distinct_and_a_run_given_twice_is_one(tmp_path: Path) -> None:
-    from regbench.harness.runfolder import distinct_runs, run_labels
+    from regbench.harness.run.runfolder import distinct_runs, run_labels
 
     for d in ("x/a/r1", "x/b/r1", "x/b/r2"):
         (tmp_path / d).mkdir(parents=True)

@@ -10,11 +10,11 @@ import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness import bootstrap as bs
-from regbench.harness import intervals as iv
-from regbench.harness.render import to_csv, to_latex, to_markdown
-from regbench.harness.summaries import summarize
-from regbench.harness.sweep import Curve, breakdown_interval, breakdown_rows, plan
+from regbench.harness.report.render import to_csv, to_latex, to_markdown
+from regbench.harness.stats import bootstrap as bs
+from regbench.harness.stats import intervals as iv
+from regbench.harness.stats.summaries import summarize
+from regbench.harness.stats.sweep import Curve, breakdown_interval, breakdown_rows, plan
 from regbench.success import parse_success
 
 SIZES = (1, 2, 3, 5, 12, 30)  # pairs per group: 1 has no interval, 2 is too few for BCa
@@ -292,7 +292,7 @@ def test_breakdown_interval_follows_ci_method_bca(seed: int) -> None:
     thresholds it differs from the percentile interval (for these seeds, by 1-7°)."""
     from scipy.stats import norm
 
-    from regbench.harness.bootstrap import resample_weights
+    from regbench.harness.stats.bootstrap import resample_weights
 
     curve = Curve("rotation")
     mags = [float(m) for m in range(1, 61)]

@@ -177,7 +177,7 @@ def test_cleaning_imports_only_the_core_numpy_scipy_and_torch() -> None:
     bad = {str(p.relative_to(ROOT)): floor_violations(p, cleaning_allowed) for p in files}
     assert not {k: v for k, v in bad.items() if v}
     offender = ROOT / "regbench" / "cleaning" / "ground.py"
-    assert cleaning_allowed("regbench.types") and not cleaning_allowed("regbench.harness.store")
+    assert cleaning_allowed("regbench.types") and not cleaning_allowed("regbench.harness.run.store")
     assert offender.is_file()
 
 
@@ -189,7 +189,7 @@ def test_harness_names_no_concrete_plugin_and_never_the_cli() -> None:
 @pytest.mark.parametrize(
     "folder,line,allowed",
     [
-        ("regbench", "from regbench.harness.store import RecordStore", core_allowed),
+        ("regbench", "from regbench.harness.run.store import RecordStore", core_allowed),
         ("regbench", "import open3d", core_allowed),
         ("regbench", "from regbench.cli.main import app", core_allowed),
         ("methods", "from regbench.harness.runner import Job", plugin_allowed("methods", "datasets")),
@@ -257,7 +257,7 @@ def test_no_import_cycles_inside_regbench() -> None:
     """No two modules under regbench/ (core, harness, cli, cleaning, torchops) import each other, directly
     or through others, counting lazy imports inside functions and ``if TYPE_CHECKING:`` ones."""
     graph = import_graph(ROOT / "regbench", "regbench")
-    assert "regbench.harness.executors.local" in graph and graph["regbench.harness.api"]
+    assert "regbench.harness.run.executors.local" in graph and graph["regbench.harness.api"]
     assert import_cycles(graph) == []
 
 

@@ -7,8 +7,8 @@ import pytest
 
 from regbench.errors import ConfigError
 from regbench.harness import api
-from regbench.harness.specs import resolve
-from regbench.harness.summaries import load_run
+from regbench.harness.spec.specs import resolve
+from regbench.harness.stats.summaries import load_run
 from regbench.metrics import rte_m
 
 
@@ -65,7 +65,7 @@ def test_normalisation_scales_3dgs_scales_with_the_coordinates() -> None:
     file's log scales: shifted by −log s); opacity, rotation and classes are untouched."""
     from regbench.datasets.gs_scenes import GSScenesDataset
     from regbench.gaussians import GS_CLASS, OPACITY, ROTATION, SCALE
-    from regbench.harness.execute import _normalized
+    from regbench.harness.run.execute import _normalized
 
     pair = GSScenesDataset(points=600, pairs=1).load("e1-to-e0")
     seen, norm = _normalized(pair, "unit-cube")

@@ -10,7 +10,7 @@ import pytest
 from regbench.errors import ConfigError
 from regbench.geometry import axis_angle_rotation, make_transform, transform_points
 from regbench.harness import api
-from regbench.harness.preprocess import (
+from regbench.harness.spec.preprocess import (
     Pipeline,
     crop_box,
     estimate_normals,
@@ -20,7 +20,7 @@ from regbench.harness.preprocess import (
     statistical_outlier_removal,
     voxel_downsample,
 )
-from regbench.harness.summaries import load_run
+from regbench.harness.stats.summaries import load_run
 from regbench.types import Pair, PointCloud
 
 
@@ -199,7 +199,7 @@ def test_pipelines_in_a_run_multiply_jobs_and_record_mdelta_ro(tmp_path) -> None
 
 
 def test_delta_ro_closed_form_on_a_labelled_cloud() -> None:
-    from regbench.harness.execute import _preprocess
+    from regbench.harness.run.execute import _preprocess
 
     # 80 object points (label 1) on z = 0, 20 clutter points (label 0) at z = 5: RO_in = 0.2.
     obj = np.c_[np.random.default_rng(3).uniform(0, 1, size=(80, 2)), np.zeros(80)]

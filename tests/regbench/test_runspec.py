@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness.runspec import config_fields
+from regbench.harness.spec.runspec import config_fields
 
 
 def test_relative_weights_and_roots_in_a_config_file_name_files_beside_it(tmp_path: Path) -> None:
@@ -67,7 +67,7 @@ def test_the_studies_read_the_shared_data_through_regbench_shared_data(
 ) -> None:
     """Every shared-data path of studies/ honours $REGBENCH_SHARED_DATA (the tests' convention); unset,
     it is ../shared/data beside the repository (the file's ../../shared/data)."""
-    from regbench.harness.study import load_study
+    from regbench.harness.campaigns.study import load_study
 
     studies = Path(__file__).resolve().parents[2] / "studies"
     moved = tmp_path / "moved"

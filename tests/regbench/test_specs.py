@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from regbench.errors import ConfigError, UnknownNameError
-from regbench.harness.chain import Chain
-from regbench.harness.specs import apply_param_overrides, parse_value, resolve
+from regbench.harness.spec.chain import Chain
+from regbench.harness.spec.specs import apply_param_overrides, parse_value, resolve
 from regbench.types import PointCloud
 
 

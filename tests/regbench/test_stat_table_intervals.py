@@ -6,9 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from regbench.harness import bootstrap as bs
-from regbench.harness.intervals import CiSpec, group_seed
-from regbench.harness.study import TableSpec, build_table, table_latex, table_markdown
+from regbench.harness.campaigns.study import TableSpec, build_table, table_latex, table_markdown
+from regbench.harness.stats import bootstrap as bs
+from regbench.harness.stats.intervals import CiSpec, group_seed
 from regbench.success import PRESETS
 
 CI = CiSpec(0.95, "bca", 400, 7)

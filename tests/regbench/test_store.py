@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from regbench.geometry import axis_angle_rotation, make_transform
-from regbench.harness.store import SCHEMA_VERSION, RecordStore
+from regbench.harness.run.store import SCHEMA_VERSION, RecordStore
 from regbench.types import MetricValue, Record
 
 

@@ -11,8 +11,8 @@ import pytest
 
 from regbench.errors import ConfigError
 from regbench.harness import api
-from regbench.harness.render import tex_escape, to_csv, to_latex, to_markdown
-from regbench.harness.summaries import column_direction, summarize
+from regbench.harness.report.render import tex_escape, to_csv, to_latex, to_markdown
+from regbench.harness.stats.summaries import column_direction, summarize
 from regbench.success import parse_success
 
 

@@ -21,8 +21,8 @@ import pandas as pd
 import pytest
 
 from regbench.harness import api
-from regbench.harness.store import RecordStore
-from regbench.harness.summaries import (
+from regbench.harness.run.store import RecordStore
+from regbench.harness.stats.summaries import (
     SUMMARY_INPUTS,
     SUMMARY_METRICS,
     load_run,

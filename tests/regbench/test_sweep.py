@@ -11,10 +11,11 @@ import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness.runspec import RunSpec
-from regbench.harness.summaries import load_run
-from regbench.harness.sweep import GRIDS, Curve, curves_for, is_monotone, magnitude_of, plan
-from regbench.harness.sweep_run import SweepSpec, is_sweep_folder, rescore_sweep, resume_sweep, run_sweep
+from regbench.harness.campaigns.sweep_run import resume_sweep, run_sweep
+from regbench.harness.report.sweep_report import is_sweep_folder, rescore_sweep
+from regbench.harness.spec.runspec import RunSpec
+from regbench.harness.stats.summaries import load_run
+from regbench.harness.stats.sweep import GRIDS, Curve, SweepSpec, curves_for, is_monotone, magnitude_of, plan
 from regbench.perturb import PerturbationSpec
 
 
@@ -175,7 +176,7 @@ def test_success_curve_tick_labels_do_not_overlap_after_bisection() -> None:
     (labelling every magnitude, as before, overlaps on these curves), coarse grid values first."""
     import matplotlib.pyplot as plt
 
-    from regbench.harness.plots import success_curves_figure
+    from regbench.harness.report.plots import success_curves_figure
 
     fig = success_curves_figure(_bisected_curves())
     try:

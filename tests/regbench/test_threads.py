@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from regbench.harness import threads as threads_module
-from regbench.harness.threads import apply_threads, usable_cores
+from regbench.harness.spec import threads as threads_module
+from regbench.harness.spec.threads import apply_threads, usable_cores
 
 needs_affinity = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity on this OS")
 
@@ -66,7 +66,7 @@ def test_loaded_openmp_and_blas_pools_are_limited() -> None:
 HOLDER = textwrap.dedent(
     """
     import sys, time
-    from regbench.harness.threads import apply_threads
+    from regbench.harness.spec.threads import apply_threads
     setting = apply_threads(1, pin_cores=True)
     print(",".join(map(str, setting.pinned_cores or ())), flush=True)
     sys.stdin.read()  # hold the core until the test closes stdin
@@ -121,7 +121,7 @@ def test_a_non_positive_thread_count_is_refused() -> None:
 @needs_affinity
 def test_a_run_with_pin_cores_records_the_cores_it_held(tmp_path: Path) -> None:
     from regbench.harness import api
-    from regbench.harness.runfolder import read_run_json
+    from regbench.harness.run.runfolder import read_run_json
 
     pinned = api.run(methods=["identity"], pairs=1, points=200, threads=1, pin_cores=True, out_root=tmp_path)
     info = read_run_json(pinned.run_dir)

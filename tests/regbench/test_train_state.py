@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from regbench.errors import ConfigError
-from regbench.harness.train_state import (
+from regbench.harness.train.train_state import (
     atomic_write,
     load_state,
     remove_temps,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from regbench.harness.views import VIEWS, Layer, Row, _shared_limits, nice_length, subsample_points
+from regbench.harness.report.views import VIEWS, Layer, Row, _shared_limits, nice_length, subsample_points
 
 
 @pytest.mark.parametrize(

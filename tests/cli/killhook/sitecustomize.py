@@ -15,7 +15,7 @@ if _AFTER:
     import itertools
     import signal
 
-    from regbench.harness.store import RecordStore
+    from regbench.harness.run.store import RecordStore
 
     _written_here = itertools.count(1)
     _add = RecordStore.add

@@ -1,0 +1,2 @@
+"""``regbench train``: the training loop, its card and its resumable state. Imports every room but
+``campaigns``."""
