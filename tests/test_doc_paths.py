@@ -14,7 +14,10 @@ BASES = {
     **{name: ROOT for name in ("regbench", "methods", "datasets", "tests", "bench", "studies", "docs")},
     **{name: ROOT / "regbench" for name in ("harness", "cli", "cleaning", "torchops")},
     "executors": ROOT / "regbench" / "harness" / "run",
-    **{name: ROOT / "regbench" / "harness" for name in ("spec", "run", "stats", "report", "campaigns", "train")},
+    **{
+        room: ROOT / "regbench" / "harness"
+        for room in ("spec", "run", "stats", "report", "campaigns", "train")
+    },
     "gen": ROOT / "datasets",
     "ogupcr": ROOT / "methods",
 }

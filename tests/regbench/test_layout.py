@@ -292,3 +292,164 @@ def test_the_cycle_check_catches_a_planted_circle(tmp_path: Path, kind: str) -> 
     last = list(PLANTED_CIRCLES[kind])[-1]
     (tmp_path / last).write_text("x = 1\n")  # the import that closed the circle is gone
     assert import_cycles(import_graph(tmp_path, "pkg")) == []
+
+
+# The harness's rooms (docs/architecture.md, "The harness's rooms"), bottom to top. A room imports only the
+# rooms on the layers below it; rooms on one layer are siblings and never import each other. ``api`` (the
+# public facade) may import any room and no harness module imports it; only the CLI (and users, and
+# ``regbench/__init__``'s lazy names) do. Counted over every import: top-level, lazy and TYPE_CHECKING.
+ROOM_LAYERS: tuple[tuple[str, ...], ...] = (
+    ("spec",),
+    ("run",),
+    ("stats",),
+    ("report",),
+    ("campaigns", "train"),
+)
+HARNESS = "regbench.harness"
+FACADE = f"{HARNESS}.api"
+
+
+def room_of(module: str, package: str = HARNESS) -> str | None:
+    """The room of a harness module (``api`` for the facade; None for the package itself or a module
+    outside the harness)."""
+    if not module.startswith(package + "."):
+        return None
+    return module[len(package) + 1 :].split(".")[0]
+
+
+def room_violations(
+    graph: dict[str, set[str]], layers=ROOM_LAYERS, package: str = HARNESS
+) -> list[tuple[str, str, str]]:
+    """(importer, imported, why) for every import that breaks the rooms' order: upward or between sibling
+    rooms, a harness module importing the facade, anything but the CLI (or the top package's lazy names)
+    importing it; and every harness module that sits in no room."""
+    level = {room: i for i, rooms in enumerate(layers) for room in rooms}
+    facade, top = f"{package}.api", package.rpartition(".")[0]
+    found = []
+    for module, targets in sorted(graph.items()):
+        here = room_of(module, package)
+        if here is None:  # outside the harness (or its __init__)
+            face = module == top or module.startswith(f"{top}.cli.")
+            if facade in targets and not face:
+                found.append((module, facade, "only the CLI imports the facade"))
+            continue
+        if module == facade:
+            continue  # the facade imports any room
+        if here not in level:
+            found.append((module, "", "a harness module outside every room"))
+            continue
+        for target in sorted(targets):
+            there = room_of(target, package)
+            if there is None or there == here:
+                continue
+            if target == facade:
+                found.append((module, target, "nothing in the harness imports the facade"))
+            elif there not in level:
+                found.append((module, target, "imports a module outside every room"))
+            elif level[there] == level[here]:
+                found.append((module, target, f"sibling rooms {here} and {there}"))
+            elif level[there] > level[here]:
+                found.append((module, target, f"upward: {here} imports {there}"))
+    return found
+
+
+def test_every_harness_room_is_a_layer_and_every_module_in_a_room() -> None:
+    harness = ROOT / "regbench" / "harness"
+    rooms = {p.name for p in harness.iterdir() if (p / "__init__.py").is_file()}
+    assert rooms == {room for layer in ROOM_LAYERS for room in layer}
+    flat = {p.name for p in harness.glob("*.py")}
+    assert flat == {"__init__.py", "api.py"}  # a new module goes into a room
+
+
+def test_the_harness_rooms_import_only_downward() -> None:
+    graph = import_graph(ROOT / "regbench", "regbench")
+    assert graph[FACADE] and "regbench.harness.run.plan" in graph["regbench.harness.campaigns.runs"]
+    assert room_violations(graph) == []
+
+
+def test_only_the_cli_imports_the_facade() -> None:
+    graph = import_graph(ROOT / "regbench", "regbench")
+    importers = {m for m, targets in graph.items() if FACADE in targets}
+    assert importers and all(m.startswith("regbench.cli.") or m == "regbench" for m in importers), importers
+
+
+@pytest.mark.parametrize(
+    "importer,imported,why",
+    [
+        ("spec.registry", "run.plan", "upward"),
+        ("run.plan", "stats.summaries", "upward"),
+        ("stats.summaries", "report.render", "upward"),
+        ("report.html_report", "campaigns.sweep_run", "upward"),
+        ("campaigns.study", "train.train", "sibling"),
+        ("train.train", "campaigns.runs", "sibling"),
+        ("campaigns.sweep_run", "api", "facade"),
+        ("flat", "spec.registry", "outside every room"),
+        ("report.show", "flat", "outside every room"),
+    ],
+)
+def test_the_room_rule_catches_a_planted_import(importer: str, imported: str, why: str) -> None:
+    """On a synthetic graph: the planted edge is reported with its reason, the graph without it is clean
+    (a downward import, the facade importing any room and the CLI importing the facade are fine)."""
+    _check_planted(importer, imported, why)
+
+
+def test_the_facade_rule_catches_a_plugin_importing_it() -> None:
+    """Outside the harness only the CLI and the top package may import the facade."""
+    graph = {"pkg.harness.api": {"pkg.harness.run.plan"}, "pkg.methods.icp": {"pkg.harness.api"}}
+    assert room_violations(graph, package="pkg.harness") == [
+        ("pkg.methods.icp", "pkg.harness.api", "only the CLI imports the facade")
+    ]
+
+
+def _check_planted(importer: str, imported: str, why: str) -> None:
+    h = "pkg.harness"
+    base = {
+        f"{h}.api": {f"{h}.campaigns.runs", f"{h}.train.train", f"{h}.spec.registry"},
+        f"{h}.campaigns.runs": {f"{h}.report.render", f"{h}.run.plan"},
+        f"{h}.report.render": {f"{h}.stats.summaries"},
+        f"{h}.stats.summaries": {f"{h}.run.store"},
+        f"{h}.run.plan": {f"{h}.spec.registry"},
+        "pkg.cli.main": {f"{h}.api", f"{h}.run.plan"},
+        "pkg": {f"{h}.api"},
+    }
+    assert room_violations(base, package=h) == []
+    planted = {k: set(v) for k, v in base.items()}
+    planted.setdefault(f"{h}.{importer}", set()).add(f"{h}.{imported}")
+    found = room_violations(planted, package=h)
+    assert found and all(why in reason for _, _, reason in found), found
+    assert {f"{h}.{importer}"} <= {a for a, _, _ in found}
+
+
+@pytest.mark.parametrize(
+    "kind,text",
+    [
+        ("lazy", "\n\ndef _planted():\n    from regbench.harness.campaigns.study import load_study\n"),
+        (
+            "type-checking",
+            "\nfrom typing import TYPE_CHECKING\n\nif TYPE_CHECKING:\n"
+            "    from regbench.harness.run.plan import Job\n",
+        ),
+    ],
+)
+def test_the_room_and_cycle_checks_catch_an_upward_import_planted_in_a_copy(
+    tmp_path: Path, kind: str, text: str
+) -> None:
+    """A copy of the real harness with one planted import in spec/registry.py (which run/plan.py imports,
+    so it also closes a circle): the room rule and the cycle check both report it; the untouched copy is
+    clean."""
+    import shutil
+
+    copy = tmp_path / "regbench"
+    shutil.copytree(ROOT / "regbench", copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert room_violations(import_graph(copy, "regbench")) == []
+    assert import_cycles(import_graph(copy, "regbench")) == []
+    registry = copy / "harness" / "spec" / "registry.py"
+    registry.write_text(registry.read_text() + text)
+    graph = import_graph(copy, "regbench")
+    assert [(a, why.split(":")[0]) for a, _, why in room_violations(graph)] == [
+        ("regbench.harness.spec.registry", "upward")
+    ]
+    cycles = import_cycles(graph)
+    assert len(cycles) == 1 and {"regbench.harness.spec.registry", "regbench.harness.run.plan"} <= set(
+        cycles[0]
+    )
