@@ -149,7 +149,10 @@ def test_run_panels_hold_the_right_options(tmp_path: Path) -> None:
 def test_shell_completion_is_offered(tmp_path: Path) -> None:
     text = render("--help", cwd=tmp_path)
     assert "--install-completion" in text and "--show-completion" in text
+    # Typer detects the shell from the process's ancestors (shellingham), which a test runner may lack
+    # (nohup, timeout, CI agents); its own test switch makes --show-completion take the shell as a value.
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION"] = "1"
     res = subprocess.run(
         regbench_argv("--show-completion", "bash"), cwd=tmp_path, env=env, capture_output=True, text=True
     )

@@ -3,9 +3,9 @@ validated, and with all of them off the frames are bit-identical to the generato
 
 from __future__ import annotations
 
-import hashlib
 import pickle
 from dataclasses import asdict, fields
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,32 +34,71 @@ def _frames(pair: Pair) -> tuple:
     return pair.source_rgbd, pair.target_rgbd
 
 
-def _digest(**options: object) -> str:
-    """sha256 over depth, colour, meta and extras of two 32×32 pairs (seed 5) per option set."""
-    h = hashlib.sha256()
-    for opts in ({}, {"noise": False}, {"photometric": False}, {"vignetting": False}):
+OPTION_SETS: tuple[dict[str, object], ...] = (
+    {},
+    {"noise": False},
+    {"photometric": False},
+    {"vignetting": False},
+)
+#: The default generator's frames (two 32×32 pairs, seed 5, per option set), written by ``write_reference``.
+REFERENCE = Path(__file__).parent / "data" / "rgbd_rooms_defaults.npz"
+
+
+def _arrays(**options: object) -> dict[str, np.ndarray]:
+    """Depth (m) and colour ([0, 1]) of both views of two 32×32 pairs (seed 5) per option set."""
+    out = {}
+    for k, opts in enumerate(OPTION_SETS):
         ds = RGBDRoomsDataset(pairs=2, seed=5, resolution=32, **opts, **options)
         for pid in ds.pair_ids():
-            p = ds.load(pid)
-            for f in _frames(p):
-                h.update(np.ascontiguousarray(f.depth).tobytes())
-                h.update(np.ascontiguousarray(f.color).tobytes())
-            h.update(repr(sorted(p.meta.items())).encode())
-            h.update(repr(p.extras).encode())
-    return h.hexdigest()
+            for side, f in zip(("source", "target"), _frames(ds.load(pid)), strict=True):
+                out[f"{k}/{pid}/{side}/depth"] = np.asarray(f.depth, dtype=np.float64)
+                out[f"{k}/{pid}/{side}/color"] = np.asarray(f.color, dtype=np.float64)
+    return out
 
 
-#: _digest() of the generator at commit 9e71b91, before the sensor effects existed.
-MAIN_DIGEST = "5365514b13dcdbba5677f99e5d10155d431292dc291d0a3f5ceb2bcb21b18ff0"
+def write_reference() -> None:
+    """Rewrite REFERENCE (only for a deliberate change of the generator):
+    ``python -c "from tests.datasets.test_rgbd_rooms_realism import write_reference; write_reference()"``."""
+    REFERENCE.parent.mkdir(exist_ok=True)
+    np.savez_compressed(REFERENCE, **{k: v.astype(np.float32) for k, v in _arrays().items()})  # 1e-7 m
 
 
-def test_defaults_off_are_bit_identical_to_main() -> None:
-    assert _digest() == MAIN_DIGEST
+def _assert_matches_reference(arrays: dict[str, np.ndarray]) -> None:
+    """Equal to the reference up to the CPU: Open3D's Embree ray caster, which renders the rooms, gives
+    float results that differ in the last bits between instruction sets (the sha256 of these frames
+    written on one machine did not hold on an AMD EPYC one), and a ray grazing an edge may flip between
+    hit and miss. So values agree to 1e-6 and at most 1 % of a frame's pixels may differ; an effect left
+    on at zero strength (a shifted random stream, a gain, a blur) changes far more."""
+    with np.load(REFERENCE) as ref:
+        assert sorted(ref.files) == sorted(arrays)
+        for key, value in arrays.items():
+            close = np.isclose(value, ref[key], rtol=0, atol=1e-6, equal_nan=True)
+            if close.ndim == 3:
+                close = close.all(axis=2)
+            assert close.mean() >= 0.99, f"{key}: {100 * (1 - close.mean()):.1f} % of the pixels differ"
+
+
+def test_defaults_off_match_the_generator_before_the_effects() -> None:
+    """With every effect off, the frames are those of the generator before the effects existed: the
+    generator code is unchanged since (git log datasets/gen), the reference was written by it, and when
+    the effects landed the default frames hashed equal to those of commit 9e71b91 on the machine it was
+    checked on."""
+    _assert_matches_reference(_arrays())
     zeros = dict.fromkeys(EFFECTS, 0.0)
-    assert _digest(**zeros, realism=False) == MAIN_DIGEST  # every switch explicitly off: the same
+    _assert_matches_reference(_arrays(**zeros, realism=False))  # every switch explicitly off: the same
     base, off = RGBDRoomsDataset(pairs=2), RGBDRoomsDataset(pairs=2, **zeros)
     assert off.input_hash() == base.input_hash() and off.options() == base.options()
     assert "sensor" not in base.load(PID).extras and "realism" not in base.options()
+    # The pair metadata (motion, bin, room) comes from the random streams alone: exactly equal.
+    assert RGBDRoomsDataset(pairs=2, seed=5, **zeros, realism=False).load(PID).meta == (
+        RGBDRoomsDataset(pairs=2, seed=5).load(PID).meta
+    )
+
+
+def test_the_reference_check_catches_an_effect_left_on() -> None:
+    """The tolerance is far below what a weak effect does (a 0.3 px blur of the colour)."""
+    with pytest.raises(AssertionError, match="% of the pixels differ"):
+        _assert_matches_reference(_arrays(blur=0.3))
 
 
 def test_realism_preset_and_overrides() -> None:
