@@ -3,6 +3,9 @@
 ``root`` is a sequence folder in one of the layouts of :mod:`regbench.datasets.io.rgbd_layouts` (TUM,
 ICL-NUIM, ScanNet export, Redwood / Open3D, 3DMatch RGB-D / 7-Scenes; detected unless ``layout`` names one)
 or a ``.csv`` / ``.toml`` pair list (``layout = "list"``, :mod:`regbench.datasets.io.rgbd_list`).
+Without a root, ``catalogue = "tum-fr1-desk"`` reads the copy of that data-catalogue entry that
+``regbench data fetch`` put in the cache (one plug-in reads many catalogue sequences, so the plug-in's own
+name, ``rgbd``, names no copy); a root, when given, wins.
 
 **Pairs of a sequence**, chosen at open (one of):
 
@@ -38,6 +41,8 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy.spatial import cKDTree
 
+from regbench.datacache import catalogue as data_catalogue
+from regbench.datacache import fetched_root, missing_line
 from regbench.dataset import Modality, RootedDataset, RootKind
 from regbench.datasets.io.matrices import GT_ROUNDING_TOL
 from regbench.datasets.io.rgbd_images import depth_to_metres, read_color, read_depth_raw, resize_color
@@ -48,6 +53,7 @@ from regbench.datasets.options import integer_option
 from regbench.errors import ConfigError, DatasetError, InvalidInputError, PairLoadError
 from regbench.geometry import transform_points
 from regbench.rgbd import RGBDFrame, intrinsics_matrix, relative_pose
+from regbench.suggest import did_you_mean
 from regbench.types import Pair
 
 __all__ = ["RGBDDataset"]
@@ -119,6 +125,26 @@ def _invalid_values(value: object) -> tuple[float, ...]:
         ) from None
 
 
+def _catalogue_root(name: object) -> Path:
+    """The fetched copy of catalogue entry ``name`` (its manifest's root in the data cache).
+
+    Raises:
+        ConfigError: ``name`` is not a string or not in the data catalogue (with a "did you mean").
+        DatasetError: the entry is not in the cache, with the one line saying how to get it.
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"rgbd: catalogue must be a data-catalogue name (a string), got {name!r}")
+    entries = data_catalogue()
+    if name not in entries:
+        raise ConfigError(
+            f"rgbd: catalogue {name!r} is not in the data catalogue", hint=did_you_mean(name, entries)
+        )
+    root = fetched_root(name)
+    if root is None:
+        raise DatasetError(f"rgbd: catalogue = {name!r}: {missing_line(name)}")
+    return root
+
+
 def _frame_tokens(value: object) -> list[str] | None:
     if value is None:
         return None
@@ -155,6 +181,7 @@ class RGBDDataset(RootedDataset):
 
     Options:
         root: a folder (layouts tum, icl-nuim, scannet, redwood, 3dmatch) or a ``.csv`` / ``.toml`` pair list.
+        catalogue: without a root, the data-catalogue entry whose fetched copy is read (``tum-fr1-desk``).
         layout: one of those or ``list``; detected when not given.
         gap, stride: pairs (i, i + gap) for i = 0, stride, … (default gap 20, stride 1).
         frames: ``"0,116,422"``: consecutive pairs of these frames instead.
@@ -169,8 +196,9 @@ class RGBDDataset(RootedDataset):
     number) for a pair list.
 
     Raises:
-        ConfigError: a malformed option. DatasetError: from ``__init__`` for an unknown or undetectable
-            layout, no frames, fewer frames than ``gap + 1``, unreadable side files, or no pair selected.
+        ConfigError: a malformed option, or a ``catalogue`` name the catalogue lacks. DatasetError: from
+            ``__init__`` for an unknown or undetectable layout, no frames, fewer frames than ``gap + 1``,
+            unreadable side files, no pair selected, or a ``catalogue`` entry not fetched.
     """
 
     name: ClassVar[str] = "rgbd"
@@ -180,7 +208,8 @@ class RGBDDataset(RootedDataset):
     default_perturbation: ClassVar[str] = ""
     root_kind: ClassVar[RootKind] = "either"
     root_expects: ClassVar[str] = (
-        "an RGB-D sequence folder (tum, icl-nuim, scannet, redwood, 3dmatch) or a pair list"
+        "an RGB-D sequence folder (tum, icl-nuim, scannet, redwood, 3dmatch) or a pair list, "
+        "or catalogue = a fetched catalogue entry (regbench data list)"
     )
 
     def __init__(
@@ -190,6 +219,7 @@ class RGBDDataset(RootedDataset):
         pairs: int | None = None,
         points: int | None = None,
         seed: int = 0,
+        catalogue: str | None = None,
         layout: str | None = None,
         gap: int | None = None,
         stride: int = 1,
@@ -205,6 +235,9 @@ class RGBDDataset(RootedDataset):
     ) -> None:
         if pairs is not None:
             pairs = _positive_int("pairs", pairs)
+        self.catalogue = catalogue if root is None and catalogue is not None else None
+        if self.catalogue is not None:
+            root = _catalogue_root(self.catalogue)
         super().__init__(root, pairs=pairs, points=points, seed=seed)
         assert self.root is not None
         self.layout = layout if layout is not None else detect_layout(self.root)
@@ -397,6 +430,7 @@ class RGBDDataset(RootedDataset):
     def options(self) -> dict[str, Any]:
         return {
             **super().options(),
+            "catalogue": self.catalogue,
             "layout": self.layout,
             "gap": self.gap if self.frame_tokens is None and self.band is None else None,
             "stride": self.stride,

@@ -9,6 +9,7 @@ Real frames (Redwood, SUN3D) are checked against the overlaps their GT gives.
 
 from __future__ import annotations
 
+import json
 import logging
 import struct
 import zlib
@@ -20,6 +21,7 @@ from PIL import Image
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from regbench.datacache import MANIFEST, dataset_dir
 from regbench.datasets.io.rgbd_images import read_depth_raw
 from regbench.datasets.io.rgbd_poses import associate
 from regbench.datasets.rgbd import RGBDDataset
@@ -402,6 +404,37 @@ def test_conflicting_selection_options_are_config_errors(tmp_path: Path) -> None
         RGBDDataset(root, frames="0,7")
     with pytest.raises(ConfigError, match="overlap must be a band"):
         RGBDDataset(root, overlap="high")
+
+
+def test_catalogue_reads_the_fetched_copy_of_a_catalogue_sequence(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``catalogue = NAME`` without a root: the copy ``regbench data fetch NAME`` left in the cache, as a
+    dataset named like its catalogue entry finds its own; not fetched, one line saying how to get it."""
+    monkeypatch.setenv("REGBENCH_DATA", str(tmp_path / "cache"))
+    with pytest.raises(
+        DatasetError, match=r"catalogue = 'tum-fr1-desk'.*regbench data fetch tum-fr1-desk"
+    ) as info:
+        RGBDDataset(catalogue="tum-fr1-desk", gap=1)
+    assert "\n" not in str(info.value)
+    with pytest.raises(ConfigError, match=r"not in the data catalogue.*did you mean 'tum-fr1-desk'"):
+        RGBDDataset(catalogue="tum-fr1-dsk", gap=1)
+    with pytest.raises(DatasetError, match=r"rgbd: needs root = .*or catalogue = "):
+        RGBDDataset(gap=1)  # neither: the message names both ways
+    folder = dataset_dir("tum-fr1-desk") / "rgbd_dataset_freiburg1_desk"  # the entry's root
+    write_tum(folder, poses(3))
+    manifest = {"name": "tum-fr1-desk", "root": folder.name, "files_in": ".", "files": {}}
+    (dataset_dir("tum-fr1-desk") / MANIFEST).write_text(json.dumps(manifest))
+    fetched = RGBDDataset(catalogue="tum-fr1-desk", gap=1)
+    assert fetched.root == folder and fetched.layout == "tum"
+    assert fetched.options()["catalogue"] == "tum-fr1-desk" and fetched.options()["root"] == str(folder)
+    direct = RGBDDataset(folder, gap=1)
+    assert fetched.pair_ids() == direct.pair_ids() and fetched.input_hash() == direct.input_hash()
+    assert np.array_equal(fetched.load(fetched.pair_ids()[0]).T_gt, direct.load(direct.pair_ids()[0]).T_gt)
+    # A root wins (a copy of the entry kept elsewhere), and then no catalogue is recorded.
+    other = write_threedmatch(tmp_path / "other", poses(3), seq=None)
+    mine = RGBDDataset(other, catalogue="tum-fr1-desk", gap=1)
+    assert mine.root == other and mine.layout == "3dmatch" and mine.options()["catalogue"] is None
 
 
 # -- real frames ---------------------------------------------------------------------------------------------
