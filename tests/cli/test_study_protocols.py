@@ -218,3 +218,115 @@ def test_modelnet40_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: P
     # PointNetLK weights solve (the learned study's test holds the same of its synthetic shapes).
     clean = values_of(pd.read_csv(tables / "clean_success.csv", index_col=0))
     assert clean.filter(like="rotate=30").loc["pointnetlk"].iloc[0] >= 0.5
+
+
+# -- RGB-D sequences (OG-UPCR seed's protocol) -------------------------------------------------------
+
+METHODS_RGBD = ["og-upcr", "og-upcr@baseline", "frr-icp", "frr+gicp", "icp-color", "icp", "identity"]
+TUM = {
+    "fr1-xyz": "tum-fr1-xyz",
+    "fr1-desk": "tum-fr1-desk",
+    "fr2-xyz": "tum-fr2-xyz",
+    "fr3-office": "tum-fr3-long-office-household",
+}
+URR_VALUES = [
+    "acc_rot5", "acc_rot10", "acc_rot45", "rre_deg_mean", "rre_deg_median",
+    "acc_trans5", "acc_trans10", "acc_trans25", "rte_m_mean", "rte_m_median",
+    "acc_chamfer1", "acc_chamfer5", "acc_chamfer10", "chamfer_urr_x1e3_mean", "chamfer_urr_x1e3_median",
+    "time_s_median",
+]  # fmt: skip
+SUN3D = "3dmatch-rgbd-sun3d-studyroom-nvblox"
+REDWOOD = "open3d-redwood-livingroom1-rgbd"
+
+
+def gt_motion(T: np.ndarray) -> tuple[float, float]:
+    """(rotation angle in degrees, translation length in metres) of a 4×4 rigid motion."""
+    cos = np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(T[:3, 3]))
+
+
+def test_rgbd_full_profile_reads_the_catalogue_sequences_from_the_data_cache(empty_cache: Path) -> None:
+    from ..datasets.test_rgbd import write_tum
+
+    study = load_study(STUDIES / "rgbd.toml")
+    assert set(study.runs) == {f"{seq}-{b}" for seq in TUM for b in ("gap20", "low")}
+    for name, spec in study.runs.items():
+        seq, _, kind = name.rpartition("-")
+        assert spec.dataset == "rgbd" and spec.dataset_root is None  # the cache's copy, not a path
+        assert spec.dataset_options["catalogue"] == TUM[seq]
+        assert spec.success == "urr" and list(spec.methods) == METHODS_RGBD
+        options = spec.dataset_options
+        assert options["stride"] == 20 and options["resolution"] == 128
+        assert (options.get("gap"), options.get("overlap")) == (
+            (20, None) if kind == "gap20" else (None, "0.1..0.4")
+        )
+    assert {t.run for t in study.tables} == set(study.runs)
+    assert all(t.values == URR_VALUES and t.summary for t in study.tables)  # studies/ogupcr.toml's columns
+    with pytest.raises(DatasetError, match=r"regbench data fetch tum-fr1-desk"):  # one line, how to get it
+        prepare(study.runs["fr1-desk-gap20"])
+    # A 41-frame TUM copy in the cache (the box room of tests/datasets/test_rgbd.py, small motions).
+    folder = dataset_dir("tum-fr1-desk") / "rgbd_dataset_freiburg1_desk"
+    motion = [
+        make_transform(axis_angle_rotation([0, 1, 0], np.radians(0.5 * k)), [0.01 * k, 0, -0.005 * k])
+        for k in range(41)
+    ]
+    write_tum(folder, motion)
+    register_in_cache("tum-fr1-desk", folder)
+    dataset = prepare(study.runs["fr1-desk-gap20"]).dataset
+    assert dataset.root == folder and dataset.layout == "tum"
+    pairs = [dataset.load(pid) for pid in dataset.pair_ids()]
+    assert [p.meta["gap"] for p in pairs] == [20, 20]  # UR&R's strided test pairs: (0, 20), (20, 40)
+    assert all(p.source_rgbd.shape == (128, 128) for p in pairs)
+    assert gt_motion(pairs[0].T_gt)[0] == pytest.approx(10.0, abs=1e-3)  # 20 frames × 0.5° of yaw
+
+
+@pytest.mark.slow
+def test_rgbd_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
+    """--quick on the shared Redwood and SUN3D frames: the seed's UR&R columns for every method, in range
+    and ordered by threshold, and the identity's errors are the frames' own ground-truth motion."""
+    from regbench.datasets.rgbd import RGBDDataset
+
+    redwood, sun3d = shared(REDWOOD), shared(SUN3D)
+    res = cli("study", str(STUDIES / "rgbd.toml"), "--quick")
+    assert res.returncode == 0, res.stderr
+    (study_dir,) = run_dirs(tmp_path / "results")
+    info = json.loads((study_dir / "run.json").read_text())
+    assert info["profile"] == "quick" and set(info["runs"]) == {"fr1-desk-gap20", "fr1-desk-low"}
+    tables = study_dir / "tables"
+    expected = {  # the pairs each quick run reads, built here as the study builds them
+        "fr1_desk_gap20": RGBDDataset(redwood, gap=4, stride=20, resolution=64),
+        "fr1_desk_low": RGBDDataset(sun3d, overlap="0.1..0.4", stride=1, pairs=2, resolution=64),
+    }
+    assert list(expected["fr1_desk_gap20"].pair_ids()) == ["00000-00004"]
+    assert list(expected["fr1_desk_low"].pair_ids()) == [
+        "seq-01/000002-seq-01/000116",
+        "seq-01/000116-seq-01/000422",
+    ]
+    for name, dataset in expected.items():
+        for ext in ("csv", "md", "tex"):
+            assert (tables / f"{name}.{ext}").is_file(), (name, ext)
+        table = values_of(pd.read_csv(tables / f"{name}.csv", index_col=0))
+        assert list(table.index) == METHODS_RGBD and list(table.columns) == URR_VALUES
+        acc = table.filter(like="acc_")
+        assert ((acc >= 0) & (acc <= 1)).all().all()
+        for a, b in (("rot5", "rot10"), ("rot10", "rot45"), ("trans5", "trans10"), ("trans10", "trans25"),
+                     ("chamfer1", "chamfer5"), ("chamfer5", "chamfer10")):  # fmt: skip
+            assert (table[f"acc_{a}"] <= table[f"acc_{b}"]).all(), (name, a, b)
+        assert table.filter(regex="^(rre|rte|chamfer)").ge(0).all().all()
+        assert (table["rre_deg_mean"] <= 180).all() and (table["time_s_median"] > 0).all()
+        # The identity's errors are the GT motion of the pairs; its accuracies follow from them.
+        motion = np.array([gt_motion(dataset.load(pid).T_gt) for pid in dataset.pair_ids()])
+        identity = table.loc["identity"]
+        assert identity["rre_deg_mean"] == pytest.approx(motion[:, 0].mean(), rel=1e-6)
+        assert identity["rte_m_mean"] == pytest.approx(motion[:, 1].mean(), rel=1e-6)
+        assert identity["acc_rot5"] == pytest.approx(np.mean(motion[:, 0] < 5))
+        assert identity["acc_trans5"] == pytest.approx(np.mean(motion[:, 1] < 0.05))
+    gap_run, low_run = (study_dir / info["runs"][r] for r in ("fr1-desk-gap20", "fr1-desk-low"))
+    records = record_table(low_run)
+    assert len(records) == len(METHODS_RGBD) * 2 and (records["status"] == "ok").all()
+    assert records["overlap"].between(0.1, 0.4).all()  # the low-overlap band, measured on the GT
+    gap = record_table(gap_run)
+    assert set(gap["gap"]) == {4} and (gap["status"] == "ok").all()
+    # The Redwood pair 0 → 4 is 3.0° and 9.8 cm apart: every registrar moves the source closer than that.
+    near = values_of(pd.read_csv(tables / "fr1_desk_gap20.csv", index_col=0))
+    assert (near.drop("identity")["rte_m_median"] < near.loc["identity", "rte_m_median"]).all()
