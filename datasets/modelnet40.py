@@ -39,7 +39,7 @@ from regbench.types import Pair, PointCloud
 __all__ = ["CATEGORIES", "HALF1", "HALF2", "ModelNet40Dataset", "category_of"]
 
 #: The 40 categories in label order (shape_names.txt); half1 / half2 as in PointNetLK's and FMR's
-#: ``modelnet40_half1.txt`` / ``modelnet40_half2.txt`` (../shared/DATASETS.md §2).
+#: ``modelnet40_half1.txt`` / ``modelnet40_half2.txt`` (docs/protocols.md).
 CATEGORIES = (
     "airplane", "bathtub", "bed", "bench", "bookshelf", "bottle", "bowl", "car", "chair", "cone",
     "cup", "curtain", "desk", "door", "dresser", "flower_pot", "glass_box", "guitar", "keyboard", "lamp",
