@@ -251,7 +251,7 @@ class LearnedBackbone:
             raise ConfigError(f"parameter train_corres: expected an integer ≥ 1, got {k!r}")
         if self.descriptors == "learned" and self.weights == "default" and not shipped_weights().is_file():
             raise ConfigError(
-                f"og-upcr: no shipped checkpoint of the learned backbone yet ({shipped_weights()} is absent)",
+                f"og-upcr: no shipped checkpoint of the learned backbone at {shipped_weights()}",
                 hint="train one with `regbench train og-upcr --out og-upcr.pt` and pass "
                 "--param og-upcr@learned.weights=og-upcr.pt (LABEL.weights for another preset), or use "
                 "og-upcr@learned-random (the untrained control)",

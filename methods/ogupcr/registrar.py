@@ -92,9 +92,9 @@ class OGUPCR(LearnedBackbone, TorchDevice, Registrar):
         device: ``cpu`` | ``cuda[:N]``; ``None`` uses the device given to :meth:`setup`.
         descriptors: ``handcrafted`` (FPFH ‖ colour, the default) or ``learned`` (the network below).
         network: the learned backbone's variant, ``urr`` | ``fusion-lite`` | ``urr-rgb``.
-        weights: ``default`` (the checkpoint regbench ships; none yet), ``random`` (seeded random init,
-            ``weights_seed``: the @learned-random control) or the path of a ``regbench train og-upcr``
-            checkpoint. Read only with ``descriptors = "learned"``.
+        weights: ``default`` (the checkpoint regbench ships, ``methods/weights/og-upcr.pt``), ``random``
+            (seeded random init, ``weights_seed``: the @learned-random control) or the path of a
+            ``regbench train og-upcr`` checkpoint. Read only with ``descriptors = "learned"``.
         train_renderer, train_corres: training only: the loss's renderer (``None``: GRPA's Gaussian
             rasteriser when ``grpa``, else the point renderer) and its matches per direction (UR&R's 200).
     """

@@ -281,7 +281,8 @@ URR_COLUMNS = [
 
 @pytest.mark.slow
 def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -> None:
-    """The seed-000 study's quick profile: Tables 1/2/3 on one rgbd-rooms pair a bin, no shared data.
+    """The seed-000 study's quick profile: Tables 1/2/3, hand-crafted and learned (the shipped checkpoint)
+    backbones, on one rgbd-rooms pair a bin of a seed the checkpoint never trained on, no shared data.
 
     What is asserted holds for every generator seed: the identity's errors are the generated motion, whose
     ranges the bins fix (high: 5–15°, 0.1–0.35 m; low: 15–45°, 0.3–1 m), and on the high bin some
@@ -295,9 +296,12 @@ def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path)
     assert set(info["runs"]) == {"rooms"}  # the real-frame runs are left out of --quick
     tables = study_dir / "tables"
     assert not list(tables.glob("table1_redwood*")) and not list(tables.glob("table1_sun3d*"))
-    table_1 = ["og-upcr", "og-upcr@baseline", "frr-icp", "icp-color", "icp", "identity"]
+    learned = ["og-upcr@learned", "og-upcr@learned-random"]
+    table_1 = ["og-upcr", "og-upcr@baseline", *learned, "frr-icp", "icp-color", "icp", "identity"]
     table_3 = ["og-upcr@baseline", "og-upcr@grpa", "og-upcr@ocid", "og-upcr@gl", "og-upcr@ro", "og-upcr"]
+    table_3_learned = [f"og-upcr@learned-{row}" for row in ("baseline", "grpa", "ocid", "gl", "ro")] + learned
     expected = {"table1_high": table_1, "table2_low": table_1, "table3_high": table_3, "table3_low": table_3}
+    expected |= {"table3_high_learned": table_3_learned, "table3_low_learned": table_3_learned}
     read = {}
     for name, rows in expected.items():
         for ext in ("csv", "md", "tex"):
@@ -320,6 +324,8 @@ def test_ogupcr_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path)
     assert others.min() < high["chamfer_urr_x1e3_median"] / 2, others
     # og-upcr (= @full) is a row of Tables 1 and 3 from the same records.
     pd.testing.assert_series_equal(read["table1_high"].loc["og-upcr"], read["table3_high"].loc["og-upcr"])
+    learned_high = read["table1_high"].loc["og-upcr@learned"]
+    pd.testing.assert_series_equal(learned_high, read["table3_high_learned"].loc["og-upcr@learned"])
     assert "Table 3 analogue" in res.stdout
 
 

@@ -18,6 +18,7 @@ from typing import Any, Protocol
 
 from regbench.dataset import Dataset, file_sha256
 from regbench.errors import ConfigError
+from regbench.harness.run.provenance import cpu_model
 from regbench.harness.train.train_state import atomic_write
 from regbench.perturb import PerturbationSpec
 from regbench.registrar import Registrar
@@ -193,6 +194,7 @@ class CardWriter:
             "device": self.spec.device,
             "torch": str(torch.__version__),  # a str subclass: the state holds plain values
             "python": platform.python_version(),
+            "cpu": cpu_model(),  # a bit-for-bit rerun needs it too: Open3D's ray caster's floats depend on it
             **self._ground_truth(),
         }
 
