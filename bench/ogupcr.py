@@ -44,6 +44,14 @@ Then on the idle 2-core machine (load 1.2, nothing else running), wall seconds, 
     --threads 2:                        0.94  0.63  0.09  0.02  1.23  2.86   (first pair 3.34: warm-up)
     --threads 1:                        0.81  0.71  0.08  0.02  1.10  2.71
 The ≤ 5 s bar (median at ``--threads 2`` on an idle 2-core machine) holds; see docs/algorithms.md §6.5.
+Both backbones (``--backbone both``, the default), ``--threads 1`` wall, pinned to one core of the 2-core
+machine while its other core trained og-upcr; the shipped checkpoint (the weights' values do not change the
+time), medians over the four pairs:
+    hand-crafted (@full):               0.84  0.58  0.10  0.01  0.97  2.57
+    learned (@learned):                 0.13  0.44  0.08  0.02  1.00  1.64
+    ratio learned / hand-crafted:       0.15  0.77  0.82  1.03  1.03  0.64
+The network's descriptors cost a seventh of FPFH ‖ colour; its fewer distinct matches also make matching
+cheaper; GRPA is the same code either way.
 """
 
 from __future__ import annotations
