@@ -50,8 +50,8 @@ time), medians over the four pairs:
     hand-crafted (@full):               0.84  0.58  0.10  0.01  0.97  2.57
     learned (@learned):                 0.13  0.44  0.08  0.02  1.00  1.64
     ratio learned / hand-crafted:       0.15  0.77  0.82  1.03  1.03  0.64
-The network's descriptors cost a seventh of FPFH ‖ colour; its fewer distinct matches also make matching
-cheaper; GRPA is the same code either way.
+The network's descriptors cost a seventh of FPFH ‖ colour, matching about three quarters (not explained here);
+GRPA is the same code either way.
 """
 
 from __future__ import annotations
