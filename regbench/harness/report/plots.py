@@ -287,6 +287,11 @@ def plot_training_curves(
                     label="resumed checkpoint, re-measured" if k == 1 else None,
                 )
     ax_loss.set_yscale("log")
+    # Plain numbers, not 1.1 × 10⁰: a loss curve seldom spans a decade, so matplotlib labels minor ticks.
+    from matplotlib.ticker import LogFormatter
+
+    ax_loss.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=False))
+    ax_loss.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False))
     ax_loss.set_xlabel("epoch (0 = untrained)")
     ax_loss.set_ylabel("loss")
     ax_loss.legend()
