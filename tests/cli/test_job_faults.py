@@ -270,3 +270,6 @@ def test_a_faulty_registrar_gets_failed_records_and_the_others_run(
     if label == "fault-setup":  # said once, before any job
         (line,) = [ln for ln in err.splitlines() if "setup failed" in ln]
         assert "its 2 job(s) are recorded as failed" in line
+        (run_dir,) = run_dirs(tmp_path / "out")  # and the run's own log keeps the reason
+        logged = [ln for ln in (run_dir / "run.log").read_text().splitlines() if "setup failed" in ln]
+        assert logged and all(reasons[0] in ln for ln in logged), logged

@@ -214,6 +214,9 @@ def _execute_in(
     with session:
         store = session.store
         log.info("run %s: %d jobs, %d already recorded", run_dir.name, len(prepared.jobs), len(store))
+        # check_setups warned on the console before the folder existed; run.log keeps the reason too.
+        for failure in prepared.setup_failures.values():
+            log.info("%s; its jobs are recorded as failed", failure.message)
         done = store.keys()
         if on_start:
             on_start(prepared, sum(job.key not in done for job in prepared.jobs))
