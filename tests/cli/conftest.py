@@ -77,3 +77,12 @@ def cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFi
 def run_dirs(root: Path) -> list[Path]:
     """Run folders under a results root, oldest first (the ``latest`` link excluded)."""
     return sorted(p for p in root.iterdir() if p.is_dir() and not p.is_symlink())
+
+
+#: The seed's Table 1 columns: rotation, translation and chamfer accuracies, mean, median; time.
+URR_COLUMNS = [
+    "acc_rot5", "acc_rot10", "acc_rot45", "rre_deg_mean", "rre_deg_median",
+    "acc_trans5", "acc_trans10", "acc_trans25", "rte_m_mean", "rte_m_median",
+    "acc_chamfer1", "acc_chamfer5", "acc_chamfer10", "chamfer_urr_x1e3_mean", "chamfer_urr_x1e3_median",
+    "time_s_median",
+]  # fmt: skip

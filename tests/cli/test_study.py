@@ -21,7 +21,7 @@ from regbench.harness.campaigns.study import (
 from regbench.success import PRESETS
 
 from ..conftest import shared
-from .conftest import RunCli, run_dirs
+from .conftest import URR_COLUMNS, RunCli, run_dirs
 
 STUDIES = Path(__file__).resolve().parents[2] / "studies"
 
@@ -268,15 +268,6 @@ def test_learned_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path
     assert (rre.loc["pointnetlk"] < 5).all()  # a 30° start is within what the shipped weights solve
     sweep_dir = study_dir / json.loads((study_dir / "run.json").read_text())["runs"]["rotation"]
     assert (sweep_dir / "plots" / "success_vs_magnitude.png").is_file()
-
-
-#: The seed's Table 1 columns: rotation, translation and chamfer accuracies, mean, median; time.
-URR_COLUMNS = [
-    "acc_rot5", "acc_rot10", "acc_rot45", "rre_deg_mean", "rre_deg_median",
-    "acc_trans5", "acc_trans10", "acc_trans25", "rte_m_mean", "rte_m_median",
-    "acc_chamfer1", "acc_chamfer5", "acc_chamfer10", "chamfer_urr_x1e3_mean", "chamfer_urr_x1e3_median",
-    "time_s_median",
-]  # fmt: skip
 
 
 @pytest.mark.slow

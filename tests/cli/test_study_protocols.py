@@ -23,7 +23,7 @@ from regbench.harness.run.plan import prepare
 from regbench.testing import asymmetric_fixture
 
 from ..conftest import shared
-from .conftest import RunCli, run_dirs
+from .conftest import URR_COLUMNS, RunCli, run_dirs
 
 STUDIES = Path(__file__).resolve().parents[2] / "studies"
 METHODS_3DMATCH = {"frr", "frr-icp", "fgr", "frr+gicp"}
@@ -229,12 +229,6 @@ TUM = {
     "fr2-xyz": "tum-fr2-xyz",
     "fr3-office": "tum-fr3-long-office-household",
 }
-URR_VALUES = [
-    "acc_rot5", "acc_rot10", "acc_rot45", "rre_deg_mean", "rre_deg_median",
-    "acc_trans5", "acc_trans10", "acc_trans25", "rte_m_mean", "rte_m_median",
-    "acc_chamfer1", "acc_chamfer5", "acc_chamfer10", "chamfer_urr_x1e3_mean", "chamfer_urr_x1e3_median",
-    "time_s_median",
-]  # fmt: skip
 SUN3D = "3dmatch-rgbd-sun3d-studyroom-nvblox"
 REDWOOD = "open3d-redwood-livingroom1-rgbd"
 
@@ -261,7 +255,7 @@ def test_rgbd_full_profile_reads_the_catalogue_sequences_from_the_data_cache(emp
             (20, None) if kind == "gap20" else (None, "0.1..0.4")
         )
     assert {t.run for t in study.tables} == set(study.runs)
-    assert all(t.values == URR_VALUES and t.summary for t in study.tables)  # studies/ogupcr.toml's columns
+    assert all(t.values == URR_COLUMNS and t.summary for t in study.tables)  # studies/ogupcr.toml's columns
     with pytest.raises(DatasetError, match=r"regbench data fetch tum-fr1-desk"):  # one line, how to get it
         prepare(study.runs["fr1-desk-gap20"])
     # A 41-frame TUM copy in the cache (the box room of tests/datasets/test_rgbd.py, small motions).
@@ -306,7 +300,7 @@ def test_rgbd_study_quick_profile_runs_end_to_end(cli: RunCli, tmp_path: Path) -
         for ext in ("csv", "md", "tex"):
             assert (tables / f"{name}.{ext}").is_file(), (name, ext)
         table = values_of(pd.read_csv(tables / f"{name}.csv", index_col=0))
-        assert list(table.index) == METHODS_RGBD and list(table.columns) == URR_VALUES
+        assert list(table.index) == METHODS_RGBD and list(table.columns) == URR_COLUMNS
         acc = table.filter(like="acc_")
         assert ((acc >= 0) & (acc <= 1)).all().all()
         for a, b in (("rot5", "rot10"), ("rot10", "rot45"), ("trans5", "trans10"), ("trans10", "trans25"),
