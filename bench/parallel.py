@@ -31,6 +31,7 @@ from typing import Any
 from regbench.harness import api
 from regbench.harness.run.executors import Execution
 from regbench.harness.run.plan import prepare
+from regbench.harness.run.progress import Silent
 from regbench.harness.spec.runspec import RunSpec
 from regbench.harness.stats.summaries import load_run
 from regbench.metrics import compute_metrics
@@ -41,16 +42,15 @@ def one_run(spec: RunSpec, jobs: int, out: Path) -> dict[str, Any]:
     """Run ``spec`` with ``jobs`` workers; the jobs-phase and whole-run seconds, and the run folder."""
     marks: dict[str, float] = {}
 
-    def on_start(prepared: Any, todo: int) -> None:
-        marks["first"] = time.perf_counter()
+    class Marks(Silent):  # a progress observer that notes when the jobs start and the last one ends
+        def begin(self, total: int, header: str) -> None:
+            marks["first"] = time.perf_counter()
 
-    def on_record(job: Any, record: Any) -> None:
-        marks["last"] = time.perf_counter()
+        def advance(self, job: Any, record: Any) -> None:
+            marks["last"] = time.perf_counter()
 
     t0 = time.perf_counter()
-    result = api.run(
-        spec, out_root=out, execution=Execution(jobs=jobs), on_start=on_start, on_record=on_record
-    )
+    result = api.run(spec, out_root=out, execution=Execution(jobs=jobs), progress=Marks())
     wall = time.perf_counter() - t0
     return {"phase": marks["last"] - marks["first"], "wall": wall, "run_dir": result.run_dir}
 

@@ -5,33 +5,43 @@ from __future__ import annotations
 from collections import Counter
 from typing import Any
 
+from regbench.cli.console import escape
+
 #: The record statuses, in the order the bar and the summary line show them.
 STATUSES = ("ok", "failed", "timeout", "skipped")
 
 
 class Progress:
-    """One rich progress bar on stderr (nothing when quiet or when stderr is not a terminal): jobs done of
-    the total, the counts of each status so far, the rate and the ETA. Records come from every worker
-    through the parent, so one bar covers the whole pool."""
+    """The CLI's :class:`~regbench.harness.run.progress.ProgressObserver`: a rich progress bar on stderr
+    per run or sweep round (nothing when quiet; no bar when stderr is not a terminal): jobs done of the
+    total, the counts of each status so far, the rate and the ETA, under its header line; a study's runs
+    and sweeps each get a bold title first. Records come from every worker through the parent, so one bar
+    covers the whole pool. ``begun`` counts the bars begun (a resumed sweep with none ran nothing)."""
 
     def __init__(self, quiet: bool) -> None:
         self.quiet = quiet
         self.bar: Any = None
         self.task: Any = None
         self.counts: Counter[str] = Counter()
+        self.begun = 0
 
-    def start(self, prepared: Any, todo: int) -> None:
-        self.begin(todo, f"{todo} jobs to run ({len(prepared.jobs)} in the run); threads {prepared.threads}")
+    def section(self, title: str) -> None:
+        """Print a study's run or sweep title (nothing when quiet)."""
+        if not self.quiet:
+            from regbench.cli.console import err
+
+            err.print(f"[bold]{escape(title)}[/bold]", highlight=False)
 
     def begin(self, total: int, header: str) -> None:
         """Print ``header`` and show a bar for ``total`` jobs (nothing when quiet)."""
+        self.begun += 1
         if self.quiet:
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         from regbench.cli.console import err
 
-        self.stop()
+        self.end()
         err.print(f"[dim]{header}[/dim]", highlight=False)
         self.bar = Progress(
             TextColumn("{task.description}"),
@@ -60,7 +70,8 @@ class Progress:
                 rate="" if not rate else f"{rate:.2f} jobs/s",
             )
 
-    def stop(self) -> None:
+    def end(self) -> None:
+        """Close the bar of the run or round that ended."""
         if self.bar is not None:
             self.bar.stop()
             self.bar = None

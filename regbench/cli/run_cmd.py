@@ -209,8 +209,7 @@ def run_command(
         result = api.resume(
             resume,
             argv=sys.argv,
-            on_start=progress.start,
-            on_record=progress.advance,
+            progress=progress,
             execution=execution if given_flags(*exec_flags) else None,
             ci=ci,
             ci_method=ci_method,
@@ -222,13 +221,12 @@ def run_command(
             spec,
             out_root=out,
             argv=sys.argv,
-            on_start=progress.start,
-            on_record=progress.advance,
+            progress=progress,
             execution=execution,
             ci=0.95 if ci is None else ci,
             ci_method=ci_method or "bca",
         )
-    progress.stop()
+    progress.end()
     print_summary(result.summary, title=f"{result.run_dir.name} — success: {result.criterion.describe()}")
     _report_outcome(result, quiet=quiet, strict=strict)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
@@ -69,35 +69,17 @@ def study_command(
     from regbench.cli.exec_options import build_execution, given_flags
     from regbench.cli.progress import Progress
     from regbench.harness import api
-    from regbench.harness.campaigns.study import run_study
-
-    def with_progress(title: str, call: Any, target: Any, **kwargs: Any) -> Any:
-        """One study run (``api.run`` or ``api.resume``) under its own titled progress bar."""
-        progress = Progress(quiet)
-        if not quiet:
-            err.print(f"[bold]{title}[/bold]", highlight=False)
-        try:
-            return call(target, on_start=progress.start, on_record=progress.advance, **kwargs)
-        finally:
-            progress.stop()
-
-    def run_one(spec: Any, **kwargs: Any) -> Any:
-        return with_progress(f"run {spec.label}", api.run, spec, **kwargs)
-
-    def resume_one(run_dir: Path, **kwargs: Any) -> Any:
-        return with_progress(f"resume {run_dir.name}", api.resume, run_dir, **kwargs)
 
     exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process, executor, scheduler)
     execution = build_execution(*exec_flags) if given_flags(*exec_flags) else None
     check_study_file(file)
     check_out_folder(out)
-    result = run_study(
+    result = api.run_study(
         file,
         quick=quick,
         out_root=out,
         argv=sys.argv,
-        run_one=run_one,
-        resume_one=resume_one,
+        progress=Progress(quiet),
         resume=resume,
         execution=execution,
         ci=ci,

@@ -103,20 +103,14 @@ def sweep_command(
     from regbench.cli.run_cmd import build_spec
     from regbench.cli.tables import breakdown_text, warn_no_breakdown
     from regbench.errors import ConfigError
-    from regbench.harness.campaigns.sweep_run import parse_ints, resume_sweep, run_sweep
-    from regbench.harness.spec.runspec import split_list
+    from regbench.harness import api
+    from regbench.harness.spec.runspec import parse_ints, split_list
     from regbench.harness.stats.sweep import SweepSpec
 
     check_ci(ci, ci_method)
     progress = Progress(quiet)
     exec_flags = (jobs, timeout, max_memory, recycle_workers, in_process, executor, scheduler)
     execution = build_execution(*exec_flags)
-
-    rounds = []
-
-    def on_round(k: int, n: int) -> None:
-        rounds.append(n)
-        progress.begin(n, f"round {k}: {n} jobs")
 
     if resume is not None:
         saved = {
@@ -151,13 +145,12 @@ def sweep_command(
                 hint="start a new sweep to change them (--max-jobs and --success may change on --resume)",
             )
         check_run_folder(resume)
-        result = resume_sweep(
+        result = api.resume_sweep(
             resume,
             success=success,
             max_jobs=max_jobs,
             argv=sys.argv,
-            on_round=on_round,
-            on_record=progress.advance,
+            progress=progress,
             execution=execution if given_flags(*exec_flags) else None,
             ci=ci,
             ci_method=ci_method,
@@ -197,21 +190,20 @@ def sweep_command(
             max_jobs=max_jobs,
             **({} if bisections is None else {"bisections": bisections}),
         )
-        result = run_sweep(
+        result = api.run_sweep(
             spec,
             sweep,
             out_root=out,
             argv=sys.argv,
-            on_round=on_round,
-            on_record=progress.advance,
+            progress=progress,
             execution=execution,
             ci=0.95 if ci is None else ci,
             ci_method=ci_method or "bca",
         )
-    progress.stop()
+    progress.end()
     stdout.file.write(breakdown_text(result.breakdown))
     warn_no_breakdown(result.breakdown)
-    if resume is not None and not rounds and not result.left_out:
+    if resume is not None and not progress.begun and not result.left_out:
         err.print("nothing left to run: the sweep's plan is done under this criterion", highlight=False)
     if result.left_out:
         err.print(

@@ -199,7 +199,7 @@ def train_command(
     try:  # Ctrl-C / SIGTERM: train() keeps the last finished epoch, raises RunInterrupted with --resume
         outcome = train(spec, on_progress)
     finally:
-        bar.stop()
+        bar.end()
     card = outcome.card
     pose = "val pose error (GT, monitoring only)" if "ground_truth" in card else "val pose error"
     new_splits = {int(x["epochs"][0]): x for x in card["sessions"] if x.get("new_validation_split")}

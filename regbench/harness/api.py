@@ -1,4 +1,5 @@
-"""The public face of the harness: ``run``, ``resume``, ``report`` and ``run_state``.
+"""The public face of the harness: ``run`` / ``resume``, ``run_sweep`` / ``resume_sweep``, ``run_study``,
+``report`` and ``run_state``.
 
 Each is callable from Python; the CLI only parses flags, calls one of these and prints. This module holds
 no logic and nothing in the harness imports it: each name lives in its room (docs/architecture.md).
@@ -7,18 +8,26 @@ no logic and nothing in the harness imports it: each name lives in its room (doc
 from __future__ import annotations
 
 from regbench.harness.campaigns.runs import RunResult, resume, run
+from regbench.harness.campaigns.study import StudyResult, run_study
+from regbench.harness.campaigns.sweep_run import resume_sweep, run_sweep
 from regbench.harness.report.exports import write_records_csv
 from regbench.harness.report.rerender import report
+from regbench.harness.run.progress import ProgressObserver
 from regbench.harness.run.session import RunInterrupted, UnexpectedError
 from regbench.harness.run.state import run_state
 
 __all__ = [
+    "ProgressObserver",
     "RunInterrupted",
     "RunResult",
+    "StudyResult",
     "UnexpectedError",
     "report",
     "resume",
+    "resume_sweep",
     "run",
     "run_state",
+    "run_study",
+    "run_sweep",
     "write_records_csv",
 ]

@@ -123,12 +123,13 @@ def test_a_registrar_that_ends_the_in_process_run(
     assert f"died while running {label} on pair 0000-primitives" in line and line.endswith(command)
     assert "--in-process cannot survive" in line
     assert info["status"] == status and info["crash"]["label"] == label and info["ended"]
-    assert info["resume_command"] == command and line in (run_dir / "run.log").read_text()
+    assert info["crash"]["resume_command"] == command and line in (run_dir / "run.log").read_text()
+    assert info["resume_command"] == f"regbench run --resume out/{run_dir.name}"  # the folder's, kept
 
     report = cli("report", str(run_dir), env=site)
     assert report.returncode == 0, report.stderr
     assert f"its process died while running {label} on pair 0000-primitives" in report.stderr
-    assert f"continue with: regbench run --resume {run_dir} --jobs 1" in report.stderr
+    assert report.stderr.rstrip().endswith(f"continue with: {command}")  # run.json's command, isolated once
 
     # What it says to do works: in a worker the crash is the job's record, and the run completes.
     resumed = cli("run", "--resume", str(run_dir), "--jobs", "1", "--quiet", env=site)

@@ -1,15 +1,16 @@
 """A plain run folder's lifecycle: ``run`` into a fresh folder, ``resume`` an interrupted one.
 
-Both validate everything and run every registrar's ``setup`` before the folder is made, go through the one
-:class:`regbench.harness.run.session.RunSession`, and export records.csv and the summaries at the end
-(:mod:`regbench.harness.report.exports`). Sweeps and studies reuse ``started`` and ``run_info``.
+Both validate everything and run every registrar's ``setup`` before the folder is made, open, reopen and
+finish the folder through :mod:`regbench.harness.run.lifecycle` (the one lifecycle of runs, sweeps and
+studies), tell a :class:`~regbench.harness.run.progress.ProgressObserver` what they run, and export
+records.csv and the summaries at the end (:mod:`regbench.harness.report.exports`). Sweeps and studies reuse
+``started`` and ``run_info``.
 """
 
 from __future__ import annotations
 
 import logging
-import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,27 +19,21 @@ from typing import Any
 import pandas as pd
 
 from regbench import __version__
-from regbench.errors import ConfigError
 from regbench.harness.report.exports import export_run
+from regbench.harness.run import lifecycle
 from regbench.harness.run.execute import Outcome
 from regbench.harness.run.executors import Execution, Executor, open_executor, warm_up
-from regbench.harness.run.plan import Job, PreparedRun, check_setups, prepare
+from regbench.harness.run.plan import PreparedRun, check_setups, prepare
+from regbench.harness.run.progress import SILENT, ProgressObserver, run_header
 from regbench.harness.run.provenance import git_commit, machine, package_versions
-from regbench.harness.run.runfolder import create_run_dir, read_run_json, utc_now
+from regbench.harness.run.runfolder import RUN
 from regbench.harness.run.session import RunLock, RunSession, check_resumable
 from regbench.harness.run.store import SCHEMA_VERSION
 from regbench.harness.spec.runspec import RunSpec
 from regbench.harness.stats.intervals import CiSpec, ci_spec, saved_ci
 from regbench.success import SuccessCriterion
-from regbench.types import Record
 
 log = logging.getLogger("regbench")
-
-#: Called once before the first job with (prepared run, number of jobs to run) and after each record.
-StartCallback = Callable[[PreparedRun, int], None]
-
-
-RecordCallback = Callable[[Job, Record], None]
 
 
 @dataclass
@@ -56,8 +51,7 @@ def run(
     *,
     out_root: Path | str = "results",
     argv: Sequence[str] | None = None,
-    on_start: StartCallback | None = None,
-    on_record: RecordCallback | None = None,
+    progress: ProgressObserver = SILENT,
     run_dir: Path | None = None,
     execution: Execution | None = None,
     ci: float = 0.95,
@@ -70,7 +64,8 @@ def run(
     ``ci`` is the level of the summary's bootstrap intervals (0: none) and ``ci_method`` their method
     (bca | percentile); they are seeded with the run's seed and recorded in run.json (``ci``).
 
-    ``execution`` says how the jobs run (default: one isolated worker process; see
+    ``argv`` is the command line run.json records (default ``sys.argv``); ``progress`` is told the jobs
+    and each record. ``execution`` says how the jobs run (default: one isolated worker process; see
     :mod:`regbench.harness.run.executors`). Everything is validated and every registrar's ``setup`` has run
     before the folder is made, so a bad flag leaves nothing behind; a registrar whose setup failed gets
     ``failed`` records (when every one failed, nothing runs and no folder is made).
@@ -81,11 +76,9 @@ def run(
     warm_up(execution, spec.methods, spec.variants)
     prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
     with started(prepared, execution) as executor:
-        run_dir = run_dir or create_run_dir(Path(out_root), spec.label or prepared.dataset.name)
-        info = run_info(prepared, argv, executor, execution, intervals)
-        return _execute_in(
-            run_dir, prepared, info, executor, on_start=on_start, on_record=on_record, ci=intervals
-        )
+        run_dir = lifecycle.new_folder(out_root, spec.label or prepared.dataset.name, run_dir)
+        info = lifecycle.stamp_new(run_info(prepared, executor, execution, intervals), argv)
+        return _execute_in(run_dir, prepared, info, executor, progress=progress, ci=intervals)
 
 
 @contextmanager
@@ -107,8 +100,7 @@ def resume(
     run_dir: Path | str,
     *,
     argv: Sequence[str] | None = None,
-    on_start: StartCallback | None = None,
-    on_record: RecordCallback | None = None,
+    progress: ProgressObserver = SILENT,
     execution: Execution | None = None,
     ci: float | None = None,
     ci_method: str | None = None,
@@ -117,57 +109,38 @@ def resume(
 
     ``execution`` defaults to the run's own (saved in run.json), and so do the summary's intervals
     (``ci``, ``ci_method``); the folder is locked first, so a second resume of the same folder refuses
-    at once.
+    at once. ``argv`` and ``progress``: as :func:`run`.
     """
-    run_dir = Path(run_dir)
-    info = read_run_json(run_dir)
-    for kind in ("sweep", "study"):
-        if kind in info:
-            raise ConfigError(
-                f"{run_dir} is a {kind} folder",
-                hint=f"continue it with `regbench {kind} … --resume {run_dir}`",
-            )
-    lock = RunLock(run_dir)
-    try:
-        info = read_run_json(run_dir)  # as the last writer left it
+    with lifecycle.reopened(run_dir, RUN) as folder:
+        info = folder.info
         execution = execution or Execution.from_dict(info.get("execution"))
         spec = RunSpec.from_dict(info["spec"])
         warm_up(execution, spec.methods, spec.variants)
         prepared = prepare(spec, concurrency=execution.concurrency, in_process=execution.in_process)
-        check_resumable(run_dir, prepared, info, cells=True)
+        check_resumable(folder.run_dir, prepared, info, cells=True)
         intervals = saved_ci(info, ci, ci_method)
         with started(prepared, execution) as executor:
-            info.setdefault("resumes", []).append({"argv": list(argv or sys.argv), "at": utc_now()})
+            lifecycle.note_resume(info, argv)
             info["execution"] = execution.to_dict()
             info["ci"] = intervals.to_dict() if intervals else None
             return _execute_in(
-                run_dir,
-                prepared,
-                info,
-                executor,
-                on_start=on_start,
-                on_record=on_record,
-                lock=lock,
-                ci=intervals,
+                folder.run_dir, prepared, info, executor, progress=progress, lock=folder.lock, ci=intervals
             )
-    finally:
-        lock.release()
 
 
 def run_info(
     prepared: PreparedRun,
-    argv: Sequence[str] | None,
     executor: Executor,
     execution: Execution,
     ci: CiSpec | None = None,
 ) -> dict[str, Any]:
-    """run.json of a new run (its executor started: the cores its workers pinned are known); ``ci``: how
-    its summary's intervals are computed (None: none)."""
+    """run.json of a new run or sweep (its executor started: the cores its workers pinned are known);
+    ``ci``: how its summary's intervals are computed (None: none). The command line, start time and status
+    are :func:`regbench.harness.run.lifecycle.stamp_new`'s."""
     spec = prepared.spec
     return {
         "schema_version": SCHEMA_VERSION,
         "regbench_version": __version__,
-        "argv": list(argv if argv is not None else sys.argv),
         "spec": spec.to_dict(),
         "registrars": prepared.registrar_params(),
         "dataset": prepared.dataset.describe(),
@@ -186,14 +159,7 @@ def run_info(
         "packages": package_versions(),
         "git": git_commit(),
         "machine": machine(),
-        "started": utc_now(),
-        "ended": None,
-        "status": "running",
     }
-
-
-def resume_command(run_dir: Path) -> str:
-    return f"regbench run --resume {run_dir}"
 
 
 def _execute_in(
@@ -202,23 +168,24 @@ def _execute_in(
     info: dict[str, Any],
     executor: Executor,
     *,
-    on_start: StartCallback | None,
-    on_record: RecordCallback | None,
+    progress: ProgressObserver,
     lock: RunLock | None = None,
     ci: CiSpec | None = None,
 ) -> RunResult:
     def exports(session: RunSession) -> None:
         export_run(run_dir, session.store, prepared.criterion, ci)
 
-    session = RunSession(run_dir, info, resume_command=resume_command(run_dir), exports=exports, lock=lock)
-    with session:
+    with lifecycle.session(run_dir, info, exports=exports, lock=lock) as session:
         store = session.store
         log.info("run %s: %d jobs, %d already recorded", run_dir.name, len(prepared.jobs), len(store))
         # check_setups warned on the console before the folder existed; run.log keeps the reason too.
         for failure in prepared.setup_failures.values():
             log.info("%s; its jobs are recorded as failed", failure.message)
         done = store.keys()
-        if on_start:
-            on_start(prepared, sum(job.key not in done for job in prepared.jobs))
-        outcome = executor.run(prepared, store, on_record=on_record, stop=session.stop)
+        todo = sum(job.key not in done for job in prepared.jobs)
+        progress.begin(todo, run_header(todo, len(prepared.jobs), prepared.threads))
+        try:
+            outcome = executor.run(prepared, store, on_record=progress.advance, stop=session.stop)
+        finally:
+            progress.end()
         return RunResult(run_dir, outcome, *export_run(run_dir, store, prepared.criterion, ci))

@@ -44,6 +44,7 @@ import json
 import logging
 import re
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -52,8 +53,9 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
-from regbench.harness.run.runfolder import create_run_dir, read_run_json, utc_now, write_run_json
-from regbench.harness.run.session import RunLock, RunSession
+from regbench.harness.run import lifecycle
+from regbench.harness.run.progress import SILENT, ProgressObserver
+from regbench.harness.run.runfolder import STUDY, read_run_json, write_run_json
 from regbench.harness.spec.runspec import RunSpec, config_fields, read_toml
 from regbench.harness.stats.intervals import CiSpec, ci_spec
 from regbench.harness.stats.summaries import (
@@ -70,6 +72,7 @@ from regbench.success import PRESETS, SuccessCriterion
 
 if TYPE_CHECKING:
     from regbench.harness.run.executors import Execution
+    from regbench.harness.run.session import RunSession
 
 log = logging.getLogger("regbench")
 
@@ -699,27 +702,24 @@ def run_study(
     quick: bool = False,
     out_root: Path | str = "results",
     argv: Sequence[str] | None = None,
-    run_one: Callable[..., Any] | None = None,
-    resume_one: Callable[..., Any] | None = None,
+    progress: ProgressObserver = SILENT,
     resume: Path | str | None = None,
     execution: Execution | None = None,
     ci: float | None = None,
     ci_method: str | None = None,
 ) -> StudyResult:
-    """Run every run of a study into one study folder, then build its tables from the stores.
+    """Run every run and sweep of a study into one study folder, then build its tables from the stores.
 
     Every run and table is validated (names, params, dataset, table values) before the first job of the
     first run starts. With ``resume`` (a study folder of the same file and profile), complete runs are kept,
     unfinished ones continued and missing ones started; the tables are then built from all of them.
-    ``run_one`` is :func:`regbench.harness.campaigns.runs.run` or a caller's wrapper of it (the CLI adds
-    progress bars), ``resume_one`` the same for :func:`regbench.harness.campaigns.runs.resume`. ``execution``
-    says how every run's jobs run (default: a new run's default, a resumed run's own saved execution); it
-    never changes what a job records. ``ci`` (0: none) and ``ci_method`` set the bootstrap intervals of every
-    run's summary and of the study's summary tables (each table's seeded with its run's seed); by default 95%
-    BCa, and on resume the study's own (its run.json ``ci``).
+    ``progress`` is told each run and sweep (a section each) and their jobs, as a run or sweep of its own
+    tells it. ``execution`` says how every run's jobs run (default: a new run's default, a resumed run's own
+    saved execution); it never changes what a job records. ``ci`` (0: none) and ``ci_method`` set the
+    bootstrap intervals of every run's summary and of the study's summary tables (each table's seeded with
+    its run's seed); by default 95% BCa, and on resume the study's own (its run.json ``ci``). ``argv``: the
+    command line the study folder and each of its runs record (default ``sys.argv``).
     """
-    from regbench.harness.campaigns import runs
-    from regbench.harness.campaigns.sweep_run import resume_sweep, run_sweep
     from regbench.harness.run.plan import prepare
 
     study = load_study(Path(path), quick=quick)
@@ -734,81 +734,107 @@ def run_study(
         **{name: {"spec": spec.to_dict()} for name, spec in study.runs.items()},
         **{name: {"spec": spec.to_dict(), "sweep": asdict(sw)} for name, (spec, sw) in study.sweeps.items()},
     }
-    lock = None
-    if resume is not None:
-        study_dir = Path(resume)
-        info = read_run_json(study_dir)
-        lock = RunLock(study_dir)
-        try:
-            info = read_run_json(study_dir)
+    with ExitStack() as stack:
+        lock = None
+        if resume is not None:
+            folder = stack.enter_context(lifecycle.reopened(resume, STUDY))
+            study_dir, info, lock = folder.run_dir, folder.info, folder.lock
             _check_study_resumable(study_dir, info, study, quick, wanted)
-        except BaseException:
-            lock.release()
-            raise
-        info.setdefault("resumes", []).append({"argv": list(argv or []), "at": utc_now()})
-        ci, ci_method = _study_ci(info, ci, ci_method)
-        info["ci"] = {"level": ci, "method": ci_method}
-    else:
-        study_dir = create_run_dir(Path(out_root), f"study-{study.name}{'-quick' if quick else ''}")
-        info = {
-            "study": study.name,
-            "file": str(study.path),
-            "profile": "quick" if quick else "full",
-            "argv": list(argv or []),
-            "started": utc_now(),
-            "specs": wanted,
-            "runs": {},
-            "ci": {"level": 0.95 if ci is None else ci, "method": ci_method or "bca"},
-        }
-        ci, ci_method = info["ci"]["level"], info["ci"]["method"]
-    command = f"regbench study {study.path}{' --quick' if quick else ''} --resume {study_dir}"
-    run_one, resume_one = run_one or runs.run, resume_one or runs.resume
-    run_dirs: dict[str, Path] = {}
-    with RunSession(study_dir, info, resume_command=command, with_store=False, lock=lock) as session:
-        jobs = [(name, spec, None) for name, spec in study.runs.items()]
-        jobs += [(name, spec, sweep) for name, (spec, sweep) in study.sweeps.items()]
-        for name, spec, sweep in jobs:
-            session.check_stop()
-            run_dir = study_dir / info["runs"][name] if name in info["runs"] else None
-            status = (
-                read_run_json(run_dir).get("status") if run_dir and (run_dir / "run.json").is_file() else None
-            )
-            if run_dir is not None and status == "complete":
-                run_dirs[name] = run_dir
-                continue
-            if run_dir is None:  # recorded before it starts, so a killed study resumes this very folder
-                run_dir = create_run_dir(study_dir, spec.label or name)
-                info["runs"][name] = run_dir.name
-                write_run_json(study_dir, info)
-            how = {"argv": argv, "execution": execution, "ci": ci, "ci_method": ci_method}
-            if sweep is None:
-                result = resume_one(run_dir, **how) if status else run_one(spec, run_dir=run_dir, **how)
-            else:
-                result = (
-                    resume_sweep(run_dir, **how) if status else run_sweep(spec, sweep, run_dir=run_dir, **how)
-                )
-            run_dirs[name] = result.run_dir
-        tables = {}
-        for spec in study.tables:
-            if spec.sweep:
-                source = pd.read_csv(run_dirs[spec.sweep] / "breakdown.csv").assign(status="ok")
-            elif spec.ortho:
-                from regbench.harness.report.orthoscores import ortho_scores
-
-                source = ortho_scores(run_dirs[spec.run])
-            else:
-                source = record_table(run_dirs[spec.run])
-            # Every table's intervals are seeded with its run's seed, as the run's own summary is.
-            run_info = read_run_json(run_dirs[spec.run or spec.sweep])
-            intervals = ci_spec(ci, ci_method, seed=int(run_info.get("seed") or 0))
-            if spec.sweep and intervals is not None:
-                source = _sweep_bounds_as_now(source, run_info, intervals, spec.name)
-            table = build_table(source, spec, criteria.get(spec.run), intervals)
-            write_table(table, spec, study_dir / "tables")
-            tables[spec.name] = table_markdown(table, spec.caption or spec.name)
-        info["tables"] = [t.name for t in study.tables]
-        (study_dir / "tables.md").write_text("\n".join(tables.values()))
+            lifecycle.note_resume(info, argv)
+            ci, ci_method = _study_ci(info, ci, ci_method)
+            info["ci"] = {"level": ci, "method": ci_method}
+        else:
+            study_dir = lifecycle.new_folder(out_root, f"study-{study.name}{'-quick' if quick else ''}")
+            info = {
+                "study": study.name,
+                "file": str(study.path),
+                "profile": "quick" if quick else "full",
+                "specs": wanted,
+                "runs": {},
+                "ci": {"level": 0.95 if ci is None else ci, "method": ci_method or "bca"},
+            }
+            lifecycle.stamp_new(info, argv)
+            ci, ci_method = info["ci"]["level"], info["ci"]["method"]
+        with lifecycle.session(study_dir, info, with_store=False, lock=lock) as session:
+            how = {
+                "argv": argv,
+                "progress": progress,
+                "execution": execution,
+                "ci": ci,
+                "ci_method": ci_method,
+            }
+            run_dirs = _run_all(study, study_dir, info, session, how)
+            tables = _build_tables(study, run_dirs, criteria, study_dir, ci, ci_method)
+            info["tables"] = [t.name for t in study.tables]
+            (study_dir / "tables.md").write_text("\n".join(tables.values()))
     return StudyResult(study_dir, run_dirs, tables)
+
+
+def _run_all(
+    study: Study, study_dir: Path, info: dict[str, Any], session: RunSession, how: dict[str, Any]
+) -> dict[str, Path]:
+    """Run, continue or keep each of the study's runs and sweeps (in the file's order) in its own folder
+    inside ``study_dir``; their folders by name. A complete one is kept, a started one resumed (each
+    through its own kind's lifecycle, which refuses a folder of another kind)."""
+    from regbench.harness.campaigns.runs import resume, run
+    from regbench.harness.campaigns.sweep_run import resume_sweep, run_sweep
+
+    progress: ProgressObserver = how["progress"]
+    run_dirs: dict[str, Path] = {}
+    units = [(name, spec, None) for name, spec in study.runs.items()]
+    units += [(name, spec, sweep) for name, (spec, sweep) in study.sweeps.items()]
+    for name, spec, sweep in units:
+        session.check_stop()
+        run_dir = study_dir / info["runs"][name] if name in info["runs"] else None
+        run_info = read_run_json(run_dir) if run_dir and (run_dir / "run.json").is_file() else None
+        status = run_info.get("status") if run_info else None
+        if run_dir is not None and status == "complete":
+            run_dirs[name] = run_dir
+            continue
+        if run_dir is None:  # recorded before it starts, so a killed study resumes this very folder
+            run_dir = lifecycle.new_folder(study_dir, spec.label or name)
+            info["runs"][name] = run_dir.name
+            write_run_json(study_dir, info)
+        progress.section(f"{'resume' if status else 'run' if sweep is None else 'sweep'} {name}")
+        if sweep is None:
+            result = resume(run_dir, **how) if status else run(spec, run_dir=run_dir, **how)
+        else:
+            result = (
+                resume_sweep(run_dir, **how) if status else run_sweep(spec, sweep, run_dir=run_dir, **how)
+            )
+        run_dirs[name] = result.run_dir
+    return run_dirs
+
+
+def _build_tables(
+    study: Study,
+    run_dirs: dict[str, Path],
+    criteria: dict[str, SuccessCriterion],
+    study_dir: Path,
+    ci: float,
+    ci_method: str,
+) -> dict[str, str]:
+    """Every table of the study, built from its run's store (or its sweep's breakdown.csv) and written
+    under ``study_dir/tables``; their Markdown by name."""
+    tables = {}
+    for spec in study.tables:
+        if spec.sweep:
+            source = pd.read_csv(run_dirs[spec.sweep] / "breakdown.csv").assign(status="ok")
+        elif spec.ortho:
+            from regbench.harness.report.orthoscores import ortho_scores
+
+            source = ortho_scores(run_dirs[spec.run])
+        else:
+            source = record_table(run_dirs[spec.run])
+        # Every table's intervals are seeded with its run's seed, as the run's own summary is.
+        run_info = read_run_json(run_dirs[spec.run or spec.sweep])
+        intervals = ci_spec(ci, ci_method, seed=int(run_info.get("seed") or 0))
+        if spec.sweep and intervals is not None:
+            source = _sweep_bounds_as_now(source, run_info, intervals, spec.name)
+        table = build_table(source, spec, criteria.get(spec.run), intervals)
+        write_table(table, spec, study_dir / "tables")
+        tables[spec.name] = table_markdown(table, spec.caption or spec.name)
+    return tables
 
 
 def _sweep_bounds_as_now(
@@ -842,10 +868,6 @@ def _check_study_resumable(
     study_dir: Path, info: dict[str, Any], study: Study, quick: bool, wanted: dict[str, Any]
 ) -> None:
     """Refuse to resume a study folder of another study, profile or run settings (it would mix runs)."""
-    if "study" not in info:
-        raise ConfigError(
-            f"{study_dir} is not a study folder", hint="resume runs with `regbench run --resume`"
-        )
     profile = "quick" if quick else "full"
     if info["study"] != study.name or info.get("profile") != profile:
         raise ConfigError(

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -20,9 +20,11 @@ from regbench.errors import ConfigError
 from regbench.harness.campaigns.runs import run_info, started
 from regbench.harness.report.exports import write_records_csv
 from regbench.harness.report.render import RENDERERS
+from regbench.harness.run import lifecycle
 from regbench.harness.run.executors import Execution, Executor, warm_up
 from regbench.harness.run.plan import Job, PreparedRun, pipeline_ids, plan_jobs, prepare
-from regbench.harness.run.runfolder import STORE, create_run_dir, read_run_json, utc_now
+from regbench.harness.run.progress import SILENT, ProgressObserver, round_header
+from regbench.harness.run.runfolder import STORE, SWEEP
 from regbench.harness.run.session import RunLock, RunSession, check_resumable
 from regbench.harness.run.store import RecordStore
 from regbench.harness.spec.runspec import RunSpec
@@ -42,9 +44,6 @@ from regbench.harness.stats.sweep import (
 from regbench.perturb import PerturbationSpec
 
 log = logging.getLogger("regbench")
-
-
-RoundCallback = Callable[[int, int], None]  # (round number, jobs in the round)
 
 
 def _cell_id(curve: Curve, m: float) -> str:
@@ -114,8 +113,7 @@ def run_sweep(
     *,
     out_root: Path | str = "results",
     argv: Sequence[str] | None = None,
-    on_round: RoundCallback | None = None,
-    on_record: Callable[..., None] | None = None,
+    progress: ProgressObserver = SILENT,
     run_dir: Path | None = None,
     execution: Execution | None = None,
     ci: float = 0.95,
@@ -124,7 +122,8 @@ def run_sweep(
     """Run a new sweep into a fresh folder under ``out_root`` (or into ``run_dir``, an empty folder made
     by the caller); everything is validated (and the workers started) before the run folder is made.
     One pool of workers (``execution``) runs every round. ``ci`` (0: none) and ``ci_method``: the
-    intervals of the breakdown values and the summary, seeded with the run's seed."""
+    intervals of the breakdown values and the summary, seeded with the run's seed. ``argv`` is the command
+    line run.json records (default ``sys.argv``); ``progress`` is told each round's jobs and records."""
     spec = replace(spec, perturb=[""])
     intervals = ci_spec(ci, ci_method, seed=spec.seed)
     execution = execution or Execution()
@@ -144,10 +143,10 @@ def run_sweep(
             hint=f"--max-jobs {per_cell} or more",
         )
     with started(prepared, execution) as executor:
-        run_dir = run_dir or create_run_dir(Path(out_root), spec.label or f"sweep-{prepared.dataset.name}")
-        info = run_info(prepared, argv, executor, execution, intervals)
+        run_dir = lifecycle.new_folder(out_root, spec.label or f"sweep-{prepared.dataset.name}", run_dir)
+        info = lifecycle.stamp_new(run_info(prepared, executor, execution, intervals), argv)
         info["sweep"] = asdict(sweep)
-        return _loop(run_dir, prepared, sweep, info, executor, on_round, on_record, ci=intervals)
+        return _loop(run_dir, prepared, sweep, info, executor, progress, ci=intervals)
 
 
 def resume_sweep(
@@ -156,8 +155,7 @@ def resume_sweep(
     success: str | None = None,
     max_jobs: int | None = None,
     argv: Sequence[str] | None = None,
-    on_round: RoundCallback | None = None,
-    on_record: Callable[..., None] | None = None,
+    progress: ProgressObserver = SILENT,
     execution: Execution | None = None,
     ci: float | None = None,
     ci_method: str | None = None,
@@ -166,15 +164,11 @@ def resume_sweep(
 
     ``success`` re-plans under another criterion (adding jobs); ``max_jobs`` replaces the saved cap (e.g.
     raises it to continue a ``capped`` sweep); ``execution`` and the intervals (``ci``, ``ci_method``)
-    default to the sweep's own. The folder is locked before it is read.
+    default to the sweep's own. The folder is locked before it is read. ``argv``, ``progress``: as
+    :func:`run_sweep`.
     """
-    run_dir = Path(run_dir)
-    info = read_run_json(run_dir)
-    if "sweep" not in info:
-        raise ConfigError(f"{run_dir} is not a sweep folder", hint="resume runs with `regbench run --resume`")
-    lock = RunLock(run_dir)
-    try:
-        info = read_run_json(run_dir)  # as the last writer left it
+    with lifecycle.reopened(run_dir, SWEEP) as folder:
+        run_dir, info = folder.run_dir, folder.info
         spec = RunSpec.from_dict({**info["spec"], **({"success": success} if success else {})})
         if max_jobs is not None:
             info["sweep"]["max_jobs"] = max_jobs
@@ -193,16 +187,8 @@ def resume_sweep(
             info["ci"] = intervals.to_dict() if intervals else None
             info["success"], info["success_spec"] = prepared.criterion.describe(), prepared.criterion.name
             info["execution"] = execution.to_dict()
-            info.setdefault("resumes", []).append({"argv": list(argv or []), "at": utc_now()})
-            return _loop(
-                run_dir, prepared, sweep, info, executor, on_round, on_record, lock=lock, ci=intervals
-            )
-    finally:
-        lock.release()
-
-
-def resume_command(run_dir: Path) -> str:
-    return f"regbench sweep --resume {run_dir}"
+            lifecycle.note_resume(info, argv)
+            return _loop(run_dir, prepared, sweep, info, executor, progress, lock=folder.lock, ci=intervals)
 
 
 def _first_cell(jobs: Sequence[Job]) -> int:
@@ -241,8 +227,7 @@ def _loop(
     sweep: SweepSpec,
     info: dict[str, Any],
     executor: Executor,
-    on_round: RoundCallback | None,
-    on_record: Callable[..., None] | None,
+    progress: ProgressObserver,
     *,
     lock: RunLock | None = None,
     ci: CiSpec | None = None,
@@ -258,10 +243,7 @@ def _loop(
         info["cells"] = sorted(set(records["cell"])) if len(records) else []
         info["left_out_jobs"] = left_out
 
-    session = RunSession(
-        run_dir, info, resume_command=resume_command(run_dir), exports=exports, on_close=on_close, lock=lock
-    )
-    with session:
+    with lifecycle.session(run_dir, info, exports=exports, on_close=on_close, lock=lock) as session:
         store = session.store
         for round_no in range(1, 10_000):
             session.check_stop()
@@ -288,10 +270,12 @@ def _loop(
                         break
             for _, cell in wanted:
                 cells.setdefault(cell, PerturbationSpec.parse(cell))
-            if on_round:
-                on_round(round_no, len(jobs))
             step = replace(prepared, cells=list(cells.values()), jobs=jobs)
-            executor.run(step, store, on_record=on_record, stop=session.stop)
+            progress.begin(len(jobs), round_header(round_no, len(jobs)))
+            try:
+                executor.run(step, store, on_record=progress.advance, stop=session.stop)
+            finally:
+                progress.end()
             if left_out:
                 break
         if left_out:
@@ -334,9 +318,3 @@ def _outputs(
         plot_point_counts(wide, plots)
     return SweepResult(run_dir, breakdown, curves, left_out)
 
-
-def parse_ints(text: str) -> list[int]:
-    try:
-        return [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ConfigError(f"expected whole numbers separated by commas, got {text!r}") from None

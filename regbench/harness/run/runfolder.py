@@ -1,6 +1,8 @@
 """Run folders: ``results/<UTC time>_<label>/`` with run.json, the store, exports and run.log.
 
-``results/latest`` is a relative symbolic link to the newest run folder.
+``results/latest`` is a relative symbolic link to the newest run folder. A folder is one of three kinds
+(:data:`KINDS`): a run, a sweep or a study, told apart by its run.json, each continued by its own command
+(:func:`resume_command`). Only the standard library is imported, so the in-process watchdog can read these.
 """
 
 from __future__ import annotations
@@ -8,7 +10,9 @@ from __future__ import annotations
 import json
 import logging
 import re
+import shlex
 from collections.abc import Sequence
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -21,6 +25,49 @@ RUN_LOG = "run.log"
 LOG_FORMAT = "%(asctime)s %(levelname)s %(message)s"
 
 log = logging.getLogger("regbench")
+
+
+@dataclass(frozen=True)
+class FolderKind:
+    """A kind of run folder: ``name`` is its command (``regbench NAME … --resume DIR`` continues it) and,
+    for a sweep or a study, the run.json key that marks it (a plain run has neither key)."""
+
+    name: str
+
+    def command(self, run_dir: Path, info: dict[str, Any]) -> str:
+        """The command that continues ``run_dir`` (a study's names its file and profile)."""
+        args = ["regbench", self.name]
+        if self is STUDY:
+            args += [str(info.get("file", "STUDY.toml"))] + (
+                ["--quick"] if info.get("profile") == "quick" else []
+            )
+        return shlex.join([*args, "--resume", str(run_dir)])
+
+
+RUN, SWEEP, STUDY = FolderKind("run"), FolderKind("sweep"), FolderKind("study")
+KINDS = (RUN, SWEEP, STUDY)
+
+
+def kind_of(info: dict[str, Any]) -> FolderKind:
+    """The kind of the folder whose run.json is ``info``."""
+    return STUDY if "study" in info else SWEEP if "sweep" in info else RUN
+
+
+def resume_command(run_dir: Path, info: dict[str, Any]) -> str:
+    """What continues ``run_dir``: the command its run.json saved when that names this very folder, else
+    the command of its kind built anew (a folder moved or renamed since it was written)."""
+    saved = info.get("resume_command")
+    if isinstance(saved, str) and _names_folder(saved, Path(run_dir)):
+        return saved
+    return kind_of(info).command(Path(run_dir), info)
+
+
+def _names_folder(command: str, run_dir: Path) -> bool:
+    try:
+        args = shlex.split(command)
+        return Path(args[args.index("--resume") + 1]).resolve() == run_dir.resolve()
+    except (ValueError, IndexError, OSError):
+        return False
 
 
 def utc_now() -> str:

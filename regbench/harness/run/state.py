@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from regbench.harness.run.runfolder import read_run_json
+from regbench.harness.run.runfolder import SWEEP, kind_of, read_run_json, resume_command
 from regbench.harness.run.session import lock_holder
 from regbench.harness.run.store import RecordStore
 from regbench.harness.run.watchdog import ISOLATE
@@ -24,14 +24,13 @@ def run_state(run_dir: Path | str) -> str | None:
         return None
     with RecordStore(run_dir / "records.sqlite", readonly=True) as store:
         recorded = len(store)
-    kind = "sweep" if "sweep" in info else "run"
-    if kind == "sweep":
+    if kind_of(info) is SWEEP:
         counts = f"{recorded} jobs recorded so far (a sweep plans its rounds from them)"
         if status == "capped":
             counts = f"{recorded} jobs recorded, {info.get('left_out_jobs', '?')} planned jobs left out"
     else:
         counts = f"{recorded} of {info.get('n_jobs', '?')} planned jobs recorded"
-    command = f"regbench {kind} --resume {run_dir}"
+    command = resume_command(run_dir, info)
     if status == "capped":
         cap = info["sweep"].get("max_jobs")
         return f"capped: --max-jobs {cap} reached; {counts}; continue with: {command} --max-jobs N"

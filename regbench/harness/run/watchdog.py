@@ -14,7 +14,7 @@ regbench process ended, however it ended):
   ``running``, which ``regbench report`` tells apart by the run's lock (nobody holds it) as for any kill;
 * with a job in progress: the process died in that job. The watchdog takes the run's lock (the dead
   process's went with it), and if ``run.json`` still says ``running`` sets ``crashed`` with a ``crash``
-  entry (the job, its registrar, pair and cell, the reason) and a resume command with ``--jobs 1``, adds
+  entry (the job, its registrar, pair and cell, the reason, and the resume command with ``--jobs 1``), adds
   the line to ``run.log`` and prints it on stderr: what died, in which job, and that ``--jobs 1`` (the
   default) runs each job in a worker process, where such a crash is that job's ``failed`` record — so the
   printed resume command does not repeat the crash.
@@ -36,7 +36,15 @@ from contextlib import suppress
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from regbench.harness.run.runfolder import RUN_JSON, utc_now, write_run_json
+from regbench.harness.run.runfolder import (
+    RUN,
+    RUN_JSON,
+    STUDY,
+    kind_of,
+    resume_command,
+    utc_now,
+    write_run_json,
+)
 
 if TYPE_CHECKING:
     from regbench.harness.run.plan import Job
@@ -124,12 +132,12 @@ def report_death(run_dir: Path, pid: int, job: dict[str, Any]) -> str | None:
 
 def _resume_command(run_dir: Path) -> str:
     """The folder's resume command (a study's run: the study's) with ``--jobs 1``."""
-    command = f"regbench run --resume {run_dir}"
+    command = RUN.command(run_dir, {})
     for folder in (run_dir.parent, run_dir):  # a run inside a study folder is resumed with the study
         with suppress(OSError, ValueError, TypeError):
             info = json.loads((folder / RUN_JSON).read_text())
-            if folder == run_dir or "study" in info:
-                command = str(info.get("resume_command") or command)
+            if folder == run_dir or kind_of(info) is STUDY:
+                command = resume_command(folder, info)
                 break
     return command if command.endswith(ISOLATE) else f"{command} {ISOLATE}"
 
@@ -145,10 +153,10 @@ def _mark_crashed(run_dir: Path, job: dict[str, Any], command: str) -> bool:
         return False
     info["status"] = "crashed"
     info["ended"] = utc_now()
-    info["resume_command"] = command
-    info["crash"] = {
+    info["crash"] = {  # run.json's own resume_command stays the folder's: this one is for this crash
         **job,
         "reason": "the regbench process died while running this job (--in-process: no isolation)",
+        "resume_command": command,
     }
     write_run_json(run_dir, info)
     return True

@@ -330,3 +330,11 @@ def _strings(value: Any, name: str, *, split: bool = False) -> list[str]:
             return split_list(value)
         return [value] if isinstance(value, str) else list(value)
     raise ConfigError(f"{name} must be a string or a list of strings, got {value!r}")
+
+
+def parse_ints(text: str) -> list[int]:
+    """``"1000,2000"`` → ``[1000, 2000]`` (a flag's comma-separated whole numbers)."""
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"expected whole numbers separated by commas, got {text!r}") from None
