@@ -60,13 +60,11 @@ def report_command(
 ) -> None:
     from regbench.cli.checks import make_out_folder, write_error
     from regbench.cli.ci_options import check_ci
-    from regbench.cli.console import err
+    from regbench.cli.console import err, escape
     from regbench.cli.console import out as stdout
     from regbench.cli.tables import breakdown_text, print_summary, warn_no_breakdown
     from regbench.harness import api
     from regbench.harness.report.render import RENDERERS
-    from regbench.harness.report.sweep_report import is_sweep_folder, rescore_sweep
-    from regbench.harness.stats.sweep import NO_BREAKDOWN
 
     check_ci(ci, ci_method)
     summaries = tuple(f"summary.{name}" for name in RENDERERS)
@@ -74,56 +72,27 @@ def report_command(
         make_out_folder(out, "--out", names=(*summaries, "breakdown.csv", "curves.csv"), folders=("plots",))
     if html is not None:
         make_out_folder(html, "--html", names=("index.html",), folders=("img",))
-    text, summary = api.report(runs, success=success, fmt=fmt or "md", ci=ci, ci_method=ci_method)
-    # Each run once, as the table shows it (results/latest and the run it links to are one run).
-    unique = [r for k, r in enumerate(runs) if r.resolve() not in {x.resolve() for x in runs[:k]}]
-    for run in unique:  # on top of the table, on stderr so that --format output stays one table
-        state = api.run_state(run) if (run / "run.json").is_file() else None
-        if state:
-            err.print(f"[yellow]{_escape(state)}[/yellow]", highlight=False)
-    if out is not None:
-        try:
-            for name, render in RENDERERS.items():
-                (out / f"summary.{name}").write_text(render(summary))
-        except OSError as exc:
-            raise write_error("--out", out, exc) from None
+    try:
+        result = api.report_runs(runs, success=success, fmt=fmt or "md", ci=ci, ci_method=ci_method, out=out)
+    except OSError as exc:
+        if out is None:  # nothing written: not a path of ours
+            raise
+        raise write_error("--out", out, exc) from None
+    for state in result.states:  # on top of the table, on stderr so that --format output stays one table
+        err.print(f"[yellow]{escape(state)}[/yellow]", highlight=False)
     if fmt is None:
-        print_summary(summary, title=f"success: {summary.attrs.get('success', '')}")
+        print_summary(result.summary, title=f"success: {result.summary.attrs.get('success', '')}")
     else:
-        stdout.file.write(text)
-    if len(unique) == 1 and is_sweep_folder(unique[0]):
-        try:
-            result = rescore_sweep(unique[0], success=success, out=out, ci=ci, ci_method=ci_method)
-        except OSError as exc:
-            if out is None:  # nothing written: not a path of ours
-                raise
-            raise write_error("--out", out, exc) from None
+        stdout.file.write(result.text)
+    if result.sweep is not None:
         if fmt is None:  # a machine-readable format stays one table; the files hold the breakdown
-            stdout.file.write(breakdown_text(result.breakdown))
-        warn_no_breakdown(result.breakdown)
-        unfinished = 0
-        if not result.breakdown.empty:  # a curve whose every job failed has nothing more to run
-            failed = result.breakdown["note"].fillna("").str.startswith(NO_BREAKDOWN)
-            unfinished = int((~result.breakdown["finished"] & ~failed).sum())
-        if unfinished:
-            err.print(
-                f"[yellow]note:[/yellow] {unfinished} curve(s) unfinished under this criterion; "
-                f"`regbench sweep --resume {runs[0]}"
-                + (f" --success '{success}'" if success else "")
-                + "` runs the magnitudes they need",
-                highlight=False,
-            )
+            stdout.file.write(breakdown_text(result.sweep.breakdown))
+        warn_no_breakdown(result.sweep.breakdown)
+        if result.unfinished:
+            err.print(f"[yellow]note:[/yellow] {escape(result.unfinished)}", highlight=False)
     if html is not None:
-        from regbench.harness.report.html_report import write_html_report
-
         try:
-            page = write_html_report(runs, html, success=success, ci=ci, ci_method=ci_method)
+            page = api.write_html_report(runs, html, success=success, ci=ci, ci_method=ci_method)
         except OSError as exc:
             raise write_error("--html", html, exc) from None
         err.print(f"html report: {page}", highlight=False)
-
-
-def _escape(text: str) -> str:
-    from rich.markup import escape
-
-    return escape(text)

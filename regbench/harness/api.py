@@ -11,23 +11,27 @@ from regbench.harness.campaigns.runs import RunResult, resume, run
 from regbench.harness.campaigns.study import StudyResult, run_study
 from regbench.harness.campaigns.sweep_run import resume_sweep, run_sweep
 from regbench.harness.report.exports import write_records_csv
-from regbench.harness.report.rerender import report
+from regbench.harness.report.html_report import write_html_report
+from regbench.harness.report.rerender import Report, report, report_runs
 from regbench.harness.run.progress import ProgressObserver
 from regbench.harness.run.session import RunInterrupted, UnexpectedError
 from regbench.harness.run.state import run_state
 
 __all__ = [
     "ProgressObserver",
+    "Report",
     "RunInterrupted",
     "RunResult",
     "StudyResult",
     "UnexpectedError",
     "report",
+    "report_runs",
     "resume",
     "resume_sweep",
     "run",
     "run_state",
     "run_study",
     "run_sweep",
+    "write_html_report",
     "write_records_csv",
 ]
