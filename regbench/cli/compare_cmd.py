@@ -100,88 +100,45 @@ def compare_command(
 ) -> None:
     from regbench.cli.console import err, escape
     from regbench.errors import ConfigError
-    from regbench.harness.stats.compare import compare_runs
-    from regbench.harness.stats.gate import evaluate, parse_gate
+    from regbench.harness import api
 
     if fmt not in (None, "csv"):
         raise ConfigError(f"--format {fmt!r} is not one compare writes", hint="csv, or leave it out")
-    rules = parse_gate(gate) if gate is not None else None
-    stats = [s for item in metric or [] for s in item.split(",") if s.strip()] or None
-    if rules is not None:
-        if len(runs) != 2:
-            raise ConfigError(
-                f"--gate compares two runs, OLD_RUN NEW_RUN ({len(runs)} given)",
-                hint='regbench compare OLD_RUN NEW_RUN --gate "success>-0.02"',
-            )
-        if baseline is not None or stats is not None:
-            raise ConfigError(
-                "--gate compares NEW_RUN against OLD_RUN on the statistics its rules name",
-                hint="leave out --baseline and --metric",
-            )
-        stats = list(dict.fromkeys(r.stat.name for r in rules))
-        _check_sides(runs[0], runs[1], allow_incomplete=allow_incomplete, allow_mismatch=allow_mismatch)
-    elif allow_incomplete or allow_mismatch:
-        raise ConfigError("--allow-incomplete and --allow-mismatch are options of --gate")
-    else:
-        _warn_incomplete(runs)
-    result = compare_runs(
+    verdict = api.compare(
         runs,
+        gate=gate,
         baseline=baseline,
-        stats=stats,
+        stats=[s for item in metric or [] for s in item.split(",") if s.strip()],
         success=success,
         level=ci,
         n_resamples=resamples,
         seed=seed,
-        method=interval,  # type: ignore[arg-type]  # checked by compare_runs
+        method=interval,
+        allow_incomplete=allow_incomplete,
+        allow_mismatch=allow_mismatch,
     )
+    for line in verdict.warnings:
+        err.print(f"[yellow]warning:[/yellow] {escape(line)}", highlight=False)
+    for line in verdict.refusals:
+        typer.echo(f"FAIL {line}")
+    if verdict.comparison is None:
+        err.print("the gate's rules were not evaluated: a run above is no fair comparison", highlight=False)
+        raise typer.Exit(1)
+    result = verdict.comparison
     for unpaired in result.unpaired:
         err.print(f"[yellow]warning:[/yellow] {escape(unpaired.describe())}", highlight=False)
     for note in result.notes:
         err.print(f"[yellow]note:[/yellow] {escape(note)}", highlight=False)
-    if rules is not None:
-        outcomes = evaluate(result, rules)
-        for outcome in outcomes:
+    if verdict.gate is not None:
+        for outcome in verdict.gate:
             typer.echo(outcome.line)
-        if not all(o.passed for o in outcomes):
+        if not verdict.passed:
             raise typer.Exit(1)
         return
     if fmt == "csv":
         typer.echo(result.table.to_csv(index=False), nl=False)
         return
     _print_table(result)
-
-
-def _check_sides(base: Path, new: Path, *, allow_incomplete: bool, allow_mismatch: bool) -> None:
-    """The gate's checks of the two runs: a FAIL line per reason not allowed (then exit 1), a warning
-    line per reason allowed by its flag."""
-    from regbench.cli.console import err, escape
-    from regbench.harness.stats.gate import run_problems
-
-    allowed = {"incomplete": allow_incomplete, "mismatch": allow_mismatch}
-    blocking = False
-    for problem in run_problems(base, new):
-        if allowed[problem.kind]:
-            err.print(
-                f"[yellow]warning:[/yellow] {escape(problem.text)} (gated anyway: {problem.flag})",
-                highlight=False,
-            )
-        else:
-            typer.echo(f"FAIL {problem.text} ({problem.flag} gates it anyway)")
-            blocking = True
-    if blocking:
-        err.print("the gate's rules were not evaluated: a run above is no fair comparison", highlight=False)
-        raise typer.Exit(1)
-
-
-def _warn_incomplete(runs: list[Path]) -> None:
-    """A warning line per compared run that is incomplete (a plain comparison still goes on)."""
-    from regbench.cli.console import err, escape
-    from regbench.harness.stats.gate import completeness
-
-    for run in runs:
-        if (run / "run.json").is_file():
-            for problem in completeness(run, "the")[1]:
-                err.print(f"[yellow]warning:[/yellow] {escape(problem.text)}", highlight=False)
 
 
 def _print_table(result: Comparison) -> None:

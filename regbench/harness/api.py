@@ -16,6 +16,7 @@ from regbench.harness.report.rerender import Report, report, report_runs
 from regbench.harness.run.progress import ProgressObserver
 from regbench.harness.run.session import RunInterrupted, UnexpectedError
 from regbench.harness.run.state import run_state
+from regbench.harness.stats.verdict import Verdict, compare
 
 __all__ = [
     "ProgressObserver",
@@ -24,6 +25,8 @@ __all__ = [
     "RunResult",
     "StudyResult",
     "UnexpectedError",
+    "Verdict",
+    "compare",
     "report",
     "report_runs",
     "resume",
