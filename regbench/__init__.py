@@ -17,7 +17,12 @@ __version__ = "0.1.0"
 _LAZY = {
     "run": "regbench.harness.api",
     "report": "regbench.harness.api",
+    "report_runs": "regbench.harness.api",
     "resume": "regbench.harness.api",
+    "run_sweep": "regbench.harness.api",
+    "resume_sweep": "regbench.harness.api",
+    "run_study": "regbench.harness.api",
+    "compare": "regbench.harness.api",
     "show_run": "regbench.harness.report.show",
     "preview_cloud": "regbench.harness.report.show",
     # how jobs run: regbench.run(..., execution=Execution(jobs=2))

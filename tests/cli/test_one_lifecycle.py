@@ -260,3 +260,15 @@ def test_the_lifecycle_rule_catches_a_planted_breach(planted: str, tmp_path: Pat
     path = tmp_path / "planted.py"
     path.write_text(planted)
     assert len(lifecycle_breaches(path, "regbench/harness/campaigns/planted.py")) == 1
+
+
+def test_every_lazy_name_of_regbench_and_of_the_facade_resolves() -> None:
+    """``regbench.NAME`` for each name the package promises, and each name of ``api.__all__``."""
+    import regbench
+    from regbench.harness import api
+
+    for name in regbench._LAZY:
+        assert callable(getattr(regbench, name)), name
+    for name in api.__all__:
+        assert getattr(api, name) is not None, name
+    assert regbench.run_study is run_study and regbench.compare is api.compare
