@@ -41,8 +41,7 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy.spatial import cKDTree
 
-from regbench.datacache import catalogue as data_catalogue
-from regbench.datacache import fetched_root, missing_line
+from regbench.datacache import catalogue_entry, fetched_root, missing_line
 from regbench.dataset import Modality, RootedDataset, RootKind
 from regbench.datasets.io.matrices import GT_ROUNDING_TOL
 from regbench.datasets.io.rgbd_images import depth_to_metres, read_color, read_depth_raw, resize_color
@@ -53,7 +52,6 @@ from regbench.datasets.options import integer_option
 from regbench.errors import ConfigError, DatasetError, InvalidInputError, PairLoadError
 from regbench.geometry import transform_points
 from regbench.rgbd import RGBDFrame, intrinsics_matrix, relative_pose
-from regbench.suggest import did_you_mean
 from regbench.types import Pair
 
 __all__ = ["RGBDDataset"]
@@ -129,16 +127,11 @@ def _catalogue_root(name: object) -> Path:
     """The fetched copy of catalogue entry ``name`` (its manifest's root in the data cache).
 
     Raises:
-        ConfigError: ``name`` is not a string or not in the data catalogue (with a "did you mean").
+        ConfigError: ``name`` is not a string or not in the data catalogue (with a "did you mean";
+            :func:`regbench.datacache.catalogue_entry`).
         DatasetError: the entry is not in the cache, with the one line saying how to get it.
     """
-    if not isinstance(name, str) or not name.strip():
-        raise ConfigError(f"rgbd: catalogue must be a data-catalogue name (a string), got {name!r}")
-    entries = data_catalogue()
-    if name not in entries:
-        raise ConfigError(
-            f"rgbd: catalogue {name!r} is not in the data catalogue", hint=did_you_mean(name, entries)
-        )
+    catalogue_entry(name, "rgbd: catalogue ")
     root = fetched_root(name)
     if root is None:
         raise DatasetError(f"rgbd: catalogue = {name!r}: {missing_line(name)}")

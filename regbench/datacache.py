@@ -21,7 +21,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from regbench.errors import DatasetError
+from regbench.errors import ConfigError, DatasetError
+from regbench.suggest import did_you_mean
 
 __all__ = [
     "MANIFEST",
@@ -29,6 +30,7 @@ __all__ = [
     "CatalogueFile",
     "cache_root",
     "catalogue",
+    "catalogue_entry",
     "catalogue_path",
     "dataset_dir",
     "fetched_files",
@@ -108,6 +110,22 @@ def catalogue() -> dict[str, CatalogueEntry]:
         except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f"data catalogue {path}: entry {name!r}: bad or missing field {exc}") from exc
     return entries
+
+
+def catalogue_entry(name: object, what: str = "dataset ") -> CatalogueEntry:
+    """The catalogue entry ``name``: the one check of a catalogue name given by a user, for ``regbench
+    data`` and for a dataset's ``catalogue`` option alike. ``what`` starts the error (e.g. ``"rgbd:
+    catalogue "``).
+
+    Raises:
+        ConfigError: ``name`` is not a string, or no entry has it (the hint: a close name and the known ones).
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"{what}{name!r} is not a data-catalogue name (a string)")
+    entries = catalogue()
+    if name not in entries:
+        raise ConfigError(f"{what}{name!r} is not in the data catalogue", hint=did_you_mean(name, entries))
+    return entries[name]
 
 
 def _entry(name: str, spec: dict) -> CatalogueEntry:

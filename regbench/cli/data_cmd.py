@@ -109,49 +109,22 @@ def verify_command(
 ) -> None:
     """Check a copy file by file against the catalogue's checksums: one table of which files match, differ,
     are missing or have no published checksum. Exits 1 when any file differs or is missing."""
-    from regbench.datacache import catalogue, dataset_dir, fetched_files, missing_line
-    from regbench.errors import DatasetError
     from regbench.harness.run import datafetch
 
-    entries = catalogue()
-    if name is None and target in entries:
-        entry, where = entries[target], fetched_files(target) or dataset_dir(target)
-        if not where.is_dir():
-            raise DatasetError(missing_line(target))
-    else:
-        where = Path(target).expanduser()
-        if not where.exists():
-            raise DatasetError(f"verify: {where} is neither a catalogue name nor an existing file or folder")
-        entry = datafetch.find_entry(name) if name is not None else _guess(entries, where)
+    entry, where = datafetch.copy_to_verify(target, name)
     checks = datafetch.verify(entry, where)
     _print_checks(checks, title=f"{entry.name}: {where}")
     if any(c.bad for c in checks):
         raise typer.Exit(1)
 
 
-def _guess(entries: dict[str, Any], where: Path) -> Any:
-    from regbench.errors import DatasetError
-
-    names = {where.name} if where.is_file() else {p.name for p in where.iterdir()}
-    best = max(entries.values(), key=lambda e: len(names & {f.name for f in e.files}))
-    if not names & {f.name for f in best.files}:
-        raise DatasetError(f"verify: {where} holds no file of any catalogue entry; name one with --as NAME")
-    return best
-
-
 @app.command("path")
 def path_command(name: Annotated[str, typer.Argument(help="A catalogue name.")]) -> None:
     """Print the folder a fetched NAME is read from (the root its dataset uses)."""
     from regbench.cli.console import out
-    from regbench.datacache import fetched_root, missing_line
-    from regbench.errors import DatasetError
-    from regbench.harness.run.datafetch import find_entry
+    from regbench.harness.run.datafetch import fetched_path
 
-    find_entry(name)
-    root = fetched_root(name)
-    if root is None:
-        raise DatasetError(missing_line(name))
-    out.print(str(root), highlight=False, soft_wrap=True)
+    out.print(str(fetched_path(name)), highlight=False, soft_wrap=True)
 
 
 def _print_checks(checks: list[Any], title: str | None = None) -> None:

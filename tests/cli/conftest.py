@@ -60,11 +60,16 @@ def cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFi
                 text=True,
                 timeout=timeout,
             )
+        from regbench.cli import console
         from regbench.cli.main import main
 
         with monkeypatch.context() as m:
             m.chdir(tmp_path)
             m.setenv("COLUMNS", "200")
+            # The consoles read COLUMNS once, when first imported: a test collected before this one may
+            # have imported them under the real terminal's width, so set theirs as the shell would.
+            for shown in (console.out, console.err):
+                m.setattr(shown, "_width", 200)
             m.setattr(sys, "argv", [regbench_argv()[0], *args])
             capfd.readouterr()  # drop what earlier code printed
             code = main(list(args))

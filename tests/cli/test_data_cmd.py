@@ -418,3 +418,19 @@ def test_the_builtin_catalogue_states_a_source_for_every_fact() -> None:
             assert f.urls and all(u.startswith(("http://", "https://")) for u in f.urls)
             assert f.hash_source
             assert f.hash is None or f.hash.split(":")[0] in ("md5", "sha256")
+
+
+@pytest.mark.parametrize("command", [("fetch",), ("path",), ("verify", ".", "--as")])
+def test_an_unknown_catalogue_name_reads_alike_everywhere(command: tuple[str, ...], cli) -> None:
+    """``regbench data …`` and a dataset's ``catalogue`` option check a name with one function, so a
+    typo gets the same line and the same "did you mean" from each."""
+    from regbench.errors import ConfigError
+    from regbench.harness.spec.registry import dataset_class
+
+    res = cli("data", *command, "tum-fr1-dsk")
+    assert res.returncode == 1
+    assert "'tum-fr1-dsk' is not in the data catalogue (hint: did you mean 'tum-fr1-desk'?" in res.stderr
+    with pytest.raises(ConfigError) as caught:
+        dataset_class("rgbd")(catalogue="tum-fr1-dsk")
+    assert "'tum-fr1-dsk' is not in the data catalogue" in str(caught.value)
+    assert (caught.value.hint or "").startswith("did you mean 'tum-fr1-desk'?")

@@ -17,10 +17,30 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from regbench.datacache import MANIFEST, CatalogueEntry, CatalogueFile, cache_root, catalogue, dataset_dir
+from regbench.datacache import (
+    MANIFEST,
+    CatalogueEntry,
+    CatalogueFile,
+    cache_root,
+    catalogue,
+    catalogue_entry,
+    dataset_dir,
+    fetched_files,
+    fetched_root,
+    missing_line,
+)
 from regbench.errors import DatasetError
 
-__all__ = ["FileCheck", "fetch", "find_entry", "partial_dir", "register", "verify"]
+__all__ = [
+    "FileCheck",
+    "copy_to_verify",
+    "fetch",
+    "fetched_path",
+    "find_entry",
+    "partial_dir",
+    "register",
+    "verify",
+]
 
 #: progress(file name, bytes so far, total bytes or None).
 ProgressFn = Callable[[str, int, "int | None"], None]
@@ -28,15 +48,49 @@ _CHUNK = 1 << 16
 
 
 def find_entry(name: str) -> CatalogueEntry:
-    """The catalogue entry ``name``.
+    """The catalogue entry ``name`` (:func:`regbench.datacache.catalogue_entry`: a ConfigError with a
+    "did you mean" hint for an unknown one)."""
+    return catalogue_entry(name)
+
+
+def copy_to_verify(target: str, name: str | None = None) -> tuple[CatalogueEntry, Path]:
+    """What ``regbench data verify TARGET [--as NAME]`` checks: the entry and the folder or file.
+
+    A catalogue name (without ``name``) is its fetched copy in the cache. A path is checked against the
+    entry ``name``, or else the entry whose files it holds most of.
 
     Raises:
-        DatasetError: naming the unknown dataset and the known ones.
+        DatasetError: the named entry is not fetched, the path does not exist, or no entry fits it.
     """
     entries = catalogue()
-    if name not in entries:
-        raise DatasetError(f"no dataset {name!r} in the data catalogue (known: {', '.join(sorted(entries))})")
-    return entries[name]
+    if name is None and target in entries:
+        where = fetched_files(target) or dataset_dir(target)
+        if not where.is_dir():
+            raise DatasetError(missing_line(target))
+        return entries[target], where
+    where = Path(target).expanduser()
+    if not where.exists():
+        raise DatasetError(f"verify: {where} is neither a catalogue name nor an existing file or folder")
+    if name is not None:
+        return find_entry(name), where
+    names = {where.name} if where.is_file() else {p.name for p in where.iterdir()}
+    best = max(entries.values(), key=lambda e: len(names & {f.name for f in e.files}))
+    if not names & {f.name for f in best.files}:
+        raise DatasetError(f"verify: {where} holds no file of any catalogue entry; name one with --as NAME")
+    return best, where
+
+
+def fetched_path(name: str) -> Path:
+    """The folder a fetched ``name`` is read from (``regbench data path``).
+
+    Raises:
+        ConfigError: no such entry. DatasetError: it is not fetched, with the line saying how to get it.
+    """
+    find_entry(name)
+    root = fetched_root(name)
+    if root is None:
+        raise DatasetError(missing_line(name))
+    return root
 
 
 def partial_dir() -> Path:
