@@ -10,14 +10,8 @@ import pandas as pd
 import pytest
 
 from regbench.errors import ConfigError
-from regbench.harness.campaigns.study import (
-    TableSpec,
-    build_table,
-    load_study,
-    record_table,
-    run_study,
-    table_markdown,
-)
+from regbench.harness.campaigns.study import load_study, run_study
+from regbench.harness.report.study_tables import TableSpec, build_table, record_table, table_markdown
 from regbench.success import PRESETS
 
 from ..conftest import shared

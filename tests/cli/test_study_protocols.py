@@ -18,7 +18,8 @@ import pytest
 from regbench.datacache import MANIFEST, dataset_dir
 from regbench.errors import DatasetError
 from regbench.geometry import axis_angle_rotation, invert, make_transform, transform_points
-from regbench.harness.campaigns.study import load_study, record_table, run_study
+from regbench.harness.campaigns.study import load_study, run_study
+from regbench.harness.report.study_tables import record_table
 from regbench.harness.run.plan import prepare
 from regbench.testing import asymmetric_fixture
 

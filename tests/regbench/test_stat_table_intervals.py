@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from regbench.harness.campaigns.study import TableSpec, build_table, table_latex, table_markdown
+from regbench.harness.report.study_tables import TableSpec, build_table, table_latex, table_markdown
 from regbench.harness.stats import bootstrap as bs
 from regbench.harness.stats.intervals import CiSpec, group_seed
 from regbench.success import PRESETS
