@@ -9,6 +9,7 @@ the bounds in ``\scriptsize``), and name the interval method under the table.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -114,19 +115,68 @@ def interval_note(summary: pd.DataFrame) -> str | None:
     return f"Intervals: {described}, as [lo, hi] after each value."
 
 
+@dataclass
+class Grid:
+    """A table as text, the one shape every Markdown and LaTeX table of regbench is written from.
+
+    ``header`` names the columns and ``align`` holds ``l`` or ``r`` for each. ``rows`` holds each row's
+    cell texts, and ``bounds`` the interval text after each cell (``""``: none). ``bold`` holds, for each
+    row, the positions of the cells set in bold (a column's best value).
+    """
+
+    header: list[str]
+    align: str
+    rows: list[list[str]]
+    bounds: list[list[str]]
+    bold: list[set[int]]
+
+
+def grid_markdown(grid: Grid) -> list[str]:
+    """A GitHub-flavoured Markdown table: bold cells in ``**``, each interval after its cell."""
+    lines = [
+        "| " + " | ".join(grid.header) + " |",
+        "| " + " | ".join("---" if a == "l" else "---:" for a in grid.align) + " |",
+    ]
+    for cells, bounds, bold in zip(grid.rows, grid.bounds, grid.bold, strict=True):
+        shown = [f"**{v}**" if j in bold else v for j, v in enumerate(cells)]
+        shown = [f"{v} {b}" if b else v for v, b in zip(shown, bounds, strict=True)]
+        lines.append("| " + " | ".join(shown) + " |")
+    return lines
+
+
+def grid_latex(grid: Grid) -> list[str]:
+    """A booktabs ``tabular``: bold cells in ``\\textbf``, intervals in ``\\scriptsize`` after them,
+    en dashes as ``--``; needs ``\\usepackage{booktabs}``."""
+    lines = [
+        f"\\begin{{tabular}}{{{grid.align}}}",
+        "\\toprule",
+        " & ".join(tex_escape(c) for c in grid.header) + r" \\",
+        "\\midrule",
+    ]
+    for cells, bounds, bold in zip(grid.rows, grid.bounds, grid.bold, strict=True):
+        shown = [tex_escape(v.replace("–", "--")) for v in cells]
+        shown = [f"\\textbf{{{v}}}" if j in bold else v for j, v in enumerate(shown)]
+        shown = [_tex_with_bounds(v, b) for v, b in zip(shown, bounds, strict=True)]
+        lines.append(" & ".join(shown) + r" \\")
+    return [*lines, "\\bottomrule", "\\end{tabular}"]
+
+
+def _summary_grid(summary: pd.DataFrame) -> Grid:
+    cols = shown_columns(summary)
+    best = _best_rows(summary)
+    return Grid(
+        header=cols,
+        align="".join("l" if c in _KEY_COLUMNS[:5] else "r" for c in cols),
+        rows=_cells(summary),
+        bounds=_bounds(summary),
+        bold=[{j for j, c in enumerate(cols) if i in best.get(c, ())} for i in range(len(summary))],
+    )
+
+
 def to_markdown(summary: pd.DataFrame) -> str:
     """A GitHub-flavoured Markdown table; best values in **bold**, each followed by its interval where
     it has one; the success criterion and the interval method as a caption."""
-    cols = shown_columns(summary)
-    best = _best_rows(summary)
-    lines = [
-        "| " + " | ".join(cols) + " |",
-        "| " + " | ".join("---:" if c not in _KEY_COLUMNS[:5] else "---" for c in cols) + " |",
-    ]
-    for i, (cells, bounds) in enumerate(zip(_cells(summary), _bounds(summary), strict=True)):
-        shown = [f"**{v}**" if i in best.get(c, ()) else v for c, v in zip(cols, cells, strict=True)]
-        shown = [f"{v} {b}" if b else v for v, b in zip(shown, bounds, strict=True)]
-        lines.append("| " + " | ".join(shown) + " |")
+    lines = grid_markdown(_summary_grid(summary))
     caption = summary.attrs.get("success")
     if caption:
         lines += ["", f"Success: {caption}."]
@@ -158,21 +208,7 @@ def tex_escape(text: str) -> str:
 def to_latex(summary: pd.DataFrame) -> str:
     """A booktabs ``tabular`` (best values in \\textbf, intervals in \\scriptsize after them); needs
     ``\\usepackage{booktabs}``."""
-    cols = shown_columns(summary)
-    best = _best_rows(summary)
-    align = "".join("l" if c in _KEY_COLUMNS[:5] else "r" for c in cols)
-    lines = [
-        f"\\begin{{tabular}}{{{align}}}",
-        "\\toprule",
-        " & ".join(tex_escape(c) for c in cols) + r" \\",
-        "\\midrule",
-    ]
-    for i, (cells, bounds) in enumerate(zip(_cells(summary), _bounds(summary), strict=True)):
-        shown = [tex_escape(v.replace("–", "--")) for v in cells]
-        shown = [f"\\textbf{{{v}}}" if i in best.get(c, ()) else v for c, v in zip(cols, shown, strict=True)]
-        shown = [_tex_with_bounds(v, b) for v, b in zip(shown, bounds, strict=True)]
-        lines.append(" & ".join(shown) + r" \\")
-    lines += ["\\bottomrule", "\\end{tabular}"]
+    lines = grid_latex(_summary_grid(summary))
     note = interval_note(summary)
     if note:
         lines.insert(0, f"% {note}")

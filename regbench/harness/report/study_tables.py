@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from regbench.errors import ConfigError
+from regbench.harness.report.render import Grid, grid_latex, grid_markdown
 from regbench.harness.run.runfolder import read_run_json
 from regbench.harness.stats.intervals import CiSpec, ci_spec
 from regbench.harness.stats.summaries import column_direction, load_run, summarize, wide_table
@@ -323,49 +324,32 @@ def _cell_bounds(table: pd.DataFrame, row: pd.Series, col: Any) -> str:
     return format_bounds(row[pair[0]], row[pair[1]], "value") if pair else ""
 
 
-def table_markdown(table: pd.DataFrame, title: str) -> str:
-    """Markdown with the best value per column in bold."""
+def _grid(table: pd.DataFrame) -> Grid:
+    """``table``'s index as left-aligned key columns, its shown values with their intervals, and the best
+    value per column in bold."""
     index_names = [str(n) for n in (table.index.names or ["row"])]
     cols = _shown(table)
     best = _best(table)
-    lines = [
-        f"**{title}** ({_subtitle(table)})",
-        "",
-        "| " + " | ".join([*index_names, *map(_column_name, cols)]) + " |",
-        "| " + " | ".join(["---"] * len(index_names) + ["---:"] * len(cols)) + " |",
-    ]
+    n_keys = len(index_names)
+    rows, bounds, bold = [], [], []
     for i, (key, row) in enumerate(table.iterrows()):
         keys = key if isinstance(key, tuple) else (key,)
-        cells = [f"**{_fmt(row[c])}**" if i in best.get(c, ()) else _fmt(row[c]) for c in cols]
-        bounds = [_cell_bounds(table, row, c) for c in cols]
-        cells = [f"{v} {b}" if b else v for v, b in zip(cells, bounds, strict=True)]
-        lines.append("| " + " | ".join([*map(str, keys), *cells]) + " |")
+        rows.append([*map(str, keys), *(_fmt(row[c]) for c in cols)])
+        bounds.append([""] * n_keys + [_cell_bounds(table, row, c) for c in cols])
+        bold.append({n_keys + j for j, c in enumerate(cols) if i in best.get(c, ())})
+    header = [*index_names, *map(_column_name, cols)]
+    return Grid(header, "l" * n_keys + "r" * len(cols), rows, bounds, bold)
+
+
+def table_markdown(table: pd.DataFrame, title: str) -> str:
+    """Markdown with the best value per column in bold, under a bold title line."""
+    lines = [f"**{title}** ({_subtitle(table)})", "", *grid_markdown(_grid(table))]
     return "\n".join(lines) + "\n"
 
 
 def table_latex(table: pd.DataFrame, title: str) -> str:
-    """A booktabs tabular, best per column in \\textbf."""
-    from regbench.harness.report.render import tex_escape
-
-    index_names = [str(n) for n in (table.index.names or ["row"])]
-    cols = _shown(table)
-    best = _best(table)
-    lines = [
-        f"% {title} ({_subtitle(table)})",
-        f"\\begin{{tabular}}{{{'l' * len(index_names)}{'r' * len(cols)}}}",
-        "\\toprule",
-        " & ".join(tex_escape(x) for x in [*index_names, *map(_column_name, cols)]) + r" \\",
-        "\\midrule",
-    ]
-    for i, (key, row) in enumerate(table.iterrows()):
-        keys = key if isinstance(key, tuple) else (key,)
-        cells = [tex_escape(_fmt(row[c])).replace("–", "--") for c in cols]
-        cells = [f"\\textbf{{{v}}}" if i in best.get(c, ()) else v for c, v in zip(cols, cells, strict=True)]
-        bounds = [tex_escape(_cell_bounds(table, row, c)) for c in cols]
-        cells = [f"{v} {{\\scriptsize {b}}}" if b else v for v, b in zip(cells, bounds, strict=True)]
-        lines.append(" & ".join([*(tex_escape(str(k)) for k in keys), *cells]) + r" \\")
-    lines += ["\\bottomrule", "\\end{tabular}"]
-    return "\n".join(lines) + "\n"
+    """A booktabs tabular, best per column in \\textbf, under a comment line with the title."""
+    return "\n".join([f"% {title} ({_subtitle(table)})", *grid_latex(_grid(table))]) + "\n"
 
 
 def write_table(table: pd.DataFrame, spec: TableSpec, out_dir: Path) -> dict[str, Path]:
