@@ -78,7 +78,7 @@ def show_command(
             raise ConfigError(
                 "--preprocess previews a cloud file; a run's figures use each record's own pipeline"
             )
-        from regbench.harness.report.show import show_run
+        from regbench.harness.api import show_run
 
         paths = show_run(
             target, pair, registrar=registrar, out=out, color_by=color_by, max_points=max_points, ortho=ortho
@@ -95,7 +95,7 @@ def show_command(
                 hint="show a run's pair for error colouring",
             )
         from regbench.datasets.io.clouds import read_cloud  # the face may read files; the harness may not
-        from regbench.harness.report.show import preview_cloud
+        from regbench.harness.api import preview_cloud
 
         preview = preview_cloud(
             read_cloud(target),

@@ -138,7 +138,7 @@ def train_command(
     from regbench.cli.console import err
     from regbench.cli.console import out as stdout
     from regbench.cli.progress import Progress
-    from regbench.harness.train.train import TrainSpec, card_path, curve_path, train
+    from regbench.harness.api import TrainSpec, card_path, curve_path, train
 
     _check_options(
         out=out,

@@ -1,5 +1,5 @@
 """The public face of the harness: ``run`` / ``resume``, ``run_sweep`` / ``resume_sweep``, ``run_study``,
-``report`` and ``run_state``.
+``report`` / ``report_runs``, ``compare``, ``show_run``, ``train`` and ``run_state``.
 
 Each is callable from Python; the CLI only parses flags, calls one of these and prints. This module holds
 no logic and nothing in the harness imports it: each name lives in its room (docs/architecture.md).
@@ -13,10 +13,12 @@ from regbench.harness.campaigns.sweep_run import resume_sweep, run_sweep
 from regbench.harness.report.exports import write_records_csv
 from regbench.harness.report.html_report import write_html_report
 from regbench.harness.report.rerender import Report, report, report_runs
+from regbench.harness.report.show import preview_cloud, show_run
 from regbench.harness.run.progress import ProgressObserver
 from regbench.harness.run.session import RunInterrupted, UnexpectedError
 from regbench.harness.run.state import run_state
 from regbench.harness.stats.verdict import Verdict, compare
+from regbench.harness.train.train import TrainSpec, card_path, curve_path, train
 
 __all__ = [
     "ProgressObserver",
@@ -24,9 +26,13 @@ __all__ = [
     "RunInterrupted",
     "RunResult",
     "StudyResult",
+    "TrainSpec",
     "UnexpectedError",
     "Verdict",
+    "card_path",
     "compare",
+    "curve_path",
+    "preview_cloud",
     "report",
     "report_runs",
     "resume",
@@ -35,6 +41,8 @@ __all__ = [
     "run_state",
     "run_study",
     "run_sweep",
+    "show_run",
+    "train",
     "write_html_report",
     "write_records_csv",
 ]

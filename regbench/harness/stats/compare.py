@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats as sps
 
 from regbench.errors import ConfigError, UnknownNameError
 from regbench.harness.run.runfolder import run_labels
@@ -244,6 +243,8 @@ def mcnemar(a: np.ndarray, b: np.ndarray, codes: np.ndarray, k: int) -> float:
     wins, losses = int(np.sum(per_pair > 0)), int(np.sum(per_pair < 0))
     if wins + losses == 0:
         return 1.0
+    from scipy import stats as sps  # here, not at the top: scipy.stats costs every command ~0.9 s
+
     return float(sps.binomtest(wins, wins + losses, 0.5).pvalue)
 
 
@@ -254,6 +255,8 @@ def wilcoxon(diff: np.ndarray, codes: np.ndarray, k: int) -> float:
     units = per_pair[np.bincount(codes, minlength=k) > 0] if len(codes) else np.empty(0)
     if not np.any(units != 0):
         return 1.0
+    from scipy import stats as sps
+
     with warnings.catch_warnings():  # small samples: scipy says it uses the exact or normal method
         warnings.simplefilter("ignore")
         return float(sps.wilcoxon(units).pvalue)
