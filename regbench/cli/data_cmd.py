@@ -74,10 +74,10 @@ def fetch_command(
     """Download NAME into the cache (mirrors in order, checksums checked, a cut download resumed), or
     register your copy with --from."""
     from regbench.cli.console import err, escape, out
-    from regbench.harness.run import datafetch
+    from regbench.harness import api
 
     if source is not None:
-        root, checks = datafetch.register(name, source)
+        root, checks = api.register_dataset(name, source)
         _print_checks(checks)
         if checks and all(c.status == "missing" for c in checks):
             err.print(
@@ -87,14 +87,14 @@ def fetch_command(
             )
         out.print(f"registered {name}: {escape(str(root))}", highlight=False)
         return
-    entry = datafetch.find_entry(name)
+    entry = api.find_entry(name)
     if not entry.auto:
         err.print(f"{name}: no automatic download ({escape(entry.licence)}).", highlight=False)
         for number, step in enumerate(entry.steps, 1):
             err.print(f"  {number}. {escape(step)}", highlight=False)
         raise typer.Exit(1)
     with _DownloadBar(quiet) as bar:
-        root = datafetch.fetch(name, progress=bar.update, dest=dest)
+        root = api.fetch_dataset(name, progress=bar.update, dest=dest)
     out.print(f"fetched {name}: {escape(str(root))}", highlight=False)
 
 
@@ -109,10 +109,10 @@ def verify_command(
 ) -> None:
     """Check a copy file by file against the catalogue's checksums: one table of which files match, differ,
     are missing or have no published checksum. Exits 1 when any file differs or is missing."""
-    from regbench.harness.run import datafetch
+    from regbench.harness import api
 
-    entry, where = datafetch.copy_to_verify(target, name)
-    checks = datafetch.verify(entry, where)
+    entry, where = api.copy_to_verify(target, name)
+    checks = api.verify_dataset(entry, where)
     _print_checks(checks, title=f"{entry.name}: {where}")
     if any(c.bad for c in checks):
         raise typer.Exit(1)
@@ -122,7 +122,7 @@ def verify_command(
 def path_command(name: Annotated[str, typer.Argument(help="A catalogue name.")]) -> None:
     """Print the folder a fetched NAME is read from (the root its dataset uses)."""
     from regbench.cli.console import out
-    from regbench.harness.run.datafetch import fetched_path
+    from regbench.harness.api import fetched_path
 
     out.print(str(fetched_path(name)), highlight=False, soft_wrap=True)
 

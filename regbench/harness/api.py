@@ -1,5 +1,6 @@
 """The public face of the harness: ``run`` / ``resume``, ``run_sweep`` / ``resume_sweep``, ``run_study``,
-``report`` / ``report_runs``, ``compare``, ``show_run``, ``train`` and ``run_state``.
+``report`` / ``report_runs``, ``compare``, ``show_run``, ``train``, the data catalogue's downloads
+(``fetch_dataset``, ``register_dataset``, ``verify_dataset``, …) and ``run_state``.
 
 Each is callable from Python; the CLI only parses flags, calls one of these and prints. This module holds
 no logic and nothing in the harness imports it: each name lives in its room (docs/architecture.md).
@@ -14,6 +15,10 @@ from regbench.harness.report.exports import write_records_csv
 from regbench.harness.report.html_report import write_html_report
 from regbench.harness.report.rerender import Report, report, report_runs
 from regbench.harness.report.show import preview_cloud, show_run
+from regbench.harness.run.datafetch import copy_to_verify, fetched_path, find_entry
+from regbench.harness.run.datafetch import fetch as fetch_dataset
+from regbench.harness.run.datafetch import register as register_dataset
+from regbench.harness.run.datafetch import verify as verify_dataset
 from regbench.harness.run.progress import ProgressObserver
 from regbench.harness.run.session import RunInterrupted, UnexpectedError
 from regbench.harness.run.state import run_state
@@ -31,8 +36,13 @@ __all__ = [
     "Verdict",
     "card_path",
     "compare",
+    "copy_to_verify",
     "curve_path",
+    "fetch_dataset",
+    "fetched_path",
+    "find_entry",
     "preview_cloud",
+    "register_dataset",
     "report",
     "report_runs",
     "resume",
@@ -43,6 +53,7 @@ __all__ = [
     "run_sweep",
     "show_run",
     "train",
+    "verify_dataset",
     "write_html_report",
     "write_records_csv",
 ]
