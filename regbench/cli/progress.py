@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections import Counter
 from typing import Any
 
-from regbench.cli.console import escape
+from regbench.cli.console import err, escape
 
 #: The record statuses, in the order the bar and the summary line show them.
 STATUSES = ("ok", "failed", "timeout", "skipped")
@@ -28,8 +28,6 @@ class Progress:
     def section(self, title: str) -> None:
         """Print a study's run or sweep title (nothing when quiet)."""
         if not self.quiet:
-            from regbench.cli.console import err
-
             err.print(f"[bold]{escape(title)}[/bold]", highlight=False)
 
     def begin(self, total: int, header: str) -> None:
@@ -38,8 +36,6 @@ class Progress:
         if self.quiet:
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        from regbench.cli.console import err
 
         self.end()
         err.print(f"[dim]{header}[/dim]", highlight=False)

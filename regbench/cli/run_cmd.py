@@ -226,7 +226,6 @@ def run_command(
             ci=0.95 if ci is None else ci,
             ci_method=ci_method or "bca",
         )
-    progress.end()
     print_summary(result.summary, title=f"{result.run_dir.name} — success: {result.criterion.describe()}")
     _report_outcome(result, quiet=quiet, strict=strict)
 

@@ -200,7 +200,6 @@ def sweep_command(
             ci=0.95 if ci is None else ci,
             ci_method=ci_method or "bca",
         )
-    progress.end()
     stdout.file.write(breakdown_text(result.breakdown))
     warn_no_breakdown(result.breakdown)
     if resume is not None and not progress.begun and not result.left_out:

@@ -111,7 +111,8 @@ def test_resuming_a_folder_as_another_kind_names_the_command_that_continues_it(
     with pytest.raises(ConfigError) as caught:
         _resume(resumed_as, folder, tmp_path, ["regbench"])
     assert f"is a {folder_kind} folder" in str(caught.value)
-    assert f"regbench {folder_kind} … --resume {folder}" in (caught.value.hint or "")
+    # The hint is the folder's own resume command, as its run.json keeps it.
+    assert caught.value.hint == f"continue it with `{read_run_json(folder)['resume_command']}`"
     assert (folder / "run.json").read_text() == before  # refused before anything was written
     assert not (folder / "run.lock").exists() or not _locked(folder)
 
@@ -232,6 +233,11 @@ def lifecycle_breaches(path: Path, rel: str) -> list[str]:
             text = "".join(v.value for v in node.values if isinstance(v, ast.Constant))
             if "--resume" in text and text.lstrip("`").startswith("regbench "):
                 found.append(f"{rel}:{node.lineno} builds a resume command")
+        resume_flag = isinstance(node, ast.List | ast.Tuple) and any(
+            isinstance(e, ast.Constant) and e.value == "--resume" for e in node.elts
+        )
+        if resume_flag and rel not in ALLOWED:  # a command built as a list, e.g. shlex.join([...])
+            found.append(f"{rel}:{node.lineno} builds a resume command")
     return [f for f in found if not (rel == "regbench/harness/run/lifecycle.py" and "writes" in f)]
 
 
@@ -254,6 +260,7 @@ def test_only_the_lifecycle_opens_reopens_and_finishes_run_folders() -> None:
         "info.setdefault('resumes', []).append(1)\n",
         "info['started'] = now\n",
         "c = f'regbench run --resume {d}'\n",
+        "c = shlex.join(['regbench', 'sweep', '--resume', str(d)])\n",
     ],
 )
 def test_the_lifecycle_rule_catches_a_planted_breach(planted: str, tmp_path: Path) -> None:

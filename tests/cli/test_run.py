@@ -256,6 +256,8 @@ def test_report_rescores_a_sweep_folder(cli: RunCli, tmp_path: Path) -> None:
     res = cli("report", str(sweep_dir), "--success", "rre_deg<0", "--out", "strict")
     assert res.returncode == 0, res.stderr
     assert "1 curve(s) unfinished" in res.stderr and "regbench sweep --resume" in res.stderr
+    command = json.loads((sweep_dir / "run.json").read_text())["resume_command"]  # the folder's own
+    assert f"`{command} --success 'rre_deg<0'` runs the magnitudes they need" in res.stderr
     strict = pd.read_csv(tmp_path / "strict" / "breakdown.csv")
     assert not strict["finished"].any()
     assert (tmp_path / "strict" / "plots" / "success_vs_magnitude.png").is_file()

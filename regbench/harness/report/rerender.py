@@ -17,6 +17,7 @@ import pandas as pd
 
 from regbench.errors import ConfigError
 from regbench.harness.report.render import RENDERERS
+from regbench.harness.run.runfolder import distinct_runs, read_run_json, resume_command
 from regbench.harness.stats.intervals import saved_ci
 from regbench.harness.stats.summaries import SUMMARY_INPUTS, combine_runs, load_run, summarize, wide_table
 from regbench.success import parse_success
@@ -45,7 +46,6 @@ def report(
         raise ConfigError(f"unknown format {fmt!r}", hint=f"one of {', '.join(RENDERERS)}")
     if not run_dirs:
         raise ConfigError("no run folders given", hint="e.g. regbench report results/latest")
-    from regbench.harness.run.runfolder import distinct_runs
 
     # each run once (results/latest and its target are one run); a summary reads only these columns
     runs = [load_run(d, SUMMARY_INPUTS) for d in distinct_runs(run_dirs)]
@@ -113,7 +113,6 @@ def report_runs(
     there and, for one sweep folder, breakdown.csv, curves.csv and plots/. An OSError from writing there
     propagates for the caller to name ``out``. Nothing is written into the run folders."""
     from regbench.harness.report.sweep_report import is_sweep_folder, rescore_sweep
-    from regbench.harness.run.runfolder import distinct_runs
     from regbench.harness.run.state import run_state
     from regbench.harness.stats.sweep import NO_BREAKDOWN
 
@@ -137,7 +136,7 @@ def report_runs(
             failed = breakdown["note"].fillna("").str.startswith(NO_BREAKDOWN)
             unfinished = int((~breakdown["finished"] & ~failed).sum())
             if unfinished:
-                command = shlex.join(["regbench", "sweep", "--resume", str(runs[0])])
+                command = resume_command(runs[0], read_run_json(runs[0]))
                 command += f" --success {shlex.quote(success)}" if success else ""
                 result.unfinished = (
                     f"{unfinished} curve(s) unfinished under this criterion; `{command}` runs the "

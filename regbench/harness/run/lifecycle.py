@@ -71,11 +71,12 @@ def reopened(run_dir: Path | str, kind: FolderKind) -> Iterator[Reopened]:
     A folder of another kind is refused with the command that continues it; a folder another process
     writes is refused before anything is read (:class:`RunLock`)."""
     run_dir = Path(run_dir)
-    found = kind_of(read_run_json(run_dir))
+    info = read_run_json(run_dir)
+    found = kind_of(info)
     if found is not kind:
         raise ConfigError(
             f"{run_dir} is a {found.name} folder",
-            hint=f"continue it with `regbench {found.name} … --resume {run_dir}`",
+            hint=f"continue it with `{resume_command(run_dir, info)}`",
         )
     lock = RunLock(run_dir)
     try:

@@ -33,20 +33,8 @@ class ProgressObserver(Protocol):
         """The run or sweep ended (however it ended): close what ``begin`` opened."""
 
 
-class Silent:
-    """The observer that shows nothing."""
-
-    def section(self, title: str) -> None:
-        pass
-
-    def begin(self, total: int, header: str) -> None:
-        pass
-
-    def advance(self, job: Job, record: Record) -> None:
-        pass
-
-    def end(self) -> None:
-        pass
+class Silent(ProgressObserver):
+    """The observer that shows nothing (the protocol's methods, which do nothing)."""
 
 
 SILENT: ProgressObserver = Silent()

@@ -2,7 +2,8 @@
 
 ``results/latest`` is a relative symbolic link to the newest run folder. A folder is one of three kinds
 (:data:`KINDS`): a run, a sweep or a study, told apart by its run.json, each continued by its own command
-(:func:`resume_command`). Only the standard library is imported, so the in-process watchdog can read these.
+(:func:`resume_command`). It imports only the standard library and :mod:`regbench.errors`, so the in-process
+watchdog can read these.
 """
 
 from __future__ import annotations
