@@ -86,7 +86,9 @@ def test_a_sweep_killed_inside_its_rounds_resumes_to_the_uninterrupted_sweep(tmp
 
     res = _regbench(tmp_path, "report", str(run_dir))
     assert res.returncode == 0, res.stderr
-    assert "ended without closing it" in res.stderr and f"regbench sweep --resume {run_dir}" in res.stderr
+    command = json.loads((run_dir / "run.json").read_text())["resume_command"]  # the folder's own, saved
+    assert command.startswith("regbench sweep --resume ")
+    assert "ended without closing it" in res.stderr and f"continue with: {command}" in res.stderr
 
     res = _regbench(tmp_path, "sweep", "--resume", str(run_dir))
     assert res.returncode == 0, res.stderr
