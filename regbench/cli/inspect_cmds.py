@@ -22,51 +22,50 @@ INFO_HELP = """Describe one registrar or dataset: its parameters with defaults, 
 
 def list_command() -> None:
     from regbench.cli.console import escape, out
-    from regbench.errors import ConfigError
-    from regbench.harness.spec.preprocess import STAGES
-    from regbench.harness.spec.registry import dataset_class, dataset_entries, registrar_entries
-    from regbench.metrics import METRICS
-    from regbench.perturb import SPEC_KEYS
-    from regbench.success import PRESETS
+    from regbench.harness import api
 
+    found = api.catalogue()
     reg = Table(title="registrars", title_justify="left")
     for col in ("name", "kind", "presets", "from"):
         reg.add_column(col)
-    for name, entry in registrar_entries().items():
-        kind, presets = _registrar_summary(name)
-        reg.add_row(name, kind, presets, entry.distribution)
+    for row in found.registrars:
+        if row.status == "broken":
+            kind, presets = "[red]broken[/red]", escape(row.reason[:60])
+        elif row.status == "unavailable":  # an optional peer library is missing: say so, not the presets
+            kind, presets = "[yellow]unavailable[/yellow]", escape(row.reason)
+        else:
+            kind, presets = row.kind, ", ".join(row.presets) or "–"
+        reg.add_row(row.name, kind, presets, row.distribution)
     out.print(reg)
 
     ds = Table(title="datasets", title_justify="left")
     for col in ("name", "modality", "default success", "from"):
         ds.add_column(col)
-    for name, entry in dataset_entries().items():
-        try:
-            cls = dataset_class(name)
-            ds.add_row(name, str(cls.modality), str(cls.default_success), entry.distribution)
-        except ConfigError as exc:  # a broken plug-in must not hide the others
-            ds.add_row(name, "[red]broken[/red]", escape(exc.message[:60]), entry.distribution)
+    for d in found.datasets:
+        if d.status == "broken":  # a broken plug-in must not hide the others
+            ds.add_row(d.name, "[red]broken[/red]", escape(d.reason[:60]), d.distribution)
+        else:
+            ds.add_row(d.name, d.modality, d.default_success, d.distribution)
     out.print(ds)
 
     mt = Table(title="metrics", title_justify="left")
     for col in ("name", "unit", "better", "needs GT", "definition"):
         mt.add_column(col)
-    for m in METRICS.values():
-        mt.add_row(m.name, m.unit, m.direction, "yes" if m.needs_gt else "no", m.doc)
+    for name, unit, better, needs_gt, doc in found.metrics:
+        mt.add_row(name, unit, better, "yes" if needs_gt else "no", doc)
     out.print(mt)
 
     sp = Table(title="success presets", title_justify="left")
-    sp.add_column("name")
-    sp.add_column("rules")
-    sp.add_column("meaning")
-    for p in PRESETS.values():
-        sp.add_row(p.name, ", ".join(str(r) for r in p.rules), p.doc)
+    for col in ("name", "rules", "meaning"):
+        sp.add_column(col)
+    for row_ in found.success_presets:
+        sp.add_row(*row_)
     out.print(sp)
 
     pt = Table(title="perturbations (--perturb KEY=VALUE,...)", title_justify="left")
     pt.add_column("key")
     pt.add_column("meaning")
-    for key, doc in SPEC_KEYS.items():
+    for key, doc in found.perturbations:
         pt.add_row(key, doc)
     out.print(pt)
 
@@ -74,84 +73,37 @@ def list_command() -> None:
         title="preprocessing stages (--preprocess NAME:KEY=VALUE:on=source|target|both,...)",
         title_justify="left",
     )
-    pre.add_column("stage")
-    pre.add_column("changes (default on=)")
-    pre.add_column("what it does")
-    for name, stage in STAGES.items():
-        pre.add_row(name, stage.default_on, stage.doc)
+    for col in ("stage", "changes (default on=)", "what it does"):
+        pre.add_column(col)
+    for row_ in found.stages:
+        pre.add_row(*row_)
     out.print(pre)
-
-
-def _registrar_summary(name: str) -> tuple[str, str]:
-    """(kind, presets) of a registrar for the list; a broken plug-in says why instead."""
-    from regbench.cli.console import escape
-    from regbench.errors import ConfigError
-    from regbench.harness.spec.registry import registrar_class
-
-    try:
-        cls = registrar_class(name)
-    except ConfigError as exc:
-        return "[red]broken[/red]", escape(exc.message[:60])
-    reason = cls.unavailable()
-    if reason:  # an optional peer library is missing: say so instead of the presets
-        return "[yellow]unavailable[/yellow]", escape(reason)
-    return str(cls.info.kind), ", ".join(cls.presets) or "–"
 
 
 def info_command(name: Annotated[str, typer.Argument(help="A registrar or dataset name.")]) -> None:
     from regbench.cli.console import escape, out
     from regbench.cli.helptext import render
-    from regbench.errors import UnknownNameError
-    from regbench.harness.spec.registry import (
-        dataset_class,
-        dataset_entries,
-        registrar_class,
-        registrar_entries,
-    )
-    from regbench.suggest import did_you_mean
+    from regbench.harness import api
 
-    if name in registrar_entries():
-        cls = registrar_class(name)
-        entry = registrar_entries()[name]
-        out.print(
-            f"[bold]{name}[/bold]  registrar ({cls.info.kind}) from {entry.distribution}, {entry.target}"
-        )
-        reason = cls.unavailable()
-        if reason:
-            out.print(f"[yellow]unavailable here[/yellow]: {escape(reason)}")
-        out.print(render(cls.__doc__))
-        flags = {k: v for k, v in vars(cls.info).items() if k not in ("kind", "values")}
-        out.print("info: " + ", ".join(f"{k}={v}" for k, v in flags.items()))
-        for value in cls.info.values:  # what its records carry besides the metrics
-            better = f"{value.unit}, {value.direction} is better"
-            out.print(f"value [bold]{value.name}[/bold] ({better}): {value.doc}")
-        _print_params(cls.param_defaults())
-        for preset_name, preset in cls.presets.items():
-            out.print(f"preset [bold]{name}@{preset_name}[/bold]: {preset.doc} {dict(preset.params)}")
+    d = api.describe(name)
+    if d.what == "registrar":
+        out.print(f"[bold]{d.name}[/bold]  registrar ({d.summary}) from {d.distribution}, {d.target}")
+        if d.unavailable:
+            out.print(f"[yellow]unavailable here[/yellow]: {escape(d.unavailable)}")
+        out.print(render(d.doc))
+        out.print("info: " + ", ".join(f"{k}={v}" for k, v in d.flags.items()))
+        for value, unit, direction, doc in d.values:  # what its records carry besides the metrics
+            out.print(f"value [bold]{value}[/bold] ({unit}, {direction} is better): {doc}")
+        _print_params(d.params)
+        for label, doc, params in d.presets:
+            out.print(f"preset [bold]{label}[/bold]: {doc} {params}")
         return
-    if name in dataset_entries():
-        cls = dataset_class(name)
-        entry = dataset_entries()[name]
-        out.print(
-            f"[bold]{name}[/bold]  dataset ({cls.modality}, version {cls.version}) from "
-            f"{entry.distribution}, {entry.target}"
-        )
-        out.print(render(cls.__doc__))
-        out.print(
-            f"default success: {cls.default_success}; default perturbation: "
-            f"{cls.default_perturbation or 'none'}"
-        )
-        sig = inspect.signature(cls.__init__)
-        _print_params(
-            {
-                p.name: p.default
-                for p in sig.parameters.values()
-                if p.name != "self" and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
-            }
-        )
-        return
-    known = [*registrar_entries(), *dataset_entries()]
-    raise UnknownNameError(f"no registrar or dataset named {name!r}", hint=did_you_mean(name, known))
+    out.print(f"[bold]{d.name}[/bold]  dataset ({d.summary}) from {d.distribution}, {d.target}")
+    out.print(render(d.doc))
+    out.print(
+        f"default success: {d.default_success}; default perturbation: {d.default_perturbation or 'none'}"
+    )
+    _print_params(d.params)
 
 
 def _print_params(defaults: dict[str, Any]) -> None:

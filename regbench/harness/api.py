@@ -1,6 +1,7 @@
 """The public face of the harness: ``run`` / ``resume``, ``run_sweep`` / ``resume_sweep``, ``run_study``,
 ``report`` / ``report_runs``, ``compare``, ``show_run``, ``train``, the data catalogue's downloads
-(``fetch_dataset``, ``register_dataset``, ``verify_dataset``, …) and ``run_state``.
+(``fetch_dataset``, ``register_dataset``, ``verify_dataset``, …), ``run_state``, and what is registered
+(``catalogue`` for ``list``, ``describe`` for ``info``).
 
 Each is callable from Python; the CLI only parses flags, calls one of these and prints. This module holds
 no logic and nothing in the harness imports it: each name lives in its room (docs/architecture.md).
@@ -22,10 +23,13 @@ from regbench.harness.run.datafetch import verify as verify_dataset
 from regbench.harness.run.progress import ProgressObserver
 from regbench.harness.run.session import RunInterrupted, UnexpectedError
 from regbench.harness.run.state import run_state
+from regbench.harness.spec.components import Catalogue, Description, catalogue, describe
 from regbench.harness.stats.verdict import Verdict, compare
 from regbench.harness.train.train import TrainSpec, card_path, curve_path, train
 
 __all__ = [
+    "Catalogue",
+    "Description",
     "ProgressObserver",
     "Report",
     "RunInterrupted",
@@ -35,9 +39,11 @@ __all__ = [
     "UnexpectedError",
     "Verdict",
     "card_path",
+    "catalogue",
     "compare",
     "copy_to_verify",
     "curve_path",
+    "describe",
     "fetch_dataset",
     "fetched_path",
     "find_entry",

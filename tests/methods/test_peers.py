@@ -183,18 +183,23 @@ def test_optional_import_names_the_missing_distribution() -> None:
     assert "no-such-peer" in reason and "regbench[peers]" in reason
 
 
-def test_unavailable_registrar_shows_in_list_and_stops_a_run(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_unavailable_registrar_shows_in_list_and_stops_a_run(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     """With the libraries' import failures recorded (as optional_import records them), ``regbench list``
     shows the reason in place of the presets and resolving a spec that names one is a ConfigError."""
-    from regbench.cli.inspect_cmds import _registrar_summary
+    from regbench.cli.inspect_cmds import list_command
+    from regbench.harness.api import catalogue
 
     reason = "needs small_gicp, which is not installed (test); pip install small_gicp"
     monkeypatch.setattr(gicp_module, "MISSING", reason)
     monkeypatch.setattr(kiss_module, "MISSING", "needs kiss-icp (test)")
-    shown = "[yellow]unavailable[/yellow]"
-    assert _registrar_summary("gicp") == (shown, reason)
-    assert _registrar_summary("vgicp")[0] == _registrar_summary("kiss-icp")[0] == shown
-    assert _registrar_summary("o3d-gicp") == ("local", "–")
+    rows = {row.name: row for row in catalogue().registrars}
+    assert (rows["gicp"].status, rows["gicp"].reason) == ("unavailable", reason)
+    assert rows["vgicp"].status == rows["kiss-icp"].status == "unavailable"
+    assert (rows["o3d-gicp"].status, rows["o3d-gicp"].kind, rows["o3d-gicp"].presets) == ("ok", "local", ())
+    list_command()  # the CLI prints each unavailable row's status in place of its kind
+    assert capsys.readouterr().out.count("unavailable") >= 3
     with pytest.raises(ConfigError, match="registrar 'gicp' is unavailable: needs small_gicp"):
         resolve("frr+gicp")
     with pytest.raises(ConfigError, match="unavailable"):
