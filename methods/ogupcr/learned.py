@@ -29,6 +29,7 @@ import torch
 from regbench.dataset import file_sha256
 from regbench.errors import ConfigError
 from regbench.methods._lk.checkpoints import FORMAT, FORMAT_VERSION, Weights, load_into, write_weights
+from regbench.methods.ogupcr.distill import OBJECTIVES, DistillSettings, contrastive_loss, pose_matches
 from regbench.methods.ogupcr.network import VARIANTS, DescriptorNet
 from regbench.methods.ogupcr.unsupervised import RENDERERS, LossSettings, PairBatch, unsupervised_loss
 from regbench.registrar import Preset, TrainingDefaults
@@ -145,11 +146,15 @@ class TrainingBatch:
             none) is for the validation's monitoring only.
         seed: seeds the randomized Procrustes subsets of this batch.
         pair_ids: the pairs, in order.
+        teacher: with ``train_objective`` including ``distill``, (B, 4, 4) float64 poses camera Q ← camera
+            P of the training-free og-upcr on the same frames, NaN where GRPA's acceptance rule rejected
+            its pose; ``None`` otherwise.
     """
 
     views: PairBatch
     seed: int
     pair_ids: tuple[str, ...]
+    teacher: torch.Tensor | None = None
 
 
 def _camera_gt(pair: Pair) -> np.ndarray:
@@ -219,8 +224,11 @@ class LearnedBackbone:
     grpa: bool
     train_renderer: str | None
     train_corres: int
+    train_objective: str
     _net: DescriptorNet | None = None
     _net_sha: str = ""
+    _teacher: Any = None
+    _teacher_poses: dict[str, np.ndarray] | None = None
 
     # -- params and loading -----------------------------------------------------------------------------
 
@@ -245,6 +253,11 @@ class LearnedBackbone:
             raise ConfigError(
                 f"parameter train_renderer: expected one of {', '.join(RENDERERS)} or None, "
                 f"got {self.train_renderer!r}"
+            )
+        if self.train_objective not in OBJECTIVES:
+            raise ConfigError(
+                f"parameter train_objective: expected one of {', '.join(OBJECTIVES)}, "
+                f"got {self.train_objective!r}"
             )
         k = self.train_corres
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
@@ -353,7 +366,32 @@ class LearnedBackbone:
             stack([_camera_gt(p) for p in pairs], torch.float64),
         )
         seed = int(rng.integers(2**63 - 1))
-        return TrainingBatch(views, seed, tuple(p.pair_id for p in pairs))
+        teacher = None
+        if "distill" in self.train_objective:
+            poses = [self._teacher_pose(p, src, tgt) for p, (src, tgt) in zip(pairs, frames, strict=True)]
+            teacher = stack(poses, torch.float64)
+        return TrainingBatch(views, seed, tuple(p.pair_id for p in pairs), teacher)
+
+    def _teacher_pose(self, pair: Pair, src: RGBDFrame, tgt: RGBDFrame) -> np.ndarray:
+        """The training-free og-upcr's pose camera Q ← camera P of the pair's (resized) frames, computed
+        once per pair id and kept; NaN when GRPA's acceptance rule rejected it. The teacher reads the frames
+        only (never ``T_gt``) and draws from a fixed seed, so a resumed training sees the same poses."""
+        if self._teacher_poses is None:
+            self._teacher_poses = {}
+        key = pair.pair_id
+        if key not in self._teacher_poses:
+            if self._teacher is None:
+                # Deferred: the registrar module imports this mixin.
+                from regbench.methods.ogupcr.registrar import OGUPCR
+
+                self._teacher = OGUPCR(image_size=self.image_size, device="cpu")
+            with torch.enable_grad():  # GRPA optimises the pose, also inside a no-grad validation
+                T, diag, _ = self._teacher.register_frames(
+                    src, tgt, rng=np.random.default_rng(0), device=torch.device("cpu")
+                )
+            accepted = bool(diag.get("grpa_accepted", False))
+            self._teacher_poses[key] = T if accepted else np.full((4, 4), np.nan)
+        return self._teacher_poses[key]
 
     def loss_settings(self) -> LossSettings:
         """The loss of §6.10 with UR&R's values; the renderer follows ``grpa`` unless ``train_renderer``
@@ -366,16 +404,26 @@ class LearnedBackbone:
         ``pose_error`` (mean ‖T·T_gt⁻¹ − I‖²_F), ``pose_errors`` and ``gt_rre_deg`` / ``gt_rte_m``."""
         net = self.backbone()
         net.train(train)
-        loss, parts = unsupervised_loss(
-            batch.views, net, self.loss_settings(), np.random.default_rng(batch.seed)
+        views = batch.views
+        feats = net(
+            torch.cat((views.rgb_p, views.rgb_q)),
+            torch.cat((views.depth_p, views.depth_q)),
+            torch.cat((views.K_p, views.K_q)),
         )
-        terms = {
-            "loss": loss,
-            "rgb": parts["rgb"],
-            "depth": parts["depth"],
-            "corr": parts["corr"],
-            "n_matches": parts["n_matches"],
-        }
+        terms: dict[str, torch.Tensor] = {}
+        # The seed's terms: always at validation (its pose is the monitored one), in training when chosen.
+        if "render" in self.train_objective or not train:
+            loss, parts = unsupervised_loss(
+                views, net, self.loss_settings(), np.random.default_rng(batch.seed), features=feats
+            )
+            terms.update(
+                rgb=parts["rgb"], depth=parts["depth"], corr=parts["corr"], n_matches=parts["n_matches"]
+            )
+            terms["loss"] = loss if "render" in self.train_objective else loss.detach() * 0.0
+        if "distill" in self.train_objective:
+            distill, used = self._distill_loss(feats, batch)
+            terms["loss"] = terms["loss"] + distill if "loss" in terms else distill
+            terms.update(distill=distill.detach(), teacher_used=torch.tensor(used))
         if train:  # no ground truth while training: the step sees the loss alone
             terms["pose_error"] = torch.full((), float("nan"))
             return terms
@@ -383,6 +431,29 @@ class LearnedBackbone:
         frob, rre, rte = pose_errors(parts["T"], batch.views.T_gt)
         terms.update(pose_error=frob.mean(), pose_errors=frob, gt_rre_deg=rre.mean(), gt_rte_m=rte.mean())
         return terms
+
+    def _distill_loss(self, feats: torch.Tensor, batch: TrainingBatch) -> tuple[torch.Tensor, float]:
+        """Mean InfoNCE (:func:`.distill.contrastive_loss`) over the pairs whose teacher pose was accepted
+        and gives enough pixel pairs, and the share of such pairs; a zero that keeps the graph when none."""
+        views, teacher = batch.views, batch.teacher
+        assert teacher is not None
+        B = len(views)
+        flat = feats.flatten(2).transpose(1, 2)  # (2B, H·W, D)
+        settings = DistillSettings()
+        generator = torch.Generator().manual_seed(batch.seed % (2**63))
+        losses = []
+        for b in range(B):
+            if bool(torch.isnan(teacher[b]).any()):
+                continue
+            src, tgt = pose_matches(
+                views.depth_p[b], views.K_p[b], views.depth_q[b], views.K_q[b], teacher[b], settings
+            )
+            loss = contrastive_loss(flat[b], flat[B + b], src, tgt, generator, settings)
+            if loss is not None:
+                losses.append(loss)
+        if not losses:
+            return feats.sum() * 0.0, 0.0
+        return torch.stack(losses).mean(), len(losses) / B
 
     def save_weights(self, path: Path | str, *, card: dict[str, Any] | None = None) -> None:
         """Write the network in regbench's weight format (``weights=PATH`` loads it back)."""

@@ -328,6 +328,7 @@ def unsupervised_loss(
     network: torch.nn.Module,
     settings: LossSettings | None = None,
     rng: np.random.Generator | None = None,
+    features: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The training loss of a batch, its mean over pairs of w_rgb·L_rgb + w_depth·L_depth + w_corr·L_corr.
 
@@ -344,11 +345,13 @@ def unsupervised_loss(
     rng = np.random.default_rng(0) if rng is None else rng
     B = len(batch)
     H, W = batch.depth_p.shape[1:]
-    feats = network(
-        torch.cat((batch.rgb_p, batch.rgb_q)),
-        torch.cat((batch.depth_p, batch.depth_q)),
-        torch.cat((batch.K_p, batch.K_q)),
-    )
+    feats = features
+    if feats is None:
+        feats = network(
+            torch.cat((batch.rgb_p, batch.rgb_q)),
+            torch.cat((batch.depth_p, batch.depth_q)),
+            torch.cat((batch.K_p, batch.K_q)),
+        )
     if feats.shape[-2:] != (H, W) or batch.depth_q.shape[1:] != (H, W):
         raise ValueError(f"descriptors and depth must share one size, got {tuple(feats.shape)} for {H}×{W}")
     flat = feats.flatten(2).transpose(1, 2)  # (2B, H·W, D)

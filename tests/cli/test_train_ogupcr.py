@@ -108,23 +108,31 @@ def test_quick_training_lowers_the_loss_and_writes_a_card(cli: RunCli, tmp_path:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("objective", ["render", "render+distill"])
 def test_training_never_reads_a_ground_truth_pose(
-    cli: RunCli, tmp_path: Path, pair_lists: tuple[Path, Path]
+    cli: RunCli, tmp_path: Path, pair_lists: tuple[Path, Path], objective: str
 ) -> None:
     """Two trainings on the same frames, one with every pair's ground truth replaced by a random rigid
     transform: the same training and validation losses (and parts) epoch by epoch, the same kept epoch and
-    weights. Only the monitoring-only pose error sees the difference."""
+    weights. Only the monitoring-only pose error sees the difference. With ``distill`` the teacher's poses
+    (from the frames alone) must also have reached the loss."""
     true_list, garbage_list = pair_lists
     cards = {}
     for name, listed in (("true", true_list), ("garbage", garbage_list)):
-        res = cli("train", "og-upcr", "--out", f"{name}.pt", "--dataset", f"rgbd:{listed}", *SHORT)
+        res = cli(
+            "train", "og-upcr", "--out", f"{name}.pt", "--dataset", f"rgbd:{listed}", *SHORT,
+            "--param", f"train_objective={objective}",
+        )  # fmt: skip
         assert res.returncode == 0, res.stderr
         cards[name] = _card(tmp_path / f"{name}.card.json")
     a, b = cards["true"], cards["garbage"]
     assert a["generator"]["dataset"] == "rgbd" and a["generator"]["options"]["root"] == str(true_list)
+    kept = ("rgb", "depth", "corr", "n_matches")
+    if "distill" in objective:
+        kept += ("distill", "teacher_used")
+        assert any(h["extras"]["teacher_used"] > 0 for h in a["history"])
 
     def losses(card: dict) -> list:
-        kept = ("rgb", "depth", "corr", "n_matches")
         return [(h["train_loss"], h["val_loss"], {k: h["extras"][k] for k in kept}) for h in card["history"]]
 
     assert json.dumps(losses(a)) == json.dumps(losses(b))  # exact, NaN (epoch 0's train loss) included
