@@ -42,9 +42,7 @@ class MLP(torch.nn.Module):
     def __init__(self, d: int, generator: torch.Generator) -> None:
         super().__init__()
         sizes = [d, 32, 16, 1]
-        self.layers = torch.nn.ModuleList(
-            torch.nn.Linear(a, b) for a, b in itertools.pairwise(sizes)
-        )
+        self.layers = torch.nn.ModuleList(torch.nn.Linear(a, b) for a, b in itertools.pairwise(sizes))
         with torch.no_grad():
             for layer in self.layers:  # PyTorch's default uniform(±1/√fan_in), from our own generator
                 bound = 1.0 / np.sqrt(layer.in_features)

@@ -317,4 +317,3 @@ def _outputs(
     if "points" in sweep.vary:
         plot_point_counts(wide, plots)
     return SweepResult(run_dir, breakdown, curves, left_out)
-
