@@ -5,14 +5,15 @@
 network's per-pixel 32-d unit descriptors of each (resized) frame replace the hand-crafted FPFH ‖ colour
 ones at exactly the place the pipeline reads them (``OGUPCR._descriptors``: one (H·W, D) row per pixel,
 zero where the depth is missing); matching, RO, GL and GRPA are unchanged. ``weights`` is ``"default"``
-(the checkpoint regbench ships, ``methods/weights/og-upcr.pt``, once there is one), ``"random"`` (the
+(the checkpoint regbench ships, ``methods/weights/og-upcr.pt``), ``"random"`` (the
 seeded random init ``weights_seed``: the ``@learned-random`` control) or the path of a checkpoint that
 ``regbench train og-upcr`` wrote.
 
-Training is unsupervised: :meth:`LearnedBackbone.training_loss` is :func:`.unsupervised.unsupervised_loss`
-on the frames; a pair's ``T_gt`` is read only with ``train = False``, for the monitoring-only pose error of
-the validation split (``training_defaults.ground_truth = False`` makes the harness refuse to pick the kept
-epoch by it).
+Training reads no pose label: :meth:`LearnedBackbone.training_loss` is, by ``train_objective``, the
+distillation of :mod:`.distill` (InfoNCE on pixel pairs that the training-free og-upcr's accepted pose puts
+on one surface; the default), the seed's :func:`.unsupervised.unsupervised_loss`, or their sum. A pair's
+``T_gt`` is read only with ``train = False``, for the monitoring-only pose error of the validation split
+(``training_defaults.ground_truth = False`` makes the harness refuse to pick the kept epoch by it).
 """
 
 from __future__ import annotations
@@ -47,20 +48,24 @@ _MIN_VALID = 10
 #: What the learned backbone is, against PointMBF (``info og-upcr`` and the README say the same).
 VERSUS_POINTMBF = """\
 Learned backbone (descriptors = "learned", the @learned presets): regbench's own DescriptorNet, trained by
-`regbench train og-upcr` without pose labels (UR&R/PointMBF's loss: Lowe-weighted top-k matches, a
-weighted Procrustes differentiable in the weights, each view rendered from the other, masked L1 colour
-after GRPA's photometric (alpha, beta) fit, masked L1 depth, 0.1 x the correspondence loss). What differs
-from PointMBF: (1) the geometry branch is a 2-D CNN on the pixel grid (depth, normals, validity), not a
-3-level KPConv network on the points; its neighbourhoods are pixel windows, not metric balls, and there is
-no voxel grid and no kernel points; (2) the image branch is a 3-scale U-Net (widths 32/64/96, GroupNorm),
-not a ResNet-18 U-Net with BatchNorm; (3) network = "urr" (the default) stacks colour and geometry into
-one branch; "fusion-lite" keeps two branches that exchange features after each of 3 down and 2 up stages
-(concatenation + 1x1 conv, residual), on the shared grid, so without PointMBF's k-NN pixel/point pooling;
-"urr-rgb" is UR&R's colour-only input; (4) colour is standardised per image before the network; (5) RO
-and GL are not in the training loop (the Procrustes on all matches or UR&R's randomized subsets is), and
-the renderer is GRPA's Gaussian rasteriser when grpa is on, else UR&R's point renderer; (6) trained on
-CPU for far fewer steps (the card says how many), on rgbd-rooms or your own rgbd: sequences, not ScanNet;
-no pretrained weights of PointMBF or UR&R are used."""
+`regbench train og-upcr` without pose labels. The default objective (train_objective = "distill") is a
+distillation from the training-free og-upcr: its GRPA-accepted pose of each training pair maps P's pixels
+into Q, and an InfoNCE loss pulls the descriptors of those pixel pairs together. train_objective = "render"
+is the seed's UR&R/PointMBF loss alone (Lowe-weighted top-k matches, a weighted Procrustes differentiable in
+the weights, each view rendered from the other, masked L1 colour after GRPA's photometric (alpha, beta) fit,
+masked L1 depth, 0.1 x the correspondence loss); "render+distill" sums them. What differs from PointMBF: (1)
+the geometry branch is a 2-D CNN on the pixel grid (depth, normals, validity), not a 3-level KPConv network
+on the points; its neighbourhoods are pixel windows, not metric balls, and there is no voxel grid and no
+kernel points; (2) the image branch is a 3-scale U-Net (widths 32/64/96, GroupNorm), not a ResNet-18 U-Net
+with BatchNorm; (3) network = "urr" (the default) stacks colour and geometry into one branch; "fusion-lite"
+keeps two branches that exchange features after each of 3 down and 2 up stages (concatenation + 1x1 conv,
+residual), on the shared grid, so without PointMBF's k-NN pixel/point pooling; "urr-rgb" is UR&R's
+colour-only input; (4) colour is standardised per image before the network; (5) RO and GL are not in the
+training loop (the Procrustes on all matches or UR&R's randomized subsets is), and the renderer is GRPA's
+Gaussian rasteriser when grpa is on, else UR&R's point renderer; (6) trained on CPU for far fewer steps (the
+card says how many), on rgbd-rooms or your own rgbd: sequences, not ScanNet; no pretrained weights of
+PointMBF or UR&R are used; (7) the shipped checkpoint's objective is the distillation above, not the seed's
+rendering loss, which did not beat the random network on a CPU budget (docs/training.md)."""
 
 
 def shipped_weights() -> Path:
@@ -182,24 +187,24 @@ class LearnedBackbone:
     """Mixin of ``og-upcr``: the learned descriptor backbone and the training hooks (module docstring).
 
     Reads the registrar's params ``descriptors``, ``network``, ``weights``, ``weights_seed``,
-    ``image_size``, ``grpa``, ``train_renderer`` and ``train_corres``, and ``_device()`` of
-    :class:`regbench.methods._torch.TorchDevice`, which the registrar also derives from.
+    ``image_size``, ``grpa``, ``train_renderer``, ``train_corres`` and ``train_objective``, and
+    ``_device()`` of :class:`regbench.methods._torch.TorchDevice`, which the registrar also derives from.
     """
 
     name: ClassVar[str]
     trainable: ClassVar[bool] = True
     training_defaults: ClassVar[TrainingDefaults] = TrainingDefaults(
         batch_size=8,  # UR&R's and PointMBF's batch and weight decay (docs/algorithms.md §6.6)
-        lr=1e-3,  # 10× UR&R's 1e-4: ~320 CPU steps, not ScanNet's many thousands (docs/training.md)
+        lr=1e-3,  # 10× UR&R's 1e-4: ~400 CPU steps, not ScanNet's many thousands (docs/training.md)
         weight_decay=1e-6,
-        epochs=20,
+        epochs=25,
         max_iter=0,  # no inner iterations: one forward pass per view
         perturbation="",  # the views' own relative pose: a rigid perturbation would not change a pixel
         val_perturbation="",
         dataset="rgbd-rooms",
         dataset_options={"photometric": True, "rooms": 24},
-        # One epoch of these took 554 s at one thread on the 2-core development machine under load 7-10
-        # (docs/training.md); UR&R trains far longer on ScanNet.
+        # One epoch of these took 99-125 s at one thread with the default objective (the first 506 s, with the
+        # teacher's registrations) on the 2-core development machine (docs/training.md).
         train_pairs=128,
         val_pairs=32,
         select="loss",

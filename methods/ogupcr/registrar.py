@@ -97,9 +97,9 @@ class OGUPCR(LearnedBackbone, TorchDevice, Registrar):
             ``regbench train og-upcr`` checkpoint. Read only with ``descriptors = "learned"``.
         train_renderer, train_corres: training only: the loss's renderer (``None``: GRPA's Gaussian
             rasteriser when ``grpa``, else the point renderer) and its matches per direction (UR&R's 200).
-        train_objective: training only: ``render`` (the seed's unsupervised rendering loss), ``distill``
-            (dense InfoNCE on pixel pairs from the training-free og-upcr's accepted poses; no ground truth)
-            or ``render+distill`` (their sum); docs/algorithms.md §6.10.
+        train_objective: training only: ``distill`` (the default: dense InfoNCE on pixel pairs from the
+            training-free og-upcr's accepted poses; no ground truth), ``render`` (the seed's unsupervised
+            rendering loss alone) or ``render+distill`` (their sum); docs/algorithms.md §6.10.
     """
 
     name: ClassVar[str] = "og-upcr"
@@ -199,7 +199,7 @@ class OGUPCR(LearnedBackbone, TorchDevice, Registrar):
         weights_seed: int = 0,
         train_renderer: str | None = None,
         train_corres: int = 200,
-        train_objective: str = "render",
+        train_objective: str = "distill",
     ) -> None:
         self.ro = ro
         self.gl = gl

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from regbench.datasets.rgbd_rooms import RGBDRoomsDataset
 from regbench.harness.run.provenance import cpu_model
 from regbench.harness.train.train import (
     TrainSpec,
@@ -25,8 +26,11 @@ from regbench.harness.train.train import (
     _validate,
     resolve_spec,
 )
-from regbench.methods.ogupcr.learned import shipped_weights
+from regbench.methods.ogupcr.learned import _camera_gt, shipped_weights
+from regbench.methods.ogupcr.matching import top_k_both_ways
+from regbench.methods.ogupcr.registrar import OGUPCR
 from regbench.perturb import PerturbationSpec, job_rng
+from regbench.types import Pair
 
 ROOT = Path(__file__).resolve().parents[2]
 CHECKPOINT = shipped_weights()
@@ -108,3 +112,42 @@ def test_the_documented_command_reproduces_the_shipped_checkpoints_first_steps(t
     else:
         assert loss == pytest.approx(epoch0["val_loss"], rel=1e-3)
         assert pose_error == pytest.approx(epoch0["val_pose_error"], rel=1e-3)
+
+
+def _inlier_share(registrar: OGUPCR, pair: Pair, k: int = 200, radius_m: float = 0.1) -> float:
+    """Share of the registrar's top-k Lowe matches both ways (no RO, GL or GRPA) that the pair's ground
+    truth puts within ``radius_m`` of each other: how good the descriptors are, before any inlier stage."""
+    src = registrar._prepared(pair.source_rgbd, "source")
+    tgt = registrar._prepared(pair.target_rgbd, "target")
+    fp = torch.from_numpy(registrar._descriptors(src))
+    fq = torch.from_numpy(registrar._descriptors(tgt))
+    valid_p = torch.from_numpy(src.valid.reshape(-1))
+    valid_q = torch.from_numpy(tgt.valid.reshape(-1))
+    m = top_k_both_ways(fp, fq, valid_p, valid_q, k)
+    T = _camera_gt(pair)
+    p = src.camera_points()[m.src.numpy()]
+    q = tgt.camera_points()[m.tgt.numpy()]
+    moved = p @ T[:3, :3].T + T[:3, 3]
+    return float(np.mean(np.linalg.norm(moved - q, axis=1) < radius_m))
+
+
+@pytest.mark.slow
+def test_the_shipped_network_matches_better_than_its_random_init() -> None:
+    """On held-out rooms (generator seeds 3, 4 and 5, never trained on; two high- and two low-overlap pairs
+    each) the shipped descriptors' raw top-k matches are right far more often than the same network's at
+    its seeded random init, on every seed's mean: what training adds, before RO, GL or GRPA."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        trained = OGUPCR(descriptors="learned", weights="default")
+        control = OGUPCR(descriptors="learned", weights="random")
+        for reg in (trained, control):
+            reg.setup("cpu")
+        for seed in (3, 4, 5):
+            rooms = RGBDRoomsDataset(pairs=4, seed=seed, rooms=4)
+            pairs = [rooms.load(i) for i in rooms.pair_ids()]
+            ours = np.mean([_inlier_share(trained, p) for p in pairs])
+            random_init = np.mean([_inlier_share(control, p) for p in pairs])
+            assert ours > random_init + 0.1, (seed, ours, random_init)
+    finally:
+        torch.set_num_threads(before)
