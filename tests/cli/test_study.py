@@ -407,6 +407,32 @@ _CI_STUDY = (
 )
 
 
+def test_summary_tables_with_columns_keep_the_runs_row_order() -> None:
+    """Pivoting a summary table over ``columns`` keeps its rows in the run's order (here b before a), as a
+    summary table without columns does, instead of sorting them."""
+    records = pd.DataFrame(
+        {
+            "registrar_label": ["b", "b", "a", "a"],
+            "status": ["ok"] * 4,
+            "bin": ["high", "low", "high", "low"],
+            "rre_deg": [1.0, 2.0, 3.0, 4.0],
+            "rte_m": [0.01, 0.02, 0.03, 0.04],
+            "time_register_s": [1.0, 1.0, 1.0, 1.0],
+            "n_source": 100,
+            "n_target": 100,
+        }
+    )
+    records["registrar"] = records["registrar_label"]
+    plain = TableSpec(name="p", run="r", rows=["registrar"], values=["rre_deg_median"], summary=True)
+    pivoted = TableSpec(
+        name="q", run="r", rows=["registrar"], columns=["bin"], values=["rre_deg_median"], summary=True
+    )
+    assert list(build_table(records, plain, PRESETS["urr"]).index) == ["b", "a"]
+    table = build_table(records, pivoted, PRESETS["urr"])
+    assert list(table.index) == ["b", "a"]
+    assert table.loc["b"].tolist() == [1.0, 2.0] and table.loc["a"].tolist() == [3.0, 4.0]
+
+
 def test_summary_tables_carry_the_runs_bootstrap_intervals(tmp_path: Path) -> None:
     """A summary table's rates and medians get ``_lo`` / ``_hi`` columns: the BCa interval over the
     row's pairs (repeats kept together), seeded with the run's seed, exactly as a direct bootstrap of

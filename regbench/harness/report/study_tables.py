@@ -219,7 +219,9 @@ def _summary_table(
     wanted = _then_bounds(spec.values, names)
     table = summary.set_index(keys)[wanted]
     if spec.columns:  # the values in the order given, each value's columns in natural order
-        table = table.unstack(spec.columns)
+        rows_in_run_order = list(dict.fromkeys(summary.set_index(spec.rows).index))
+        # unstack sorts the rows; the summary's own order (the run's) is what its tables show
+        table = table.unstack(spec.columns).reindex(rows_in_run_order)
         order = {x: i for i, x in enumerate(wanted)}
         base = {x: order[_BOUND_END.sub("", x)] if _BOUND_END.search(x) else order[x] for x in wanted}
         table = table[
