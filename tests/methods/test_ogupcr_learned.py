@@ -173,5 +173,5 @@ def test_training_hooks_read_no_ground_truth_while_training() -> None:
     assert float(terms["true"]["loss"].detach()) == float(terms["bad"]["loss"].detach())
     val = {n: reg.training_loss(reg.training_batch([p], np.random.default_rng(3)), train=False)
            for n, p in (("true", pair), ("bad", bad))}  # fmt: skip
-    assert float(val["true"]["loss"]) == float(val["bad"]["loss"])
+    assert float(val["true"]["loss"].detach()) == float(val["bad"]["loss"].detach())
     assert float(val["bad"]["gt_rte_m"]) > 4 > float(val["true"]["gt_rte_m"])
