@@ -32,7 +32,13 @@ from regbench.errors import ConfigError
 from regbench.methods._lk.checkpoints import FORMAT, FORMAT_VERSION, Weights, load_into, write_weights
 from regbench.methods.ogupcr.distill import OBJECTIVES, DistillSettings, contrastive_loss, pose_matches
 from regbench.methods.ogupcr.network import VARIANTS, DescriptorNet
-from regbench.methods.ogupcr.unsupervised import RENDERERS, LossSettings, PairBatch, unsupervised_loss
+from regbench.methods.ogupcr.unsupervised import (
+    RENDERERS,
+    LossSettings,
+    PairBatch,
+    pair_features,
+    unsupervised_loss,
+)
 from regbench.registrar import Preset, TrainingDefaults
 from regbench.rgbd import RGBDFrame
 from regbench.types import Pair
@@ -409,26 +415,25 @@ class LearnedBackbone:
         ``pose_error`` (mean ‖T·T_gt⁻¹ − I‖²_F), ``pose_errors`` and ``gt_rre_deg`` / ``gt_rte_m``."""
         net = self.backbone()
         net.train(train)
-        views = batch.views
-        feats = net(
-            torch.cat((views.rgb_p, views.rgb_q)),
-            torch.cat((views.depth_p, views.depth_q)),
-            torch.cat((views.K_p, views.K_q)),
-        )
+        feats = pair_features(net, batch.views)
         terms: dict[str, torch.Tensor] = {}
+        loss: torch.Tensor | None = None
         # The seed's terms: always at validation (its pose is the monitored one), in training when chosen.
         if "render" in self.train_objective or not train:
-            loss, parts = unsupervised_loss(
-                views, net, self.loss_settings(), np.random.default_rng(batch.seed), features=feats
+            render, parts = unsupervised_loss(
+                batch.views, net, self.loss_settings(), np.random.default_rng(batch.seed), features=feats
             )
             terms.update(
                 rgb=parts["rgb"], depth=parts["depth"], corr=parts["corr"], n_matches=parts["n_matches"]
             )
-            terms["loss"] = loss if "render" in self.train_objective else loss.detach() * 0.0
+            if "render" in self.train_objective:
+                loss = render
         if "distill" in self.train_objective:
             distill, used = self._distill_loss(feats, batch)
-            terms["loss"] = terms["loss"] + distill if "loss" in terms else distill
+            loss = distill if loss is None else loss + distill
             terms.update(distill=distill.detach(), teacher_used=torch.tensor(used))
+        assert loss is not None  # OBJECTIVES names render, distill or both
+        terms["loss"] = loss
         if train:  # no ground truth while training: the step sees the loss alone
             terms["pose_error"] = torch.full((), float("nan"))
             return terms
@@ -445,7 +450,7 @@ class LearnedBackbone:
         B = len(views)
         flat = feats.flatten(2).transpose(1, 2)  # (2B, H·W, D)
         settings = DistillSettings()
-        generator = torch.Generator().manual_seed(batch.seed % (2**63))
+        generator = torch.Generator().manual_seed(batch.seed)
         losses = []
         for b in range(B):
             if bool(torch.isnan(teacher[b]).any()):

@@ -323,6 +323,15 @@ def consistency_loss(
     return l_rgb[0] + l_rgb[1], l_depth[0] + l_depth[1]
 
 
+def pair_features(network: torch.nn.Module, batch: PairBatch) -> torch.Tensor:
+    """The network's (2B, D, H, W) descriptors of a batch in one pass: the B P views, then the B Q views."""
+    return network(
+        torch.cat((batch.rgb_p, batch.rgb_q)),
+        torch.cat((batch.depth_p, batch.depth_q)),
+        torch.cat((batch.K_p, batch.K_q)),
+    )
+
+
 def unsupervised_loss(
     batch: PairBatch,
     network: torch.nn.Module,
@@ -345,13 +354,7 @@ def unsupervised_loss(
     rng = np.random.default_rng(0) if rng is None else rng
     B = len(batch)
     H, W = batch.depth_p.shape[1:]
-    feats = features
-    if feats is None:
-        feats = network(
-            torch.cat((batch.rgb_p, batch.rgb_q)),
-            torch.cat((batch.depth_p, batch.depth_q)),
-            torch.cat((batch.K_p, batch.K_q)),
-        )
+    feats = pair_features(network, batch) if features is None else features
     if feats.shape[-2:] != (H, W) or batch.depth_q.shape[1:] != (H, W):
         raise ValueError(f"descriptors and depth must share one size, got {tuple(feats.shape)} for {H}×{W}")
     flat = feats.flatten(2).transpose(1, 2)  # (2B, H·W, D)
